@@ -1,0 +1,3 @@
+from geosigns.cli import main
+
+main()

@@ -1,0 +1,72 @@
+"""Defaults for every stage, as frozen dataclasses; overlaid by ``tour.toml`` and CLI options.
+
+Each stage reads only its own section. Unknown keys in a config file are an error (typos must not
+silently fall back to defaults). Values the paper gives in garbled units are interpreted here and the
+interpretation is documented next to the field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from geosigns.errors import GeosignsError
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Motion filter (paper V-B). Owned by geosigns/filter."""
+
+    speed_sigma_s: float = 2.0
+    speed_drop_threshold_mps2: float = 0.3
+    bump_short_sigma_s: float = 1.5
+    bump_long_sigma_s: float = 10.0
+    bump_k: float = 2.8
+    dedup_min_distance_m: float | None = None
+    dedup_min_turn_deg: float | None = None
+
+
+@dataclass(frozen=True)
+class DetectConfig:
+    """Detector at run time (paper III-E). Owned by geosigns/detect."""
+
+    n_scales: int = 8
+    scale_factor: float = 1.3
+    first_scale: float = 1.0
+    t_min: float = 0.2
+    nms_iou: float = 0.5
+
+
+@dataclass(frozen=True)
+class LocalizeConfig:
+    """Single-view projection and fusion (paper IV). Owned by geosigns/localize."""
+
+    max_gps_accuracy_m: float | None = None  # None: the tour's mean accuracy, as in the paper
+
+
+@dataclass(frozen=True)
+class Config:
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    detect: DetectConfig = field(default_factory=DetectConfig)
+    localize: LocalizeConfig = field(default_factory=LocalizeConfig)
+
+    def overlay(self, data: dict[str, Any], source: str = "config") -> Config:
+        """Return a copy with ``{section: {key: value}}`` applied; unknown sections/keys are errors."""
+        sections = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        updated = dict(sections)
+        for name, values in data.items():
+            if name not in sections:
+                continue  # other tables (camera, time, mount) belong to the tour format, not the config
+            if not isinstance(values, dict):
+                raise GeosignsError(f"{source}: [{name}] must be a table of key = value")
+            current = sections[name]
+            known = {f.name for f in dataclasses.fields(current)}
+            unknown = sorted(set(values) - known)
+            if unknown:
+                raise GeosignsError(
+                    f"{source}: unknown key(s) {', '.join(unknown)} in [{name}]; "
+                    f"known keys: {', '.join(sorted(known))}"
+                )
+            updated[name] = dataclasses.replace(current, **values)
+        return Config(**updated)

@@ -1,0 +1,34 @@
+"""Click options shared by several commands (rasterio's ``rio/options.py`` pattern)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+tour_dir_arg = click.argument(
+    "tour_dir", type=click.Path(exists=True, file_okay=False, dir_okay=True, path_type=Path)
+)
+format_opt = click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(["text", "json"]),
+    default="text",
+    show_default=True,
+    help="Output format.",
+)
+force_opt = click.option("--force", is_flag=True, help="Redo work already done and overwrite outputs.")
+output_dir_opt = click.option(
+    "-o",
+    "--output",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Output folder.",
+)
+model_opt = click.option(
+    "--model",
+    "model_path",
+    type=click.Path(exists=True, path_type=Path),
+    default=None,
+    help="Detector model file or folder (default: the model shipped with geosigns).",
+)

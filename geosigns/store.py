@@ -1,0 +1,96 @@
+"""TourStore: the tour folder (input) and the run's output folder, artifact by artifact.
+
+Modelled on OpenSfM's DataSet: every stage reads and writes its artifacts through this class, so the
+layout lives in one place. Writes are atomic (temp file + rename) so an interrupted run never leaves
+a half-written artifact; a stage whose artifact exists is skipped unless ``force``.
+
+Output layout (``OUT``)::
+
+    OUT/frames.csv            ingest: every frame with time, position, speed, heading, accuracy
+    OUT/filter.csv            filter: frames with keep + reasons
+    OUT/detections.csv        detect: file,class,score,x1,y1,x2,y2
+    OUT/observations.geojson  localize: one point per single-view estimate
+    OUT/signs.geojson         localize: fused signs
+    OUT/signs.gpkg, OUT/signs.osm, OUT/tour.rrd   export
+    OUT/reports/<stage>.json  counts and wall time per stage
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from geosigns.errors import OutputExistsError, TourFormatError
+
+
+class TourStore:
+    def __init__(self, tour_dir: Path, out_dir: Path | None = None, force: bool = False) -> None:
+        self.tour_dir = Path(tour_dir)
+        if not self.tour_dir.is_dir():
+            raise TourFormatError(
+                f"tour folder {self.tour_dir} does not exist; pass the folder that holds images/ and gps.csv"
+            )
+        self.out_dir = Path(out_dir) if out_dir is not None else self.tour_dir / "geosigns-out"
+        self.force = force
+
+    # --- inputs -----------------------------------------------------------------------------------
+    def input(self, name: str) -> Path:
+        return self.tour_dir / name
+
+    @property
+    def images_dir(self) -> Path:
+        return self.tour_dir / "images"
+
+    # --- outputs ----------------------------------------------------------------------------------
+    def output(self, name: str) -> Path:
+        return self.out_dir / name
+
+    def has(self, name: str) -> bool:
+        """True when the artifact exists and may be reused (i.e. not forced)."""
+        return not self.force and self.output(name).exists()
+
+    def check_writable(self, name: str) -> Path:
+        """Refuse to overwrite silently: an existing output needs ``force``."""
+        path = self.output(name)
+        if path.exists() and not self.force:
+            raise OutputExistsError(f"{path} exists; pass --force to overwrite it")
+        return path
+
+    @contextlib.contextmanager
+    def atomic_path(self, name: str) -> Iterator[Path]:
+        """Yield a temporary path next to the artifact; it replaces the artifact only on success."""
+        final = self.output(name)
+        final.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=final.suffix, dir=final.parent)
+        os.close(fd)
+        os.unlink(tmp)  # writers such as pyogrio want to create the file themselves
+        tmp_path = Path(tmp)
+        try:
+            yield tmp_path
+            os.replace(tmp_path, final)
+        finally:
+            if tmp_path.exists():
+                tmp_path.unlink()
+
+    def write_text(self, name: str, text: str) -> Path:
+        with self.atomic_path(name) as tmp:
+            tmp.write_text(text, encoding="utf-8")
+        return self.output(name)
+
+    def write_json(self, name: str, obj: Any) -> Path:
+        return self.write_text(name, json.dumps(obj, indent=2, sort_keys=False, default=str) + "\n")
+
+    def read_json(self, name: str) -> Any:
+        return json.loads(self.output(name).read_text(encoding="utf-8"))
+
+    def write_report(self, stage: str, started_s: float, **counts: Any) -> dict[str, Any]:
+        """The small per-stage JSON report: counts plus wall time."""
+        report = {"stage": stage, **counts, "wall_s": round(time.perf_counter() - started_s, 3)}
+        self.write_json(f"reports/{stage}.json", report)
+        return report
