@@ -1,0 +1,25 @@
+import json
+from pathlib import Path
+
+import geopandas as gpd
+from shapely.geometry import Point
+
+from geosigns.export.geojson import read_geojson, write_geojson
+
+
+def test_geojson_is_rfc7946_and_roundtrips(tmp_path: Path) -> None:
+    gdf = gpd.GeoDataFrame(
+        {"traffic_sign": ["DE:240"], "accuracy_m": [2.5]}, geometry=[Point(13.4, 52.5)], crs="EPSG:4326"
+    )
+    path = write_geojson(gdf, tmp_path / "signs.geojson")
+    doc = json.loads(path.read_text())
+    assert doc["type"] == "FeatureCollection" and "crs" not in doc
+    assert doc["features"][0]["geometry"]["coordinates"] == [13.4, 52.5]
+    back = read_geojson(path)
+    assert back.loc[0, "traffic_sign"] == "DE:240"
+
+
+def test_empty_layer_is_an_empty_collection(tmp_path: Path) -> None:
+    gdf = gpd.GeoDataFrame({"traffic_sign": []}, geometry=[], crs="EPSG:4326")
+    doc = json.loads(write_geojson(gdf, tmp_path / "e.geojson").read_text())
+    assert doc["features"] == []
