@@ -1,0 +1,172 @@
+"""The feature network CNN^F (paper §III-A, §III-D): an All-CNN-style net whose relu3 maps are patch features.
+
+Springenberg et al.'s All-CNN replaces pooling by strided convolution; here the three blocks have 32 / 64 /
+128 filters as in the paper. Every layer uses valid (no) padding and the two 2×2 stride-2 convolutions are
+the only down-sampling, so the receptive field of one relu3 output is exactly one 32×32 patch and the net
+runs fully convolutionally: on an H×W image, relu3 output (i, j) equals the feature of the patch whose
+top-left pixel is (row STRIDE_PX*i, column STRIDE_PX*j). Batch norm keeps training short; in eval mode it is
+a per-channel affine map, so the equivalence holds exactly (to float rounding).
+
+Model files are safetensors (weights) with the metadata as a JSON string in the safetensors header, so
+loading never executes code.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import asdict, dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import save_file
+from torch import nn
+
+from geosigns.errors import ModelFileError
+
+log = logging.getLogger(__name__)
+
+PATCH_PX = 32
+"""Side of the square input patch (and of the network's receptive field)."""
+STRIDE_PX = 4
+"""Total stride: neighbouring relu3 outputs are the features of patches STRIDE_PX pixels apart."""
+FEATURE_DIM = 128
+"""Channels of relu3, the length of one patch's feature vector."""
+SIGN_FRACTION = 0.75
+"""Side of the sign's bounding box as a fraction of the patch side: training crops centre the GTSRB ROI in
+the patch with this side (24 of 32 px, a 4 px margin), so a detection window of side s stands for a tight
+box of side SIGN_FRACTION * s around the window centre, matching GTSDB's tight boxes."""
+MEAN_RGB = (0.5, 0.5, 0.5)
+STD_RGB = (0.25, 0.25, 0.25)
+"""Fixed input normalisation (per-image normalisation would break the fully convolutional equivalence)."""
+
+FORMAT_NAME = "geosigns-feature-net"
+FORMAT_VERSION = 1
+DEFAULT_MODEL = "features-gtsrb43.safetensors"
+
+
+@dataclass(frozen=True)
+class FeatureNetInfo:
+    """What a model file records besides its weights: classes it was trained on and how it was made."""
+
+    class_ids: tuple[int, ...]
+    """GTSRB class id of each classifier output, in output order."""
+    metadata: dict[str, Any] = field(default_factory=dict)
+    """Provenance and metrics: command, data, git revision, epochs, seed, test accuracy, ..."""
+
+
+def _conv_bn(in_ch: int, out_ch: int, kernel_px: int, stride: int = 1) -> list[nn.Module]:
+    return [
+        nn.Conv2d(in_ch, out_ch, kernel_px, stride=stride, padding=0, bias=False),
+        nn.BatchNorm2d(out_ch),
+        nn.ReLU(inplace=True),
+    ]
+
+
+class FeatureNet(nn.Module):
+    """CNN^F: relu3 features of 32×32 patches, plus a 1×1-conv classifier head used only for training.
+
+    Spatial sizes on one patch: 32 -conv1 5×5-> 28 -2×2/2-> 14 -conv2a 3×3-> 12 -conv2b 3×3-> 10 -2×2/2-> 5
+    -conv3a 3×3-> 3 -conv3b 3×3-> 1 (relu3). The 5×5 conv1 stands in for All-CNN's two 3×3 layers at full
+    resolution, which would be the most expensive layers when the detector runs over 1360×800 images.
+    """
+
+    def __init__(self, n_classes: int, dropout: float = 0.3) -> None:
+        super().__init__()
+        self.body = nn.Sequential(
+            *_conv_bn(3, 32, 5),
+            *_conv_bn(32, 32, 2, stride=2),
+            *_conv_bn(32, 64, 3),
+            *_conv_bn(64, 64, 3),
+            *_conv_bn(64, 64, 2, stride=2),
+            *_conv_bn(64, 128, 3),
+            *_conv_bn(128, FEATURE_DIM, 3),
+        )
+        self.head = nn.Sequential(nn.Dropout(dropout), nn.Conv2d(FEATURE_DIM, n_classes, 1))
+        self.n_classes = n_classes
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """relu3 maps (N, 128, (H-32)//4+1, (W-32)//4+1) of preprocessed images (N, 3, H, W), H, W >= 32."""
+        return self.body(x)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Class logits (N, n_classes) of 32×32 patches; on larger inputs, logit maps averaged over space."""
+        return self.head(self.features(x)).mean(dim=(2, 3))
+
+
+def preprocess(images_uint8_rgb: np.ndarray) -> torch.Tensor:
+    """Turn uint8 RGB images (N, H, W, 3) into the network's normalised float input (N, 3, H, W)."""
+    if images_uint8_rgb.dtype != np.uint8 or images_uint8_rgb.ndim != 4 or images_uint8_rgb.shape[3] != 3:
+        raise ValueError(
+            f"expected uint8 RGB images of shape (N, H, W, 3), got {images_uint8_rgb.dtype} "
+            f"{images_uint8_rgb.shape}"
+        )
+    return normalize(torch.from_numpy(np.ascontiguousarray(images_uint8_rgb)).permute(0, 3, 1, 2))
+
+
+def normalize(images_uint8_nchw: torch.Tensor) -> torch.Tensor:
+    """The float normalisation of :func:`preprocess` for uint8 tensors already in (N, 3, H, W) order."""
+    mean = torch.tensor(MEAN_RGB).view(1, 3, 1, 1)
+    std = torch.tensor(STD_RGB).view(1, 3, 1, 1)
+    return (images_uint8_nchw.float() / 255.0 - mean) / std
+
+
+def output_size(input_px: int) -> int:
+    """Length of the relu3 map along an image side of input_px pixels (0 when shorter than a patch)."""
+    return max(0, (input_px - PATCH_PX) // STRIDE_PX + 1)
+
+
+def save_feature_net(net: FeatureNet, info: FeatureNetInfo, path: Path) -> None:
+    """Write weights and metadata to a safetensors file (written beside the target, then renamed)."""
+    if len(info.class_ids) != net.n_classes:
+        raise ValueError(f"{len(info.class_ids)} class ids for a net with {net.n_classes} outputs")
+    header = {
+        "format": FORMAT_NAME,
+        "format_version": str(FORMAT_VERSION),
+        "info": json.dumps(asdict(info), sort_keys=True),
+    }
+    tensors = {name: t.detach().cpu().contiguous() for name, t in net.state_dict().items()}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part")
+    save_file(tensors, str(tmp), metadata=header)
+    tmp.replace(path)
+
+
+def default_model_path() -> Path:
+    """The 43-class GTSRB feature network shipped inside the package."""
+    return Path(str(resources.files("geosigns") / "data" / "models" / DEFAULT_MODEL))
+
+
+def load_feature_net(path: Path | None = None) -> tuple[FeatureNet, FeatureNetInfo]:
+    """Read a feature network (None: the shipped default) in eval mode; ModelFileError if it is not one."""
+    path = default_model_path() if path is None else path
+    if not path.is_file():
+        raise ModelFileError(f"feature model {path} does not exist; train one with `geosigns train features`")
+    try:
+        with safe_open(str(path), framework="pt") as handle:
+            header = handle.metadata() or {}
+            tensors = {name: handle.get_tensor(name) for name in handle.keys()}  # noqa: SIM118
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise ModelFileError(
+            f"{path} is not a safetensors model file ({exc}); pass a geosigns feature model"
+        ) from exc
+    if header.get("format") != FORMAT_NAME:
+        raise ModelFileError(f"{path} is a safetensors file but not a geosigns feature network")
+    if header.get("format_version") != str(FORMAT_VERSION):
+        raise ModelFileError(
+            f"{path} has feature-net format version {header.get('format_version')}, this geosigns reads "
+            f"{FORMAT_VERSION}; retrain with `geosigns train features`"
+        )
+    try:
+        raw = json.loads(header["info"])
+        info = FeatureNetInfo(class_ids=tuple(int(c) for c in raw["class_ids"]), metadata=raw["metadata"])
+        net = FeatureNet(n_classes=len(info.class_ids))
+        net.load_state_dict(tensors, strict=True)
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise ModelFileError(f"{path} is a damaged geosigns feature network ({exc}); retrain it") from exc
+    net.eval()
+    return net, info
