@@ -40,9 +40,25 @@ class DetectConfig:
 
 @dataclass(frozen=True)
 class LocalizeConfig:
-    """Single-view projection and fusion (paper IV). Owned by geosigns/localize."""
+    """Single-view projection and fusion (paper IV). Owned by geosigns/localize.
 
+    GPS accuracies are read as the radius holding the true position 68 % of the time (Android's
+    convention), i.e. 1.515 × the per-axis standard deviation.
+    """
+
+    projection: str = "pinhole"  # or "paper": the linear AOV bearing and depth-as-range of Sec. IV
+    gps_filter: bool = True  # drop observations with worse GPS than max_gps_accuracy_m (paper VI-E)
     max_gps_accuracy_m: float | None = None  # None: the tour's mean accuracy, as in the paper
+    max_distance_m: float = 60.0  # farther sightings (boxes of a few pixels) are dropped
+    default_gps_accuracy_m: float = 5.0  # assumed where a fix reports no accuracy
+    bearing_sigma_deg: float = 1.5  # heading + box-centre error of one sighting
+    distance_sigma_rel: float = 0.1  # relative error of the box-width distance
+    gps_correlation_s: float = 30.0  # GPS error correlation time (Gauss-Markov); passes split at gaps
+    cluster_gate: float = 3.5  # max normalized distance between two sightings of one sign
+    max_facing_diff_deg: float = 60.0  # sightings whose camera headings differ more: different signs
+    plate_merge_radius_m: float = 2.5  # a plate this close to a main sign facing the same way joins it
+    robust_scale: float = 2.0  # Cauchy loss scale, in standard deviations
+    accuracy_scale: float = 1.0  # calibration factor on the 68 % radius (benchmarks/localization)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,349 @@
+"""Fusion of repeated sightings into mapped signs (the paper's future work, Mapillary-style).
+
+1. **Grouping.** Observations are compared pairwise in a local metric plane (azimuthal equidistant,
+   centred on the data): two sightings may belong to one sign when their classes are equal or one is
+   a part of the other (the bicycle of DE:237 inside DE:240), the cameras looked the same way, they are
+   not two separate boxes of one frame, and their single-view points are within ``cluster_gate``
+   standard deviations. The deviation combines the distance and bearing errors of both sightings with
+   the GPS error *difference* between them: near zero for frames a second apart (correlated
+   Gauss–Markov error), the full GPS error for different tours. Complete-linkage clustering inside each
+   connected group keeps every pair of a sign's sightings mutually consistent.
+2. **Position.** Each group is a small robust least-squares problem (Cauchy loss): the sign position
+   plus one GPS offset per *pass* (a tour's sightings with no gap longer than the correlation time),
+   with the offsets tied to zero by the reported accuracy. Residuals are each ray's perpendicular
+   miss and each distance estimate's mismatch. Because a pass's sightings share one offset, its GPS
+   error is never averaged away within the pass; the covariance therefore keeps a GPS floor that does
+   not shrink with more frames and shrinks as 1/√N over N independent passes.
+3. **Attributes.** ``accuracy_m`` is the 68 % radius of that covariance (× ``accuracy_scale``,
+   calibrated in ``benchmarks/localization``); ``direction`` is the circular mean of the camera
+   headings + 180° (the sign faces the approaching rider); plates (catalogue kind ``plate``) close to
+   a main sign that faces the same way join its ``traffic_sign`` value, e.g. ``DE:239,1022-10``.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import geopandas as gpd
+import numpy as np
+import pandas as pd
+from numpy.typing import ArrayLike
+from pyproj import CRS as ProjCRS
+from pyproj import Transformer
+from scipy.cluster.hierarchy import fcluster, linkage
+from scipy.optimize import least_squares
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+from shapely.geometry import Point
+
+from geosigns.catalogue import Catalogue
+from geosigns.config import LocalizeConfig
+from geosigns.records import CRS
+
+log = logging.getLogger(__name__)
+
+RADIUS_68_PER_SIGMA = float(np.sqrt(-2.0 * np.log(1.0 - 0.68)))  # 2-D Gaussian: P(r < 1.51 σ) = 68 %
+SIGN_COLUMNS = (
+    "sign_id",
+    "traffic_sign",
+    "direction",
+    "accuracy_m",
+    "score",
+    "n_observations",
+    "n_passes",
+)
+_NO_LINK = 1e6  # "distance" of a pair that must not share a sign
+
+
+@dataclass(frozen=True)
+class _Group:
+    """One group of sightings after fitting: a main sign or a plate, before plates are attached."""
+
+    label: int
+    code: str
+    xy: np.ndarray
+    accuracy_m: float
+    direction_deg: float
+    score: float
+    n_passes: int
+    is_plate: bool
+    top_y_px: float  # mean top edge of the boxes: orders the plates on a post
+
+
+@dataclass(frozen=True)
+class _Sightings:
+    """Observation arrays in the local plane, in the order of the observations frame."""
+
+    camera_xy: np.ndarray  # (n, 2) metres
+    point_xy: np.ndarray  # (n, 2) single-view sign positions
+    distance_m: np.ndarray
+    heading_deg: np.ndarray
+    gps_sigma_m: np.ndarray  # per-axis standard deviation
+    time_s: np.ndarray
+    tour: np.ndarray  # integer codes
+    file: np.ndarray  # integer codes (tour-qualified)
+    box_xyxy: np.ndarray  # (n, 4)
+    class_code: np.ndarray  # integer codes into ``classes``
+    classes: tuple[str, ...]
+
+
+def angle_diff_deg(a: ArrayLike, b: ArrayLike) -> np.ndarray:
+    """Absolute difference of two compass angles, 0–180°."""
+    return np.abs((np.asarray(a) - np.asarray(b) + 180.0) % 360.0 - 180.0)
+
+
+def circular_mean_deg(angles_deg: np.ndarray, weights: np.ndarray | None = None) -> float:
+    rad = np.radians(angles_deg)
+    return float(
+        np.degrees(
+            np.arctan2(np.average(np.sin(rad), weights=weights), np.average(np.cos(rad), weights=weights))
+        )
+        % 360.0
+    )
+
+
+def local_transformer(lat_deg: float, lon_deg: float) -> Transformer:
+    """WGS84 → a metric plane centred on the data (scale and azimuth errors < 1e-4 within 10 km)."""
+    aeqd = ProjCRS.from_proj4(f"+proj=aeqd +lat_0={lat_deg} +lon_0={lon_deg} +datum=WGS84 +units=m")
+    return Transformer.from_crs(CRS, aeqd, always_xy=True)
+
+
+def compatible_classes(catalogue: Catalogue, classes: tuple[str, ...]) -> np.ndarray:
+    """Boolean matrix: may sightings of class i and class j be one physical sign?"""
+    known = set(catalogue.codes)
+    parts = {c: set(catalogue[c].parts) if c in known else set() for c in classes}
+    return np.array(
+        [[a == b or a in parts[b] or b in parts[a] for b in classes] for a in classes], dtype=bool
+    )
+
+
+def _box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    w = np.clip(np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]), 0, None)
+    h = np.clip(np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]), 0, None)
+    inter = w * h
+    area = lambda z: (z[:, 2] - z[:, 0]) * (z[:, 3] - z[:, 1])  # noqa: E731
+    return inter / (area(a) + area(b) - inter)
+
+
+def _measurement_var(s: _Sightings, cfg: LocalizeConfig) -> np.ndarray:
+    """Per-axis variance of a single-view point from its distance and bearing errors."""
+    rel = cfg.distance_sigma_rel**2 + np.radians(cfg.bearing_sigma_deg) ** 2
+    return rel * s.distance_m**2 / 2.0
+
+
+def _gps_difference_var(s: _Sightings, i: np.ndarray, j: np.ndarray, cfg: LocalizeConfig) -> np.ndarray:
+    """Per-axis variance of the GPS error difference between sightings i and j (Gauss–Markov)."""
+    var_i, var_j = s.gps_sigma_m[i] ** 2, s.gps_sigma_m[j] ** 2
+    rho = np.exp(-np.abs(s.time_s[i] - s.time_s[j]) / cfg.gps_correlation_s)
+    same_tour = s.tour[i] == s.tour[j]
+    return np.where(same_tour, (var_i + var_j) * (1.0 - rho), var_i + var_j)
+
+
+def _pair_distance(
+    s: _Sightings, i: np.ndarray, j: np.ndarray, compatible: np.ndarray, cfg: LocalizeConfig
+) -> np.ndarray:
+    """Normalized distance between single-view points; ``_NO_LINK`` where the pair cannot be one sign."""
+    mvar = _measurement_var(s, cfg)
+    var = mvar[i] + mvar[j] + _gps_difference_var(s, i, j, cfg)
+    dist = np.linalg.norm(s.point_xy[i] - s.point_xy[j], axis=1) / np.sqrt(var)
+    forbidden = (
+        ~compatible[s.class_code[i], s.class_code[j]]
+        | (angle_diff_deg(s.heading_deg[i], s.heading_deg[j]) > cfg.max_facing_diff_deg)
+        | ((s.file[i] == s.file[j]) & (_box_iou(s.box_xyxy[i], s.box_xyxy[j]) < 0.5))
+    )
+    return np.where(forbidden, _NO_LINK, dist)
+
+
+def group_sightings(s: _Sightings, compatible: np.ndarray, cfg: LocalizeConfig) -> np.ndarray:
+    """Label each sighting with its sign (0..k-1)."""
+    n = len(s.distance_m)
+    if n == 0:
+        return np.zeros(0, dtype=int)
+    max_var = 2.0 * _measurement_var(s, cfg).max() + 2.0 * (s.gps_sigma_m.max() ** 2)
+    pairs = cKDTree(s.point_xy).query_pairs(cfg.cluster_gate * np.sqrt(max_var), output_type="ndarray")
+    d = _pair_distance(s, pairs[:, 0], pairs[:, 1], compatible, cfg)
+    linked = pairs[d <= cfg.cluster_gate]
+    graph = coo_matrix((np.ones(len(linked)), (linked[:, 0], linked[:, 1])), shape=(n, n))
+    _, component = connected_components(graph, directed=False)
+
+    labels = np.full(n, -1, dtype=int)
+    next_label = 0
+    for comp in np.unique(component):
+        members = np.flatnonzero(component == comp)
+        if len(members) <= 2:  # a linked pair passed the gate already
+            labels[members] = next_label
+            next_label += 1
+            continue
+        ii, jj = np.triu_indices(len(members), k=1)
+        condensed = _pair_distance(s, members[ii], members[jj], compatible, cfg)  # triu order = condensed
+        sub = fcluster(linkage(condensed, method="complete"), t=cfg.cluster_gate, criterion="distance")
+        labels[members] = next_label + sub - 1
+        next_label += int(sub.max())
+    return labels
+
+
+def _passes(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> np.ndarray:
+    """Pass index (0..K-1) of each sighting in ``idx``: per tour, split where time gaps exceed τ."""
+    order = np.lexsort((s.time_s[idx], s.tour[idx]))
+    tour, t = s.tour[idx][order], s.time_s[idx][order]
+    new = np.ones(len(idx), dtype=bool)
+    new[1:] = (tour[1:] != tour[:-1]) | (np.diff(t) > cfg.gps_correlation_s)
+    passes = np.empty(len(idx), dtype=int)
+    passes[order] = np.cumsum(new) - 1
+    return passes
+
+
+def fit_sign(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> tuple[np.ndarray, np.ndarray, int]:
+    """Robust position of one sign from its sightings ``idx``: (xy, 2×2 covariance, number of passes)."""
+    cam = s.camera_xy[idx]
+    ray = s.point_xy[idx] - cam
+    dist = np.linalg.norm(ray, axis=1)
+    unit = ray / dist[:, None]
+    pass_of = _passes(s, idx, cfg)
+    n_passes = int(pass_of.max()) + 1
+    gps_var = s.gps_sigma_m[idx] ** 2
+    pass_sigma = np.sqrt(np.bincount(pass_of, weights=gps_var) / np.bincount(pass_of))
+    pass_time = np.bincount(pass_of, weights=s.time_s[idx]) / np.bincount(pass_of)
+    # GPS drift of each sighting away from its pass's common offset
+    drift_var = (
+        2.0 * gps_var * (1.0 - np.exp(-np.abs(s.time_s[idx] - pass_time[pass_of]) / cfg.gps_correlation_s))
+    )
+    sigma_perp = np.sqrt((dist * np.radians(cfg.bearing_sigma_deg)) ** 2 + drift_var + 0.01)
+    sigma_range = np.sqrt((dist * cfg.distance_sigma_rel) ** 2 + drift_var + 0.01)
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        offsets = x[2:].reshape(n_passes, 2)
+        rel = x[:2] - cam + offsets[pass_of]  # sign minus the true camera position
+        perp = (unit[:, 0] * rel[:, 1] - unit[:, 1] * rel[:, 0]) / sigma_perp
+        along = (np.linalg.norm(rel, axis=1) - dist) / sigma_range
+        prior = (offsets / pass_sigma[:, None]).ravel()
+        return np.concatenate([perp, along, prior])
+
+    x0 = np.concatenate([np.median(s.point_xy[idx], axis=0), np.zeros(2 * n_passes)])
+    fit = least_squares(residuals, x0, loss="cauchy", f_scale=cfg.robust_scale, x_scale=1.0)
+    cov = np.linalg.pinv(fit.jac.T @ fit.jac)[:2, :2]
+    return fit.x[:2], cov, n_passes
+
+
+def _main_class(codes: list[str], scores: np.ndarray, catalogue: Catalogue) -> str:
+    """Score-weighted vote; a sign's parts count half for it (a DE:240 also fires DE:237 boxes)."""
+    own = pd.Series(scores).groupby(codes).sum()
+    support = {
+        c: own[c] + 0.5 * sum(own.get(p, 0.0) for p in (catalogue[c].parts if c in catalogue else ()))
+        for c in own.index
+    }
+    return max(support, key=lambda c: (support[c], c))
+
+
+def _sightings(observations: gpd.GeoDataFrame, transformer: Transformer, cfg: LocalizeConfig) -> _Sightings:
+    cam_x, cam_y = transformer.transform(
+        observations["camera_lon"].to_numpy(), observations["camera_lat"].to_numpy()
+    )
+    pt_x, pt_y = transformer.transform(observations.geometry.x.to_numpy(), observations.geometry.y.to_numpy())
+    tours = (
+        observations["tour"].astype(str)
+        if "tour" in observations
+        else pd.Series("", index=observations.index)
+    )
+    accuracy = observations["gps_accuracy_m"].fillna(cfg.default_gps_accuracy_m).to_numpy(dtype=float)
+    class_code, classes = pd.factorize(observations["traffic_sign"])
+    return _Sightings(
+        camera_xy=np.column_stack([cam_x, cam_y]),
+        point_xy=np.column_stack([pt_x, pt_y]),
+        distance_m=np.hypot(pt_x - cam_x, pt_y - cam_y),
+        heading_deg=observations["camera_heading_deg"].to_numpy(dtype=float),
+        gps_sigma_m=accuracy / RADIUS_68_PER_SIGMA,
+        time_s=observations["time_s"].to_numpy(dtype=float),
+        tour=pd.factorize(tours)[0],
+        file=pd.factorize(tours + "/" + observations["file"].astype(str))[0],
+        box_xyxy=observations[["x1", "y1", "x2", "y2"]].to_numpy(dtype=float),
+        class_code=class_code,
+        classes=tuple(classes),
+    )
+
+
+def fuse(
+    observations: gpd.GeoDataFrame, catalogue: Catalogue, cfg: LocalizeConfig
+) -> tuple[gpd.GeoDataFrame, gpd.GeoDataFrame]:
+    """Group and fuse single-view observations; returns (observations + ``sign_id``, signs).
+
+    ``observations`` is what :func:`geosigns.localize.project.project_detections` returns; a
+    ``tour`` column tells tours apart, so observations of several tours concatenated fuse together.
+    """
+    obs = observations.reset_index(drop=True).copy()
+    if obs.empty:
+        obs["sign_id"] = pd.Series(dtype=int)
+        return obs, gpd.GeoDataFrame(columns=[*SIGN_COLUMNS, "geometry"], geometry="geometry", crs=CRS)
+    transformer = local_transformer(float(obs["camera_lat"].mean()), float(obs["camera_lon"].mean()))
+    s = _sightings(obs, transformer, cfg)
+    labels = group_sightings(s, compatible_classes(catalogue, s.classes), cfg)
+
+    groups = []
+    for label in range(int(labels.max()) + 1):
+        idx = np.flatnonzero(labels == label)
+        xy, cov, n_passes = fit_sign(s, idx, cfg)
+        scores = obs["score"].to_numpy(dtype=float)[idx]
+        code = _main_class([s.classes[c] for c in s.class_code[idx]], scores, catalogue)
+        groups.append(
+            _Group(
+                label=label,
+                code=code,
+                xy=xy,
+                accuracy_m=cfg.accuracy_scale * RADIUS_68_PER_SIGMA * float(np.sqrt(np.trace(cov) / 2.0)),
+                direction_deg=(circular_mean_deg(s.heading_deg[idx]) + 180.0) % 360.0,
+                score=float(scores.mean()),
+                n_passes=n_passes,
+                is_plate=code in catalogue and catalogue[code].kind == "plate",
+                top_y_px=float(s.box_xyxy[idx, 1].mean()),
+            )
+        )
+    owner = _attach_plates(groups, cfg)
+
+    rows: list[dict[str, object]] = []
+    sign_of_group = np.zeros(len(groups), dtype=int)
+    for main in (g for g in groups if owner[g.label] == g.label):
+        members = [g for g in groups if owner[g.label] == main.label]
+        plates = sorted((g for g in members if g is not main), key=lambda g: g.top_y_px)
+        member_labels = [g.label for g in members]
+        sign_of_group[member_labels] = len(rows)
+        lon, lat = transformer.transform(main.xy[0], main.xy[1], direction="INVERSE")
+        rows.append(
+            {
+                "sign_id": len(rows),
+                "traffic_sign": ",".join([main.code, *(_short_code(p.code, main.code) for p in plates)]),
+                "direction": round(main.direction_deg, 1),
+                "accuracy_m": round(main.accuracy_m, 2),
+                "score": round(main.score, 4),
+                "n_observations": len(np.unique(s.file[np.isin(labels, member_labels)])),
+                "n_passes": main.n_passes,
+                "geometry": Point(lon, lat),
+            }
+        )
+    signs = gpd.GeoDataFrame(rows, columns=[*SIGN_COLUMNS, "geometry"], geometry="geometry", crs=CRS)
+    obs["sign_id"] = sign_of_group[labels]
+    log.info("fused %d observations into %d signs", len(obs), len(signs))
+    return obs, signs
+
+
+def _attach_plates(groups: list[_Group], cfg: LocalizeConfig) -> list[int]:
+    """For each group, the label of the group whose sign it is part of: a plate's nearest main sign."""
+    owner = [g.label for g in groups]
+    mains = [g for g in groups if not g.is_plate]
+    for plate in (g for g in groups if g.is_plate):
+        near = [
+            (float(np.hypot(*(m.xy - plate.xy))), m.label)
+            for m in mains
+            if np.hypot(*(m.xy - plate.xy)) <= cfg.plate_merge_radius_m
+            and angle_diff_deg(m.direction_deg, plate.direction_deg) <= cfg.max_facing_diff_deg
+        ]
+        if near:
+            owner[plate.label] = min(near)[1]
+    return owner
+
+
+def _short_code(plate: str, main: str) -> str:
+    """``DE:1022-10`` under ``DE:239`` is written ``1022-10`` (OSM: one country prefix per value)."""
+    prefix, _, rest = plate.partition(":")
+    return rest if rest and main.startswith(prefix + ":") else plate

@@ -1,0 +1,221 @@
+"""Single-view localization (paper IV): one detection box + the frame's pose → one observation.
+
+The paper's model: relative heading Δt_h = α_aov·(b_x/i_w − 0.5), distance t_d = f·t_w·i_w/(b_w·s_w),
+bearing t_h = i_h + Δt_h, and a step of t_d along t_h from the camera. We express f/s_w through the
+horizontal angle of view, f/s_w = 1/(2·tan(hfov/2)), so only ``Camera.hfov_deg`` is needed.
+
+Two projection models:
+
+``pinhole`` (default)
+    The exact rectilinear-camera form: Δt_h = atan((b_x/i_w − 0.5)·2·tan(hfov/2)), and t_d is the
+    *depth* along the optical axis, so the ground range is t_d / cos Δt_h. Phone cameras are
+    rectilinear; for a 60° lens the linear form is off by up to 1.1° (at 28 % of the width from
+    the centre) and the depth-as-range shortcut is 4 % short at 16° off-axis, 15 % at the edge.
+    Both errors are systematic (alike for every sighting of a sign), so fusion cannot average
+    them away.
+``paper``
+    The paper's formulas verbatim, kept to reproduce its numbers.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import geopandas as gpd
+import numpy as np
+import pandas as pd
+from pyproj import Geod
+
+from geosigns.catalogue import Catalogue
+from geosigns.errors import GeosignsError
+from geosigns.records import CRS, DETECTION_COLUMNS, Camera
+
+log = logging.getLogger(__name__)
+
+GEOD = Geod(ellps="WGS84")
+PROJECTIONS = ("pinhole", "paper")
+
+OBSERVATION_COLUMNS = (
+    "file",
+    "traffic_sign",
+    "score",
+    "distance_m",
+    "bearing_deg",
+    "camera_lat",
+    "camera_lon",
+    "camera_heading_deg",
+    "gps_accuracy_m",
+    "time_s",
+    "x1",
+    "y1",
+    "x2",
+    "y2",
+)
+
+
+def relative_bearing_deg(
+    x_center_px: np.ndarray, image_width_px: float, hfov_deg: float, projection: str = "pinhole"
+) -> np.ndarray:
+    """Angle between the camera axis and the ray to the box centre (positive = to the right)."""
+    offset = np.asarray(x_center_px, dtype=float) / image_width_px - 0.5
+    if projection == "paper":
+        return hfov_deg * offset
+    return np.degrees(np.arctan(2.0 * offset * np.tan(np.radians(hfov_deg) / 2.0)))
+
+
+def distance_from_width_m(
+    box_width_px: np.ndarray,
+    sign_width_m: np.ndarray,
+    image_width_px: float,
+    hfov_deg: float,
+    relative_bearing: np.ndarray | None = None,
+) -> np.ndarray:
+    """Pinhole distance t_w·i_w/(b_w·2·tan(hfov/2)); divided by cos(Δt_h) when a bearing is given.
+
+    Without ``relative_bearing`` this is the paper's t_d (the depth along the camera axis); with it,
+    the ground range to a sign that faces the camera (a sign plane parallel to the image plane keeps
+    its width-to-depth ratio anywhere in the image).
+    """
+    focal_px = image_width_px / (2.0 * np.tan(np.radians(hfov_deg) / 2.0))
+    depth_m = focal_px * np.asarray(sign_width_m, dtype=float) / np.asarray(box_width_px, dtype=float)
+    if relative_bearing is None:
+        return depth_m
+    return depth_m / np.cos(np.radians(relative_bearing))
+
+
+def read_detections(path: Path, catalogue: Catalogue) -> pd.DataFrame:
+    """Read a detections CSV (``file,class,score,x1,y1,x2,y2``) and check it against the catalogue."""
+    try:
+        df = pd.read_csv(path, dtype={"file": str, "class": str})
+    except FileNotFoundError as exc:
+        raise GeosignsError(f"detections file {path} does not exist") from exc
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise GeosignsError(
+            f"{path} is not a detections CSV ({exc}); expected columns {','.join(DETECTION_COLUMNS)}"
+        ) from exc
+    return check_detections(df, catalogue, source=str(path))
+
+
+def check_detections(df: pd.DataFrame, catalogue: Catalogue, source: str = "detections") -> pd.DataFrame:
+    """Validate columns, numbers and classes; returns a copy with numeric box columns."""
+    missing = [c for c in DETECTION_COLUMNS if c not in df.columns]
+    if missing:
+        raise GeosignsError(
+            f"{source} lacks column(s) {', '.join(missing)}; expected {','.join(DETECTION_COLUMNS)}"
+        )
+    out = df.loc[:, list(DETECTION_COLUMNS)].copy()
+    numeric = ["score", "x1", "y1", "x2", "y2"]
+    values = out[numeric].apply(pd.to_numeric, errors="coerce")
+    bad = values.isna().any(axis=1) | (values["x2"] <= values["x1"]) | (values["y2"] <= values["y1"])
+    if bad.any():
+        row = int(np.flatnonzero(bad.to_numpy())[0]) + 2  # +1 header, +1 one-based
+        raise GeosignsError(
+            f"{source} line {row}: score/x1/y1/x2/y2 must be numbers with x2 > x1 and y2 > y1"
+        )
+    out[numeric] = values
+    out["class"] = out["class"].astype(str)
+    unknown = sorted(set(out["class"]) - set(catalogue.codes))
+    if unknown:
+        raise GeosignsError(
+            f"{source} has class(es) {', '.join(unknown)} that are not in the sign catalogue "
+            f"(known: {', '.join(catalogue.codes)}); use the catalogue the detector was trained with"
+        )
+    return out
+
+
+def gps_accuracy_threshold_m(frames: pd.DataFrame, max_gps_accuracy_m: float | None) -> float | None:
+    """The GPS filter's threshold: the configured one, else the tour's mean accuracy (the paper's)."""
+    if max_gps_accuracy_m is not None:
+        return max_gps_accuracy_m
+    accuracy = frames["gps_accuracy_m"].dropna()
+    return float(accuracy.mean()) if len(accuracy) else None
+
+
+def filter_by_gps_accuracy(observations: gpd.GeoDataFrame, threshold_m: float | None) -> gpd.GeoDataFrame:
+    """Drop observations taken with a worse GPS fix than ``threshold_m``; unknown accuracy is kept."""
+    if threshold_m is None:
+        return observations
+    keep = ~(observations["gps_accuracy_m"] > threshold_m)
+    log.info(
+        "GPS filter: %d of %d observations have accuracy worse than %.2f m and are dropped",
+        int((~keep).sum()),
+        len(observations),
+        threshold_m,
+    )
+    return observations.loc[keep].reset_index(drop=True)
+
+
+def project_detections(
+    frames: pd.DataFrame,
+    detections: pd.DataFrame,
+    catalogue: Catalogue,
+    camera: Camera,
+    projection: str = "pinhole",
+) -> gpd.GeoDataFrame:
+    """One observation per detection whose frame is known: the single-view sign position (EPSG:4326).
+
+    Detections of files the tour does not have are skipped with a warning (a CSV from another tour,
+    or frames that ingest could not read).
+    """
+    if projection not in PROJECTIONS:
+        raise GeosignsError(f"unknown projection {projection!r}; use one of {', '.join(PROJECTIONS)}")
+    if not camera.image_width_px:
+        raise GeosignsError("the camera's image width is unknown; set [camera] image_width_px in tour.toml")
+    frame_cols = ["file", "time_s", "lat", "lon", "heading_deg", "gps_accuracy_m"]
+    joined = detections.merge(frames[frame_cols], on="file", how="left", validate="many_to_one")
+    unknown = joined["lat"].isna() | joined["heading_deg"].isna()
+    if unknown.any():
+        files = sorted(set(joined.loc[unknown, "file"]))
+        log.warning(
+            "skipped %d detection(s) in %d file(s) the tour has no position or heading for: %s%s",
+            int(unknown.sum()),
+            len(files),
+            ", ".join(files[:5]),
+            " ..." if len(files) > 5 else "",
+        )
+        joined = joined.loc[~unknown].reset_index(drop=True)
+
+    width_m = joined["class"].map({s.code: s.width_m for s in catalogue.signs}).to_numpy(dtype=float)
+    x_center_px = (joined["x1"].to_numpy() + joined["x2"].to_numpy()) / 2.0
+    box_width_px = (joined["x2"] - joined["x1"]).to_numpy(dtype=float)
+    rel_deg = relative_bearing_deg(x_center_px, camera.image_width_px, camera.hfov_deg, projection)
+    distance_m = distance_from_width_m(
+        box_width_px,
+        width_m,
+        camera.image_width_px,
+        camera.hfov_deg,
+        relative_bearing=None if projection == "paper" else rel_deg,
+    )
+    bearing_deg = np.mod(joined["heading_deg"].to_numpy(dtype=float) + rel_deg, 360.0)
+    lon, lat, _ = GEOD.fwd(joined["lon"].to_numpy(), joined["lat"].to_numpy(), bearing_deg, distance_m)
+
+    obs = pd.DataFrame(
+        {
+            "file": joined["file"],
+            "traffic_sign": joined["class"],
+            "score": joined["score"].astype(float),
+            "distance_m": distance_m,
+            "bearing_deg": bearing_deg,
+            "camera_lat": joined["lat"].astype(float),
+            "camera_lon": joined["lon"].astype(float),
+            "camera_heading_deg": joined["heading_deg"].astype(float),
+            "gps_accuracy_m": joined["gps_accuracy_m"].astype(float),
+            "time_s": joined["time_s"].astype(float),
+            "x1": joined["x1"],
+            "y1": joined["y1"],
+            "x2": joined["x2"],
+            "y2": joined["y2"],
+        },
+        columns=list(OBSERVATION_COLUMNS),
+    )
+    return gpd.GeoDataFrame(obs, geometry=gpd.points_from_xy(np.asarray(lon), np.asarray(lat)), crs=CRS)
+
+
+def geodesic_distance_m(lat1: np.ndarray, lon1: np.ndarray, lat2: np.ndarray, lon2: np.ndarray) -> np.ndarray:
+    """Ellipsoidal distance (the paper used haversine, ~0.3 % off); for evaluation and gating."""
+    lo1, la1, lo2, la2 = (
+        np.ascontiguousarray(a, dtype=float) for a in np.broadcast_arrays(lon1, lat1, lon2, lat2)
+    )
+    _, _, dist = GEOD.inv(lo1, la1, lo2, la2)
+    return np.asarray(dist, dtype=float)
