@@ -6,16 +6,21 @@ The CLI owns logging (-v/-q) and exit codes: usage errors exit 2 (click), data/r
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import json
 import logging
+import shlex
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar
 
 import click
 
 from geosigns import __version__
-from geosigns.errors import GeosignsError
+from geosigns.errors import GeosignsError, OutputExistsError
+from geosigns.options import force_opt, format_opt
 
 F = TypeVar("F", bound=Callable[..., Any])
 log = logging.getLogger("geosigns")
@@ -69,6 +74,88 @@ def evaluate() -> None:
 # detect: train features, evaluate features, train forest, detect
 # localize: localize, simulate
 # pipeline: process
+
+
+# detect: features -----------------------------------------------------------------------------------
+
+
+def _class_list(ctx: click.Context, param: click.Parameter, value: str) -> tuple[int, ...]:
+    try:
+        return tuple(sorted({int(v) for v in value.split(",") if v.strip()}))
+    except ValueError:
+        raise click.BadParameter("give comma-separated GTSRB class ids, e.g. 1,2,11") from None
+
+
+@train.command("features")
+@click.option(
+    "--gtsrb",
+    "gtsrb_dir",
+    required=True,
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    help="GTSRB root (Kaggle layout with Train.csv, or official with Final_Training/).",
+)
+@click.option("--exclude-classes", default="", callback=_class_list, help="GTSRB class ids to leave out.")
+@click.option("--epochs", type=click.IntRange(min=1), default=None, help="Default: the shipped recipe's.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("-o", "--output", "out_file", required=True, type=click.Path(dir_okay=False, path_type=Path))
+@force_opt
+@fail_cleanly
+def train_features(
+    gtsrb_dir: Path,
+    exclude_classes: tuple[int, ...],
+    epochs: int | None,
+    seed: int,
+    out_file: Path,
+    force: bool,
+) -> None:
+    """Train the feature network CNN^F on GTSRB and write it as a safetensors model file."""
+    from geosigns.detect.features import save_feature_net
+    from geosigns.detect.train_features import TrainConfig, train_feature_net
+
+    if out_file.exists() and not force:
+        raise OutputExistsError(f"{out_file} exists; pass --force to overwrite it")
+    cfg = TrainConfig(seed=seed, exclude_classes=exclude_classes)
+    if epochs is not None:
+        cfg = dataclasses.replace(cfg, epochs=epochs)
+    command = shlex.join(["geosigns", *sys.argv[1:]])
+    net, info = train_feature_net(gtsrb_dir, cfg, command=command)
+    save_feature_net(net, info, out_file)
+    test = info.metadata["test"]
+    click.echo(f"{out_file}: {test['classes']} classes, test accuracy {test['accuracy']:.4f} (n={test['n']})")
+
+
+@evaluate.command("features")
+@click.option(
+    "--gtsrb",
+    "gtsrb_dir",
+    required=True,
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    help="GTSRB root holding the test split.",
+)
+@click.option(
+    "--model",
+    "model_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="Feature model file (default: the one shipped with geosigns).",
+)
+@format_opt
+@fail_cleanly
+def evaluate_features(gtsrb_dir: Path, model_path: Path | None, fmt: str) -> None:
+    """Accuracy of the feature network's classifier on the GTSRB test images of its classes."""
+    from geosigns.detect.features import load_feature_net
+    from geosigns.detect.train_features import evaluate_feature_net
+
+    net, info = load_feature_net(model_path)
+    result = evaluate_feature_net(net, info, gtsrb_dir)
+    if fmt == "json":
+        click.echo(json.dumps(result.to_dict(), indent=2))
+        return
+    click.echo(
+        f"accuracy {result.accuracy:.4f} on {result.n} GTSRB test images ({len(info.class_ids)} classes)"
+    )
+    for pair in result.confused_pairs[:5]:
+        click.echo(f"  {pair['true']:>2} -> {pair['predicted']:>2}: {pair['count']}")
 
 
 def main() -> None:

@@ -105,14 +105,15 @@ def preprocess(images_uint8_rgb: np.ndarray) -> torch.Tensor:
             f"expected uint8 RGB images of shape (N, H, W, 3), got {images_uint8_rgb.dtype} "
             f"{images_uint8_rgb.shape}"
         )
-    return normalize(torch.from_numpy(np.ascontiguousarray(images_uint8_rgb)).permute(0, 3, 1, 2))
+    nchw = torch.from_numpy(np.ascontiguousarray(images_uint8_rgb)).permute(0, 3, 1, 2)
+    return normalize(nchw.float() / 255.0)
 
 
-def normalize(images_uint8_nchw: torch.Tensor) -> torch.Tensor:
-    """The float normalisation of :func:`preprocess` for uint8 tensors already in (N, 3, H, W) order."""
-    mean = torch.tensor(MEAN_RGB).view(1, 3, 1, 1)
-    std = torch.tensor(STD_RGB).view(1, 3, 1, 1)
-    return (images_uint8_nchw.float() / 255.0 - mean) / std
+def normalize(images_unit_nchw: torch.Tensor) -> torch.Tensor:
+    """The normalisation step of :func:`preprocess` for float RGB tensors (N, 3, H, W) scaled to [0, 1]."""
+    mean = torch.tensor(MEAN_RGB, device=images_unit_nchw.device).view(1, 3, 1, 1)
+    std = torch.tensor(STD_RGB, device=images_unit_nchw.device).view(1, 3, 1, 1)
+    return (images_unit_nchw - mean) / std
 
 
 def output_size(input_px: int) -> int:
