@@ -89,7 +89,11 @@ def git_revision() -> str:
             ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, check=True
         ).stdout.strip()
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--", "."], cwd=here, capture_output=True, text=True, check=True
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", "."],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            check=True,
         ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
@@ -210,7 +214,7 @@ def train_feature_net(
             loss.backward()
             optimizer.step()
             schedule.step()
-            total_loss += float(loss)
+            total_loss += loss.item()
         mean_loss = total_loss / steps_per_epoch
         log.info("epoch %d/%d: loss %.4f (%.0f s)", epoch + 1, cfg.epochs, mean_loss, time.time() - started_s)
         if on_epoch is not None:
