@@ -16,26 +16,38 @@ from geosigns.errors import GeosignsError
 
 @dataclass(frozen=True)
 class FilterConfig:
-    """Motion filter (paper V-B). Owned by geosigns/filter."""
+    """Motion filter (paper V-B). Owned by geosigns/filter.
 
-    speed_sigma_s: float = 2.0
-    speed_drop_threshold_mps2: float = 0.3
-    bump_short_sigma_s: float = 1.5
-    bump_long_sigma_s: float = 10.0
-    bump_k: float = 2.8
-    dedup_min_distance_m: float | None = None
+    The paper's bandwidths "2 km/h²", "1.5 g" and "10 g" are read as Gaussian σ in seconds; the bump
+    ratio is taken over the power of the acceleration norm minus its long-term mean (see
+    geosigns/filter/motion.py). The speed-drop threshold is calibrated on the real SimRa rides so that
+    the frames shrink about 5x, as in the paper (benchmarks/filter/reduction.md).
+    """
+
+    speed_sigma_s: float = 2.0  # σ of the derivative-of-Gaussian over GPS speed ("2 km/h²")
+    speed_drop_threshold_mps2: float = 0.09  # keep where dv/dt < -threshold
+    bump_short_sigma_s: float = 1.5  # "1.5 g"
+    bump_long_sigma_s: float = 10.0  # "10 g"
+    bump_k: float = 2.8  # keep where short/long > k
+    dedup_min_distance_m: float | None = None  # de-duplication off unless set
     dedup_min_turn_deg: float | None = None
 
 
 @dataclass(frozen=True)
 class DetectConfig:
-    """Detector at run time (paper III-E). Owned by geosigns/detect."""
+    """Detector at run time (paper III-E). Owned by geosigns/detect.
 
-    n_scales: int = 8
-    scale_factor: float = 1.3
-    first_scale: float = 1.0
+    The pyramid (s_k = first_scale / scale_factor**k, k < n_scales; paper: 1, 1.3, 8) and the per-class
+    NMS overlap default to the values stored in the model (None); set them here to override. A
+    first_scale above 1 upsamples the image so that signs smaller than a 32 px patch are found.
+    """
+
+    n_scales: int | None = None
+    scale_factor: float | None = None
+    first_scale: float | None = None
     t_min: float = 0.2
     nms_iou: float = 0.5
+    class_nms_iou: float | None = None
 
 
 @dataclass(frozen=True)
@@ -55,6 +67,8 @@ class LocalizeConfig:
     distance_sigma_rel: float = 0.1  # relative error of the box-width distance
     gps_correlation_s: float = 30.0  # GPS error correlation time (Gauss-Markov); passes split at gaps
     cluster_gate: float = 3.5  # max normalized distance between two sightings of one sign
+    max_stray_size: int = 2  # groups this small may join a bigger one their rays point at
+    max_distance_ratio: float = 1.6  # ... if their distances are within this factor of the sign's
     max_facing_diff_deg: float = 60.0  # sightings whose camera headings differ more: different signs
     plate_merge_radius_m: float = 2.5  # a plate this close to a main sign facing the same way joins it
     robust_scale: float = 2.0  # Cauchy loss scale, in standard deviations

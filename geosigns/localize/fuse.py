@@ -23,6 +23,7 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import geopandas as gpd
@@ -184,6 +185,52 @@ def group_sightings(s: _Sightings, compatible: np.ndarray, cfg: LocalizeConfig) 
     return labels
 
 
+def absorb_strays(
+    s: _Sightings,
+    labels: np.ndarray,
+    centres: dict[int, np.ndarray],
+    compatible: np.ndarray,
+    cfg: LocalizeConfig,
+) -> np.ndarray:
+    """Move the sightings of tiny groups into a bigger group whose sign their rays point at.
+
+    A box cut too small or too large slides its single-view point along the ray, away from the
+    sign's other sightings, while its bearing still points at the sign: gate on the ray's miss and a
+    plausible distance ratio instead of on the point.
+    """
+    sizes = np.bincount(labels)
+    targets = np.array([k for k in centres if sizes[k] > cfg.max_stray_size], dtype=int)
+    out = labels.copy()
+    if len(targets) == 0:
+        return out
+    centre_xy = np.array([centres[k] for k in targets])
+    bearing_var = np.radians(cfg.bearing_sigma_deg) ** 2
+    for k in np.flatnonzero((sizes > 0) & (sizes <= cfg.max_stray_size)):
+        idx = np.flatnonzero(labels == k)
+        ray = s.point_xy[idx] - s.camera_xy[idx]
+        unit = ray / np.linalg.norm(ray, axis=1)[:, None]
+        rel = centre_xy[None, :, :] - s.camera_xy[idx][:, None, :]  # (stray, target, 2)
+        along = np.linalg.norm(rel, axis=2)
+        miss = np.abs(unit[:, None, 0] * rel[..., 1] - unit[:, None, 1] * rel[..., 0])
+        ratio = s.distance_m[idx][:, None] / along
+        gps_var = 2.0 * s.gps_sigma_m[idx][:, None] ** 2
+        score = miss / np.sqrt(bearing_var * along**2 + gps_var)
+        ok = (
+            (score <= cfg.cluster_gate)
+            & (ratio <= cfg.max_distance_ratio)
+            & (ratio >= 1.0 / cfg.max_distance_ratio)
+        ).all(axis=0)
+        for t in np.argsort(score.sum(axis=0)):
+            if not ok[t]:
+                break
+            members = np.flatnonzero(labels == targets[t])
+            ii, jj = np.repeat(idx, len(members)), np.tile(members, len(idx))
+            if (_pair_distance(s, ii, jj, compatible, cfg) < _NO_LINK).all():
+                out[idx] = targets[t]
+                break
+    return out
+
+
 def _passes(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> np.ndarray:
     """Pass index (0..K-1) of each sighting in ``idx``: per tour, split where time gaps exceed τ."""
     order = np.lexsort((s.time_s[idx], s.tour[idx]))
@@ -222,9 +269,29 @@ def fit_sign(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> tuple[np.nd
         return np.concatenate([perp, along, prior])
 
     x0 = np.concatenate([np.median(s.point_xy[idx], axis=0), np.zeros(2 * n_passes)])
-    fit = least_squares(residuals, x0, loss="cauchy", f_scale=cfg.robust_scale, x_scale=1.0)
+    loss = _cauchy_then_linear(2 * len(idx), cfg.robust_scale)
+    fit = least_squares(residuals, x0, loss=loss)
     cov = np.linalg.pinv(fit.jac.T @ fit.jac)[:2, :2]
     return fit.x[:2], cov, n_passes
+
+
+def _cauchy_then_linear(n_robust: int, scale: float) -> Callable[[np.ndarray], np.ndarray]:
+    """Cauchy loss on the first ``n_robust`` residuals (sightings), plain squares on the GPS priors.
+
+    Robustifying the priors would let one pass's offset escape its reported accuracy.
+    """
+    c2 = scale**2
+
+    def loss(z: np.ndarray) -> np.ndarray:
+        out = np.empty((3, len(z)))
+        out[0], out[1], out[2] = z, 1.0, 0.0
+        t = 1.0 + z[:n_robust] / c2
+        out[0, :n_robust] = c2 * np.log1p(z[:n_robust] / c2)
+        out[1, :n_robust] = 1.0 / t
+        out[2, :n_robust] = -1.0 / (c2 * t**2)
+        return out
+
+    return loss
 
 
 def _main_class(codes: list[str], scores: np.ndarray, catalogue: Catalogue) -> str:
@@ -278,12 +345,18 @@ def fuse(
         return obs, gpd.GeoDataFrame(columns=[*SIGN_COLUMNS, "geometry"], geometry="geometry", crs=CRS)
     transformer = local_transformer(float(obs["camera_lat"].mean()), float(obs["camera_lon"].mean()))
     s = _sightings(obs, transformer, cfg)
-    labels = group_sightings(s, compatible_classes(catalogue, s.classes), cfg)
+    compatible = compatible_classes(catalogue, s.classes)
+    labels = group_sightings(s, compatible, cfg)
+    fits = {k: fit_sign(s, np.flatnonzero(labels == k), cfg) for k in range(int(labels.max()) + 1)}
+    moved = absorb_strays(s, labels, {k: fit[0] for k, fit in fits.items()}, compatible, cfg)
+    for k in set(moved[moved != labels]):
+        fits[k] = fit_sign(s, np.flatnonzero(moved == k), cfg)
+    kept, labels = np.unique(moved, return_inverse=True)
 
     groups = []
-    for label in range(int(labels.max()) + 1):
+    for label, k in enumerate(kept):
         idx = np.flatnonzero(labels == label)
-        xy, cov, n_passes = fit_sign(s, idx, cfg)
+        xy, cov, n_passes = fits[k]
         scores = obs["score"].to_numpy(dtype=float)[idx]
         code = _main_class([s.classes[c] for c in s.class_code[idx]], scores, catalogue)
         groups.append(

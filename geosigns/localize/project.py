@@ -106,7 +106,7 @@ def check_detections(df: pd.DataFrame, catalogue: Catalogue, source: str = "dete
         )
     out = df.loc[:, list(DETECTION_COLUMNS)].copy()
     numeric = ["score", "x1", "y1", "x2", "y2"]
-    values = out[numeric].apply(pd.to_numeric, errors="coerce")
+    values = out[numeric].apply(pd.to_numeric, errors="coerce").astype(float)
     bad = values.isna().any(axis=1) | (values["x2"] <= values["x1"]) | (values["y2"] <= values["y1"])
     if bad.any():
         row = int(np.flatnonzero(bad.to_numpy())[0]) + 2  # +1 header, +1 one-based

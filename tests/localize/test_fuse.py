@@ -1,0 +1,118 @@
+import geopandas as gpd
+import numpy as np
+import pandas as pd
+import pytest
+from localize_ride import CAMERA, START_LAT, START_LON, TrueSign, ride
+
+from geosigns.catalogue import load_catalogue
+from geosigns.config import LocalizeConfig
+from geosigns.localize.fuse import angle_diff_deg, circular_mean_deg, fuse
+from geosigns.localize.project import GEOD, geodesic_distance_m, project_detections
+
+CAT = load_catalogue()
+CFG = LocalizeConfig()
+
+
+def _observe(signs: list[TrueSign], **kwargs: object) -> tuple[gpd.GeoDataFrame, pd.DataFrame]:
+    frames, detections, truth = ride(signs, **kwargs)  # type: ignore[arg-type]
+    return project_detections(frames, detections, CAT, CAMERA), truth
+
+
+def _errors(signs: gpd.GeoDataFrame, truth: pd.DataFrame) -> np.ndarray:
+    return np.array(
+        [
+            geodesic_distance_m(t.lat, t.lon, signs.geometry.y, signs.geometry.x).min()
+            for t in truth.itertuples()
+        ]
+    )
+
+
+def test_one_ride_gives_one_sign_per_post_with_plates_merged() -> None:
+    signs_true = [
+        TrueSign("DE:240", 60.0, 4.0),
+        TrueSign("DE:237", 120.0, 3.0),
+        TrueSign("DE:239", 170.0, 4.0),
+        TrueSign("DE:1022-10", 170.0, 4.0, top_m=0.65),
+    ]
+    obs, truth = _observe(signs_true, gps_offset_m=(1.0, -2.0))
+    obs_out, signs = fuse(obs, CAT, CFG)
+    assert sorted(signs["traffic_sign"]) == ["DE:237", "DE:239,1022-10", "DE:240"]
+    # true boxes: the only error left is the GPS offset shared by all frames (the floor)
+    np.testing.assert_allclose(_errors(signs, truth), np.hypot(1.0, -2.0), atol=0.05)
+    np.testing.assert_allclose(signs["direction"], 270.0, atol=0.1)  # eastbound rider, sign faces west
+    # one pass: the radius is the GPS floor (68 % radius = the reported accuracy), not shrunk by n
+    assert signs["accuracy_m"].between(2.9, 3.5).all()
+    assert (signs["n_passes"] == 1).all()
+    post = signs.loc[signs["traffic_sign"] == "DE:239,1022-10"].iloc[0]
+    assert (
+        post["n_observations"]
+        == obs.loc[obs["traffic_sign"].isin(["DE:239", "DE:1022-10"]), "file"].nunique()
+    )
+    assert set(obs_out["sign_id"]) == set(signs["sign_id"])
+
+
+def test_nearby_signs_of_one_class_stay_apart() -> None:
+    obs, truth = _observe([TrueSign("DE:240", 60.0, 4.0), TrueSign("DE:240", 75.0, 4.0)])
+    _, signs = fuse(obs, CAT, CFG)
+    assert len(signs) == 2
+    assert _errors(signs, truth).max() < 0.1
+
+
+def test_signs_facing_opposite_ways_on_one_post_are_two_signs() -> None:
+    east, truth = _observe([TrueSign("DE:240", 100.0, 4.0)])
+    # a westbound ride from 200 m east passes the same post, its own sign on the rider's left
+    lon, lat, _ = GEOD.fwd(START_LON, START_LAT, 90.0, 200.0)
+    west, west_truth = _observe(
+        [TrueSign("DE:240", 100.0, -4.0)], heading_deg=270.0, prefix="w", start=(lat, lon)
+    )
+    assert geodesic_distance_m(truth.lat[0], truth.lon[0], west_truth.lat[0], west_truth.lon[0])[()] < 0.01
+    _, signs = fuse(pd.concat([east, west], ignore_index=True), CAT, CFG)
+    assert sorted(signs["direction"].round()) == [90.0, 270.0]
+
+
+def test_part_detections_join_the_sign_that_contains_them() -> None:
+    obs, _ = _observe([TrueSign("DE:240", 80.0, 4.0)])
+    obs.loc[obs.index[::2], "traffic_sign"] = "DE:237"  # the detector sees only the bicycle at times
+    _, signs = fuse(obs, CAT, CFG)
+    assert signs["traffic_sign"].tolist() == ["DE:240"]
+
+
+def test_a_wild_sighting_barely_moves_the_sign() -> None:
+    obs, truth = _observe([TrueSign("DE:240", 80.0, 4.0)])
+    clean = _errors(fuse(obs, CAT, CFG)[1], truth)[0]
+    i = obs.index[len(obs) // 2]
+    row = obs.loc[i]
+    lon, lat, _ = GEOD.fwd(row.camera_lon, row.camera_lat, row.bearing_deg, 1.5 * row.distance_m)
+    obs.loc[i, "distance_m"] = 1.5 * row.distance_m  # a box far too small
+    obs.loc[i, "geometry"] = gpd.points_from_xy([lon], [lat])[0]
+    _, signs = fuse(obs, CAT, CFG)
+    assert len(signs) == 1
+    assert _errors(signs, truth)[0] < clean + 0.3  # the wild point is ~10 m off
+
+
+def test_passes_of_several_tours_fuse_and_shrink_the_error_and_radius() -> None:
+    offsets = [(3.0, 1.0), (-2.0, 2.0), (-1.0, -3.0), (1.0, -1.0)]
+    parts = []
+    for k, off in enumerate(offsets):
+        obs, truth = _observe([TrueSign("DE:240", 80.0, 4.0)], gps_offset_m=off, prefix=f"t{k}-")
+        parts.append(obs.assign(tour=f"tour{k}"))
+    one = fuse(parts[0], CAT, CFG)[1]
+    _, fused = fuse(pd.concat(parts, ignore_index=True), CAT, CFG)
+    assert len(fused) == 1 and fused["n_passes"].iloc[0] == 4
+    mean_offset = np.mean(offsets, axis=0)
+    assert _errors(fused, truth)[0] == pytest.approx(np.hypot(*mean_offset), abs=0.1)
+    assert fused["accuracy_m"].iloc[0] == pytest.approx(one["accuracy_m"].iloc[0] / 2.0, rel=0.1)
+    assert fused["n_observations"].iloc[0] == sum(len(p) for p in parts)
+
+
+def test_no_observations_give_no_signs() -> None:
+    obs, _ = _observe([])
+    obs_out, signs = fuse(obs, CAT, CFG)
+    assert len(signs) == 0 and "traffic_sign" in signs.columns and signs.crs == "EPSG:4326"
+    assert "sign_id" in obs_out.columns
+
+
+def test_angles() -> None:
+    assert angle_diff_deg(350.0, 10.0) == pytest.approx(20.0)
+    assert angle_diff_deg(10.0, 350.0 + 360.0) == pytest.approx(20.0)
+    assert angle_diff_deg(350.0, circular_mean_deg(np.array([340.0, 0.0]))) == pytest.approx(0.0, abs=1e-9)
