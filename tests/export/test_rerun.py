@@ -1,0 +1,66 @@
+import re
+from pathlib import Path
+
+import pytest
+from export_tables import Tables
+
+from geosigns.export.rerun import class_ids, write_recording
+
+
+def _entities(path: Path) -> dict[str, tuple[int, bool, str]]:
+    """Entity path → (rows on the timeline, has static data, all columns) from the recording's summary."""
+    from rerun.chunk import RrdReader
+
+    found: dict[str, tuple[int, bool, str]] = {}
+    for line in RrdReader(path).store().summary().splitlines():
+        m = re.match(r"(\S+) rows=(\d+) static=(True|False) timelines=\[.*?\] cols=\[(.*)\]", line)
+        if m:
+            rows, static, cols = found.get(m.group(1), (0, False, ""))
+            is_static = m.group(3) == "True"
+            found[m.group(1)] = (
+                rows + (0 if is_static else int(m.group(2))),
+                static or is_static,
+                cols + m.group(4),
+            )
+    return found
+
+
+@pytest.fixture
+def recording(tables: Tables, tmp_path: Path) -> Path:
+    return write_recording(
+        tmp_path / "out" / "tour.rrd",
+        tour=tables.tour,
+        decisions=tables.decisions,
+        detections=tables.detections,
+        observations=tables.observations,
+        signs=tables.signs,
+        name="ride",
+    )
+
+
+def test_recording_is_a_complete_rrd_file_and_nothing_else(recording: Path) -> None:
+    data = recording.read_bytes()
+    assert data[:3] == b"RRF" and len(data) > 1000
+    assert [p.name for p in recording.parent.iterdir()] == ["tour.rrd"]  # no temp file left
+
+
+def test_every_kind_of_data_lands_on_its_entity(recording: Path, tables: Tables) -> None:
+    entities = _entities(recording)
+    n_frames = len(tables.tour.frames)
+    assert entities["/camera/image"][0] == n_frames  # one JPEG per frame, and the static pinhole
+    assert "EncodedImage:blob" in entities["/camera/image"][2]
+    assert "Pinhole:image_from_camera" in entities["/camera/image"][2]
+    assert entities["/camera/image/detections"][0] == n_frames  # boxes, or a clearing empty batch
+    assert "Boxes2D:labels" in entities["/camera/image/detections"][2]
+    assert entities["/world/track"][1] and "GeoLineStrings" in entities["/world/track"][2]
+    assert entities["/world/position"][0] == n_frames
+    assert entities["/world/signs"][1] and "GeoPoints:radii" in entities["/world/signs"][2]
+    assert entities["/world/observations"][0] == 2 and entities["/world/observations/rays"][0] == 2
+    assert entities["/sensors/accel/norm"][0] == len(tables.tour.accelerometer)
+    assert entities["/sensors/speed_mps"][0] == n_frames
+    assert entities["/filter/keep"][0] == n_frames
+    assert entities["/filter/log"][0] == int(tables.decisions["keep"].sum())
+
+
+def test_class_ids_are_stable_and_start_at_one() -> None:
+    assert class_ids(["DE:240", "DE:237", "DE:240"]) == {"DE:237": 1, "DE:240": 2}
