@@ -1,0 +1,205 @@
+"""From probability maps to sign boxes (paper §III-E), and the matching used to score and tune them.
+
+Each output position above t_min is a candidate box: the 32×32 window scaled back to the original image and
+shrunk to the sign inside it (``SIGN_FRACTION`` of the window, the crop convention of the feature network).
+Then: non-maximum suppression per class, the parts bonus (a sign whose pictogram contains another class's
+sign gains b'_s · 0.2 / P for every part found with IoU > 0.2), a global non-maximum suppression at IoU 0.5,
+and finally the per-class thresholds t_c (chosen by best F1 on validation images, stored in the model).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from geosigns.detect.fcn import ScaleMap
+from geosigns.detect.features import PATCH_PX, SIGN_FRACTION, STRIDE_PX
+
+PART_IOU = 0.2
+PART_BONUS = 0.2
+MATCH_IOU = 0.5
+
+
+@dataclass(frozen=True)
+class Boxes:
+    """Boxes of one image: ``xyxy`` (N, 4) in original-image pixels, ``scores`` (N,), ``labels`` (N,) codes."""
+
+    xyxy: np.ndarray
+    scores: np.ndarray
+    labels: np.ndarray
+
+    @classmethod
+    def empty(cls) -> Boxes:
+        return cls(np.zeros((0, 4)), np.zeros(0), np.zeros(0, dtype=object))
+
+    def __len__(self) -> int:
+        return len(self.scores)
+
+    def take(self, index: np.ndarray) -> Boxes:
+        return Boxes(self.xyxy[index], self.scores[index], self.labels[index])
+
+
+def candidates(maps: Sequence[ScaleMap], class_codes: Mapping[int, str], t_min: float) -> Boxes:
+    """All windows whose probability for a sign class (map channel → code) is at least t_min."""
+    xyxy, scores, labels = [], [], []
+    for smap in maps:
+        for channel, code in class_codes.items():
+            rows, cols = np.nonzero(smap.values[channel] >= t_min)
+            if len(rows) == 0:
+                continue
+            side_x, side_y = PATCH_PX / smap.scale_x, PATCH_PX / smap.scale_y
+            cx = (cols * STRIDE_PX) / smap.scale_x + side_x / 2
+            cy = (rows * STRIDE_PX) / smap.scale_y + side_y / 2
+            half_x, half_y = SIGN_FRACTION * side_x / 2, SIGN_FRACTION * side_y / 2
+            xyxy.append(np.stack([cx - half_x, cy - half_y, cx + half_x, cy + half_y], axis=1))
+            scores.append(smap.values[channel, rows, cols])
+            labels.append(np.full(len(rows), code, dtype=object))
+    if not xyxy:
+        return Boxes.empty()
+    return Boxes(np.concatenate(xyxy), np.concatenate(scores).astype(np.float64), np.concatenate(labels))
+
+
+def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Intersection over union of every box in a (N, 4) with every box in b (M, 4)."""
+    x1 = np.maximum(a[:, None, 0], b[None, :, 0])
+    y1 = np.maximum(a[:, None, 1], b[None, :, 1])
+    x2 = np.minimum(a[:, None, 2], b[None, :, 2])
+    y2 = np.minimum(a[:, None, 3], b[None, :, 3])
+    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
+    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
+    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    union = area_a[:, None] + area_b[None, :] - inter
+    return np.where(union > 0, inter / np.where(union > 0, union, 1), 0.0)
+
+
+def nms(boxes: Boxes, iou: float) -> Boxes:
+    """Greedy non-maximum suppression: keep the best box, drop those overlapping it with IoU > iou."""
+    if len(boxes) == 0:
+        return boxes
+    xywh = np.column_stack([boxes.xyxy[:, :2], boxes.xyxy[:, 2:] - boxes.xyxy[:, :2]])
+    keep = cv2.dnn.NMSBoxes(xywh.tolist(), boxes.scores.tolist(), 0.0, iou)
+    keep = np.sort(np.asarray(keep, dtype=np.int64).reshape(-1))
+    return boxes.take(keep)
+
+
+def nms_per_class(boxes: Boxes, iou: float) -> Boxes:
+    kept = [nms(boxes.take(np.flatnonzero(boxes.labels == code)), iou) for code in np.unique(boxes.labels)]
+    return _concat(kept)
+
+
+def add_part_bonus(boxes: Boxes, parts: Mapping[str, Sequence[str]]) -> Boxes:
+    """Raise each box's score by b'_s · 0.2 / P for each of its P parts found (best part box, IoU > 0.2)."""
+    if len(boxes) == 0:
+        return boxes
+    scores = boxes.scores.copy()
+    overlaps = iou_matrix(boxes.xyxy, boxes.xyxy)
+    for i, code in enumerate(boxes.labels):
+        own_parts = parts.get(code, ())
+        for part in own_parts:
+            found = (boxes.labels == part) & (overlaps[i] > PART_IOU)
+            if found.any():
+                scores[i] += boxes.scores[found].max() * PART_BONUS / len(own_parts)
+    return Boxes(boxes.xyxy, scores, boxes.labels)
+
+
+def select_boxes(
+    candidate_boxes: Boxes,
+    parts: Mapping[str, Sequence[str]],
+    class_nms_iou: float,
+    nms_iou: float,
+    thresholds: Mapping[str, float] | None = None,
+) -> Boxes:
+    """Per-class NMS, parts bonus, global NMS, then (if given) the per-class thresholds t_c."""
+    boxes = nms(add_part_bonus(nms_per_class(candidate_boxes, class_nms_iou), parts), nms_iou)
+    if thresholds is not None and len(boxes):
+        t_c = np.array([thresholds.get(code, np.inf) for code in boxes.labels])
+        boxes = boxes.take(np.flatnonzero(boxes.scores >= t_c))
+    order = np.argsort(-boxes.scores, kind="stable")
+    return boxes.take(order)
+
+
+def _concat(parts: Sequence[Boxes]) -> Boxes:
+    parts = [p for p in parts if len(p)]
+    if not parts:
+        return Boxes.empty()
+    return Boxes(
+        np.concatenate([p.xyxy for p in parts]),
+        np.concatenate([p.scores for p in parts]),
+        np.concatenate([p.labels for p in parts]),
+    )
+
+
+# ---- scoring against ground truth -------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Ranked:
+    """One class's detections over a set of images, best first: true-positive flags and scores."""
+
+    scores: np.ndarray
+    true_positive: np.ndarray
+    n_truth: int
+
+
+def rank_class(
+    detections: Sequence[Boxes], truths: Sequence[Boxes], code: str, iou: float = MATCH_IOU
+) -> Ranked:
+    """Match one class's detections to its ground truth image by image (VOC rule: highest IoU > iou,
+    each truth box once, in score order)."""
+    scores, flags = [], []
+    n_truth = 0
+    for det, truth in zip(detections, truths, strict=True):
+        d = det.take(np.flatnonzero(det.labels == code))
+        t = truth.take(np.flatnonzero(truth.labels == code))
+        n_truth += len(t)
+        order = np.argsort(-d.scores, kind="stable")
+        d = d.take(order)
+        used = np.zeros(len(t), dtype=bool)
+        overlaps = iou_matrix(d.xyxy, t.xyxy) if len(t) else np.zeros((len(d), 0))
+        for k in range(len(d)):
+            hit = False
+            if len(t):
+                best = int(np.argmax(overlaps[k]))
+                if overlaps[k, best] > iou and not used[best]:
+                    used[best] = hit = True
+            flags.append(hit)
+            scores.append(d.scores[k])
+    s = np.asarray(scores, dtype=np.float64)
+    f = np.asarray(flags, dtype=bool)
+    order = np.argsort(-s, kind="stable")
+    return Ranked(s[order], f[order], n_truth)
+
+
+def precision_recall(ranked: Ranked) -> tuple[np.ndarray, np.ndarray]:
+    tp = np.cumsum(ranked.true_positive)
+    precision = tp / np.arange(1, len(tp) + 1)
+    recall = tp / max(ranked.n_truth, 1)
+    return precision, recall
+
+
+def average_precision(ranked: Ranked) -> float:
+    """Area under the interpolated precision–recall curve (VOC 2010+ all-point rule); NaN without truth."""
+    if ranked.n_truth == 0:
+        return float("nan")
+    if len(ranked.scores) == 0:
+        return 0.0
+    precision, recall = precision_recall(ranked)
+    envelope = np.maximum.accumulate(precision[::-1])[::-1]
+    steps = np.diff(np.concatenate([[0.0], recall]))
+    return float(np.sum(steps * envelope))
+
+
+def best_f1_threshold(ranked: Ranked) -> tuple[float, float]:
+    """(t_c, F1): the score cut with the best F1 (paper §VI-C); +inf when nothing is ever right."""
+    if len(ranked.scores) == 0 or not ranked.true_positive.any():
+        return float("inf"), 0.0
+    precision, recall = precision_recall(ranked)
+    f1 = np.where(precision + recall > 0, 2 * precision * recall / (precision + recall + 1e-12), 0.0)
+    # Only the last of tied scores is a reachable cut.
+    last_of_tie = np.append(ranked.scores[1:] != ranked.scores[:-1], True)
+    f1 = np.where(last_of_tie, f1, -1.0)
+    best = int(np.argmax(f1))
+    return float(ranked.scores[best]), float(f1[best])

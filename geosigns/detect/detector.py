@@ -1,0 +1,63 @@
+"""Running a detector model over image files: the ``detect_images`` stage function."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from geosigns.config import DetectConfig
+from geosigns.detect.boxes import Boxes, candidates, select_boxes
+from geosigns.detect.examples import read_image
+from geosigns.detect.fcn import probability_maps, scale_factors
+from geosigns.detect.model import DetectorModel
+from geosigns.errors import DatasetError
+from geosigns.records import DETECTION_COLUMNS
+
+log = logging.getLogger(__name__)
+
+
+def model_scales(model: DetectorModel, cfg: DetectConfig) -> list[float]:
+    """The image pyramid: the config's values where set, else the model's."""
+    first = model.scales.first_scale if cfg.first_scale is None else cfg.first_scale
+    n = model.scales.n_scales if cfg.n_scales is None else cfg.n_scales
+    factor = model.scales.factor if cfg.scale_factor is None else cfg.scale_factor
+    return scale_factors(first, n, factor)
+
+
+def detect_image(
+    model: DetectorModel, image_rgb: np.ndarray, cfg: DetectConfig, apply_thresholds: bool = True
+) -> Boxes:
+    """Boxes of one uint8 RGB image; without thresholds every box above t_min survives (for PR curves)."""
+    maps = probability_maps(model.net, image_rgb, model_scales(model, cfg))
+    parts = {s.code: s.parts for s in model.catalogue.signs}
+    return select_boxes(
+        candidates(maps, model.sign_columns, cfg.t_min),
+        parts,
+        class_nms_iou=model.class_nms_iou if cfg.class_nms_iou is None else cfg.class_nms_iou,
+        nms_iou=cfg.nms_iou,
+        thresholds=model.thresholds if apply_thresholds else None,
+    )
+
+
+def detect_images(model: DetectorModel, paths: Iterable[Path], cfg: DetectConfig) -> pd.DataFrame:
+    """One row per box (DETECTION_COLUMNS, original-image pixels). Unreadable images are skipped with a
+    warning and listed in ``frame.attrs["skipped"]``."""
+    rows = []
+    skipped = []
+    for path in paths:
+        try:
+            image = read_image(Path(path))
+        except DatasetError as exc:
+            log.warning("skipping %s", exc)
+            skipped.append(str(path))
+            continue
+        boxes = detect_image(model, image, cfg)
+        for (x1, y1, x2, y2), score, code in zip(boxes.xyxy, boxes.scores, boxes.labels, strict=True):
+            rows.append((str(path), code, float(score), float(x1), float(y1), float(x2), float(y2)))
+    frame = pd.DataFrame(rows, columns=list(DETECTION_COLUMNS))
+    frame.attrs["skipped"] = skipped
+    return frame

@@ -1,0 +1,246 @@
+"""Labelled training examples for the forest: crop folders, full images with a box CSV, background patches.
+
+All examples become 32×32 RGB patches in the feature network's crop convention: the sign's box is the
+central ``SIGN_FRACTION`` of the patch (see :mod:`geosigns.detect.features`), exactly what a detection
+window at the right scale shows. A crop-folder image is taken to follow that convention already; boxes from
+a CSV are widened by the margin and cut from the full image with its real surroundings.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from geosigns.detect.features import PATCH_PX, SIGN_FRACTION
+from geosigns.errors import DatasetError
+
+log = logging.getLogger(__name__)
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".ppm")
+BOX_COLUMNS = ("image", "x1", "y1", "x2", "y2", "class")
+
+
+@dataclass(frozen=True)
+class ExampleSet:
+    """Patches (N, 32, 32, 3) uint8 RGB, their labels (class code, ``background`` or ``other``) and sources."""
+
+    patches: np.ndarray
+    labels: np.ndarray
+    sources: np.ndarray
+
+    def __post_init__(self) -> None:
+        if not (len(self.patches) == len(self.labels) == len(self.sources)):
+            raise ValueError("patches, labels and sources differ in length")
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    @classmethod
+    def empty(cls) -> ExampleSet:
+        return cls(np.zeros((0, PATCH_PX, PATCH_PX, 3), np.uint8), np.zeros(0, object), np.zeros(0, object))
+
+    @classmethod
+    def concat(cls, sets: Iterable[ExampleSet]) -> ExampleSet:
+        sets = [s for s in sets if len(s)]
+        if not sets:
+            return cls.empty()
+        return cls(
+            np.concatenate([s.patches for s in sets]),
+            np.concatenate([s.labels for s in sets]).astype(object),
+            np.concatenate([s.sources for s in sets]).astype(object),
+        )
+
+    def counts(self) -> dict[str, int]:
+        codes, n = np.unique(self.labels.astype(str), return_counts=True)
+        return dict(zip(codes.tolist(), n.tolist(), strict=True))
+
+
+def read_image(path: Path) -> np.ndarray:
+    """An image file as uint8 RGB (H, W, 3); DatasetError when it cannot be decoded."""
+    data = np.fromfile(str(path), dtype=np.uint8) if path.is_file() else None
+    image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data is not None and len(data) else None
+    if image is None:
+        raise DatasetError(f"cannot read image {path}: missing or not a JPEG/PNG/PPM file")
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def crop_window(image_rgb: np.ndarray, window_xyxy: Sequence[float], out_px: int = PATCH_PX) -> np.ndarray:
+    """Cut a (possibly partly outside) window, to the nearest pixel, and resize it to out_px²; pixels
+    outside the image repeat its border."""
+    height, width = image_rgb.shape[:2]
+    x1, y1, x2, y2 = (round(v) for v in window_xyxy)
+    x2, y2 = max(x2, x1 + 1), max(y2, y1 + 1)
+    pad = max(0, -x1, -y1, x2 - width, y2 - height)
+    if pad:
+        image_rgb = cv2.copyMakeBorder(image_rgb, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
+    region = image_rgb[y1 + pad : y2 + pad, x1 + pad : x2 + pad]
+    return cv2.resize(region, (out_px, out_px), interpolation=_interp(region))
+
+
+def sign_window(box_xyxy: Sequence[float]) -> tuple[float, float, float, float]:
+    """The square patch window whose central SIGN_FRACTION is the sign box (crop convention)."""
+    x1, y1, x2, y2 = box_xyxy
+    cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
+    half = max(x2 - x1, y2 - y1) / SIGN_FRACTION / 2
+    return cx - half, cy - half, cx + half, cy + half
+
+
+def _folder_code(name: str, known: Mapping[str, str]) -> str | None:
+    return known.get(name) or known.get(name.replace("_", ":", 1))
+
+
+def read_crop_folder(root: Path, codes: Sequence[str]) -> ExampleSet:
+    """Crops in ``root/<class code>/*.jpg|png`` (``DE_240`` may stand for ``DE:240``; also ``background``,
+    ``other``). Each crop must follow the crop convention (sign = central 75 %); it is resized to 32×32."""
+    if not root.is_dir():
+        raise DatasetError(f"example folder {root} does not exist; expected {root}/<class code>/*.jpg")
+    known = {c: c for c in codes}
+    patches, labels, sources = [], [], []
+    unknown = []
+    for folder in sorted(p for p in root.iterdir() if p.is_dir()):
+        code = _folder_code(folder.name, known)
+        if code is None:
+            unknown.append(folder.name)
+            continue
+        for file in sorted(folder.iterdir()):
+            if file.suffix.lower() not in IMAGE_SUFFIXES:
+                continue
+            image = read_image(file)
+            patches.append(cv2.resize(image, (PATCH_PX, PATCH_PX), interpolation=_interp(image)))
+            labels.append(code)
+            sources.append(str(file))
+    if unknown:
+        raise DatasetError(
+            f"{root}: folder(s) {', '.join(unknown)} name no class of the catalogue; "
+            f"use one of {', '.join(codes)}"
+        )
+    if not patches:
+        raise DatasetError(f"{root} holds no .jpg/.png crops in <class code>/ sub-folders")
+    return ExampleSet(np.stack(patches), np.array(labels, object), np.array(sources, object))
+
+
+def _interp(image: np.ndarray) -> int:
+    return cv2.INTER_AREA if min(image.shape[:2]) > PATCH_PX else cv2.INTER_LINEAR
+
+
+def read_box_csv(csv_path: Path, codes: Sequence[str], image_root: Path | None = None) -> ExampleSet:
+    """Examples from full images and a CSV ``image,x1,y1,x2,y2,class`` (pixels; image paths relative to
+    ``image_root``, default the CSV's folder)."""
+    image_root = csv_path.parent if image_root is None else image_root
+    known = {c: c for c in codes}
+    try:
+        with csv_path.open(newline="", encoding="utf-8") as handle:
+            reader = csv.DictReader(handle)
+            missing = [c for c in BOX_COLUMNS if c not in (reader.fieldnames or [])]
+            if missing:
+                raise DatasetError(
+                    f"{csv_path} lacks column(s) {', '.join(missing)}; the header must be "
+                    f"{','.join(BOX_COLUMNS)}"
+                )
+            rows = list(reader)
+    except OSError as exc:
+        raise DatasetError(f"cannot read box file {csv_path}: {exc.strerror}") from exc
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise DatasetError(f"{csv_path} is not a UTF-8 CSV file ({exc})") from exc
+    patches, labels, sources = [], [], []
+    images: dict[str, np.ndarray] = {}
+    for line, row in enumerate(rows, start=2):
+        code = _folder_code(str(row["class"]).strip(), known)
+        if code is None:
+            raise DatasetError(
+                f"{csv_path} line {line}: class {row['class']!r} is not in the catalogue "
+                f"(known: {', '.join(codes)})"
+            )
+        try:
+            box = [float(row[c]) for c in ("x1", "y1", "x2", "y2")]
+        except (TypeError, ValueError) as exc:
+            raise DatasetError(f"{csv_path} line {line}: box coordinates must be numbers") from exc
+        if not (box[2] > box[0] and box[3] > box[1]):
+            raise DatasetError(f"{csv_path} line {line}: need x2 > x1 and y2 > y1, got {box}")
+        name = str(row["image"])
+        if name not in images:
+            images[name] = read_image(image_root / name)
+        height, width = images[name].shape[:2]
+        if box[0] < 0 or box[1] < 0 or box[2] > width or box[3] > height:
+            raise DatasetError(f"{csv_path} line {line}: box {box} lies outside {name} ({width}×{height} px)")
+        patches.append(crop_window(images[name], sign_window(box)))
+        labels.append(code)
+        sources.append(f"{name}:{line}")
+    if not patches:
+        raise DatasetError(f"{csv_path} lists no boxes")
+    return ExampleSet(np.stack(patches), np.array(labels, object), np.array(sources, object))
+
+
+def sample_background(
+    images: Sequence[Path],
+    n: int,
+    rng: np.random.Generator,
+    avoid: Mapping[Path, np.ndarray] | None = None,
+    min_side_px: float = 24.0,
+    max_side_px: float = 200.0,
+) -> ExampleSet:
+    """n random square windows (side log-uniform) from the images, none touching a box in ``avoid``."""
+    if not images:
+        raise DatasetError("no background images given; pass a folder of street images without signs")
+    avoid = avoid or {}
+    patches, sources = [], []
+    per_image = int(np.ceil(n / len(images)))
+    for path in images:
+        image = read_image(path)
+        height, width = image.shape[:2]
+        boxes = avoid.get(path, np.zeros((0, 4)))
+        taken = tries = 0
+        while taken < per_image and tries < per_image * 20 and len(patches) < n:
+            tries += 1
+            side = float(np.exp(rng.uniform(np.log(min_side_px), np.log(min(max_side_px, height, width)))))
+            x1, y1 = rng.uniform(0, width - side), rng.uniform(0, height - side)
+            window = (x1, y1, x1 + side, y1 + side)
+            if len(boxes) and _overlaps(window, boxes):
+                continue
+            patches.append(crop_window(image, window))
+            sources.append(f"{path.name}:{x1:.0f},{y1:.0f},{side:.0f}")
+            taken += 1
+    if not patches:
+        return ExampleSet.empty()
+    return ExampleSet(
+        np.stack(patches), np.array(["background"] * len(patches), object), np.array(sources, object)
+    )
+
+
+def _overlaps(window: tuple[float, float, float, float], boxes: np.ndarray) -> bool:
+    x1, y1, x2, y2 = window
+    return bool(np.any((boxes[:, 0] < x2) & (boxes[:, 2] > x1) & (boxes[:, 1] < y2) & (boxes[:, 3] > y1)))
+
+
+def augment(patches: np.ndarray, copies: int, rng: np.random.Generator) -> np.ndarray:
+    """``copies`` jittered versions of each patch: perspective/scale/shift, rotation, brightness, contrast,
+    blur, noise and JPEG artefacts (new views of the same labelled examples, not new examples)."""
+    out = []
+    size = patches.shape[1]
+    corners = np.float32([[0, 0], [size, 0], [size, size], [0, size]])
+    for patch in patches:
+        for _ in range(copies):
+            scale = rng.uniform(0.85, 1.15)
+            angle = np.deg2rad(rng.uniform(-8, 8))
+            centre = size / 2 + rng.uniform(-1.5, 1.5, 2)
+            rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]]) * scale
+            moved = (corners - size / 2) @ rot.T + centre + rng.normal(0, 0.8, (4, 2))
+            warp = cv2.getPerspectiveTransform(corners, moved.astype(np.float32))
+            img = cv2.warpPerspective(patch, warp, (size, size), borderMode=cv2.BORDER_REFLECT)
+            img = img.astype(np.float32) * rng.uniform(0.6, 1.4) + rng.uniform(-25, 25)
+            img = (img - img.mean()) * rng.uniform(0.7, 1.3) + img.mean()
+            if rng.random() < 0.4:
+                img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.4, 1.2))
+            img = img + rng.normal(0, rng.uniform(0, 6), img.shape)
+            img8 = np.clip(img, 0, 255).astype(np.uint8)
+            if rng.random() < 0.5:
+                ok, buf = cv2.imencode(".jpg", img8, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(30, 90))])
+                img8 = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+            out.append(img8)
+    return np.stack(out) if out else np.zeros((0, *patches.shape[1:]), np.uint8)

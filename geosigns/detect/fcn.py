@@ -1,0 +1,152 @@
+"""CNN^F and the forest network as one fully convolutional model over images of any size (paper §III-D).
+
+The forest's fully connected input layer becomes a gather: output position (i, j) of the relu3 map is the
+feature vector of the 32×32 patch at pixel (STRIDE_PX·i, STRIDE_PX·j), and each split neuron reads its one
+feature at that position. A linear head (multinomial logistic regression on the same features) is the
+1×1 convolution beside the forest. Images are processed at several scales; scales above 1 upsample the
+image so that signs smaller than a patch still fill one.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+from geosigns.detect.features import FeatureNet, normalize
+from geosigns.detect.forest import ForestArrays, ForestNet
+
+log = logging.getLogger(__name__)
+
+COMBINE_MODES = ("forest", "head", "mean")
+"""How class probabilities are formed: the paper's forest alone, the linear head alone, or their mean."""
+
+_POSITIONS_PER_CHUNK = 65536  # bounds the (trees × positions) working set of the forest descent
+
+
+@dataclass(frozen=True)
+class LinearHead:
+    """Softmax classifier on patch features: probabilities = softmax(weight @ f + bias)."""
+
+    weight: np.ndarray  # (C, D) float32
+    bias: np.ndarray  # (C,) float32
+
+
+def inference_body(feature_net: FeatureNet) -> nn.Sequential:
+    """CNN^F up to relu3 with each batch norm folded into its convolution (eval mode: the same function to
+    float rounding, about twice as fast on a CPU). Used for training patches and full images alike."""
+    layers: list[nn.Module] = []
+    modules = list(feature_net.eval().body)
+    for module in modules:
+        if isinstance(module, nn.BatchNorm2d) and layers and isinstance(layers[-1], nn.Conv2d):
+            layers[-1] = fuse_conv_bn_eval(layers[-1], module)
+        else:
+            layers.append(module)
+    return nn.Sequential(*layers).eval()
+
+
+def scale_factors(first_scale: float, n_scales: int, factor: float) -> list[float]:
+    """Image scales s_k = first_scale / factor**k (paper: s_0 = 1, 8 scales, factor 1.3)."""
+    return [first_scale / factor**k for k in range(n_scales)]
+
+
+class DetectorNet(nn.Module):
+    """Image (1, 3, H, W), normalised → class probability map (C, H', W') of every 32×32 window."""
+
+    def __init__(
+        self,
+        feature_net: FeatureNet,
+        forest: ForestArrays | None,
+        head: LinearHead | None,
+        combine: str = "forest",
+    ) -> None:
+        super().__init__()
+        if combine not in COMBINE_MODES:
+            raise ValueError(f"combine must be one of {COMBINE_MODES}, not {combine!r}")
+        if combine != "head" and forest is None:
+            raise ValueError(f"combine={combine!r} needs a forest")
+        if combine != "forest" and head is None:
+            raise ValueError(f"combine={combine!r} needs a linear head")
+        self.feature_net = feature_net
+        self.body = inference_body(feature_net)
+        self.forest = ForestNet(forest) if forest is not None else None
+        self.head: nn.Conv2d | None = None
+        if head is not None:
+            n_classes, dim = head.weight.shape
+            self.head = nn.Conv2d(dim, n_classes, 1)
+            with torch.no_grad():
+                self.head.weight.copy_(torch.from_numpy(head.weight).view(n_classes, dim, 1, 1))
+                self.head.bias.copy_(torch.from_numpy(head.bias))
+        self.combine = combine
+
+    def classify_features(self, feature_map: torch.Tensor) -> torch.Tensor:
+        """Probabilities (C, H', W') from one relu3 map (D, H', W')."""
+        dim, height, width = feature_map.shape
+        parts = []
+        if self.combine != "head":
+            assert self.forest is not None
+            columns = feature_map.reshape(dim, -1)
+            chunks = [
+                self.forest(columns[:, start : start + _POSITIONS_PER_CHUNK].contiguous())
+                for start in range(0, columns.shape[1], _POSITIONS_PER_CHUNK)
+            ]
+            parts.append(torch.cat(chunks).T.reshape(-1, height, width))
+        if self.combine != "forest":
+            assert self.head is not None
+            parts.append(torch.softmax(self.head(feature_map[None])[0], dim=0))
+        return parts[0] if len(parts) == 1 else (parts[0] + parts[1]) / 2
+
+    @torch.no_grad()
+    def features(self, images: torch.Tensor) -> torch.Tensor:
+        """relu3 maps (N, D, H', W') of normalised images (N, 3, H, W)."""
+        return self.body(images.contiguous(memory_format=torch.channels_last)).contiguous()  # type: ignore[no-any-return]
+
+    @torch.no_grad()
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        return self.classify_features(self.features(image)[0])
+
+
+def resize_image(image_rgb: np.ndarray, scale: float) -> np.ndarray:
+    """Scale an image (area averaging when shrinking, bilinear when enlarging)."""
+    height, width = image_rgb.shape[:2]
+    size = (max(1, round(width * scale)), max(1, round(height * scale)))
+    interpolation = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
+    return cv2.resize(image_rgb, size, interpolation=interpolation)
+
+
+@dataclass(frozen=True)
+class ScaleMap:
+    """A map over window positions at one scale; ``scale_x``/``scale_y`` are the exact resize ratios used."""
+
+    values: np.ndarray  # (channels, H', W') float32: relu3 features or class probabilities
+    scale_x: float
+    scale_y: float
+
+
+def feature_maps(net: DetectorNet, image_rgb: np.ndarray, scales: list[float]) -> list[ScaleMap]:
+    """relu3 maps of one uint8 RGB image at each scale (scales whose image is under a patch are skipped)."""
+    maps = []
+    height, width = image_rgb.shape[:2]
+    for scale in scales:
+        scaled = resize_image(image_rgb, scale)
+        if min(scaled.shape[:2]) < 32:
+            continue
+        tensor = normalize(torch.from_numpy(np.ascontiguousarray(scaled)).permute(2, 0, 1)[None])
+        features = net.features(tensor)[0]
+        maps.append(ScaleMap(features.numpy(), scaled.shape[1] / width, scaled.shape[0] / height))
+    return maps
+
+
+def probability_maps(net: DetectorNet, image_rgb: np.ndarray, scales: list[float]) -> list[ScaleMap]:
+    """Class probability maps of one uint8 RGB image (H, W, 3) at each scale."""
+    out = []
+    for fmap in feature_maps(net, image_rgb, scales):
+        with torch.no_grad():
+            probs = net.classify_features(torch.from_numpy(fmap.values))
+        out.append(ScaleMap(probs.numpy(), fmap.scale_x, fmap.scale_y))
+    return out

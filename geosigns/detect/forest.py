@@ -1,0 +1,264 @@
+"""Random forest on CNN^F features and its mapping to a network (paper §III-B, §III-C).
+
+The forest is trained with scikit-learn and then kept only as plain arrays (:class:`ForestArrays`), so a
+model file never holds a pickled Python object. Two evaluations of those arrays exist:
+
+* **exact** (the default): each tree is descended level by level with ``torch.gather``, vectorised over all
+  samples (or all positions of a feature map). Every split reads exactly one feature, and the result equals
+  ``RandomForestClassifier.predict_proba``. This is the paper's network with a hard step instead of
+  tanh/sigmoid: the split neurons are the comparisons, the leaf neurons the reached leaf, and the output layer
+  the averaged leaf votes (c23 = 1/T).
+* **smooth**: the paper's two-hidden-layer network (Sethi / Welbl): split layer ``tanh(c01·x_f − c01·θ)``,
+  leaf layer ``sigmoid(Σ ±c12·a_s − c12·(|P(l)| − 1))`` as a sparse matrix over the path splits, vote layer
+  ``c23 · y_l`` with c23 = 1/T. It approaches the exact output as c01 and c12 grow.
+
+scikit-learn routes ``x <= θ`` to the left child, the paper ``x < θ``; the arrays keep scikit-learn's rule so
+the exact mode reproduces the trained forest bit for bit (the two differ only on ties).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from sklearn.ensemble import RandomForestClassifier
+
+log = logging.getLogger(__name__)
+
+_LEAF = -1  # scikit-learn's marker in children_left / children_right
+
+
+@dataclass(frozen=True)
+class ForestConfig:
+    """Forest hyper-parameters; ``class_weight="balanced_subsample"`` keeps 15 positives from drowning."""
+
+    n_trees: int = 100
+    max_depth: int | None = None
+    min_samples_leaf: int = 1
+    max_features: str | float = "sqrt"
+    class_weight: str | None = None
+    seed: int = 0
+    n_jobs: int = 1
+
+
+@dataclass(frozen=True)
+class ForestArrays:
+    """A trained forest as flat arrays over all nodes of all trees (tree t owns nodes roots[t]..).
+
+    ``left``/``right`` are global node indices; a leaf points to itself and has threshold +inf, so a
+    descent of ``depth`` steps from the roots ends in a leaf for every sample. ``leaf_index`` maps a node
+    to its row in ``leaf_votes`` (-1 for split nodes); ``leaf_votes`` rows are class fractions summing to 1.
+    """
+
+    feature: np.ndarray  # (n_nodes,) int64, feature read by the split (0 for leaves)
+    threshold: np.ndarray  # (n_nodes,) float32, go left iff x <= threshold
+    left: np.ndarray  # (n_nodes,) int64
+    right: np.ndarray  # (n_nodes,) int64
+    leaf_index: np.ndarray  # (n_nodes,) int64
+    leaf_votes: np.ndarray  # (n_leaves, n_classes) float32
+    roots: np.ndarray  # (n_trees,) int64
+    depth: int
+    n_features: int
+
+    @property
+    def n_trees(self) -> int:
+        return len(self.roots)
+
+    @property
+    def n_classes(self) -> int:
+        return int(self.leaf_votes.shape[1])
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """Named arrays for a model file (``depth``/``n_features`` ride along as 1-element arrays)."""
+        return {
+            "feature": self.feature,
+            "threshold": self.threshold,
+            "left": self.left,
+            "right": self.right,
+            "leaf_index": self.leaf_index,
+            "leaf_votes": self.leaf_votes,
+            "roots": self.roots,
+            "depth": np.array([self.depth], dtype=np.int64),
+            "n_features": np.array([self.n_features], dtype=np.int64),
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> ForestArrays:
+        """Inverse of :meth:`to_arrays`; checks that every index stays inside the arrays."""
+        forest = cls(
+            feature=np.asarray(arrays["feature"], dtype=np.int64),
+            threshold=np.asarray(arrays["threshold"], dtype=np.float32),
+            left=np.asarray(arrays["left"], dtype=np.int64),
+            right=np.asarray(arrays["right"], dtype=np.int64),
+            leaf_index=np.asarray(arrays["leaf_index"], dtype=np.int64),
+            leaf_votes=np.asarray(arrays["leaf_votes"], dtype=np.float32),
+            roots=np.asarray(arrays["roots"], dtype=np.int64),
+            depth=int(np.asarray(arrays["depth"]).reshape(-1)[0]),
+            n_features=int(np.asarray(arrays["n_features"]).reshape(-1)[0]),
+        )
+        n = len(forest.feature)
+        sizes = {len(a) for a in (forest.threshold, forest.left, forest.right, forest.leaf_index)}
+        if sizes != {n} or forest.leaf_votes.ndim != 2:
+            raise ValueError("forest arrays have inconsistent lengths")
+        for name, idx, bound in (
+            ("left", forest.left, n),
+            ("right", forest.right, n),
+            ("roots", forest.roots, n),
+            ("feature", forest.feature, forest.n_features),
+            ("leaf_index", forest.leaf_index[forest.leaf_index >= 0], len(forest.leaf_votes)),
+        ):
+            if len(idx) and (idx.min() < 0 or idx.max() >= bound):
+                raise ValueError(f"forest array {name} points outside the forest")
+        return forest
+
+
+def train_forest(features: np.ndarray, labels: np.ndarray, config: ForestConfig) -> RandomForestClassifier:
+    """Fit scikit-learn's forest on (N, D) feature vectors and integer labels 0..C-1."""
+    forest = RandomForestClassifier(
+        n_estimators=config.n_trees,
+        max_depth=config.max_depth,
+        min_samples_leaf=config.min_samples_leaf,
+        max_features=config.max_features,  # type: ignore[arg-type]
+        class_weight=config.class_weight,  # type: ignore[arg-type]
+        random_state=config.seed,
+        n_jobs=config.n_jobs,
+    )
+    forest.fit(features.astype(np.float32), labels)
+    return forest
+
+
+def _threshold_float32(threshold: np.ndarray) -> np.ndarray:
+    """The largest float32 <= each float64 threshold: for float32 x, x <= t32 exactly when x <= t64."""
+    t32 = threshold.astype(np.float32)
+    too_big = t32.astype(np.float64) > threshold
+    t32[too_big] = np.nextafter(t32[too_big], np.float32(-np.inf))
+    return t32
+
+
+def forest_to_arrays(forest: RandomForestClassifier, n_classes: int | None = None) -> ForestArrays:
+    """Flatten a fitted forest; votes are scattered to columns ``forest.classes_`` of ``n_classes``."""
+    n_classes = int(forest.classes_.max()) + 1 if n_classes is None else n_classes
+    columns = np.asarray(forest.classes_, dtype=np.int64)
+    feature, threshold, left, right, leaf_index, votes, roots = [], [], [], [], [], [], []
+    offset = n_leaves = depth = 0
+    for est in forest.estimators_:
+        tree = est.tree_
+        n = tree.node_count
+        ids = np.arange(n, dtype=np.int64)
+        is_leaf = tree.children_left == _LEAF
+        feature.append(np.where(is_leaf, 0, tree.feature).astype(np.int64))
+        th = _threshold_float32(tree.threshold)
+        th[is_leaf] = np.inf
+        threshold.append(th)
+        left.append(np.where(is_leaf, ids, tree.children_left) + offset)
+        right.append(np.where(is_leaf, ids, tree.children_right) + offset)
+        li = np.full(n, -1, dtype=np.int64)
+        li[is_leaf] = n_leaves + np.arange(int(is_leaf.sum()))
+        leaf_index.append(li)
+        value = tree.value[is_leaf, 0, :]
+        value = value / value.sum(axis=1, keepdims=True)
+        full = np.zeros((len(value), n_classes), dtype=np.float64)
+        full[:, columns] = value
+        votes.append(full.astype(np.float32))
+        roots.append(offset)
+        offset += n
+        n_leaves += int(is_leaf.sum())
+        depth = max(depth, int(tree.max_depth))
+    return ForestArrays(
+        feature=np.concatenate(feature),
+        threshold=np.concatenate(threshold),
+        left=np.concatenate(left),
+        right=np.concatenate(right),
+        leaf_index=np.concatenate(leaf_index),
+        leaf_votes=np.concatenate(votes),
+        roots=np.asarray(roots, dtype=np.int64),
+        depth=depth,
+        n_features=int(forest.n_features_in_),
+    )
+
+
+class ForestNet(torch.nn.Module):
+    """The forest as a torch module over feature columns: ``forward(x (D, P)) -> probabilities (P, C)``.
+
+    ``x`` is feature-major so that one position's vector is a column: a feature map (D, H, W) reshaped to
+    (D, H·W) is read without copying. Only the split features are gathered, never a dense D×splits product.
+    """
+
+    def __init__(self, forest: ForestArrays) -> None:
+        super().__init__()
+        self.forest = forest
+        self.depth = forest.depth
+        for name in ("feature", "threshold", "left", "right", "leaf_index", "leaf_votes", "roots"):
+            self.register_buffer(name, torch.from_numpy(np.ascontiguousarray(getattr(forest, name))))
+        self._smooth: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+
+    def leaves(self, x: torch.Tensor) -> torch.Tensor:
+        """Leaf row reached in every tree by every column of x: (T, P) int64.
+
+        Level-wise descent over (tree, position) pairs; pairs that reached a leaf drop out of the active
+        set, so the cost follows the actual path lengths rather than the deepest tree.
+        """
+        n_pos = x.shape[1]
+        x_flat = x.reshape(-1)
+        reached = self.roots.repeat_interleave(n_pos)
+        active = torch.arange(len(reached))
+        nodes = reached
+        positions = active % n_pos
+        for _ in range(self.depth):
+            if len(active) == 0:
+                break
+            values = x_flat[self.feature[nodes] * n_pos + positions]
+            nodes = torch.where(values <= self.threshold[nodes], self.left[nodes], self.right[nodes])
+            reached[active] = nodes
+            still_split = self.leaf_index[nodes] < 0
+            active, nodes, positions = active[still_split], nodes[still_split], positions[still_split]
+        return self.leaf_index[reached].view(-1, n_pos)  # type: ignore[no-any-return]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Exact forest probabilities (P, C) of the feature columns x (D, P)."""
+        leaves = self.leaves(x)
+        return torch.nn.functional.embedding_bag(leaves.T, self.leaf_votes, mode="mean")
+
+    def _smooth_layers(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Split node ids, the sparse leaf×split path matrix (±1) and |P(l)| per leaf."""
+        if self._smooth is None:
+            f = self.forest
+            is_split = f.leaf_index < 0
+            split_ids = np.flatnonzero(is_split)
+            split_col = np.full(len(f.feature), -1, dtype=np.int64)
+            split_col[split_ids] = np.arange(len(split_ids))
+            rows, cols, signs = [], [], []
+            path_len = np.zeros(len(f.leaf_votes), dtype=np.int64)
+            # Walk every tree from its root, carrying the path (split column, direction) down to each leaf.
+            for root in f.roots:
+                stack: list[tuple[int, list[tuple[int, float]]]] = [(int(root), [])]
+                while stack:
+                    node, path = stack.pop()
+                    if not is_split[node]:
+                        leaf = int(f.leaf_index[node])
+                        path_len[leaf] = len(path)
+                        for col, sign in path:
+                            rows.append(leaf)
+                            cols.append(col)
+                            signs.append(sign)
+                        continue
+                    col = int(split_col[node])
+                    stack.append((int(f.left[node]), [*path, (col, -1.0)]))
+                    stack.append((int(f.right[node]), [*path, (col, 1.0)]))
+            path = torch.sparse_coo_tensor(
+                torch.tensor(np.array([rows, cols]), dtype=torch.int64),
+                torch.tensor(signs, dtype=torch.float32),
+                size=(len(f.leaf_votes), len(split_ids)),
+            ).coalesce()
+            self._smooth = (torch.from_numpy(split_ids), path, torch.from_numpy(path_len).float())
+        return self._smooth
+
+    def smooth(self, x: torch.Tensor, c01: float, c12: float) -> torch.Tensor:
+        """The paper's tanh/sigmoid network (c23 = 1/T) on feature columns x (D, P): (P, C)."""
+        split_ids, path, path_len = self._smooth_layers()
+        x_split = x[self.feature[split_ids]]  # each split neuron reads its one feature: (S, P)
+        h1 = torch.tanh(c01 * x_split - c01 * self.threshold[split_ids].view(-1, 1))
+        h2 = torch.sigmoid(c12 * torch.sparse.mm(path, h1) - (c12 * (path_len - 1)).view(-1, 1))
+        return (h2.T @ self.leaf_votes) / self.forest.n_trees  # type: ignore[no-any-return]

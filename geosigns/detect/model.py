@@ -1,0 +1,214 @@
+"""The detector model file: feature weights, forest arrays, head, catalogue, scales, thresholds, provenance.
+
+Mappers share models for new classes, so reading one must never run code: a model is a single safetensors
+file (plain tensors) whose header carries one JSON document with everything else. A model *folder* holds
+that file as ``detector.safetensors`` plus ``detector.json``, a readable copy of the JSON for reviewers
+(never read back).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import asdict, dataclass, field
+from functools import cached_property
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import save_file
+
+from geosigns.catalogue import Catalogue
+from geosigns.detect.fcn import COMBINE_MODES, DetectorNet, LinearHead
+from geosigns.detect.features import FeatureNet, FeatureNetInfo
+from geosigns.detect.forest import ForestArrays
+from geosigns.errors import GeosignsError, ModelFileError
+
+log = logging.getLogger(__name__)
+
+FORMAT_NAME = "geosigns-detector"
+FORMAT_VERSION = 1
+MODEL_FILE = "detector.safetensors"
+README_FILE = "detector.json"
+BACKGROUND = "background"
+OTHER = "other"
+"""Output classes that are not signs: background, and signs outside the catalogue ("other sign")."""
+NON_SIGN = (BACKGROUND, OTHER)
+
+
+@dataclass(frozen=True)
+class ScaleConfig:
+    """The image pyramid the model was tuned for: s_k = first_scale / factor**k, k < n_scales."""
+
+    first_scale: float = 1.0
+    n_scales: int = 8
+    factor: float = 1.3
+
+
+@dataclass(frozen=True)
+class DetectorModel:
+    """Everything needed to detect signs; ``classes`` are the output columns (codes, background, other)."""
+
+    feature_net: FeatureNet
+    feature_info: FeatureNetInfo
+    classes: tuple[str, ...]
+    catalogue: Catalogue
+    forest: ForestArrays | None
+    head: LinearHead | None = None
+    combine: str = "forest"
+    scales: ScaleConfig = field(default_factory=ScaleConfig)
+    thresholds: dict[str, float] = field(default_factory=dict)
+    class_nms_iou: float = 0.5
+    provenance: dict[str, Any] = field(default_factory=dict)
+
+    @cached_property
+    def net(self) -> DetectorNet:
+        return DetectorNet(self.feature_net, self.forest, self.head, self.combine).eval()
+
+    @property
+    def sign_columns(self) -> dict[int, str]:
+        """Map output channel → catalogue code for the sign classes (background/other excluded)."""
+        return {i: code for i, code in enumerate(self.classes) if code not in NON_SIGN}
+
+    def with_net(self, **changes: Any) -> DetectorModel:
+        """A copy with some fields replaced (the cached network is rebuilt)."""
+        values = {f: getattr(self, f) for f in self.__dataclass_fields__}
+        values.update(changes)
+        return DetectorModel(**values)
+
+
+def _resolve(path: Path) -> Path:
+    return path / MODEL_FILE if path.is_dir() else path
+
+
+def save_model(model: DetectorModel, path: Path) -> Path:
+    """Write a model to ``path`` (a ``.safetensors`` file, or a folder); returns the safetensors file."""
+    folder_form = path.suffix != ".safetensors"
+    target = path / MODEL_FILE if folder_form else path
+    tensors: dict[str, torch.Tensor] = {
+        f"features.{name}": t.detach().cpu().contiguous()
+        for name, t in model.feature_net.state_dict().items()
+    }
+    if model.forest is not None:
+        for name, array in model.forest.to_arrays().items():
+            tensors[f"forest.{name}"] = torch.from_numpy(np.ascontiguousarray(array))
+    if model.head is not None:
+        tensors["head.weight"] = torch.from_numpy(np.ascontiguousarray(model.head.weight, dtype=np.float32))
+        tensors["head.bias"] = torch.from_numpy(np.ascontiguousarray(model.head.bias, dtype=np.float32))
+    document = {
+        "classes": list(model.classes),
+        "catalogue": model.catalogue.to_records(),
+        "feature_info": asdict(model.feature_info),
+        "combine": model.combine,
+        "scales": asdict(model.scales),
+        "thresholds": model.thresholds,
+        "class_nms_iou": model.class_nms_iou,
+        "provenance": model.provenance,
+    }
+    text = json.dumps(document, sort_keys=True, default=_json_default)
+    header = {"format": FORMAT_NAME, "format_version": str(FORMAT_VERSION), "model": text}
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(target.name + ".part")
+    save_file(tensors, str(tmp), metadata=header)
+    tmp.replace(target)
+    if folder_form:
+        readme = json.loads(text)
+        readme["tensors"] = {name: list(t.shape) for name, t in sorted(tensors.items())}
+        (path / README_FILE).write_text(json.dumps(readme, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    log.info("wrote detector model %s (%d tensors)", target, len(tensors))
+    return target
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"cannot store {type(value).__name__} in a model file")
+
+
+def default_model_path() -> Path:
+    """The detector shipped inside the package (cyclist signs)."""
+    return Path(str(resources.files("geosigns") / "data" / "models" / MODEL_FILE))
+
+
+def load_model(path: Path | None = None) -> DetectorModel:
+    """Read a detector model (file or folder; None: the shipped default). Never executes code."""
+    path = default_model_path() if path is None else Path(path)
+    target = _resolve(path)
+    if not target.is_file():
+        raise ModelFileError(
+            f"detector model {path} does not exist; train one with `geosigns train forest` or omit --model"
+        )
+    try:
+        with safe_open(str(target), framework="pt") as handle:
+            header = handle.metadata() or {}
+            tensors = {name: handle.get_tensor(name) for name in handle.keys()}  # noqa: SIM118
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise ModelFileError(
+            f"{target} is not a geosigns detector model (not a safetensors file: {exc}); "
+            "pass a model written by `geosigns train forest`"
+        ) from exc
+    if header.get("format") != FORMAT_NAME:
+        raise ModelFileError(
+            f"{target} is a safetensors file but not a geosigns detector model "
+            f"(format {header.get('format')!r}); pass a model written by `geosigns train forest`"
+        )
+    if header.get("format_version") != str(FORMAT_VERSION):
+        raise ModelFileError(
+            f"{target} has detector format version {header.get('format_version')}; this geosigns reads "
+            f"{FORMAT_VERSION}: retrain it with `geosigns train forest`"
+        )
+    try:
+        return _from_parts(json.loads(header["model"]), tensors)
+    except (KeyError, TypeError, ValueError, RuntimeError, GeosignsError) as exc:
+        raise ModelFileError(f"{target} is a damaged geosigns detector model ({exc}); retrain it") from exc
+
+
+def _from_parts(doc: dict[str, Any], tensors: dict[str, torch.Tensor]) -> DetectorModel:
+    info_raw = doc["feature_info"]
+    info = FeatureNetInfo(
+        class_ids=tuple(int(c) for c in info_raw["class_ids"]), metadata=info_raw["metadata"]
+    )
+    feature_net = FeatureNet(n_classes=len(info.class_ids))
+    prefix = "features."
+    feature_net.load_state_dict(
+        {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}, strict=True
+    )
+    feature_net.eval()
+    forest_arrays = {k[len("forest.") :]: v.numpy() for k, v in tensors.items() if k.startswith("forest.")}
+    forest = ForestArrays.from_arrays(forest_arrays) if forest_arrays else None
+    head = None
+    if "head.weight" in tensors:
+        head = LinearHead(tensors["head.weight"].numpy(), tensors["head.bias"].numpy())
+    classes = tuple(str(c) for c in doc["classes"])
+    catalogue = Catalogue.from_records(doc["catalogue"], source="model catalogue")
+    missing = [c for c in classes if c not in NON_SIGN and c not in catalogue]
+    if missing:
+        raise ValueError(f"classes {missing} are not in the model's catalogue")
+    n_out = {len(classes)}
+    if forest is not None:
+        n_out.add(forest.n_classes)
+    if head is not None:
+        n_out.add(len(head.bias))
+    if len(n_out) != 1:
+        raise ValueError("forest, head and class list disagree on the number of classes")
+    combine = str(doc["combine"])
+    if combine not in COMBINE_MODES:
+        raise ValueError(f"unknown combine mode {combine!r}")
+    return DetectorModel(
+        feature_net=feature_net,
+        feature_info=info,
+        classes=classes,
+        catalogue=catalogue,
+        forest=forest,
+        head=head,
+        combine=combine,
+        scales=ScaleConfig(**doc["scales"]),
+        thresholds={str(k): float(v) for k, v in doc["thresholds"].items()},
+        class_nms_iou=float(doc.get("class_nms_iou", 0.5)),
+        provenance=dict(doc["provenance"]),
+    )

@@ -1,0 +1,139 @@
+"""Training a detector from few examples: relu3 features → random forest (+ optional linear head).
+
+This is the API behind ``geosigns train forest``; the synthetic-data and benchmark scripts call it too.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from sklearn.linear_model import LogisticRegression
+
+from geosigns.catalogue import Catalogue
+from geosigns.detect.examples import ExampleSet, augment
+from geosigns.detect.fcn import LinearHead, inference_body
+from geosigns.detect.features import FeatureNet, FeatureNetInfo, preprocess
+from geosigns.detect.forest import ForestConfig, forest_to_arrays, train_forest
+from geosigns.detect.model import BACKGROUND, NON_SIGN, OTHER, DetectorModel, ScaleConfig
+from geosigns.errors import DatasetError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """What to train. ``combine="forest"`` is the paper's detector; "head"/"mean" add a linear head.
+
+    ``augment_copies`` jittered views are added per sign example (still the same labelled examples).
+    ``default_threshold`` is t_c for every class until thresholds are tuned on validation images.
+    """
+
+    forest: ForestConfig = field(default_factory=ForestConfig)
+    combine: str = "forest"
+    head_c: float = 1.0
+    head_class_weight: str | None = "balanced"
+    augment_copies: int = 0
+    scales: ScaleConfig = field(default_factory=ScaleConfig)
+    default_threshold: float = 0.5
+    class_nms_iou: float = 0.5
+    seed: int = 0
+
+
+@torch.no_grad()
+def patch_features(feature_net: FeatureNet, patches: np.ndarray, batch: int = 512) -> np.ndarray:
+    """relu3 feature vectors (N, D) of uint8 RGB patches (N, 32, 32, 3), computed exactly as the fully
+    convolutional detector computes them."""
+    body = inference_body(feature_net)
+    out = [body(preprocess(patches[i : i + batch])).flatten(1).numpy() for i in range(0, len(patches), batch)]
+    return np.concatenate(out) if out else np.zeros((0, 0), np.float32)
+
+
+def class_list(catalogue: Catalogue, labels: Sequence[str]) -> tuple[str, ...]:
+    """Output columns: the catalogue's codes that have examples (catalogue order), then background/other."""
+    present = set(labels)
+    codes = [c for c in catalogue.codes if c in present]
+    return (*codes, *[c for c in NON_SIGN if c == BACKGROUND or c in present])
+
+
+def train_detector(
+    examples: ExampleSet,
+    negatives: ExampleSet,
+    catalogue: Catalogue,
+    feature_net: FeatureNet,
+    feature_info: FeatureNetInfo,
+    config: TrainConfig,
+    provenance: dict[str, Any] | None = None,
+) -> DetectorModel:
+    """Fit a detector on sign examples (labels = catalogue codes, or ``other`` for non-catalogue signs)
+    and negatives (``background``). Returns the model with thresholds = ``config.default_threshold``."""
+    bad = sorted({str(c) for c in examples.labels} - set(catalogue.codes) - {OTHER})
+    if bad:
+        raise DatasetError(f"examples labelled {', '.join(bad)} are not in the catalogue")
+    if not len(examples):
+        raise DatasetError("no sign examples given")
+    if not len(negatives):
+        raise DatasetError("no background examples given; the forest needs negatives to learn 'no sign'")
+    rng = np.random.default_rng(config.seed)
+    train = ExampleSet.concat([examples, negatives])
+    if config.augment_copies:
+        signs = examples.labels != OTHER
+        extra = augment(examples.patches[signs], config.augment_copies, rng)
+        labels = np.repeat(examples.labels[signs], config.augment_copies)
+        train = ExampleSet.concat(
+            [train, ExampleSet(extra, labels, np.repeat(examples.sources[signs], config.augment_copies))]
+        )
+    classes = class_list(catalogue, list(train.labels))
+    column = {code: i for i, code in enumerate(classes)}
+    y = np.array([column[str(c)] for c in train.labels], dtype=np.int64)
+    log.info("training on %s", dict(sorted(train.counts().items())))
+    x = patch_features(feature_net, train.patches)
+    forest = None
+    if config.combine != "head":
+        forest = forest_to_arrays(train_forest(x, y, config.forest), n_classes=len(classes))
+    head = None
+    if config.combine != "forest":
+        head = fit_linear_head(x, y, len(classes), config.head_c, config.head_class_weight, config.seed)
+    sign_codes = [c for c in classes if c not in NON_SIGN]
+    record = {
+        "train_counts": train.counts(),
+        "train_config": asdict(config),
+        "feature_net": feature_info.metadata.get("command", "unknown"),
+        **(provenance or {}),
+    }
+    return DetectorModel(
+        feature_net=feature_net,
+        feature_info=feature_info,
+        classes=classes,
+        catalogue=catalogue,
+        forest=forest,
+        head=head,
+        combine=config.combine,
+        scales=config.scales,
+        thresholds=dict.fromkeys(sign_codes, config.default_threshold),
+        class_nms_iou=config.class_nms_iou,
+        provenance=record,
+    )
+
+
+def fit_linear_head(
+    x: np.ndarray, y: np.ndarray, n_classes: int, c: float, class_weight: str | None, seed: int
+) -> LinearHead:
+    """Multinomial logistic regression on standardised features, folded back into one affine map over
+    the raw features and scattered to all n_classes output columns."""
+    mean, std = x.mean(axis=0), x.std(axis=0) + 1e-6
+    model = LogisticRegression(C=c, class_weight=class_weight, max_iter=3000, random_state=seed)
+    model.fit((x - mean) / std, y)
+    coef, intercept = model.coef_, model.intercept_
+    if len(model.classes_) == 2:  # scikit-learn keeps one row for two classes: softmax([-z/2, z/2])
+        coef = np.vstack([-coef / 2, coef / 2])
+        intercept = np.array([-intercept[0] / 2, intercept[0] / 2])
+    weight = np.zeros((n_classes, x.shape[1]), dtype=np.float32)
+    bias = np.full(n_classes, -1e4, dtype=np.float32)  # classes without examples never win
+    weight[model.classes_] = (coef / std).astype(np.float32)
+    bias[model.classes_] = (intercept - (coef * mean / std).sum(axis=1)).astype(np.float32)
+    return LinearHead(weight, bias)
