@@ -45,7 +45,7 @@ GTSDB10_CLASSES = (1, 2, 11, 12, 13, 14, 17, 18, 25, 38)
 class TrainConfig:
     """The training recipe; the defaults are the recipe of the shipped models."""
 
-    epochs: int = 30
+    epochs: int = 12
     batch_size: int = 256
     max_lr: float = 0.1
     weight_decay: float = 5e-4
@@ -81,15 +81,18 @@ class Evaluation:
         return out
 
 
+_TRAINING_CODE = ("features.py", "gtsrb.py", "train_features.py")
+
+
 def git_revision() -> str:
-    """The commit the training code came from (with '-dirty' if it has local changes), or 'unknown'."""
+    """The commit the training code came from ('-dirty' if that code has local changes), or 'unknown'."""
     here = Path(__file__).resolve().parent
     try:
         rev = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, check=True
         ).stdout.strip()
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no", "--", "."],
+            ["git", "status", "--porcelain", "--", *_TRAINING_CODE],
             cwd=here,
             capture_output=True,
             text=True,
