@@ -16,6 +16,7 @@ from __future__ import annotations
 import csv
 import logging
 import math
+import zlib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,6 +61,20 @@ class Background:
     rgb: np.ndarray = field(repr=False)
     keep_clear: tuple[BoxXyxy, ...] = ()
     source: str = ""
+
+    def crop(self, x: int, y: int, width_px: int, height_px: int) -> Background:
+        """The part of the image at (x, y) of the given size, with the keep-clear boxes it contains."""
+        h, w = self.rgb.shape[:2]
+        if min(x, y) < 0 or x + width_px > w or y + height_px > h:
+            raise DatasetError(
+                f"crop {width_px}×{height_px} at ({x}, {y}) lies outside {self.source} ({w}×{h} px)"
+            )
+        clear = tuple(
+            (x1 - x, y1 - y, x2 - x, y2 - y)
+            for x1, y1, x2, y2 in self.keep_clear
+            if x1 < x + width_px and x < x2 and y1 < y + height_px and y < y2
+        )
+        return Background(self.rgb[y : y + height_px, x : x + width_px], clear, f"{self.source}@{x},{y}")
 
 
 @dataclass(frozen=True)
@@ -482,9 +497,13 @@ def compose(
     return SynthImage(_degrade(scene.canvas, rng, cfg), tuple(scene.placements))
 
 
-def example_rng(seed: int, index: int) -> np.random.Generator:
-    """The generator of example ``index``: independent of how many examples come before it."""
-    return np.random.default_rng([seed, index])
+def example_rng(seed: int, *key: int) -> np.random.Generator:
+    """The generator of one example, keyed e.g. by (class, index): independent of the other examples."""
+    return np.random.default_rng([seed, *key])
+
+
+def _code_key(code: str) -> int:
+    return zlib.crc32(code.encode("utf-8"))
 
 
 def synthesize(
@@ -498,7 +517,8 @@ def synthesize(
     """``n_per_class`` single-sign training images per class, alternating the templates of each class.
 
     Companions (a plate under a main sign, a main sign over a plate) are drawn from ``distractors`` only,
-    so each class gets exactly ``n_per_class`` labelled examples (fewer only where a sign would not fit).
+    so each class gets exactly ``n_per_class`` labelled examples. Example k of a class depends only on
+    (seed, class, k): the first 15 examples of a 50-example set are the 15-example set.
     """
     cfg = cfg or SynthConfig()
     if not backgrounds:
@@ -506,12 +526,10 @@ def synthesize(
     by_code: dict[str, list[Template]] = {}
     for t in templates:
         by_code.setdefault(t.code, []).append(t)
-    index = 0
     for code in sorted(by_code):
         variants = by_code[code]
         for k in range(n_per_class):
-            rng = example_rng(seed, index)
-            index += 1
+            rng = example_rng(seed, _code_key(code), k)
             background = backgrounds[int(rng.integers(len(backgrounds)))]
             yield compose(background, [variants[k % len(variants)]], rng, cfg, distractors, distractors)
 
@@ -538,12 +556,16 @@ def synthesize_scenes(
 
 
 def write_box_dataset(
-    images: Iterator[SynthImage] | Sequence[SynthImage], out_dir: Path, prefix: str = "synth"
+    images: Iterator[SynthImage] | Sequence[SynthImage],
+    out_dir: Path,
+    prefix: str = "synth",
+    unlabelled_as: str | None = None,
 ) -> Path:
     """Write images as ``out_dir/images/*.png`` and their labelled boxes as ``out_dir/boxes.csv``.
 
-    Image paths in the CSV are relative to ``out_dir``; the CSV is written last, under a temporary name
-    then renamed, so an interrupted run leaves no box file that names missing images.
+    ``unlabelled_as`` (e.g. ``other``) also lists the distractor signs, under that class. Image paths in
+    the CSV are relative to ``out_dir``; the CSV is written last, under a temporary name then renamed, so
+    an interrupted run leaves no box file that names missing images.
     """
     image_dir = out_dir / "images"
     image_dir.mkdir(parents=True, exist_ok=True)
@@ -552,7 +574,9 @@ def write_box_dataset(
         name = f"images/{prefix}-{i:06d}.png"
         if not cv2.imwrite(str(out_dir / name), cv2.cvtColor(synth.rgb, cv2.COLOR_RGB2BGR)):
             raise DatasetError(f"cannot write {out_dir / name}; check the folder is writable")
-        rows.extend((name, *p.box_xyxy, p.code) for p in synth.boxes)
+        for p in synth.placements:
+            if p.labelled or unlabelled_as is not None:
+                rows.append((name, *p.box_xyxy, p.code if p.labelled else unlabelled_as))
     csv_path = out_dir / "boxes.csv"
     tmp = csv_path.with_suffix(".csv.tmp")
     with tmp.open("w", newline="", encoding="utf-8") as fh:

@@ -197,3 +197,32 @@ def test_bad_templates_are_refused(tmp_path: Path) -> None:
 def test_synthesize_needs_backgrounds() -> None:
     with pytest.raises(DatasetError, match="no background"):
         next(synth.synthesize([disc(RED)], [], 1, seed=0))
+
+
+def test_smaller_sets_are_the_start_of_larger_ones() -> None:
+    templates = [dataclasses.replace(disc(RED), code="A"), dataclasses.replace(disc(BLUE), code="B")]
+    small = list(synth.synthesize(templates, [green_background()], 2, seed=3, cfg=PLAIN))
+    large = list(synth.synthesize(templates, [green_background()], 4, seed=3, cfg=PLAIN))
+    assert [im.placements for im in small] == [im.placements for im in large[:2] + large[4:6]]
+
+
+def test_distractors_can_be_listed_as_other(tmp_path: Path) -> None:
+    cfg = dataclasses.replace(PLAIN, distractor_probability=1.0)
+    images = list(
+        synth.synthesize([disc(RED)], [green_background()], 3, seed=2, cfg=cfg, distractors=[plate(BLUE)])
+    )
+    csv_path = synth.write_box_dataset(images, tmp_path, unlabelled_as="other")
+    with csv_path.open(newline="") as fh:
+        classes = [row["class"] for row in csv.DictReader(fh)]
+    n_others = sum(not p.labelled for im in images for p in im.placements)
+    assert n_others >= 1
+    assert sorted(classes) == sorted(["X"] * 3 + ["other"] * n_others)
+
+
+def test_background_crop_keeps_the_boxes_inside_it() -> None:
+    background = green_background(((10, 10, 20, 20), (250, 150, 260, 160)))
+    part = background.crop(200, 100, 100, 100)
+    assert part.rgb.shape == (100, 100, 3)
+    assert part.keep_clear == ((50, 50, 60, 60),)
+    with pytest.raises(DatasetError, match="outside"):
+        background.crop(250, 0, 100, 100)
