@@ -97,6 +97,7 @@ def _class_list(ctx: click.Context, param: click.Parameter, value: str) -> tuple
 @click.option("--exclude-classes", default="", callback=_class_list, help="GTSRB class ids to leave out.")
 @click.option("--epochs", type=click.IntRange(min=1), default=None, help="Default: the shipped recipe's.")
 @click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--threads", type=click.IntRange(min=1), default=2, show_default=True, help="CPU threads.")
 @click.option("-o", "--output", "out_file", required=True, type=click.Path(dir_okay=False, path_type=Path))
 @force_opt
 @fail_cleanly
@@ -105,6 +106,7 @@ def train_features(
     exclude_classes: tuple[int, ...],
     epochs: int | None,
     seed: int,
+    threads: int,
     out_file: Path,
     force: bool,
 ) -> None:
@@ -114,7 +116,7 @@ def train_features(
 
     if out_file.exists() and not force:
         raise OutputExistsError(f"{out_file} exists; pass --force to overwrite it")
-    cfg = TrainConfig(seed=seed, exclude_classes=exclude_classes)
+    cfg = TrainConfig(seed=seed, exclude_classes=exclude_classes, n_threads=threads)
     if epochs is not None:
         cfg = dataclasses.replace(cfg, epochs=epochs)
     command = shlex.join(["geosigns", *sys.argv[1:]])
