@@ -160,5 +160,143 @@ def evaluate_features(gtsrb_dir: Path, model_path: Path | None, fmt: str) -> Non
         click.echo(f"  {pair['true']:>2} -> {pair['predicted']:>2}: {pair['count']}")
 
 
+# localize: simulate ---------------------------------------------------------------------------------
+
+
+def _image_size(ctx: click.Context, param: click.Parameter, value: str) -> tuple[int, int]:
+    width, _, height = value.lower().partition("x")
+    if not (width.isdigit() and height.isdigit()) or int(width) < 16 or int(height) < 16:
+        raise click.BadParameter(f"{value!r}: write WIDTHxHEIGHT in pixels, at least 16x16, e.g. 960x540")
+    return int(width), int(height)
+
+
+@cli.command()
+@click.option(
+    "-o",
+    "--output",
+    "out_dir",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Tour folder to write (must be empty or absent unless --force).",
+)
+@click.option("--synthetic", is_flag=True, help="A synthetic route (the default when no --ride is given).")
+@click.option(
+    "--ride",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="Follow the smoothed GPS track of a real SimRa ride file instead.",
+)
+@click.option("--ride-start-s", type=click.FloatRange(min=0), default=0.0, show_default=True)
+@click.option(
+    "--mapillary",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="Take the signs from this Mapillary GeoJSON layout near the route instead of placing them.",
+)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--frames", "n_frames", type=click.IntRange(min=1), default=60, show_default=True)
+@click.option("--hfov-deg", type=click.FloatRange(1, 170), default=60.0, show_default=True)
+@click.option(
+    "--image-size", default="960x540", show_default=True, callback=_image_size, help="WIDTHxHEIGHT."
+)
+@click.option(
+    "--gps-sigma-m", type=click.FloatRange(min=0), default=3.0, show_default=True, help="RMS error."
+)
+@click.option("--gps-tau-s", type=click.FloatRange(min=0, min_open=True), default=30.0, show_default=True)
+@click.option("--no-images", is_flag=True, help="Write 1x1 placeholder JPEGs (fast; truth unchanged).")
+@force_opt
+@fail_cleanly
+def simulate(
+    out_dir: Path,
+    synthetic: bool,
+    ride: Path | None,
+    ride_start_s: float,
+    mapillary: Path | None,
+    seed: int,
+    n_frames: int,
+    hfov_deg: float,
+    image_size: tuple[int, int],
+    gps_sigma_m: float,
+    gps_tau_s: float,
+    no_images: bool,
+    force: bool,
+) -> None:
+    """Write a simulated tour with its ground truth (sign positions, true boxes, true track)."""
+    from geosigns.localize.simulate import SimulationConfig, simulate_tour
+
+    if synthetic and ride is not None:
+        raise click.UsageError("--synthetic and --ride exclude each other")
+    cfg = SimulationConfig(
+        seed=seed,
+        n_frames=n_frames,
+        ride=ride,
+        ride_start_s=ride_start_s,
+        mapillary=mapillary,
+        hfov_deg=hfov_deg,
+        image_width_px=image_size[0],
+        image_height_px=image_size[1],
+        gps_sigma_m=gps_sigma_m,
+        gps_tau_s=gps_tau_s,
+        render=not no_images,
+    )
+    result = simulate_tour(out_dir, cfg, force=force)
+    click.echo(
+        f"{out_dir}: {result.n_frames} frames, {result.n_signs} signs on {result.n_posts} posts, "
+        f"{result.n_truth_boxes} true boxes, GPS RMS error {result.gps_rms_error_m:.1f} m"
+    )
+
+
+# pipeline: process ----------------------------------------------------------------------------------
+
+
+@cli.command("process")
+@click.argument(
+    "tour_dirs", nargs=-1, required=True, type=click.Path(exists=True, file_okay=False, path_type=Path)
+)
+@click.option(
+    "-o",
+    "--output",
+    "out_dir",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Output folder (several tours: one sub-folder each, plus the signs of all tours fused).",
+)
+@click.option(
+    "--model",
+    "model_path",
+    type=click.Path(exists=True, path_type=Path),
+    default=None,
+    help="Detector model file or folder (default: the model shipped with geosigns).",
+)
+@force_opt
+@click.option(
+    "--workers",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Detect on a local dask cluster of N worker processes (0: in this process).",
+)
+@format_opt
+@fail_cleanly
+def process_command(
+    tour_dirs: tuple[Path, ...], out_dir: Path, model_path: Path | None, force: bool, workers: int, fmt: str
+) -> None:
+    """Detect and map the signs of one or more tours: GeoJSON, GeoPackage, JOSM .osm, Rerun .rrd.
+
+    A rerun reuses every stage whose inputs are unchanged (an interrupted detection resumes where it
+    stopped); results made from other inputs are never overwritten without --force.
+    """
+    from geosigns.pipeline import process
+
+    result = process(
+        list(tour_dirs),
+        out_dir,
+        model_path=model_path,
+        force=force,
+        workers=workers,
+        progress=log.isEnabledFor(logging.WARNING),
+    )
+    click.echo(json.dumps(result.to_json(), indent=2) if fmt == "json" else result.summary())
+
 def main() -> None:
     cli()
