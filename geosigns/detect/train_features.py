@@ -172,6 +172,7 @@ def train_feature_net(
 ) -> tuple[FeatureNet, FeatureNetInfo]:
     """Train CNN^F on GTSRB (without cfg.exclude_classes) and evaluate it on their test images."""
     started_s = time.time()
+    revision = git_revision()  # now: the code may change on disk while training runs
     torch.set_num_threads(cfg.n_threads)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
@@ -234,9 +235,9 @@ def train_feature_net(
             "train_skipped": len(train.skipped),
             "test_images": evaluation.n,
         },
-        "git_revision": git_revision(),
+        "git_revision": revision,
         "torch_version": torch.__version__,
-        "train_config": asdict(cfg),
+        "train_config": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(cfg).items()},
         "epochs": cfg.epochs,
         "seed": cfg.seed,
         "train_time_s": round(train_s, 1),
