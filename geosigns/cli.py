@@ -20,7 +20,7 @@ import click
 
 from geosigns import __version__
 from geosigns.errors import GeosignsError, OutputExistsError
-from geosigns.options import force_opt, format_opt
+from geosigns.options import force_opt, format_opt, tour_dir_arg
 
 F = TypeVar("F", bound=Callable[..., Any])
 log = logging.getLogger("geosigns")
@@ -158,6 +158,47 @@ def evaluate_features(gtsrb_dir: Path, model_path: Path | None, fmt: str) -> Non
     )
     for pair in result.confused_pairs[:5]:
         click.echo(f"  {pair['true']:>2} -> {pair['predicted']:>2}: {pair['count']}")
+
+
+# localize: localize ---------------------------------------------------------------------------------
+
+
+@cli.command("localize")
+@tour_dir_arg
+@click.option(
+    "--detections",
+    "detections_csv",
+    required=True,
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Detections CSV as `geosigns detect --format csv` prints it (file,class,score,x1,y1,x2,y2).",
+)
+@click.option("-o", "--output", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path))
+@click.option(
+    "--catalogue",
+    "catalogue_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="Sign catalogue TOML the classes come from (default: the built-in German one).",
+)
+@force_opt
+@fail_cleanly
+def localize_command(
+    tour_dir: Path, detections_csv: Path, out_dir: Path, catalogue_path: Path | None, force: bool
+) -> None:
+    """Map detections: OUT/observations.geojson (single views) and OUT/signs.geojson (fused signs)."""
+    from geosigns.localize import localize_tour_dir
+
+    report = localize_tour_dir(tour_dir, detections_csv, out_dir, force=force, catalogue_path=catalogue_path)
+    if report["skipped_detections"]:
+        click.echo(
+            f"skipped {report['skipped_detections']} detection(s) of file(s) not in the tour: "
+            + ", ".join(report["skipped_files"]),
+            err=True,
+        )
+    click.echo(
+        f"{out_dir}: {report['observations']} observations from {report['detections']} detections, "
+        f"{report['signs']} signs"
+    )
 
 
 # localize: simulate ---------------------------------------------------------------------------------

@@ -1,0 +1,102 @@
+import json
+from pathlib import Path
+
+import geopandas as gpd
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from geosigns.catalogue import load_catalogue
+from geosigns.cli import cli
+from geosigns.config import LocalizeConfig
+from geosigns.ingest import load_tour
+from geosigns.localize import localize
+from geosigns.localize.project import geodesic_distance_m
+from geosigns.localize.simulate import SimulationConfig, simulate_tour
+
+
+@pytest.fixture(scope="module")
+def tour_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("sim") / "tour"
+    simulate_tour(out, SimulationConfig(seed=3, n_frames=80, render=False))
+    return out
+
+
+def _run(*args: str) -> tuple[int, str, str]:
+    result = CliRunner().invoke(cli, list(args))
+    return result.exit_code, result.stdout, result.stderr
+
+
+def test_localize_writes_rfc7946_signs_and_observations(tour_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    code, stdout, _ = _run(
+        "localize", str(tour_dir), "--detections", str(tour_dir / "truth_detections.csv"), "-o", str(out)
+    )
+    assert code == 0, stdout
+    signs = json.loads((out / "signs.geojson").read_text())
+    assert signs["type"] == "FeatureCollection" and "crs" not in signs and signs["features"]
+    props = signs["features"][0]["properties"]
+    assert {"traffic_sign", "direction", "accuracy_m", "score", "n_observations"} <= set(props)
+    assert signs["features"][0]["geometry"]["type"] == "Point"
+    obs = json.loads((out / "observations.geojson").read_text())
+    assert {"traffic_sign", "distance_m", "bearing_deg", "file", "score", "sign_id"} <= set(
+        obs["features"][0]["properties"]
+    )
+    assert f"{len(signs['features'])} signs" in stdout
+    # refuses to overwrite, then overwrites with --force
+    code, _, stderr = _run(
+        "localize", str(tour_dir), "--detections", str(tour_dir / "truth_detections.csv"), "-o", str(out)
+    )
+    assert code == 1 and "--force" in stderr
+    code, _, _ = _run(
+        "localize",
+        str(tour_dir),
+        "--detections",
+        str(tour_dir / "truth_detections.csv"),
+        "-o",
+        str(out),
+        "--force",
+    )
+    assert code == 0
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda df: df.drop(columns=["score"]), "lacks column(s) score"),
+        (lambda df: df.assign(**{"class": "DE:9999"}), "DE:9999"),
+        (lambda df: df.assign(x2="wide"), "must be numbers"),
+    ],
+)
+def test_bad_detections_fail_cleanly_and_write_nothing(tour_dir: Path, tmp_path: Path, edit, message) -> None:  # type: ignore[no-untyped-def]
+    bad = tmp_path / "bad.csv"
+    edit(pd.read_csv(tour_dir / "truth_detections.csv")).to_csv(bad, index=False)
+    code, _, stderr = _run("localize", str(tour_dir), "--detections", str(bad), "-o", str(tmp_path / "out"))
+    assert code == 1 and message in stderr and "Traceback" not in stderr
+    assert not (tmp_path / "out" / "signs.geojson").exists()
+
+
+def test_detections_of_files_not_in_the_tour_are_reported_and_skipped(tour_dir: Path, tmp_path: Path) -> None:
+    dets = pd.read_csv(tour_dir / "truth_detections.csv")
+    extra = dets.iloc[:2].assign(file="not_here.jpg")
+    path = tmp_path / "dets.csv"
+    pd.concat([dets, extra]).to_csv(path, index=False)
+    code, _, stderr = _run("localize", str(tour_dir), "--detections", str(path), "-o", str(tmp_path / "out"))
+    assert code == 0
+    assert "skipped 2 detection(s)" in stderr and "not_here.jpg" in stderr
+
+
+def test_localize_maps_a_simulated_tour_near_its_truth(tour_dir: Path) -> None:
+    catalogue = load_catalogue()
+    detections = pd.read_csv(tour_dir / "truth_detections.csv")
+    obs, signs = localize(load_tour(tour_dir), detections, catalogue, LocalizeConfig(gps_filter=False))
+    truth = gpd.read_file(tour_dir / "ground_truth.geojson")
+    mains = truth.loc[truth["kind"] == "main"]
+    errors = [
+        geodesic_distance_m(t.geometry.y, t.geometry.x, signs.geometry.y, signs.geometry.x).min()
+        for t in mains.itertuples()
+    ]
+    assert len(signs) >= len(mains) - 1  # at most one sign unseen at the tour's ends
+    assert np.median(errors) < 5.0  # GPS is 3 m RMS; the single view alone is far worse at p90
+    assert set(obs["sign_id"]) == set(signs["sign_id"])
