@@ -20,7 +20,7 @@ import click
 
 from geosigns import __version__
 from geosigns.errors import GeosignsError, OutputExistsError
-from geosigns.options import force_opt, format_opt, tour_dir_arg
+from geosigns.options import force_opt, format_opt, model_opt, tour_dir_arg
 
 F = TypeVar("F", bound=Callable[..., Any])
 log = logging.getLogger("geosigns")
@@ -158,6 +158,149 @@ def evaluate_features(gtsrb_dir: Path, model_path: Path | None, fmt: str) -> Non
     )
     for pair in result.confused_pairs[:5]:
         click.echo(f"  {pair['true']:>2} -> {pair['predicted']:>2}: {pair['count']}")
+
+
+# detect: forest / detect ---------------------------------------------------------------------------
+
+
+@train.command("forest")
+@click.option(
+    "--examples",
+    "crop_dir",
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    help="Folder of crops: <class code>/*.jpg|png (DE_240 stands for DE:240; also background/, other/).",
+)
+@click.option(
+    "--boxes",
+    "box_csv",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="CSV image,x1,y1,x2,y2,class of boxes in full images (pixels).",
+)
+@click.option(
+    "--images",
+    "image_root",
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    help="Folder the --boxes image paths are relative to (default: the CSV's folder).",
+)
+@click.option(
+    "--backgrounds",
+    "background_dir",
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    help="Street images without catalogue signs, for random background patches.",
+)
+@click.option("--n-background", type=click.IntRange(min=0), default=2000, show_default=True)
+@click.option(
+    "--catalogue",
+    "catalogue_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Sign catalogue TOML (default: the built-in German one).",
+)
+@click.option(
+    "--features",
+    "features_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Feature network (default: the shipped one).",
+)
+@click.option("--trees", type=click.IntRange(min=1), default=100, show_default=True)
+@click.option(
+    "--balanced/--no-balanced",
+    default=False,
+    show_default=True,
+    help="Class-balanced forest (class_weight=balanced_subsample).",
+)
+@click.option(
+    "--combine",
+    type=click.Choice(["forest", "head", "mean"]),
+    default="forest",
+    show_default=True,
+    help="forest: the paper's; head/mean: a linear head alone / averaged with the forest.",
+)
+@click.option(
+    "--augment",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Jittered views added per example.",
+)
+@click.option("--first-scale", type=click.FloatRange(min=0, min_open=True), default=1.0, show_default=True)
+@click.option("--n-scales", type=click.IntRange(min=1), default=8, show_default=True)
+@click.option("--scale-factor", type=click.FloatRange(min=1, min_open=True), default=1.3, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option(
+    "-o",
+    "--output",
+    "out_path",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Model folder (or a .safetensors file).",
+)
+@force_opt
+@fail_cleanly
+def train_forest_command(
+    crop_dir: Path | None,
+    box_csv: Path | None,
+    image_root: Path | None,
+    background_dir: Path | None,
+    n_background: int,
+    catalogue_path: Path | None,
+    features_path: Path | None,
+    trees: int,
+    balanced: bool,
+    combine: str,
+    augment: int,
+    first_scale: float,
+    n_scales: int,
+    scale_factor: float,
+    seed: int,
+    out_path: Path,
+    force: bool,
+) -> None:
+    """Train the few-shot detector: forest on CNN features from ~15 examples per class."""
+    from geosigns.detect import save_model
+    from geosigns.detect.forest import ForestConfig
+    from geosigns.detect.model import ScaleConfig
+    from geosigns.detect.training import TrainConfig, TrainingData, train_from_files
+
+    if out_path.exists() and not force:
+        raise OutputExistsError(f"{out_path} exists; pass --force to overwrite it")
+    config = TrainConfig(
+        forest=ForestConfig(
+            n_trees=trees, class_weight="balanced_subsample" if balanced else None, seed=seed
+        ),
+        combine=combine,
+        augment_copies=augment,
+        seed=seed,
+        scales=ScaleConfig(first_scale=first_scale, n_scales=n_scales, factor=scale_factor),
+    )
+    data = TrainingData(crop_dir, box_csv, image_root, background_dir, n_background)
+    model = train_from_files(
+        data, config, catalogue_path, features_path, {"command": "geosigns " + " ".join(sys.argv[1:])}
+    )
+    target = save_model(model, out_path)
+    counts = model.provenance["train_counts"]
+    click.echo(
+        f"wrote {target}: {len(model.sign_columns)} sign classes, "
+        + ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
+    )
+
+
+@cli.command("detect")
+@click.argument("images", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
+@model_opt
+@click.option("--format", "fmt", type=click.Choice(["csv", "json"]), default="csv", show_default=True)
+@fail_cleanly
+def detect_command(images: tuple[Path, ...], model_path: Path | None, fmt: str) -> None:
+    """Detect signs in images: one row per box (file,class,score,x1,y1,x2,y2; original pixels)."""
+    from geosigns.config import DetectConfig
+    from geosigns.detect import detect_images, load_model
+
+    frame = detect_images(load_model(model_path), images, DetectConfig())
+    if fmt == "json":
+        click.echo(frame.to_json(orient="records", indent=2))
+    else:
+        click.echo(frame.to_csv(index=False, float_format="%.4g"), nl=False)
+    for skipped in frame.attrs.get("skipped", []):
+        click.echo(f"Warning: skipped unreadable image {skipped}", err=True)
 
 
 # localize: localize ---------------------------------------------------------------------------------

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from geosigns.detect.features import PATCH_PX, SIGN_FRACTION
+from geosigns.detect.gtsrb import crop_sign
 from geosigns.errors import DatasetError
 
 log = logging.getLogger(__name__)
@@ -56,6 +57,9 @@ class ExampleSet:
             np.concatenate([s.sources for s in sets]).astype(object),
         )
 
+    def take(self, mask: np.ndarray) -> ExampleSet:
+        return ExampleSet(self.patches[mask], self.labels[mask], self.sources[mask])
+
     def counts(self) -> dict[str, int]:
         codes, n = np.unique(self.labels.astype(str), return_counts=True)
         return dict(zip(codes.tolist(), n.tolist(), strict=True))
@@ -81,14 +85,6 @@ def crop_window(image_rgb: np.ndarray, window_xyxy: Sequence[float], out_px: int
         image_rgb = cv2.copyMakeBorder(image_rgb, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
     region = image_rgb[y1 + pad : y2 + pad, x1 + pad : x2 + pad]
     return cv2.resize(region, (out_px, out_px), interpolation=_interp(region))
-
-
-def sign_window(box_xyxy: Sequence[float]) -> tuple[float, float, float, float]:
-    """The square patch window whose central SIGN_FRACTION is the sign box (crop convention)."""
-    x1, y1, x2, y2 = box_xyxy
-    cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
-    half = max(x2 - x1, y2 - y1) / SIGN_FRACTION / 2
-    return cx - half, cy - half, cx + half, cy + half
 
 
 def _folder_code(name: str, known: Mapping[str, str]) -> str | None:
@@ -129,11 +125,7 @@ def _interp(image: np.ndarray) -> int:
     return cv2.INTER_AREA if min(image.shape[:2]) > PATCH_PX else cv2.INTER_LINEAR
 
 
-def read_box_csv(csv_path: Path, codes: Sequence[str], image_root: Path | None = None) -> ExampleSet:
-    """Examples from full images and a CSV ``image,x1,y1,x2,y2,class`` (pixels; image paths relative to
-    ``image_root``, default the CSV's folder)."""
-    image_root = csv_path.parent if image_root is None else image_root
-    known = {c: c for c in codes}
+def _read_box_rows(csv_path: Path) -> list[dict[str, str]]:
     try:
         with csv_path.open(newline="", encoding="utf-8") as handle:
             reader = csv.DictReader(handle)
@@ -148,6 +140,34 @@ def read_box_csv(csv_path: Path, codes: Sequence[str], image_root: Path | None =
         raise DatasetError(f"cannot read box file {csv_path}: {exc.strerror}") from exc
     except (UnicodeDecodeError, csv.Error) as exc:
         raise DatasetError(f"{csv_path} is not a UTF-8 CSV file ({exc})") from exc
+    return rows
+
+
+def _parse_box(csv_path: Path, line: int, row: dict[str, str]) -> list[float]:
+    try:
+        box = [float(row[c]) for c in ("x1", "y1", "x2", "y2")]
+    except (TypeError, ValueError) as exc:
+        raise DatasetError(f"{csv_path} line {line}: box coordinates must be numbers") from exc
+    if not (box[2] > box[0] and box[3] > box[1]):
+        raise DatasetError(f"{csv_path} line {line}: need x2 > x1 and y2 > y1, got {box}")
+    return box
+
+
+def boxes_by_image(csv_path: Path, image_root: Path | None = None) -> dict[Path, np.ndarray]:
+    """All boxes (N, 4) of a box CSV per image path, e.g. to keep background windows off them."""
+    image_root = csv_path.parent if image_root is None else image_root
+    out: dict[Path, list[list[float]]] = {}
+    for line, row in enumerate(_read_box_rows(csv_path), start=2):
+        out.setdefault(image_root / str(row["image"]), []).append(_parse_box(csv_path, line, row))
+    return {path: np.array(boxes) for path, boxes in out.items()}
+
+
+def read_box_csv(csv_path: Path, codes: Sequence[str], image_root: Path | None = None) -> ExampleSet:
+    """Examples from full images and a CSV ``image,x1,y1,x2,y2,class`` (pixel edges; image paths relative
+    to ``image_root``, default the CSV's folder)."""
+    image_root = csv_path.parent if image_root is None else image_root
+    known = {c: c for c in codes}
+    rows = _read_box_rows(csv_path)
     patches, labels, sources = [], [], []
     images: dict[str, np.ndarray] = {}
     for line, row in enumerate(rows, start=2):
@@ -157,19 +177,16 @@ def read_box_csv(csv_path: Path, codes: Sequence[str], image_root: Path | None =
                 f"{csv_path} line {line}: class {row['class']!r} is not in the catalogue "
                 f"(known: {', '.join(codes)})"
             )
-        try:
-            box = [float(row[c]) for c in ("x1", "y1", "x2", "y2")]
-        except (TypeError, ValueError) as exc:
-            raise DatasetError(f"{csv_path} line {line}: box coordinates must be numbers") from exc
-        if not (box[2] > box[0] and box[3] > box[1]):
-            raise DatasetError(f"{csv_path} line {line}: need x2 > x1 and y2 > y1, got {box}")
+        box = _parse_box(csv_path, line, row)
         name = str(row["image"])
         if name not in images:
             images[name] = read_image(image_root / name)
         height, width = images[name].shape[:2]
         if box[0] < 0 or box[1] < 0 or box[2] > width or box[3] > height:
             raise DatasetError(f"{csv_path} line {line}: box {box} lies outside {name} ({width}×{height} px)")
-        patches.append(crop_window(images[name], sign_window(box)))
+        # crop_sign takes inclusive pixel ROIs; CSV boxes are pixel edges
+        roi = (box[0], box[1], box[2] - 1, box[3] - 1)
+        patches.append(crop_sign(images[name], roi, PATCH_PX, SIGN_FRACTION))
         labels.append(code)
         sources.append(f"{name}:{line}")
     if not patches:

@@ -37,17 +37,25 @@ class LinearHead:
     bias: np.ndarray  # (C,) float32
 
 
-def inference_body(feature_net: FeatureNet) -> nn.Sequential:
-    """CNN^F up to relu3 with each batch norm folded into its convolution (eval mode: the same function to
-    float rounding, about twice as fast on a CPU). Used for training patches and full images alike."""
-    layers: list[nn.Module] = []
-    modules = list(feature_net.eval().body)
-    for module in modules:
-        if isinstance(module, nn.BatchNorm2d) and layers and isinstance(layers[-1], nn.Conv2d):
-            layers[-1] = fuse_conv_bn_eval(layers[-1], module)
-        else:
-            layers.append(module)
-    return nn.Sequential(*layers).eval()
+class FcnFeatures(nn.Module):
+    """CNN^F up to relu3 with each batch norm folded into its convolution: in eval mode the same function
+    to float rounding, about twice as fast on a CPU. Used for training patches and full images alike."""
+
+    def __init__(self, feature_net: FeatureNet) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        for module in feature_net.eval().body:
+            if isinstance(module, nn.BatchNorm2d) and layers and isinstance(layers[-1], nn.Conv2d):
+                layers[-1] = fuse_conv_bn_eval(layers[-1], module)
+            else:
+                layers.append(module)
+        self.body = nn.Sequential(*layers).eval()
+
+    @torch.no_grad()
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """relu3 maps (N, D, H', W') of normalised images (N, 3, H, W)."""
+        out = self.body(images.contiguous(memory_format=torch.channels_last))
+        return out.contiguous()  # type: ignore[no-any-return]
 
 
 def scale_factors(first_scale: float, n_scales: int, factor: float) -> list[float]:
@@ -73,7 +81,7 @@ class DetectorNet(nn.Module):
         if combine != "forest" and head is None:
             raise ValueError(f"combine={combine!r} needs a linear head")
         self.feature_net = feature_net
-        self.body = inference_body(feature_net)
+        self.features = FcnFeatures(feature_net)
         self.forest = ForestNet(forest) if forest is not None else None
         self.head: nn.Conv2d | None = None
         if head is not None:
@@ -102,11 +110,6 @@ class DetectorNet(nn.Module):
         return parts[0] if len(parts) == 1 else (parts[0] + parts[1]) / 2
 
     @torch.no_grad()
-    def features(self, images: torch.Tensor) -> torch.Tensor:
-        """relu3 maps (N, D, H', W') of normalised images (N, 3, H, W)."""
-        return self.body(images.contiguous(memory_format=torch.channels_last)).contiguous()  # type: ignore[no-any-return]
-
-    @torch.no_grad()
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         return self.classify_features(self.features(image)[0])
 
@@ -128,7 +131,7 @@ class ScaleMap:
     scale_y: float
 
 
-def feature_maps(net: DetectorNet, image_rgb: np.ndarray, scales: list[float]) -> list[ScaleMap]:
+def feature_maps(features: FcnFeatures, image_rgb: np.ndarray, scales: list[float]) -> list[ScaleMap]:
     """relu3 maps of one uint8 RGB image at each scale (scales whose image is under a patch are skipped)."""
     maps = []
     height, width = image_rgb.shape[:2]
@@ -137,15 +140,15 @@ def feature_maps(net: DetectorNet, image_rgb: np.ndarray, scales: list[float]) -
         if min(scaled.shape[:2]) < 32:
             continue
         tensor = normalize(torch.from_numpy(np.ascontiguousarray(scaled)).permute(2, 0, 1)[None])
-        features = net.features(tensor)[0]
-        maps.append(ScaleMap(features.numpy(), scaled.shape[1] / width, scaled.shape[0] / height))
+        values = features(tensor)[0].numpy()
+        maps.append(ScaleMap(values, scaled.shape[1] / width, scaled.shape[0] / height))
     return maps
 
 
 def probability_maps(net: DetectorNet, image_rgb: np.ndarray, scales: list[float]) -> list[ScaleMap]:
     """Class probability maps of one uint8 RGB image (H, W, 3) at each scale."""
     out = []
-    for fmap in feature_maps(net, image_rgb, scales):
+    for fmap in feature_maps(net.features, image_rgb, scales):
         with torch.no_grad():
             probs = net.classify_features(torch.from_numpy(fmap.values))
         out.append(ScaleMap(probs.numpy(), fmap.scale_x, fmap.scale_y))

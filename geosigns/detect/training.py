@@ -8,6 +8,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -15,8 +16,16 @@ import torch
 from sklearn.linear_model import LogisticRegression
 
 from geosigns.catalogue import Catalogue
-from geosigns.detect.examples import ExampleSet, augment
-from geosigns.detect.fcn import LinearHead, inference_body
+from geosigns.detect.examples import (
+    IMAGE_SUFFIXES,
+    ExampleSet,
+    augment,
+    boxes_by_image,
+    read_box_csv,
+    read_crop_folder,
+    sample_background,
+)
+from geosigns.detect.fcn import FcnFeatures, LinearHead
 from geosigns.detect.features import FeatureNet, FeatureNetInfo, preprocess
 from geosigns.detect.forest import ForestConfig, forest_to_arrays, train_forest
 from geosigns.detect.model import BACKGROUND, NON_SIGN, OTHER, DetectorModel, ScaleConfig
@@ -48,7 +57,7 @@ class TrainConfig:
 def patch_features(feature_net: FeatureNet, patches: np.ndarray, batch: int = 512) -> np.ndarray:
     """relu3 feature vectors (N, D) of uint8 RGB patches (N, 32, 32, 3), computed exactly as the fully
     convolutional detector computes them."""
-    body = inference_body(feature_net)
+    body = FcnFeatures(feature_net)
     out = [body(preprocess(patches[i : i + batch])).flatten(1).numpy() for i in range(0, len(patches), batch)]
     return np.concatenate(out) if out else np.zeros((0, 0), np.float32)
 
@@ -84,25 +93,39 @@ def train_detector(
         signs = examples.labels != OTHER
         extra = augment(examples.patches[signs], config.augment_copies, rng)
         labels = np.repeat(examples.labels[signs], config.augment_copies)
-        train = ExampleSet.concat(
-            [train, ExampleSet(extra, labels, np.repeat(examples.sources[signs], config.augment_copies))]
-        )
-    classes = class_list(catalogue, list(train.labels))
-    column = {code: i for i, code in enumerate(classes)}
-    y = np.array([column[str(c)] for c in train.labels], dtype=np.int64)
-    log.info("training on %s", dict(sorted(train.counts().items())))
+        sources = np.repeat(examples.sources[signs], config.augment_copies)
+        train = ExampleSet.concat([train, ExampleSet(extra, labels, sources)])
     x = patch_features(feature_net, train.patches)
+    return fit_detector(x, train.labels.astype(str), catalogue, feature_net, feature_info, config, provenance)
+
+
+def fit_detector(
+    features: np.ndarray,
+    labels: np.ndarray,
+    catalogue: Catalogue,
+    feature_net: FeatureNet,
+    feature_info: FeatureNetInfo,
+    config: TrainConfig,
+    provenance: dict[str, Any] | None = None,
+) -> DetectorModel:
+    """The forest (and head) from ready feature vectors (N, D) and their string labels; lets callers add
+    negatives mined straight from cached feature maps."""
+    classes = class_list(catalogue, list(labels))
+    column = {code: i for i, code in enumerate(classes)}
+    y = np.array([column[str(c)] for c in labels], dtype=np.int64)
+    codes, counts = np.unique(labels, return_counts=True)
+    log.info("training on %s", dict(zip(codes.tolist(), counts.tolist(), strict=True)))
     forest = None
     if config.combine != "head":
-        forest = forest_to_arrays(train_forest(x, y, config.forest), n_classes=len(classes))
+        forest = forest_to_arrays(train_forest(features, y, config.forest), n_classes=len(classes))
     head = None
     if config.combine != "forest":
-        head = fit_linear_head(x, y, len(classes), config.head_c, config.head_class_weight, config.seed)
+        head = fit_linear_head(features, y, len(classes), config.head_c, config.head_class_weight, config.seed)
     sign_codes = [c for c in classes if c not in NON_SIGN]
     record = {
-        "train_counts": train.counts(),
+        "train_counts": dict(zip(codes.tolist(), counts.tolist(), strict=True)),
         "train_config": asdict(config),
-        "feature_net": feature_info.metadata.get("command", "unknown"),
+        "feature_net": feature_info.metadata,
         **(provenance or {}),
     }
     return DetectorModel(
@@ -137,3 +160,65 @@ def fit_linear_head(
     weight[model.classes_] = (coef / std).astype(np.float32)
     bias[model.classes_] = (intercept - (coef * mean / std).sum(axis=1)).astype(np.float32)
     return LinearHead(weight, bias)
+
+
+@dataclass(frozen=True)
+class TrainingData:
+    """Where the examples come from (see docs: a crop folder and/or full images with a box CSV)."""
+
+    crop_dir: Path | None = None
+    box_csv: Path | None = None
+    image_root: Path | None = None
+    background_dir: Path | None = None
+    n_background: int = 2000
+
+
+def load_training_data(data: TrainingData, codes: Sequence[str], seed: int) -> tuple[ExampleSet, ExampleSet]:
+    """Sign examples and background patches. Background windows come from ``background_dir`` and from
+    the box CSV's images (never touching a labelled box)."""
+    if data.crop_dir is None and data.box_csv is None:
+        raise DatasetError("give labelled examples: a crop folder (--examples) and/or a box CSV (--boxes)")
+    sets = []
+    avoid: dict[Path, np.ndarray] = {}
+    if data.crop_dir is not None:
+        sets.append(read_crop_folder(data.crop_dir, [*codes, OTHER, BACKGROUND]))
+    if data.box_csv is not None:
+        boxed = read_box_csv(data.box_csv, [*codes, OTHER], data.image_root)
+        sets.append(boxed)
+        avoid = boxes_by_image(data.box_csv, data.image_root)
+    examples = ExampleSet.concat(sets)
+    given_negatives = examples.labels == BACKGROUND
+    negatives = examples.take(given_negatives)
+    examples = examples.take(~given_negatives)
+    images = list(avoid)
+    if data.background_dir is not None:
+        if not data.background_dir.is_dir():
+            raise DatasetError(f"background folder {data.background_dir} does not exist")
+        images += sorted(p for p in data.background_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    if images and data.n_background:
+        sampled = sample_background(images, data.n_background, np.random.default_rng(seed), avoid)
+        negatives = ExampleSet.concat([negatives, sampled])
+    return examples, negatives
+
+
+def train_from_files(
+    data: TrainingData,
+    config: TrainConfig,
+    catalogue_path: Path | None = None,
+    features_path: Path | None = None,
+    provenance: dict[str, Any] | None = None,
+) -> DetectorModel:
+    """``geosigns train forest``: read the catalogue, feature network and examples, then train."""
+    from geosigns.catalogue import load_catalogue
+    from geosigns.detect.features import load_feature_net
+
+    catalogue = load_catalogue(catalogue_path)
+    feature_net, feature_info = load_feature_net(features_path)
+    examples, negatives = load_training_data(data, catalogue.codes, config.seed)
+    record = {
+        "data": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(data).items()},
+        "catalogue": str(catalogue_path) if catalogue_path else "built-in",
+        "features": str(features_path) if features_path else "built-in",
+        **(provenance or {}),
+    }
+    return train_detector(examples, negatives, catalogue, feature_net, feature_info, config, record)
