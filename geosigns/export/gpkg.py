@@ -7,12 +7,11 @@ written one would open and look valid).
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from geosigns.export.atomic import atomic_path
 from geosigns.records import CRS
 
 if TYPE_CHECKING:
@@ -27,12 +26,7 @@ def write_gpkg(path: Path, layers: Mapping[str, gpd.GeoDataFrame]) -> Path:
     import pyogrio
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".gpkg", dir=path.parent)
-    os.close(fd)
-    os.unlink(tmp_name)  # the GPKG driver wants to create the file itself
-    tmp = Path(tmp_name)
-    try:
+    with atomic_path(path) as tmp:
         for name, gdf in layers.items():
             out = _plain_columns(gdf.to_crs(CRS) if gdf.crs is not None and gdf.crs != CRS else gdf)
             if out.crs is None:
@@ -45,11 +39,6 @@ def write_gpkg(path: Path, layers: Mapping[str, gpd.GeoDataFrame]) -> Path:
                 geometry_type=LAYER_GEOMETRY.get(name),
                 promote_to_multi=False,
             )
-        os.replace(tmp, path)
-    finally:
-        for leftover in (tmp, tmp.with_name(tmp.name + "-journal"), tmp.with_name(tmp.name + "-wal")):
-            if leftover.exists():
-                leftover.unlink()
     return path
 
 

@@ -17,13 +17,12 @@ Choices (also in DESIGN.md):
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from geosigns import __version__
+from geosigns.export.atomic import atomic_path
 from geosigns.records import CRS
 
 if TYPE_CHECKING:
@@ -88,17 +87,10 @@ def signs_to_osm(signs: gpd.GeoDataFrame, catalogue: Catalogue | None = None) ->
 def write_osm(signs: gpd.GeoDataFrame, path: Path, catalogue: Catalogue | None = None) -> Path:
     """Write the signs as a JOSM file, atomically (temp file + rename)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tree = signs_to_osm(signs, catalogue)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            tree.write(fh, encoding="UTF-8", xml_declaration=True)
-            fh.write(b"\n")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_path(path) as tmp, tmp.open("wb") as fh:
+        tree.write(fh, encoding="UTF-8", xml_declaration=True)
+        fh.write(b"\n")
     return path
 
 

@@ -20,8 +20,6 @@ Class ids come from one AnnotationContext at the root, so boxes and signs share 
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -30,6 +28,8 @@ import numpy as np
 import pandas as pd
 import rerun as rr
 import rerun.blueprint as rrb
+
+from geosigns.export.atomic import atomic_path
 
 if TYPE_CHECKING:
     import geopandas as gpd
@@ -223,20 +223,15 @@ def write_recording(
 ) -> Path:
     """Log everything about one tour into ``path``; the file appears only once it is complete."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".rrd", dir=path.parent)
-    os.close(fd)
     rec = rr.RecordingStream("geosigns")
-    try:
+    with atomic_path(path) as tmp:
         rec.save(tmp, default_blueprint=blueprint())
-        rec.send_recording_name(name)
-        _log_tour(rec, tour, decisions, detections, observations, signs)
-        rec.flush()
-        rec.disconnect()
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        try:
+            rec.send_recording_name(name)
+            _log_tour(rec, tour, decisions, detections, observations, signs)
+            rec.flush()
+        finally:
+            rec.disconnect()  # closes the file, also when logging failed
     return path
 
 

@@ -1,0 +1,222 @@
+"""The pipeline on a tiny simulated tour: stages, reports, reuse, refusal, resume, several tours, CLI."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import xml.etree.ElementTree as ET
+from collections.abc import Callable
+from pathlib import Path
+
+import geopandas as gpd
+import pandas as pd
+import pyogrio
+import pytest
+from click.testing import CliRunner
+
+import geosigns.detect as detect_stage
+from geosigns.cli import cli
+from geosigns.errors import OutputExistsError
+from geosigns.localize.simulate import SimulationConfig, simulate_tour
+from geosigns.pipeline import process
+
+STAGES = ["ingest", "filter", "detect", "localize", "export"]
+# keep about a third of this short ride's frames (the defaults are tuned for long real rides)
+FILTER_TOML = "\n[filter]\nbump_k = 1.2\nspeed_drop_threshold_mps2 = 0.1\n"
+
+
+@pytest.fixture(scope="module")
+def sim_tour(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("sim") / "ride"
+    simulate_tour(root, SimulationConfig(seed=2, n_frames=24, image_width_px=480, image_height_px=270))
+    with (root / "tour.toml").open("a") as fh:
+        fh.write(FILTER_TOML)
+    return root
+
+
+@pytest.fixture
+def tour(sim_tour: Path, tmp_path: Path) -> Path:
+    """A private copy, so tests may edit it."""
+    return Path(shutil.copytree(sim_tour, tmp_path / "ride"))
+
+
+@pytest.fixture
+def truth_detector(monkeypatch: pytest.MonkeyPatch) -> list[list[str]]:
+    """Stand-in detector: the simulator's true boxes of each frame asked for. Returns the calls made."""
+    calls: list[list[str]] = []
+
+    class TruthModel:
+        from geosigns.catalogue import load_catalogue
+
+        catalogue = load_catalogue()
+
+    def detect_images(model: object, paths: list[Path], cfg: object) -> pd.DataFrame:
+        calls.append([Path(p).name for p in paths])
+        truth = pd.read_csv(Path(paths[0]).parents[1] / "truth_detections.csv")
+        names = {Path(p).name: str(p) for p in paths}
+        found = truth[truth["file"].isin(names)].copy()
+        return found.assign(file=found["file"].map(names), score=0.9)
+
+    monkeypatch.setattr(detect_stage, "load_model", lambda path=None: TruthModel())
+    monkeypatch.setattr(detect_stage, "detect_images", detect_images)
+    return calls
+
+
+def _mtimes(out: Path) -> dict[str, int]:
+    return {p.name: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
+
+
+def test_one_tour_runs_every_stage_and_writes_every_output(
+    tour: Path, tmp_path: Path, truth_detector: list[list[str]]
+) -> None:
+    out = tmp_path / "out"
+    result = process([tour], out)
+    reports = result.tours["ride"]
+    assert list(reports) == STAGES and not any(r["reused"] for r in reports.values())
+    for stage in STAGES:
+        on_disk = json.loads((out / "reports" / f"{stage}.json").read_text())
+        assert on_disk["finished"] is True and on_disk["wall_s"] >= 0
+
+    filtered = pd.read_csv(out / "filter.csv")
+    assert reports["ingest"]["frames"] == 24 == len(filtered)
+    kept = set(filtered.loc[filtered["keep"], "file"])
+    assert reports["filter"]["kept"] == len(kept) > 0
+    assert {f for call in truth_detector for f in call} == kept  # only kept frames are detected
+    truth = pd.read_csv(tour / "truth_detections.csv")
+    assert reports["detect"]["detections"] == int(truth["file"].isin(kept).sum())
+
+    signs = gpd.read_file(out / "signs.geojson")
+    assert len(signs) == reports["localize"]["signs"] > 0
+    truth_signs = gpd.read_file(tour / "ground_truth.geojson").to_crs(32633)
+    nearest_m = [truth_signs.distance(p).min() for p in signs.to_crs(32633).geometry]
+    assert max(nearest_m) < 15.0  # GPS σ 3 m, correlated: a few metres off, never at another post
+    layers = dict(pyogrio.list_layers(out / "signs.gpkg").tolist())
+    assert layers == {"signs": "Point", "observations": "Point", "track": "LineString", "frames": "Point"}
+    assert len(gpd.read_file(out / "signs.gpkg", layer="frames")) == 24
+    nodes = ET.parse(out / "signs.osm").getroot().findall("node")
+    assert len(nodes) == len(signs)
+    assert (out / "tour.rrd").read_bytes()[:3] == b"RRF"
+    assert not (out / "cache").exists()  # the detection cache is gone once detections.csv exists
+
+
+def test_a_rerun_reuses_everything_and_touches_nothing(
+    tour: Path, tmp_path: Path, truth_detector: list[list[str]]
+) -> None:
+    out = tmp_path / "out"
+    process([tour], out)
+    before, n_calls = _mtimes(out), len(truth_detector)
+    result = process([tour], out)
+    assert all(r["reused"] for r in result.tours["ride"].values())
+    assert _mtimes(out) == before and len(truth_detector) == n_calls
+
+
+def test_changed_inputs_are_refused_without_force_and_redone_with_it(
+    tour: Path, tmp_path: Path, truth_detector: list[list[str]]
+) -> None:
+    out = tmp_path / "out"
+    process([tour], out)
+    toml = (tour / "tour.toml").read_text()
+    (tour / "tour.toml").write_text(toml.replace("bump_k = 1.2", "bump_k = 2.0"))
+    before = _mtimes(out)
+    with pytest.raises(OutputExistsError, match=r"filter\.csv was made from other inputs.*--force"):
+        process([tour], out)
+    assert _mtimes(out)["filter.csv"] == before["filter.csv"]
+    result = process([tour], out, force=True)
+    assert not any(r["reused"] for r in result.tours["ride"].values())
+    assert _mtimes(out)["filter.csv"] != before["filter.csv"]
+
+
+def test_interrupted_detection_resumes_from_the_per_frame_cache(
+    tour: Path, tmp_path: Path, truth_detector: list[list[str]], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out = tmp_path / "out"
+    detect = detect_stage.detect_images
+
+    def interrupted(model: object, paths: list[Path], cfg: object) -> pd.DataFrame:
+        if len(truth_detector) == 1:  # the first chunk went through; Ctrl+C during the second
+            raise KeyboardInterrupt
+        return detect(model, paths, cfg)
+
+    monkeypatch.setattr(detect_stage, "detect_images", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        process([tour], out)
+    first_chunk = truth_detector[0]
+    assert not (out / "detections.csv").exists()
+    assert json.loads((out / "reports" / "detect.json").read_text())["finished"] is False
+
+    monkeypatch.setattr(detect_stage, "detect_images", detect)
+    result = process([tour], out)  # same inputs: no --force needed
+    detect_report = result.tours["ride"]["detect"]
+    assert detect_report["frames_from_cache"] == len(first_chunk)
+    redone = {f for call in truth_detector[1:] for f in call}
+    assert redone.isdisjoint(first_chunk) and len(redone) == detect_report["frames"] - len(first_chunk)
+
+
+def test_several_tours_get_own_folders_and_fused_signs(
+    tour: Path, tmp_path: Path, truth_detector: list[list[str]]
+) -> None:
+    second = Path(shutil.copytree(tour, tmp_path / "again" / "ride"))  # same name: gets a suffix
+    out = tmp_path / "out"
+    result = process([tour, second], out)
+    assert sorted(result.tours) == ["ride", "ride-2"]
+    for name in result.tours:
+        assert (out / name / "signs.geojson").exists() and (out / name / "tour.rrd").exists()
+    assert result.fused is not None and result.fused["tours"] == 2
+    per_tour = len(gpd.read_file(out / "ride" / "signs.geojson"))
+    fused = gpd.read_file(out / "signs.geojson")
+    # the same ride twice: the same signs, each seen twice as often
+    assert len(fused) == per_tour
+    assert (
+        fused["n_observations"].sum()
+        == 2 * gpd.read_file(out / "ride" / "signs.geojson")["n_observations"].sum()
+    )
+    assert not (out / "tour.rrd").exists()
+
+
+def _cli(*args: str) -> tuple[int, str, str]:
+    result = CliRunner().invoke(cli, list(args))
+    return result.exit_code, result.stdout, result.stderr
+
+
+def test_cli_process_prints_a_summary_and_json(
+    tour: Path, tmp_path: Path, truth_detector: list[list[str]]
+) -> None:
+    out = tmp_path / "out"
+    code, stdout, _ = _cli("process", str(tour), "-o", str(out))
+    assert code == 0
+    assert "detect" in stdout and f"results in {out}" in stdout
+    code, stdout, _ = _cli("process", str(tour), "-o", str(out), "--format", "json")
+    assert code == 0
+    doc = json.loads(stdout)
+    assert all(doc["tours"]["ride"][stage]["reused"] for stage in STAGES)
+
+
+@pytest.mark.parametrize(
+    ("spoil", "message"),
+    [
+        (lambda tour: (tour / "gps.csv").unlink(), "gps"),
+        (lambda tour: (tour / "tour.toml").write_text("[filter]\nbump_kk = 1\n"), "bump_kk"),
+    ],
+)
+def test_cli_bad_input_is_one_line_and_exit_1(
+    tour: Path, tmp_path: Path, truth_detector: list[list[str]], spoil: Callable[[Path], None], message: str
+) -> None:
+    spoil(tour)
+    code, stdout, stderr = _cli("process", str(tour), "-o", str(tmp_path / "out"))
+    assert code == 1 and stdout == ""
+    assert stderr.startswith("Error: ") and message in stderr and stderr.count("\n") == 1
+    assert not (tmp_path / "out" / "signs.geojson").exists()
+
+
+def test_cli_refuses_to_overwrite_other_results(
+    tour: Path, tmp_path: Path, truth_detector: list[list[str]]
+) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "signs.gpkg").write_text("someone else's file")
+    (out / "frames.csv").write_text("file,time_s\n")
+    code, _, stderr = _cli("process", str(tour), "-o", str(out))
+    assert code == 1 and "--force" in stderr
+    assert (out / "signs.gpkg").read_text() == "someone else's file"
+    code, _, _ = _cli("process", str(tour), "-o", str(out), "--force")
+    assert code == 0 and (out / "signs.gpkg").read_bytes()[:15] == b"SQLite format 3"
