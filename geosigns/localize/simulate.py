@@ -41,6 +41,7 @@ import numpy as np
 import pandas as pd
 from scipy.spatial import cKDTree
 
+from geosigns import __version__
 from geosigns.catalogue import Catalogue, SignClass, load_catalogue
 from geosigns.errors import DatasetError, GeosignsError, OutputExistsError
 from geosigns.export.geojson import write_geojson
@@ -58,6 +59,7 @@ log = logging.getLogger(__name__)
 GRAVITY_MPS2 = 9.81
 EARTH_FIELD_UT = (18.5, 46.0)  # horizontal (to magnetic north), vertical (down) in Berlin
 NEAR_M = 0.5
+ROAD_NEAR_M = 2.0  # the ground under the first ~3 m is below the image anyway
 PANEL_GAP_M = 0.05
 TIME_ZONE = timezone(timedelta(hours=2))  # written times carry a Berlin summer offset
 PLATES_FOR = {  # which plate may hang under which main sign
@@ -436,10 +438,10 @@ def _draw_road(
         quad = np.array([*road[i], *road[i - 1][::-1]])
         pts = np.column_stack([quad, np.zeros(4)])
         px, z = camera.project(pts, e, n, h)
-        if (z < NEAR_M).any() or z.min() > 90.0:
+        if (z < ROAD_NEAR_M).any() or z.min() > 90.0:
             continue
         shade = 90 + 3 * (i % 2)
-        cv2.fillConvexPoly(img, np.round(px).astype(np.int32), (shade, shade, shade + 4), cv2.LINE_AA)
+        cv2.fillPoly(img, [np.round(px).astype(np.int32)], (shade, shade, shade + 4), cv2.LINE_AA)
 
 
 def _draw_facade(
@@ -663,7 +665,8 @@ def _staging(out_dir: Path, force: bool) -> Iterator[Path]:
 
 
 def _config_json(cfg: SimulationConfig) -> dict[str, Any]:
-    return {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(cfg).items()}
+    values = {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(cfg).items()}
+    return {"geosigns_version": __version__, **values}
 
 
 def simulate_tour(out_dir: Path, cfg: SimulationConfig, force: bool = False) -> SimulationResult:
@@ -766,9 +769,9 @@ def simulate_tour(out_dir: Path, cfg: SimulationConfig, force: bool = False) -> 
 
 
 def _road_edges(traj: Trajectory, seen_s: tuple[float, float], half_width_m: float = 3.0) -> np.ndarray:
-    """Left/right edge points (N, 2, 2) every 2 m along the route, up to 100 m beyond the last frame."""
+    """Left/right edge points (N, 2, 2) every metre along the route, up to 100 m beyond the last frame."""
     d_lo, d_hi = np.interp(seen_s, traj.time_s, traj.distance_samples_m)
-    d = np.arange(max(0.0, d_lo - 10.0), min(traj.distance_samples_m[-1], d_hi + 100.0), 2.0)
+    d = np.arange(max(0.0, d_lo - 10.0), min(traj.distance_samples_m[-1], d_hi + 100.0), 1.0)
     t = traj.time_at_distance(d)
     e, n = traj.position(t)
     h = np.radians(traj.heading_deg(t))
