@@ -59,11 +59,13 @@ class LocalizeConfig:
     """
 
     projection: str = "pinhole"  # or "paper": the linear AOV bearing and depth-as-range of Sec. IV
-    gps_filter: bool = True  # drop observations with worse GPS than max_gps_accuracy_m (paper VI-E)
+    gps_filter: bool = False  # paper VI-E: drop sightings with worse GPS than max_gps_accuracy_m. Off:
+    # fusion weighs passes by their accuracy already, and the filter loses ~18 % of the signs
+    # (benchmarks/localization)
     max_gps_accuracy_m: float | None = None  # None: the tour's mean accuracy, as in the paper
     max_distance_m: float = 60.0  # farther sightings (boxes of a few pixels) are dropped
     default_gps_accuracy_m: float = 5.0  # assumed where a fix reports no accuracy
-    bearing_sigma_deg: float = 1.5  # heading + box-centre error of one sighting
+    bearing_sigma_deg: float = 3.0  # heading error of one sighting (GPS course: ~3° at 5 m/s)
     distance_sigma_rel: float = 0.1  # relative error of the box-width distance
     gps_correlation_s: float = 30.0  # GPS error correlation time (Gauss-Markov); passes split at gaps
     cluster_gate: float = 3.5  # max normalized distance between two sightings of one sign

@@ -135,54 +135,114 @@ def _measurement_var(s: _Sightings, cfg: LocalizeConfig) -> np.ndarray:
 
 
 def _gps_difference_var(s: _Sightings, i: np.ndarray, j: np.ndarray, cfg: LocalizeConfig) -> np.ndarray:
-    """Per-axis variance of the GPS error difference between sightings i and j (Gauss–Markov)."""
-    var_i, var_j = s.gps_sigma_m[i] ** 2, s.gps_sigma_m[j] ** 2
+    """Per-axis variance of the GPS error difference between sightings i and j of one tour (Gauss–Markov)."""
     rho = np.exp(-np.abs(s.time_s[i] - s.time_s[j]) / cfg.gps_correlation_s)
-    same_tour = s.tour[i] == s.tour[j]
-    return np.where(same_tour, (var_i + var_j) * (1.0 - rho), var_i + var_j)
+    return (s.gps_sigma_m[i] ** 2 + s.gps_sigma_m[j] ** 2) * (1.0 - rho)
 
 
 def _pair_distance(
     s: _Sightings, i: np.ndarray, j: np.ndarray, compatible: np.ndarray, cfg: LocalizeConfig
 ) -> np.ndarray:
-    """Normalized distance between single-view points; ``_NO_LINK`` where the pair cannot be one sign."""
+    """Normalized distance between single-view points of one tour; ``_NO_LINK`` where they cannot be one sign.
+
+    Tours are kept apart here: their signs are matched afterwards by :func:`merge_tours`, on fitted
+    positions, where the GPS errors of whole passes can be compared.
+    """
     mvar = _measurement_var(s, cfg)
     var = mvar[i] + mvar[j] + _gps_difference_var(s, i, j, cfg)
     dist = np.linalg.norm(s.point_xy[i] - s.point_xy[j], axis=1) / np.sqrt(var)
     forbidden = (
-        ~compatible[s.class_code[i], s.class_code[j]]
+        (s.tour[i] != s.tour[j])
+        | ~compatible[s.class_code[i], s.class_code[j]]
         | (angle_diff_deg(s.heading_deg[i], s.heading_deg[j]) > cfg.max_facing_diff_deg)
         | ((s.file[i] == s.file[j]) & (_box_iou(s.box_xyxy[i], s.box_xyxy[j]) < 0.5))
     )
     return np.where(forbidden, _NO_LINK, dist)
 
 
-def group_sightings(s: _Sightings, compatible: np.ndarray, cfg: LocalizeConfig) -> np.ndarray:
-    """Label each sighting with its sign (0..k-1)."""
-    n = len(s.distance_m)
-    if n == 0:
-        return np.zeros(0, dtype=int)
-    max_var = 2.0 * _measurement_var(s, cfg).max() + 2.0 * (s.gps_sigma_m.max() ** 2)
-    pairs = cKDTree(s.point_xy).query_pairs(cfg.cluster_gate * np.sqrt(max_var), output_type="ndarray")
-    d = _pair_distance(s, pairs[:, 0], pairs[:, 1], compatible, cfg)
-    linked = pairs[d <= cfg.cluster_gate]
+def _cluster(
+    points_xy: np.ndarray,
+    radius_m: float,
+    distance: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    gate: float,
+) -> np.ndarray:
+    """Complete-linkage clusters (every pair within ``gate``) of items whose ``distance`` is gated.
+
+    Only pairs closer than ``radius_m`` can link; clustering runs per connected group of gated pairs,
+    which keeps it near-linear in the number of items.
+    """
+    n = len(points_xy)
+    pairs = cKDTree(points_xy).query_pairs(radius_m, output_type="ndarray")
+    linked = pairs[distance(pairs[:, 0], pairs[:, 1]) <= gate]
     graph = coo_matrix((np.ones(len(linked)), (linked[:, 0], linked[:, 1])), shape=(n, n))
     _, component = connected_components(graph, directed=False)
-
     labels = np.full(n, -1, dtype=int)
     next_label = 0
     for comp in np.unique(component):
         members = np.flatnonzero(component == comp)
-        if len(members) <= 2:  # a linked pair passed the gate already
+        if len(members) <= 2:  # a single item, or a pair that passed the gate
             labels[members] = next_label
             next_label += 1
             continue
         ii, jj = np.triu_indices(len(members), k=1)
-        condensed = _pair_distance(s, members[ii], members[jj], compatible, cfg)  # triu order = condensed
-        sub = fcluster(linkage(condensed, method="complete"), t=cfg.cluster_gate, criterion="distance")
+        condensed = distance(members[ii], members[jj])  # triu order = condensed order
+        sub = fcluster(linkage(condensed, method="complete"), t=gate, criterion="distance")
         labels[members] = next_label + sub - 1
         next_label += int(sub.max())
     return labels
+
+
+def group_sightings(s: _Sightings, compatible: np.ndarray, cfg: LocalizeConfig) -> np.ndarray:
+    """Label each sighting with its sign within its tour (0..k-1)."""
+    if len(s.distance_m) == 0:
+        return np.zeros(0, dtype=int)
+    max_var = 2.0 * _measurement_var(s, cfg).max() + 2.0 * (s.gps_sigma_m.max() ** 2)
+    return _cluster(
+        s.point_xy,
+        cfg.cluster_gate * float(np.sqrt(max_var)),
+        lambda i, j: _pair_distance(s, i, j, compatible, cfg),
+        cfg.cluster_gate,
+    )
+
+
+def merge_tours(
+    s: _Sightings,
+    labels: np.ndarray,
+    fits: dict[int, tuple[np.ndarray, np.ndarray, int]],
+    compatible: np.ndarray,
+    cfg: LocalizeConfig,
+) -> np.ndarray:
+    """Join the per-tour signs that are one physical sign; returns new labels for the sightings.
+
+    Two signs of different tours link when their fitted positions agree within ``cluster_gate``
+    (Mahalanobis, with both covariances — which hold each pass's GPS error), their classes are
+    compatible and they face the same way.
+    """
+    keys = np.array(sorted(fits))
+    if len(np.unique(s.tour)) < 2 or len(keys) < 2:
+        return labels
+    centre = np.array([fits[k][0] for k in keys])
+    cov = np.array([fits[k][1] for k in keys])
+    members = [np.flatnonzero(labels == k) for k in keys]
+    tour = np.array([s.tour[m[0]] for m in members])
+    code = np.array([np.bincount(s.class_code[m]).argmax() for m in members])
+    heading = np.array([circular_mean_deg(s.heading_deg[m]) for m in members])
+
+    def distance(i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        delta = centre[i] - centre[j]
+        d2 = np.einsum("ni,nij,nj->n", delta, np.linalg.inv(cov[i] + cov[j]), delta)
+        forbidden = (
+            (tour[i] == tour[j])
+            | ~compatible[code[i], code[j]]
+            | (angle_diff_deg(heading[i], heading[j]) > cfg.max_facing_diff_deg)
+        )
+        return np.where(forbidden, _NO_LINK, np.sqrt(d2))
+
+    max_sigma = float(np.sqrt(2.0 * np.linalg.eigvalsh(cov).max()))
+    group = _cluster(centre, cfg.cluster_gate * max_sigma, distance, cfg.cluster_gate)
+    lookup = np.zeros(int(labels.max()) + 1, dtype=int)
+    lookup[keys] = group
+    return lookup[labels]
 
 
 def absorb_strays(
@@ -192,11 +252,12 @@ def absorb_strays(
     compatible: np.ndarray,
     cfg: LocalizeConfig,
 ) -> np.ndarray:
-    """Move the sightings of tiny groups into a bigger group whose sign their rays point at.
+    """Move the sightings of tiny groups into a bigger group of the same tour that they belong to.
 
-    A box cut too small or too large slides its single-view point along the ray, away from the
-    sign's other sightings, while its bearing still points at the sign: gate on the ray's miss and a
-    plausible distance ratio instead of on the point.
+    Two cues, either suffices: the stray's rays point at the bigger group's sign at a plausible
+    distance (a box cut too small or too large slides the single-view point along its ray), or the
+    stray lies inside the bigger group's track in time (a GPS jump or a heading spike in the middle
+    of a sign's sightings moves one or two of them far away).
     """
     sizes = np.bincount(labels)
     targets = np.array([k for k in centres if sizes[k] > cfg.max_stray_size], dtype=int)
@@ -204,6 +265,10 @@ def absorb_strays(
     if len(targets) == 0:
         return out
     centre_xy = np.array([centres[k] for k in targets])
+    members = [np.flatnonzero(labels == k) for k in targets]
+    t_first = np.array([s.time_s[m].min() for m in members])
+    t_last = np.array([s.time_s[m].max() for m in members])
+    target_tour = np.array([s.tour[m[0]] for m in members])
     bearing_var = np.radians(cfg.bearing_sigma_deg) ** 2
     for k in np.flatnonzero((sizes > 0) & (sizes <= cfg.max_stray_size)):
         idx = np.flatnonzero(labels == k)
@@ -213,18 +278,19 @@ def absorb_strays(
         along = np.linalg.norm(rel, axis=2)
         miss = np.abs(unit[:, None, 0] * rel[..., 1] - unit[:, None, 1] * rel[..., 0])
         ratio = s.distance_m[idx][:, None] / along
-        gps_var = 2.0 * s.gps_sigma_m[idx][:, None] ** 2
-        score = miss / np.sqrt(bearing_var * along**2 + gps_var)
-        ok = (
+        score = miss / np.sqrt(bearing_var * along**2 + 2.0 * s.gps_sigma_m[idx][:, None] ** 2)
+        on_ray = (
             (score <= cfg.cluster_gate)
             & (ratio <= cfg.max_distance_ratio)
             & (ratio >= 1.0 / cfg.max_distance_ratio)
         ).all(axis=0)
+        in_track = (
+            (target_tour == s.tour[idx[0]]) & (t_first < s.time_s[idx].min()) & (s.time_s[idx].max() < t_last)
+        )
         for t in np.argsort(score.sum(axis=0)):
-            if not ok[t]:
-                break
-            members = np.flatnonzero(labels == targets[t])
-            ii, jj = np.repeat(idx, len(members)), np.tile(members, len(idx))
+            if not (on_ray[t] or in_track[t]):
+                continue
+            ii, jj = np.repeat(idx, len(members[t])), np.tile(members[t], len(idx))
             if (_pair_distance(s, ii, jj, compatible, cfg) < _NO_LINK).all():
                 out[idx] = targets[t]
                 break
@@ -351,12 +417,20 @@ def fuse(
     moved = absorb_strays(s, labels, {k: fit[0] for k, fit in fits.items()}, compatible, cfg)
     for k in set(moved[moved != labels]):
         fits[k] = fit_sign(s, np.flatnonzero(moved == k), cfg)
-    kept, labels = np.unique(moved, return_inverse=True)
+    fits = {k: fits[k] for k in np.unique(moved)}
+    merged = merge_tours(s, moved, fits, compatible, cfg)
+    kept, labels = np.unique(merged, return_inverse=True)
+    fits = {
+        label: fits[int(np.unique(moved[merged == k])[0])]
+        if len(np.unique(moved[merged == k])) == 1
+        else fit_sign(s, np.flatnonzero(merged == k), cfg)
+        for label, k in enumerate(kept)
+    }
 
     groups = []
-    for label, k in enumerate(kept):
+    for label in range(len(kept)):
         idx = np.flatnonzero(labels == label)
-        xy, cov, n_passes = fits[k]
+        xy, cov, n_passes = fits[label]
         scores = obs["score"].to_numpy(dtype=float)[idx]
         code = _main_class([s.classes[c] for c in s.class_code[idx]], scores, catalogue)
         groups.append(

@@ -116,3 +116,24 @@ def test_angles() -> None:
     assert angle_diff_deg(350.0, 10.0) == pytest.approx(20.0)
     assert angle_diff_deg(10.0, 350.0 + 360.0) == pytest.approx(20.0)
     assert angle_diff_deg(350.0, circular_mean_deg(np.array([340.0, 0.0]))) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_gps_jump_inside_a_track_does_not_make_a_second_sign() -> None:
+    frames, detections, truth = ride([TrueSign("DE:240", 80.0, 4.0)])
+    seen = sorted(set(detections["file"]))
+    jumped = frames["file"].isin(seen[2:4])  # two frames in the middle of the sightings
+    frames.loc[jumped, "lat"] += 12.0 / 111_000.0  # 12 m north, the accuracy says nothing
+    obs = project_detections(frames, detections, CAT, CAMERA)
+    _, signs = fuse(obs, CAT, CFG)
+    assert len(signs) == 1
+    assert _errors(signs, truth)[0] < 1.0  # the robust fit leaves the jumped sightings out
+
+
+def test_the_same_sign_from_two_tours_stays_one_sign_but_neighbours_do_not_merge() -> None:
+    signs_true = [TrueSign("DE:240", 60.0, 4.0), TrueSign("DE:240", 90.0, 4.0)]
+    a, truth = _observe(signs_true, gps_offset_m=(2.0, 1.5), prefix="a")
+    b, _ = _observe(signs_true, gps_offset_m=(-1.5, -2.0), prefix="b")
+    obs = pd.concat([a.assign(tour="a"), b.assign(tour="b")], ignore_index=True)
+    _, signs = fuse(obs, CAT, CFG)
+    assert len(signs) == 2 and (signs["n_passes"] == 2).all()
+    assert _errors(signs, truth).max() < 0.6  # the two passes' GPS errors nearly cancel
