@@ -377,7 +377,13 @@ def _image_size(ctx: click.Context, param: click.Parameter, value: str) -> tuple
     default=None,
     help="Take the signs from this Mapillary GeoJSON layout near the route instead of placing them.",
 )
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True, help="Route, signs and scenery (and noise).")
+@click.option(
+    "--noise-seed",
+    type=int,
+    default=None,
+    help="Another pass over the same route and signs: fresh GPS, sensor and image noise.",
+)
 @click.option("--frames", "n_frames", type=click.IntRange(min=1), default=60, show_default=True)
 @click.option("--hfov-deg", type=click.FloatRange(1, 170), default=60.0, show_default=True)
 @click.option(
@@ -397,6 +403,7 @@ def simulate(
     ride_start_s: float,
     mapillary: Path | None,
     seed: int,
+    noise_seed: int | None,
     n_frames: int,
     hfov_deg: float,
     image_size: tuple[int, int],
@@ -412,6 +419,7 @@ def simulate(
         raise click.UsageError("--synthetic and --ride exclude each other")
     cfg = SimulationConfig(
         seed=seed,
+        noise_seed=noise_seed,
         n_frames=n_frames,
         ride=ride,
         ride_start_s=ride_start_s,

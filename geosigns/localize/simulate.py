@@ -81,6 +81,7 @@ class SimulationConfig:
     """Everything that shapes a simulated tour; the same config and seed give the same tour."""
 
     seed: int = 0
+    noise_seed: int | None = None  # set: another pass over the same route and signs, with fresh sensor noise
     n_frames: int = 60
     frame_interval_s: float = 1.0
     start_time_s: float = 1780308000.0  # 2026-06-01 10:00 UTC
@@ -675,6 +676,9 @@ def simulate_tour(out_dir: Path, cfg: SimulationConfig, force: bool = False) -> 
     catalogue = load_catalogue()
     rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(cfg.seed).spawn(6)]
     traj_rng, sign_rng, scene_rng, gps_rng, imu_rng, render_rng = rngs
+    if cfg.noise_seed is not None:
+        noise = np.random.SeedSequence((cfg.seed, cfg.noise_seed)).spawn(3)
+        gps_rng, imu_rng, render_rng = (np.random.default_rng(s) for s in noise)
     pad_s = 5.0
     span_s = (cfg.n_frames - 1) * cfg.frame_interval_s
     if cfg.ride is not None:

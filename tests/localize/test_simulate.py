@@ -195,6 +195,16 @@ def test_unrendered_tour_has_the_same_truth_and_sensors(tmp_path: Path) -> None:
     assert not fast.rendered and fast.n_truth_boxes == drawn.n_truth_boxes > 0
 
 
+def test_another_pass_keeps_the_world_and_renews_the_noise(tmp_path: Path) -> None:
+    cfg = SimulationConfig(seed=7, n_frames=40, render=False)
+    first = simulate_tour(tmp_path / "a", dataclasses.replace(cfg, noise_seed=1)).out_dir
+    second = simulate_tour(tmp_path / "b", dataclasses.replace(cfg, noise_seed=2)).out_dir
+    for name in ("ground_truth.geojson", "truth_track.csv", "truth_detections.csv"):
+        assert (first / name).read_bytes() == (second / name).read_bytes()
+    gps_a, gps_b = pd.read_csv(first / "gps.csv"), pd.read_csv(second / "gps.csv")
+    assert (gps_a["lat"] - gps_b["lat"]).abs().max() * 111_320 > 0.5
+
+
 def test_tour_files_are_consistent(tmp_path: Path) -> None:
     result = simulate_tour(tmp_path / "tour", SimulationConfig(seed=5, n_frames=60, render=False))
     root = result.out_dir
