@@ -146,6 +146,7 @@ def train_features(
 def evaluate_features(gtsrb_dir: Path, model_path: Path | None, fmt: str) -> None:
     """Accuracy of the feature network's classifier on the GTSRB test images of its classes."""
     from geosigns.detect.features import load_feature_net
+    from geosigns.detect.gtsrb import CLASS_NAMES
     from geosigns.detect.train_features import evaluate_feature_net
 
     net, info = load_feature_net(model_path)
@@ -157,7 +158,8 @@ def evaluate_features(gtsrb_dir: Path, model_path: Path | None, fmt: str) -> Non
         f"accuracy {result.accuracy:.4f} on {result.n} GTSRB test images ({len(info.class_ids)} classes)"
     )
     for pair in result.confused_pairs[:5]:
-        click.echo(f"  {pair['true']:>2} -> {pair['predicted']:>2}: {pair['count']}")
+        true, predicted = CLASS_NAMES[pair["true"]], CLASS_NAMES[pair["predicted"]]
+        click.echo(f"  {pair['count']:>4} x {pair['true']} {true} -> {pair['predicted']} {predicted}")
 
 
 # detect: forest / detect ---------------------------------------------------------------------------
