@@ -38,6 +38,47 @@ _OFFICIAL_TEST_CSV = (
     "GT-final_test.csv",
 )
 INDEX_COLUMNS = ("path", "x1", "y1", "x2", "y2", "class_id")
+CLASS_NAMES = (
+    *(f"speed limit {v}" for v in (20, 30, 50, 60, 70, 80)),
+    "end of speed limit 80",
+    "speed limit 100",
+    "speed limit 120",
+    "no overtaking",
+    "no overtaking (trucks)",
+    "priority at next intersection",
+    "priority road",
+    "give way",
+    "stop",
+    "no vehicles",
+    "no trucks",
+    "no entry",
+    "danger",
+    "bend left",
+    "bend right",
+    "double bend",
+    "uneven road",
+    "slippery road",
+    "road narrows",
+    "road works",
+    "traffic signals",
+    "pedestrians",
+    "children crossing",
+    "cycles crossing",
+    "snow",
+    "wild animals",
+    "end of all restrictions",
+    "turn right",
+    "turn left",
+    "ahead only",
+    "straight or right",
+    "straight or left",
+    "keep right",
+    "keep left",
+    "roundabout",
+    "end of no overtaking",
+    "end of no overtaking (trucks)",
+)
+"""GTSRB class id -> short English name (after the GTSDB ReadMe's class list)."""
 
 
 @dataclass(frozen=True)

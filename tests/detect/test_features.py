@@ -45,6 +45,7 @@ def _random_net(n_classes: int = 5, seed: int = 0) -> FeatureNet:
     net = FeatureNet(n_classes)
     for module in net.modules():
         if isinstance(module, torch.nn.BatchNorm2d):
+            assert module.running_mean is not None and module.running_var is not None
             module.running_mean.uniform_(-0.2, 0.2)
             module.running_var.uniform_(0.5, 2.0)
             module.weight.data.uniform_(0.5, 1.5)
