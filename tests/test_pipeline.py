@@ -9,9 +9,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 import geopandas as gpd
+import numpy as np
 import pandas as pd
 import pyogrio
 import pytest
+import torch
 from click.testing import CliRunner
 
 import geosigns.detect as detect_stage
@@ -21,17 +23,51 @@ from geosigns.localize.simulate import SimulationConfig, simulate_tour
 from geosigns.pipeline import process
 
 STAGES = ["ingest", "filter", "detect", "localize", "export"]
-# keep about a third of this short ride's frames (the defaults are tuned for long real rides)
-FILTER_TOML = "\n[filter]\nbump_k = 1.2\nspeed_drop_threshold_mps2 = 0.1\n"
+# keep about a third of this short ride's frames (the defaults are tuned for long real rides), and only
+# candidates the tiny test model is fairly sure of (its random features make many weak ones)
+TEST_TOML = "\n[filter]\nbump_k = 1.2\nspeed_drop_threshold_mps2 = 0.1\n\n[detect]\nt_min = 0.5\n"
 
 
 @pytest.fixture(scope="module")
 def sim_tour(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("sim") / "ride"
-    simulate_tour(root, SimulationConfig(seed=2, n_frames=24, image_width_px=480, image_height_px=270))
+    simulate_tour(root, SimulationConfig(seed=2, n_frames=24, image_width_px=320, image_height_px=180))
     with (root / "tour.toml").open("a") as fh:
-        fh.write(FILTER_TOML)
+        fh.write(TEST_TOML)
     return root
+
+
+@pytest.fixture(scope="module")
+def model_path(sim_tour: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny real detector: random CNN features, a 10-tree forest fitted on the tour's true boxes."""
+    from geosigns.catalogue import load_catalogue
+    from geosigns.detect.examples import read_box_csv, sample_background
+    from geosigns.detect.features import FeatureNet, FeatureNetInfo
+    from geosigns.detect.forest import ForestConfig
+    from geosigns.detect.model import ScaleConfig, save_model
+    from geosigns.detect.training import TrainConfig, train_detector
+
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    folder = tmp_path_factory.mktemp("model")
+    truth = pd.read_csv(sim_tour / "truth_detections.csv")
+    truth.rename(columns={"file": "image"})[["image", "x1", "y1", "x2", "y2", "class"]].to_csv(
+        folder / "boxes.csv", index=False
+    )
+    catalogue = load_catalogue()
+    images = sim_tour / "images"
+    signs = read_box_csv(folder / "boxes.csv", catalogue.codes, images)
+    avoid = {images / f: b[["x1", "y1", "x2", "y2"]].to_numpy() for f, b in truth.groupby("file")}
+    rng = np.random.default_rng(0)
+    background = sample_background(sorted(images.glob("*.jpg")), 300, rng, avoid, 12.0, 60.0)
+    config = TrainConfig(
+        forest=ForestConfig(n_trees=10, class_weight="balanced_subsample"),
+        scales=ScaleConfig(first_scale=1.0, n_scales=1),
+        default_threshold=0.6,
+    )
+    info = FeatureNetInfo(class_ids=(0, 1, 2), metadata={"command": "random test net"})
+    model = train_detector(signs, background, catalogue, FeatureNet(n_classes=3).eval(), info, config)
+    return save_model(model, folder / "model")
 
 
 @pytest.fixture
@@ -41,24 +77,16 @@ def tour(sim_tour: Path, tmp_path: Path) -> Path:
 
 
 @pytest.fixture
-def truth_detector(monkeypatch: pytest.MonkeyPatch) -> list[list[str]]:
-    """Stand-in detector: the simulator's true boxes of each frame asked for. Returns the calls made."""
+def detect_calls(monkeypatch: pytest.MonkeyPatch) -> list[list[str]]:
+    """The frames of every detect_images call (the real detector runs; this only records)."""
     calls: list[list[str]] = []
+    real = detect_stage.detect_images
 
-    class TruthModel:
-        from geosigns.catalogue import load_catalogue
-
-        catalogue = load_catalogue()
-
-    def detect_images(model: object, paths: list[Path], cfg: object) -> pd.DataFrame:
+    def recording(model: object, paths: list[Path], cfg: object) -> pd.DataFrame:
         calls.append([Path(p).name for p in paths])
-        truth = pd.read_csv(Path(paths[0]).parents[1] / "truth_detections.csv")
-        names = {Path(p).name: str(p) for p in paths}
-        found = truth[truth["file"].isin(names)].copy()
-        return found.assign(file=found["file"].map(names), score=0.9)
+        return real(model, paths, cfg)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(detect_stage, "load_model", lambda path=None: TruthModel())
-    monkeypatch.setattr(detect_stage, "detect_images", detect_images)
+    monkeypatch.setattr(detect_stage, "detect_images", recording)
     return calls
 
 
@@ -67,10 +95,10 @@ def _mtimes(out: Path) -> dict[str, int]:
 
 
 def test_one_tour_runs_every_stage_and_writes_every_output(
-    tour: Path, tmp_path: Path, truth_detector: list[list[str]]
+    tour: Path, tmp_path: Path, model_path: Path, detect_calls: list[list[str]]
 ) -> None:
     out = tmp_path / "out"
-    result = process([tour], out)
+    result = process([tour], out, model_path=model_path)
     reports = result.tours["ride"]
     assert list(reports) == STAGES and not any(r["reused"] for r in reports.values())
     for stage in STAGES:
@@ -81,15 +109,14 @@ def test_one_tour_runs_every_stage_and_writes_every_output(
     assert reports["ingest"]["frames"] == 24 == len(filtered)
     kept = set(filtered.loc[filtered["keep"], "file"])
     assert reports["filter"]["kept"] == len(kept) > 0
-    assert {f for call in truth_detector for f in call} == kept  # only kept frames are detected
-    truth = pd.read_csv(tour / "truth_detections.csv")
-    assert reports["detect"]["detections"] == int(truth["file"].isin(kept).sum())
-
+    assert {f for call in detect_calls for f in call} == kept  # only kept frames are detected
+    detections = pd.read_csv(out / "detections.csv")
+    assert reports["detect"]["detections"] == len(detections) > 0
+    assert set(detections["file"]) <= kept and sum(reports["detect"]["per_class"].values()) == len(detections)
+    observations = gpd.read_file(out / "observations.geojson")
     signs = gpd.read_file(out / "signs.geojson")
-    assert len(signs) == reports["localize"]["signs"] > 0
-    truth_signs = gpd.read_file(tour / "ground_truth.geojson").to_crs(32633)
-    nearest_m = [truth_signs.distance(p).min() for p in signs.to_crs(32633).geometry]
-    assert max(nearest_m) < 15.0  # GPS σ 3 m, correlated: a few metres off, never at another post
+    assert len(observations) == reports["localize"]["observations"] <= len(detections)
+    assert len(signs) == reports["localize"]["signs"] <= len(observations)
     layers = dict(pyogrio.list_layers(out / "signs.gpkg").tolist())
     assert layers == {"signs": "Point", "observations": "Point", "track": "LineString", "frames": "Point"}
     assert len(gpd.read_file(out / "signs.gpkg", layer="frames")) == 24
@@ -100,64 +127,68 @@ def test_one_tour_runs_every_stage_and_writes_every_output(
 
 
 def test_a_rerun_reuses_everything_and_touches_nothing(
-    tour: Path, tmp_path: Path, truth_detector: list[list[str]]
+    tour: Path, tmp_path: Path, model_path: Path, detect_calls: list[list[str]]
 ) -> None:
     out = tmp_path / "out"
-    process([tour], out)
-    before, n_calls = _mtimes(out), len(truth_detector)
-    result = process([tour], out)
+    process([tour], out, model_path=model_path)
+    before, n_calls = _mtimes(out), len(detect_calls)
+    result = process([tour], out, model_path=model_path)
     assert all(r["reused"] for r in result.tours["ride"].values())
-    assert _mtimes(out) == before and len(truth_detector) == n_calls
+    assert _mtimes(out) == before and len(detect_calls) == n_calls
 
 
 def test_changed_inputs_are_refused_without_force_and_redone_with_it(
-    tour: Path, tmp_path: Path, truth_detector: list[list[str]]
+    tour: Path, tmp_path: Path, model_path: Path, detect_calls: list[list[str]]
 ) -> None:
     out = tmp_path / "out"
-    process([tour], out)
+    process([tour], out, model_path=model_path)
     toml = (tour / "tour.toml").read_text()
     (tour / "tour.toml").write_text(toml.replace("bump_k = 1.2", "bump_k = 2.0"))
     before = _mtimes(out)
     with pytest.raises(OutputExistsError, match=r"filter\.csv was made from other inputs.*--force"):
-        process([tour], out)
+        process([tour], out, model_path=model_path)
     assert _mtimes(out)["filter.csv"] == before["filter.csv"]
-    result = process([tour], out, force=True)
+    result = process([tour], out, model_path=model_path, force=True)
     assert not any(r["reused"] for r in result.tours["ride"].values())
     assert _mtimes(out)["filter.csv"] != before["filter.csv"]
 
 
 def test_interrupted_detection_resumes_from_the_per_frame_cache(
-    tour: Path, tmp_path: Path, truth_detector: list[list[str]], monkeypatch: pytest.MonkeyPatch
+    tour: Path,
+    tmp_path: Path,
+    model_path: Path,
+    detect_calls: list[list[str]],
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     out = tmp_path / "out"
     detect = detect_stage.detect_images
 
     def interrupted(model: object, paths: list[Path], cfg: object) -> pd.DataFrame:
-        if len(truth_detector) == 1:  # the first chunk went through; Ctrl+C during the second
+        if len(detect_calls) == 1:  # the first chunk went through; Ctrl+C during the second
             raise KeyboardInterrupt
         return detect(model, paths, cfg)
 
     monkeypatch.setattr(detect_stage, "detect_images", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        process([tour], out)
-    first_chunk = truth_detector[0]
+        process([tour], out, model_path=model_path)
+    first_chunk = detect_calls[0]
     assert not (out / "detections.csv").exists()
     assert json.loads((out / "reports" / "detect.json").read_text())["finished"] is False
 
     monkeypatch.setattr(detect_stage, "detect_images", detect)
-    result = process([tour], out)  # same inputs: no --force needed
+    result = process([tour], out, model_path=model_path)  # same inputs: no --force needed
     detect_report = result.tours["ride"]["detect"]
     assert detect_report["frames_from_cache"] == len(first_chunk)
-    redone = {f for call in truth_detector[1:] for f in call}
+    redone = {f for call in detect_calls[1:] for f in call}
     assert redone.isdisjoint(first_chunk) and len(redone) == detect_report["frames"] - len(first_chunk)
 
 
 def test_several_tours_get_own_folders_and_fused_signs(
-    tour: Path, tmp_path: Path, truth_detector: list[list[str]]
+    tour: Path, tmp_path: Path, model_path: Path, detect_calls: list[list[str]]
 ) -> None:
     second = Path(shutil.copytree(tour, tmp_path / "again" / "ride"))  # same name: gets a suffix
     out = tmp_path / "out"
-    result = process([tour, second], out)
+    result = process([tour, second], out, model_path=model_path)
     assert sorted(result.tours) == ["ride", "ride-2"]
     for name in result.tours:
         assert (out / name / "signs.geojson").exists() and (out / name / "tour.rrd").exists()
@@ -179,13 +210,15 @@ def _cli(*args: str) -> tuple[int, str, str]:
 
 
 def test_cli_process_prints_a_summary_and_json(
-    tour: Path, tmp_path: Path, truth_detector: list[list[str]]
+    tour: Path, tmp_path: Path, model_path: Path, detect_calls: list[list[str]]
 ) -> None:
     out = tmp_path / "out"
-    code, stdout, _ = _cli("process", str(tour), "-o", str(out))
+    code, stdout, _ = _cli("process", str(tour), "--model", str(model_path), "-o", str(out))
     assert code == 0
     assert "detect" in stdout and f"results in {out}" in stdout
-    code, stdout, _ = _cli("process", str(tour), "-o", str(out), "--format", "json")
+    code, stdout, _ = _cli(
+        "process", str(tour), "--model", str(model_path), "-o", str(out), "--format", "json"
+    )
     assert code == 0
     doc = json.loads(stdout)
     assert all(doc["tours"]["ride"][stage]["reused"] for stage in STAGES)
@@ -199,24 +232,41 @@ def test_cli_process_prints_a_summary_and_json(
     ],
 )
 def test_cli_bad_input_is_one_line_and_exit_1(
-    tour: Path, tmp_path: Path, truth_detector: list[list[str]], spoil: Callable[[Path], None], message: str
+    tour: Path,
+    tmp_path: Path,
+    model_path: Path,
+    detect_calls: list[list[str]],
+    spoil: Callable[[Path], None],
+    message: str,
 ) -> None:
     spoil(tour)
-    code, stdout, stderr = _cli("process", str(tour), "-o", str(tmp_path / "out"))
+    code, stdout, stderr = _cli("process", str(tour), "--model", str(model_path), "-o", str(tmp_path / "out"))
     assert code == 1 and stdout == ""
     assert stderr.startswith("Error: ") and message in stderr and stderr.count("\n") == 1
     assert not (tmp_path / "out" / "signs.geojson").exists()
 
 
 def test_cli_refuses_to_overwrite_other_results(
-    tour: Path, tmp_path: Path, truth_detector: list[list[str]]
+    tour: Path, tmp_path: Path, model_path: Path, detect_calls: list[list[str]]
 ) -> None:
     out = tmp_path / "out"
     out.mkdir()
     (out / "signs.gpkg").write_text("someone else's file")
     (out / "frames.csv").write_text("file,time_s\n")
-    code, _, stderr = _cli("process", str(tour), "-o", str(out))
+    code, _, stderr = _cli("process", str(tour), "--model", str(model_path), "-o", str(out))
     assert code == 1 and "--force" in stderr
     assert (out / "signs.gpkg").read_text() == "someone else's file"
-    code, _, _ = _cli("process", str(tour), "-o", str(out), "--force")
+    code, _, _ = _cli("process", str(tour), "--model", str(model_path), "-o", str(out), "--force")
     assert code == 0 and (out / "signs.gpkg").read_bytes()[:15] == b"SQLite format 3"
+
+
+@pytest.mark.slow
+def test_dask_workers_find_the_same_boxes_as_one_process(
+    tour: Path, tmp_path: Path, model_path: Path
+) -> None:
+    process([tour], tmp_path / "serial", model_path=model_path)
+    result = process([tour], tmp_path / "parallel", model_path=model_path, workers=2)
+    assert result.tours["ride"]["detect"]["workers"] == 2
+    serial = pd.read_csv(tmp_path / "serial" / "detections.csv")
+    parallel = pd.read_csv(tmp_path / "parallel" / "detections.csv")
+    pd.testing.assert_frame_equal(serial, parallel)  # same rows, in the order of the kept frames
