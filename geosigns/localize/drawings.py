@@ -143,15 +143,32 @@ def draw_arrow(img: np.ndarray, start: Point, end: Point, colour: Colour, thickn
         )
 
 
-def draw_text(img: np.ndarray, text: str, centre: Point, height_px: float, colour: Colour) -> None:
-    """Centred sans-serif text whose capitals are ``height_px`` tall (Hershey simplex font)."""
+def draw_text(
+    img: np.ndarray,
+    text: str,
+    centre: Point,
+    height_px: float,
+    colour: Colour,
+    max_width_px: float | None = None,
+) -> None:
+    """Centred sans-serif text ``height_px`` tall (Hershey simplex font), narrowed to ``max_width_px``."""
     font = cv2.FONT_HERSHEY_SIMPLEX
-    (_, h0), _ = cv2.getTextSize(text, font, 1.0, 1)
-    size = height_px / h0
+    (w0, h0), _ = cv2.getTextSize(text, font, 1.0, 1)
+    size = height_px / h0 if max_width_px is None else min(height_px / h0, max_width_px / w0)
     thickness = max(1, round(size * 2.2))
     (w, h), _ = cv2.getTextSize(text, font, size, thickness)
     org = (round(centre[0] - w / 2), round(centre[1] + h / 2))
     cv2.putText(img, text, org, font, size, colour, thickness, _AA)
+
+
+def _rounded_rect(img: np.ndarray, inset_px: float, radius_px: float, colour: Colour) -> None:
+    h, w = img.shape[:2]
+    x0, y0, x1, y1 = round(inset_px), round(inset_px), round(w - 1 - inset_px), round(h - 1 - inset_px)
+    r = round(radius_px)
+    cv2.rectangle(img, (x0 + r, y0), (x1 - r, y1), colour, -1)
+    cv2.rectangle(img, (x0, y0 + r), (x1, y1 - r), colour, -1)
+    for cx, cy in ((x0 + r, y0 + r), (x1 - r, y0 + r), (x0 + r, y1 - r), (x1 - r, y1 - r)):
+        cv2.circle(img, (cx, cy), r, colour, -1, _AA)
 
 
 # --- sign faces (canvas in mm; painters draw on a BGR canvas of the sign's size) --------------------
@@ -169,11 +186,11 @@ def _disc(img: np.ndarray, fill: Colour, rim_mm: float) -> tuple[Point, float]:
 
 
 def _white_board(img: np.ndarray) -> None:
-    """White square/plate with the black inner rim of German Zusatzzeichen and 242/244 signs."""
-    h, w = img.shape[:2]
+    """White square/plate with the black rounded rim of German Zusatzzeichen and 242/244 signs."""
+    w = img.shape[1]
     img[:] = WHITE
-    inset, t = round(0.04 * w), max(2, round(0.022 * w))
-    cv2.rectangle(img, (inset, inset), (w - 1 - inset, h - 1 - inset), BLACK, t, _AA)
+    _rounded_rect(img, 0.012 * w, 0.05 * w, BLACK)
+    _rounded_rect(img, 0.037 * w, 0.03 * w, WHITE)
 
 
 def _paint_237(img: np.ndarray) -> None:
@@ -183,7 +200,7 @@ def _paint_237(img: np.ndarray) -> None:
 
 def _paint_239(img: np.ndarray) -> None:
     c, r = _disc(img, BLUE, 12)
-    draw_pedestrians(img, c, 2 * r / 512, WHITE)
+    draw_pedestrians(img, c, 2.2 * r / 512, WHITE)
 
 
 def _paint_240(img: np.ndarray) -> None:
@@ -212,8 +229,8 @@ def _paint_242_1(img: np.ndarray) -> None:
     w = img.shape[1]
     c, r = (w / 2, 0.43 * w), 0.30 * w
     cv2.circle(img, (round(c[0]), round(c[1])), round(r), BLUE, -1, _AA)
-    draw_pedestrians(img, c, 1.8 * r / 512, WHITE)
-    draw_text(img, "ZONE", (w / 2, 0.83 * w), 0.12 * w, BLACK)
+    draw_pedestrians(img, c, 2.2 * r / 512, WHITE)
+    draw_text(img, "ZONE", (w / 2, 0.83 * w), 0.135 * w, BLACK)
 
 
 def _paint_244_1(img: np.ndarray) -> None:
@@ -221,8 +238,10 @@ def _paint_244_1(img: np.ndarray) -> None:
     w = img.shape[1]
     c, r = (w / 2, 0.41 * w), 0.31 * w
     cv2.circle(img, (round(c[0]), round(c[1])), round(r), BLUE, -1, _AA)
-    draw_bicycle(img, c, 1.7 * r / 512, WHITE)
-    draw_text(img, "Fahrradstrasse", (w / 2, 0.85 * w), 0.075 * w, BLACK)  # Hershey has no ß
+    draw_bicycle(img, c, 2.1 * r / 512, WHITE)
+    draw_text(
+        img, "Fahrradstrasse", (w / 2, 0.855 * w), 0.1 * w, BLACK, max_width_px=0.84 * w
+    )  # Hershey has no ß
 
 
 def _paint_267(img: np.ndarray) -> None:
@@ -234,7 +253,7 @@ def _paint_267(img: np.ndarray) -> None:
 def _paint_1000_32(img: np.ndarray) -> None:
     _white_board(img)
     w = img.shape[1]
-    draw_bicycle(img, (w / 2, 0.25 * w), 0.8 * w / 600, BLACK)
+    draw_bicycle(img, (w / 2, 0.25 * w), 0.87 * w / 600, BLACK)
     t = max(2, round(0.028 * w))
     draw_arrow(img, (0.69 * w, 0.50 * w), (0.30 * w, 0.50 * w), BLACK, t)
     draw_arrow(img, (0.31 * w, 0.60 * w), (0.70 * w, 0.60 * w), BLACK, t)
@@ -243,8 +262,8 @@ def _paint_1000_32(img: np.ndarray) -> None:
 def _paint_1022_10(img: np.ndarray) -> None:
     _white_board(img)
     w = img.shape[1]
-    draw_bicycle(img, (w / 2, 0.27 * w), 0.8 * w / 600, BLACK)
-    draw_text(img, "frei", (w / 2, 0.585 * w), 0.105 * w, BLACK)
+    draw_bicycle(img, (w / 2, 0.27 * w), 0.87 * w / 600, BLACK)
+    draw_text(img, "frei", (w / 2, 0.58 * w), 0.135 * w, BLACK)
 
 
 _PAINTERS: dict[str, Painter] = {
