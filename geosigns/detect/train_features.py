@@ -13,7 +13,7 @@ import logging
 import math
 import subprocess
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -168,7 +168,6 @@ def train_feature_net(
     gtsrb_root: Path,
     cfg: TrainConfig,
     command: str = "",
-    on_epoch: Callable[[int, float], None] | None = None,
 ) -> tuple[FeatureNet, FeatureNetInfo]:
     """Train CNN^F on GTSRB (without cfg.exclude_classes) and evaluate it on their test images."""
     started_s = time.time()
@@ -190,8 +189,8 @@ def train_feature_net(
     sample_weight = counts[labels].rsqrt()  # class probability proportional to sqrt(class size)
 
     net = FeatureNet(n_classes=len(class_ids))
-    decay = [p for name, p in net.named_parameters() if p.ndim > 1]
-    no_decay = [p for name, p in net.named_parameters() if p.ndim <= 1]
+    decay = [p for p in net.parameters() if p.ndim > 1]  # conv weights; not batch-norm or biases
+    no_decay = [p for p in net.parameters() if p.ndim <= 1]
     optimizer = torch.optim.SGD(
         [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
         lr=cfg.max_lr,
@@ -219,10 +218,13 @@ def train_feature_net(
             optimizer.step()
             schedule.step()
             total_loss += loss.item()
-        mean_loss = total_loss / steps_per_epoch
-        log.info("epoch %d/%d: loss %.4f (%.0f s)", epoch + 1, cfg.epochs, mean_loss, time.time() - started_s)
-        if on_epoch is not None:
-            on_epoch(epoch + 1, mean_loss)
+        log.info(
+            "epoch %d/%d: loss %.4f (%.0f s)",
+            epoch + 1,
+            cfg.epochs,
+            total_loss / steps_per_epoch,
+            time.time() - started_s,
+        )
     net.eval()
     train_s = time.time() - started_s
     info = FeatureNetInfo(class_ids=class_ids, metadata={})
@@ -240,7 +242,7 @@ def train_feature_net(
         "train_config": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(cfg).items()},
         "epochs": cfg.epochs,
         "seed": cfg.seed,
-        "train_time_s": round(train_s, 1),
+        "train_time_s": round(train_s, 1),  # reading the data included, evaluation not
         "test": {"accuracy": evaluation.accuracy, "n": evaluation.n, "classes": len(class_ids)},
         "trained_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
