@@ -8,7 +8,9 @@ Two projection models:
 
 ``pinhole`` (default)
     The exact rectilinear-camera form: Δt_h = atan((b_x/i_w − 0.5)·2·tan(hfov/2)), and t_d is the
-    *depth* along the optical axis, so the ground range is t_d / cos Δt_h. Phone cameras are
+    *depth* along the optical axis, so the ground range is t_d / cos Δt_h. The depth comes from the
+    box side that is less shrunk relative to the sign's size: a sign turned away from the rider (seen
+    obliquely, beyond a bend) has a narrower box but not a lower one. Phone cameras are
     rectilinear; for a 60° lens the linear form is off by up to 1.1° (at 28 % of the width from
     the centre) and the depth-as-range shortcut is 4 % short at 16° off-axis, 15 % at the edge.
     Both errors are systematic (alike for every sighting of a sign), so fusion cannot average
@@ -64,9 +66,9 @@ def relative_bearing_deg(
     return np.degrees(np.arctan(2.0 * offset * np.tan(np.radians(hfov_deg) / 2.0)))
 
 
-def distance_from_width_m(
-    box_width_px: np.ndarray,
-    sign_width_m: np.ndarray,
+def distance_from_size_m(
+    box_size_px: np.ndarray,
+    sign_size_m: np.ndarray,
     image_width_px: float,
     hfov_deg: float,
     relative_bearing: np.ndarray | None = None,
@@ -74,11 +76,10 @@ def distance_from_width_m(
     """Pinhole distance t_w·i_w/(b_w·2·tan(hfov/2)); divided by cos(Δt_h) when a bearing is given.
 
     Without ``relative_bearing`` this is the paper's t_d (the depth along the camera axis); with it,
-    the ground range to a sign that faces the camera (a sign plane parallel to the image plane keeps
-    its width-to-depth ratio anywhere in the image).
+    the ground range. Works for any sign dimension whose box extent is given (width or height).
     """
     focal_px = image_width_px / (2.0 * np.tan(np.radians(hfov_deg) / 2.0))
-    depth_m = focal_px * np.asarray(sign_width_m, dtype=float) / np.asarray(box_width_px, dtype=float)
+    depth_m = focal_px * np.asarray(sign_size_m, dtype=float) / np.asarray(box_size_px, dtype=float)
     if relative_bearing is None:
         return depth_m
     return depth_m / np.cos(np.radians(relative_bearing))
@@ -177,16 +178,25 @@ def project_detections(
         joined = joined.loc[~unknown].reset_index(drop=True)
 
     width_m = joined["class"].map({s.code: s.width_m for s in catalogue.signs}).to_numpy(dtype=float)
+    height_m = (
+        joined["class"].map({s.code: s.height_mm / 1000 for s in catalogue.signs}).to_numpy(dtype=float)
+    )
     x_center_px = (joined["x1"].to_numpy() + joined["x2"].to_numpy()) / 2.0
     box_width_px = (joined["x2"] - joined["x1"]).to_numpy(dtype=float)
+    box_height_px = (joined["y2"] - joined["y1"]).to_numpy(dtype=float)
     rel_deg = relative_bearing_deg(x_center_px, camera.image_width_px, camera.hfov_deg, projection)
-    distance_m = distance_from_width_m(
-        box_width_px,
-        width_m,
-        camera.image_width_px,
-        camera.hfov_deg,
-        relative_bearing=None if projection == "paper" else rel_deg,
-    )
+    if projection == "paper":
+        distance_m = distance_from_size_m(box_width_px, width_m, camera.image_width_px, camera.hfov_deg)
+    else:
+        # a sign turned away from the camera looks narrower but not lower: take the less shrunk side
+        use_height = box_height_px / height_m > box_width_px / width_m
+        distance_m = distance_from_size_m(
+            np.where(use_height, box_height_px, box_width_px),
+            np.where(use_height, height_m, width_m),
+            camera.image_width_px,
+            camera.hfov_deg,
+            relative_bearing=rel_deg,
+        )
     bearing_deg = np.mod(joined["heading_deg"].to_numpy(dtype=float) + rel_deg, 360.0)
     lon, lat, _ = GEOD.fwd(joined["lon"].to_numpy(), joined["lat"].to_numpy(), bearing_deg, distance_m)
 

@@ -20,6 +20,7 @@ class TrueSign:
     along_m: float  # along the road from the start
     right_m: float  # to the right of the rider
     width_m: float = 0.6
+    height_m: float = 0.6  # the catalogue's: 0.45 for plates
     top_m: float = 0.0  # vertical offset of the face (plates hang lower)
 
 
@@ -63,7 +64,8 @@ def ride(
             if not half_w < xc < CAMERA.image_width_px - half_w:  # type: ignore[operator]
                 continue
             y1 = 300 + focal_px * sign.top_m / depth
-            rows.append((files[i], sign.code, 0.9, xc - half_w, y1, xc + half_w, y1 + 2 * half_w))
+            height_px = focal_px * sign.height_m / depth
+            rows.append((files[i], sign.code, 0.9, xc - half_w, y1, xc + half_w, y1 + height_px))
     detections = pd.DataFrame(rows, columns=["file", "class", "score", "x1", "y1", "x2", "y2"])
     truth_lon, truth_lat = [], []
     for sign in signs:

@@ -32,7 +32,7 @@ def test_one_ride_gives_one_sign_per_post_with_plates_merged() -> None:
         TrueSign("DE:240", 60.0, 4.0),
         TrueSign("DE:237", 120.0, 3.0),
         TrueSign("DE:239", 170.0, 4.0),
-        TrueSign("DE:1022-10", 170.0, 4.0, top_m=0.65),
+        TrueSign("DE:1022-10", 170.0, 4.0, height_m=0.45, top_m=0.65),
     ]
     obs, truth = _observe(signs_true, gps_offset_m=(1.0, -2.0))
     obs_out, signs = fuse(obs, CAT, CFG)

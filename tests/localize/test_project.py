@@ -9,7 +9,7 @@ from geosigns.catalogue import load_catalogue
 from geosigns.errors import GeosignsError
 from geosigns.localize.project import (
     check_detections,
-    distance_from_width_m,
+    distance_from_size_m,
     filter_by_gps_accuracy,
     geodesic_distance_m,
     gps_accuracy_threshold_m,
@@ -36,8 +36,8 @@ def test_relative_bearing_models_agree_at_centre_and_edges_but_not_between() -> 
 def test_distance_is_depth_and_range_divides_by_cosine() -> None:
     focal_px = 1280 / (2 * np.tan(np.radians(30.0)))
     box_px = focal_px * 0.6 / 10.0  # a 0.6 m sign at 10 m depth
-    assert distance_from_width_m(box_px, 0.6, 1280, 60.0) == pytest.approx(10.0)
-    assert distance_from_width_m(box_px, 0.6, 1280, 60.0, relative_bearing=60.0) == pytest.approx(20.0)
+    assert distance_from_size_m(box_px, 0.6, 1280, 60.0) == pytest.approx(10.0)
+    assert distance_from_size_m(box_px, 0.6, 1280, 60.0, relative_bearing=60.0) == pytest.approx(20.0)
 
 
 def test_pinhole_projection_of_true_boxes_lands_on_the_sign() -> None:
@@ -103,3 +103,15 @@ def test_gps_filter_defaults_to_the_tour_mean_and_keeps_unknown_accuracy() -> No
     obs = pd.DataFrame({"gps_accuracy_m": [2.0, 4.0, 6.0, np.nan]})
     kept = filter_by_gps_accuracy(obs, 4.0)  # type: ignore[arg-type]
     assert kept["gps_accuracy_m"].tolist()[:2] == [2.0, 4.0] and len(kept) == 3
+
+
+def test_a_sign_turned_away_is_ranged_by_its_height() -> None:
+    frames, detections, truth = ride([TrueSign("DE:240", 80.0, 4.0)])
+    centre = (detections["x1"] + detections["x2"]) / 2
+    half = (detections["x2"] - detections["x1"]) / 2 * np.cos(np.radians(50.0))  # turned 50°
+    turned = detections.assign(x1=centre - half, x2=centre + half)
+    obs = project_detections(frames, turned, CAT, CAMERA)
+    error = geodesic_distance_m(truth.lat[0], truth.lon[0], obs.geometry.y, obs.geometry.x)
+    assert error.max() < 0.05
+    paper = project_detections(frames, turned, CAT, CAMERA, projection="paper")
+    assert (paper["distance_m"] > 1.4 * obs["distance_m"]).all()  # width alone: 1/cos 50° too far
