@@ -76,6 +76,53 @@ def evaluate() -> None:
 # pipeline: process
 
 
+# ingest / filter: inspect, filter ------------------------------------------------------------------
+
+
+@cli.command()
+@tour_dir_arg
+@format_opt
+@fail_cleanly
+def inspect(tour_dir: Path, fmt: str) -> None:
+    """What a tour holds: frames, duration, sensor rates, GPS accuracy, camera, problems found."""
+    from geosigns.ingest import load_tour
+    from geosigns.ingest.summary import format_summary, summarize_tour
+
+    summary = summarize_tour(load_tour(tour_dir))
+    click.echo(json.dumps(summary, indent=2) if fmt == "json" else format_summary(summary))
+
+
+@cli.command("filter")
+@tour_dir_arg
+@format_opt
+@click.option(
+    "--min-distance-m",
+    type=click.FloatRange(min=0),
+    default=None,
+    help="De-duplicate: keep a frame only if the rider moved this far since the last kept one.",
+)
+@click.option(
+    "--min-turn-deg",
+    type=click.FloatRange(min=0, max=180),
+    default=None,
+    help="De-duplicate: ...or turned this much (either suffices).",
+)
+@fail_cleanly
+def filter_command(
+    tour_dir: Path, fmt: str, min_distance_m: float | None, min_turn_deg: float | None
+) -> None:
+    """Which frames the motion filter keeps, and why (speed_drop, bump)."""
+    from geosigns.filter import filter_frames, filter_report, format_filter_report
+    from geosigns.ingest import load_tour, load_tour_config
+
+    given = {"dedup_min_distance_m": min_distance_m, "dedup_min_turn_deg": min_turn_deg}
+    cfg = dataclasses.replace(
+        load_tour_config(tour_dir).filter, **{k: v for k, v in given.items() if v is not None}
+    )
+    report = filter_report(filter_frames(load_tour(tour_dir), cfg))
+    click.echo(json.dumps(report, indent=2) if fmt == "json" else format_filter_report(report))
+
+
 # detect: features -----------------------------------------------------------------------------------
 
 
@@ -491,6 +538,7 @@ def process_command(
         progress=log.isEnabledFor(logging.WARNING),
     )
     click.echo(json.dumps(result.to_json(), indent=2) if fmt == "json" else result.summary())
+
 
 def main() -> None:
     cli()

@@ -1,1 +1,130 @@
+"""Ingest: a tour folder in any supported layout → a Tour (docs/tour-format.md).
 
+The GPS source is chosen in this order: ``gps.csv`` (canonical), a SimRa ride file at the top of the
+folder (recognised by its ``<appVersion>#<fileVersion>`` first line), a single ``*.gpx`` file, and last
+the EXIF GPS tags of the frames themselves.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import pandas as pd
+
+from geosigns.config import Config
+from geosigns.errors import TourFormatError
+from geosigns.ingest.camera import resolve_camera
+from geosigns.ingest.canonical import read_gps_csv, read_sensor_csvs, read_tour_toml
+from geosigns.ingest.frames import FrameSet, place_frames, read_frames
+from geosigns.ingest.gpx import read_gpx
+from geosigns.ingest.simra import is_simra_file, read_simra
+from geosigns.ingest.track import clean_gps, clean_sensor
+from geosigns.records import Tour
+
+log = logging.getLogger(__name__)
+__all__ = ["load_tour", "load_tour_config"]
+
+
+def load_tour(tour_dir: Path) -> Tour:
+    """Read, clean and align one tour; every repair or skip is listed in ``Tour.problems``."""
+    tour_dir = Path(tour_dir)
+    if not tour_dir.is_dir():
+        raise TourFormatError(f"tour folder {tour_dir} does not exist")
+    settings = read_tour_toml(tour_dir)
+    source, source_name, gps_raw, sensors, problems = _gps_source(tour_dir)
+    frameset = read_frames(
+        tour_dir, float(settings.get("time", {}).get("camera_offset_s", 0.0)), need_exif=source == "exif"
+    )
+    problems += frameset.problems
+    if gps_raw is None:
+        gps_raw = _gps_from_exif(frameset)
+    gps, more = clean_gps(gps_raw, source_name)
+    problems += more
+    cleaned: dict[str, pd.DataFrame | None] = {}
+    for name, series in sensors.items():
+        label = f"{source_name} ({name})" if source == "simra" else f"{name}.csv"
+        cleaned[name], more = clean_sensor(series, label)
+        problems += more
+    frames, more = place_frames(
+        frameset.frames, gps, float(settings.get("mount", {}).get("heading_offset_deg", 0.0))
+    )
+    problems += more
+    first = frameset.info[frames["file"].iat[0]]
+    sizes = {(i.width_px, i.height_px) for i in frameset.info.values()}
+    if len(sizes) > 1:
+        problems.append(f"frames differ in size ({len(sizes)} sizes); using the first frame's")
+    camera = resolve_camera(settings.get("camera", {}), first, (first.width_px, first.height_px))
+    for line in problems:
+        log.info("%s: %s", tour_dir.name, line)
+    return Tour(
+        root=tour_dir,
+        frames=frames,
+        gps=gps,
+        camera=camera,
+        accelerometer=cleaned.get("accelerometer"),
+        gyroscope=cleaned.get("gyroscope"),
+        magnetometer=cleaned.get("magnetometer"),
+        source=source,
+        problems=tuple(problems),
+    )
+
+
+def _gps_source(
+    tour_dir: Path,
+) -> tuple[str, str, pd.DataFrame | None, dict[str, pd.DataFrame], list[str]]:
+    """(source, file name, raw GPS or None for EXIF, raw sensor series, problems) of the tour folder."""
+    sensors = read_sensor_csvs(tour_dir)
+    if (tour_dir / "gps.csv").exists():
+        return "canonical", "gps.csv", read_gps_csv(tour_dir / "gps.csv"), sensors, []
+    top = sorted(p for p in tour_dir.iterdir() if p.is_file())
+    rides = [
+        p
+        for p in top
+        if p.suffix.lower() not in {".csv", ".toml", ".gpx", ".md", ".json"} and is_simra_file(p)
+    ]
+    if len(rides) > 1:
+        raise TourFormatError(
+            f"{tour_dir} holds {len(rides)} SimRa ride files "
+            f"({', '.join(p.name for p in rides)}); keep one per tour"
+        )
+    if rides:
+        ride = read_simra(rides[0])
+        simra_sensors = {"accelerometer": ride.accelerometer}
+        if ride.gyroscope is not None:
+            simra_sensors["gyroscope"] = ride.gyroscope
+        return "simra", rides[0].name, ride.gps, {**sensors, **simra_sensors}, list(ride.problems)
+    tracks = [p for p in top if p.suffix.lower() == ".gpx"]
+    if len(tracks) > 1:
+        raise TourFormatError(f"{tour_dir} holds {len(tracks)} .gpx files; keep one per tour")
+    if tracks:
+        return "gpx", tracks[0].name, read_gpx(tracks[0]), sensors, []
+    return "exif", "EXIF GPS", None, sensors, []
+
+
+def _gps_from_exif(frameset: FrameSet) -> pd.DataFrame:
+    """One GPS row per frame that carries EXIF GPSLatitude/GPSLongitude, at the frame's time."""
+    frames = frameset.frames
+    info = [frameset.info[f] for f in frames["file"]]
+    gps = pd.DataFrame(
+        {
+            "time_s": frames["time_s"].to_numpy(),
+            "lat": [i.lat for i in info],
+            "lon": [i.lon for i in info],
+            "speed_mps": [i.speed_mps for i in info],
+            "bearing_deg": [i.bearing_deg for i in info],
+            "accuracy_m": [i.accuracy_m for i in info],
+        },
+        dtype=float,
+    )
+    if gps[["lat", "lon"]].isna().all().any():
+        raise TourFormatError(
+            "no GPS source: add gps.csv (docs/tour-format.md), a SimRa ride file or a .gpx track, "
+            "or use frames with EXIF GPS tags"
+        )
+    return gps
+
+
+def load_tour_config(tour_dir: Path) -> Config:
+    """The defaults overlaid with the stage tables ([filter], [detect], ...) of the tour's tour.toml."""
+    return Config().overlay(read_tour_toml(Path(tour_dir)), source=str(Path(tour_dir) / "tour.toml"))

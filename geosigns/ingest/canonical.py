@@ -1,0 +1,80 @@
+"""The canonical tour files: tour.toml, gps.csv and the time,x,y,z sensor CSVs (docs/tour-format.md)."""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from geosigns.config import Config
+from geosigns.errors import TourFormatError
+from geosigns.ingest.tables import numeric, read_csv_table
+from geosigns.ingest.timeparse import parse_times
+
+GPS_OPTIONAL = ("altitude_m", "speed_mps", "bearing_deg", "accuracy_m")
+SENSOR_FILES = {
+    "accelerometer": "accelerometer.csv",
+    "gyroscope": "gyroscope.csv",
+    "magnetometer": "magnetometer.csv",
+}
+TOUR_TABLES = {"camera", "time", "mount"}  # plus the stage tables of geosigns.config.Config
+TIME_KEYS = {"camera_offset_s"}
+MOUNT_KEYS = {"heading_offset_deg"}
+
+
+def read_tour_toml(tour_dir: Path) -> dict[str, Any]:
+    """tour.toml as a dict ({} when absent); unknown tables and keys of the tour's own tables are errors."""
+    path = tour_dir / "tour.toml"
+    if not path.exists():
+        return {}
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise TourFormatError(f"{path} is not valid TOML ({exc})") from exc
+    known = TOUR_TABLES | {f.name for f in dataclasses.fields(Config)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise TourFormatError(
+            f"tour.toml: unknown table(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}"
+        )
+    for name, keys in (("time", TIME_KEYS), ("mount", MOUNT_KEYS)):
+        table = data.get(name, {})
+        if not isinstance(table, dict) or set(table) - keys:
+            raise TourFormatError(f"tour.toml: [{name}] may only hold {', '.join(sorted(keys))}")
+        for key, value in table.items():
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise TourFormatError(f"tour.toml: [{name}] {key} must be a number, got {value!r}")
+    if not isinstance(data.get("camera", {}), dict):
+        raise TourFormatError("tour.toml: [camera] must be a table of key = value")
+    return data
+
+
+def read_gps_csv(path: Path) -> pd.DataFrame:
+    """gps.csv as floats: time_s, lat, lon and the optional columns present (NaN = unknown)."""
+    table = read_csv_table(path, ("time", "lat", "lon"), GPS_OPTIONAL)
+    gps = pd.DataFrame({"time_s": parse_times(table["time"], f"{path.name} column 'time'")})
+    for column in ("lat", "lon", *GPS_OPTIONAL):
+        if column in table:
+            gps[column] = numeric(table[column]).to_numpy()
+    return gps
+
+
+def read_sensor_csv(path: Path) -> pd.DataFrame:
+    """A time,x,y,z sensor file as floats: time_s, x, y, z."""
+    table = read_csv_table(path, ("time", "x", "y", "z"))
+    series = pd.DataFrame({"time_s": parse_times(table["time"], f"{path.name} column 'time'")})
+    for axis in "xyz":
+        series[axis] = numeric(table[axis]).to_numpy()
+    return series
+
+
+def read_sensor_csvs(tour_dir: Path) -> dict[str, pd.DataFrame]:
+    """The sensor CSVs present in the tour folder, by name (accelerometer, gyroscope, magnetometer)."""
+    return {
+        name: read_sensor_csv(tour_dir / file)
+        for name, file in SENSOR_FILES.items()
+        if (tour_dir / file).exists()
+    }

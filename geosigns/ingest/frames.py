@@ -1,0 +1,164 @@
+"""The frames of a tour: which JPEGs, when they were taken, and where the rider was at that moment."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from geosigns.errors import TourFormatError
+from geosigns.ingest.exif import JpegInfo, read_jpeg
+from geosigns.ingest.heading import HOLD_BELOW_SPEED_MPS
+from geosigns.ingest.tables import read_csv_table
+from geosigns.ingest.timeparse import parse_times
+from geosigns.ingest.track import interpolate_frames
+from geosigns.progress import progress
+from geosigns.records import FRAME_COLUMNS
+
+log = logging.getLogger(__name__)
+JPEG_SUFFIXES = {".jpg", ".jpeg"}
+MAX_NAMED = 3  # files named in one problem line
+
+
+@dataclass(frozen=True)
+class FrameSet:
+    """Readable frames sorted by time (file, time_s on the GPS clock) and their JPEG facts by file."""
+
+    frames: pd.DataFrame
+    info: dict[str, JpegInfo]
+    problems: tuple[str, ...]
+
+
+def read_frames(tour_dir: Path, camera_offset_s: float, need_exif: bool) -> FrameSet:
+    """Frames from images/ with times from frames.csv, else from EXIF; unusable frames are reported.
+
+    ``camera_offset_s`` (camera clock minus GPS clock) is subtracted from every frame time.
+    """
+    images = tour_dir / "images"
+    files = sorted(
+        p.relative_to(images).as_posix()
+        for p in (images.rglob("*") if images.is_dir() else ())
+        if p.suffix.lower() in JPEG_SUFFIXES and p.is_file()
+    )
+    if not files:
+        raise TourFormatError(f"no frames: {images} holds no .jpg files; see docs/tour-format.md")
+    problems: list[str] = []
+    listed = tour_dir / "frames.csv"
+    times: dict[str, float] = {}
+    if listed.exists():
+        times = _times_from_csv(listed, set(files), problems)
+        files = [f for f in files if f in times]
+    info: dict[str, JpegInfo] = {}
+    unreadable: list[str] = []
+    for file in progress(files, desc="reading frames", unit="frame"):
+        try:
+            info[file] = read_jpeg(images / file, with_exif=need_exif or not times or not info)
+        except TourFormatError as exc:
+            unreadable.append(str(exc))
+    if unreadable:
+        problems.append(_listing(f"skipped {len(unreadable)} unreadable JPEG(s)", unreadable))
+    if not times:
+        times = _times_from_exif(info, problems)
+    usable = [f for f in info if f in times]
+    if not usable:
+        raise TourFormatError(f"no usable frames in {images}: every frame is unreadable or has no time")
+    frames = pd.DataFrame({"file": usable, "time_s": [times[f] - camera_offset_s for f in usable]})
+    frames = frames.sort_values("time_s", kind="stable", ignore_index=True)
+    repeated = frames["time_s"].duplicated()
+    if repeated.any():
+        problems.append(
+            _listing(f"dropped {int(repeated.sum())} frame(s) with a repeated time", frames.file[repeated])
+        )
+        frames = frames[~repeated].reset_index(drop=True)
+    return FrameSet(frames, info, tuple(problems))
+
+
+def _times_from_csv(path: Path, files: set[str], problems: list[str]) -> dict[str, float]:
+    table = read_csv_table(path, ("file", "time"))
+    table["time_s"] = parse_times(table["time"], f"{path.name} column 'time'")
+    no_time = table["time_s"].isna()
+    if no_time.any():
+        problems.append(
+            _listing(f"frames.csv: dropped {int(no_time.sum())} row(s) without a time", table.file[no_time])
+        )
+    table = table[~no_time]
+    absent = ~table["file"].isin(files)
+    if absent.any():
+        problems.append(
+            _listing(f"frames.csv: {int(absent.sum())} listed file(s) not in images/", table.file[absent])
+        )
+    repeated = table["file"].duplicated()
+    if repeated.any():
+        problems.append(
+            _listing(f"frames.csv: ignored {int(repeated.sum())} repeated file row(s)", table.file[repeated])
+        )
+    table = table[~absent & ~repeated]
+    unlisted = len(files) - len(table)
+    if unlisted:
+        problems.append(f"frames.csv: ignored {unlisted} image(s) in images/ that it does not list")
+    if table.empty:
+        raise TourFormatError(f"{path}: no row names an image in images/ with a readable time")
+    return dict(zip(table["file"], table["time_s"], strict=True))
+
+
+def _times_from_exif(info: dict[str, JpegInfo], problems: list[str]) -> dict[str, float]:
+    times = {f: i.time_s for f, i in info.items() if i.time_s is not None}
+    untimed = [f for f in info if f not in times]
+    if untimed:
+        problems.append(
+            _listing(
+                f"skipped {len(untimed)} frame(s) without EXIF DateTimeOriginal (and no frames.csv)", untimed
+            )
+        )
+    naive = sum(1 for f in times if not info[f].time_has_offset)
+    if naive:
+        problems.append(
+            f"{naive} frame(s) have no EXIF OffsetTimeOriginal: read DateTimeOriginal as UTC; "
+            "set [time] camera_offset_s in tour.toml if the camera clock was local time"
+        )
+    if info and not times:
+        raise TourFormatError(
+            "no frame has an EXIF DateTimeOriginal; add frames.csv (file,time) to give the frame times"
+        )
+    return times
+
+
+def place_frames(
+    frames: pd.DataFrame, gps: pd.DataFrame, heading_offset_deg: float
+) -> tuple[pd.DataFrame, list[str]]:
+    """FRAME_COLUMNS for the frames inside the GPS time range; the others are dropped and reported."""
+    t0, t1 = float(gps["time_s"].iat[0]), float(gps["time_s"].iat[-1])
+    inside = frames["time_s"].between(t0, t1)
+    problems = []
+    if not inside.any():
+        raise TourFormatError(
+            f"no frame lies inside the GPS time range ({_utc(t0)} to {_utc(t1)}; frames "
+            f"{_utc(frames.time_s.iat[0])} to {_utc(frames.time_s.iat[-1])}); "
+            "check the frame times or [time] camera_offset_s in tour.toml"
+        )
+    if not inside.all():
+        problems.append(
+            _listing(
+                f"dropped {int((~inside).sum())} frame(s) outside the GPS time range", frames.file[~inside]
+            )
+        )
+    frames = frames[inside].reset_index(drop=True)
+    placed = interpolate_frames(gps, frames["time_s"].to_numpy())
+    placed["heading_deg"] = (placed["heading_deg"] + heading_offset_deg) % 360.0
+    if placed["heading_deg"].isna().all():
+        problems.append(
+            f"the rider never moved at {HOLD_BELOW_SPEED_MPS} m/s or more: frame headings are unknown (NaN)"
+        )
+    return pd.concat([frames, placed], axis=1)[list(FRAME_COLUMNS)], problems
+
+
+def _listing(head: str, names: pd.Series | list[str]) -> str:
+    names = list(names)
+    shown = ", ".join(str(n) for n in names[:MAX_NAMED])
+    return f"{head}: {shown}{', ...' if len(names) > MAX_NAMED else ''}"
+
+
+def _utc(time_s: float) -> str:
+    return pd.Timestamp(time_s, unit="s", tz="UTC").isoformat(timespec="seconds")

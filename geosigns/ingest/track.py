@@ -1,0 +1,120 @@
+"""GPS and sensor series: cleaning (reported, never silent), speed from positions, per-frame interpolation.
+
+Positions are handled in a local east/north plane around the track's first fix (equirectangular); over a
+tour's extent (tens of km) its distortion is far below GPS noise. Linear interpolation between fixes is
+fine at GPS rates (1–3 s), where a bicycle moves a few metres.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+from scipy.ndimage import gaussian_filter1d
+
+from geosigns.errors import TourFormatError
+from geosigns.ingest.heading import heading_series, interp_circular_deg
+
+EARTH_RADIUS_M = 6_371_008.8
+POSITION_SMOOTH_S = 3.0  # σ of the Gaussian over positions before deriving speed and course
+GPS_COLUMNS = ("time_s", "lat", "lon", "altitude_m", "speed_mps", "bearing_deg", "accuracy_m")
+SENSOR_COLUMNS = ("time_s", "x", "y", "z")
+
+
+def clean_gps(gps: pd.DataFrame, source: str) -> tuple[pd.DataFrame, list[str]]:
+    """Drop unusable fixes, sort, drop repeated times; every repair becomes a problem line.
+
+    ``gps`` has float columns time_s, lat, lon and any of the optional GPS_COLUMNS (NaN = unknown).
+    Raises TourFormatError when no usable fix is left.
+    """
+    problems: list[str] = []
+    gps = gps.reindex(columns=list(GPS_COLUMNS))
+    n_rows = len(gps)
+    bad_time = gps["time_s"].isna()
+    if bad_time.any():
+        problems.append(f"{source}: dropped {int(bad_time.sum())} GPS rows without a readable time")
+    bad_pos = ~bad_time & ~(gps["lat"].between(-90, 90) & gps["lon"].between(-180, 180))
+    if bad_pos.any():
+        problems.append(
+            f"{source}: dropped {int(bad_pos.sum())} GPS rows with missing, non-numeric or "
+            "out-of-range lat/lon"
+        )
+    gps = gps[~bad_time & ~bad_pos]
+    if gps.empty:
+        raise TourFormatError(
+            f"{source}: none of its {n_rows} GPS rows has a readable time and a valid lat/lon; "
+            "see docs/tour-format.md"
+        )
+    gps, more = _sorted_unique(gps, source, "GPS")
+    problems += more
+    return _with_motion(gps), problems
+
+
+def clean_sensor(series: pd.DataFrame, source: str) -> tuple[pd.DataFrame | None, list[str]]:
+    """Like clean_gps for a time,x,y,z series; an unusable series is dropped (reported), not fatal."""
+    series = series.reindex(columns=list(SENSOR_COLUMNS))
+    bad = series.isna().any(axis=1)
+    problems = []
+    if bad.any():
+        problems.append(f"{source}: dropped {int(bad.sum())} rows with missing or non-numeric values")
+    series = series[~bad]
+    if series.empty:
+        return None, [*problems, f"{source}: no usable rows; the series is ignored"]
+    series, more = _sorted_unique(series, source, "sensor")
+    return series, problems + more
+
+
+def _sorted_unique(table: pd.DataFrame, source: str, what: str) -> tuple[pd.DataFrame, list[str]]:
+    problems = []
+    times = table["time_s"].to_numpy()
+    if (np.diff(times) < 0).any():
+        problems.append(f"{source}: {what} rows were not in time order; sorted them")
+        table = table.sort_values("time_s", kind="stable")
+    repeated = table["time_s"].duplicated()
+    if repeated.any():
+        problems.append(f"{source}: dropped {int(repeated.sum())} {what} rows with a repeated timestamp")
+        table = table[~repeated]
+    return table.reset_index(drop=True), problems
+
+
+def local_xy_m(lat: np.ndarray, lon: np.ndarray, lat0: float, lon0: float) -> tuple[np.ndarray, np.ndarray]:
+    """East and north metres from (lat0, lon0), equirectangular."""
+    x = np.radians(lon - lon0) * EARTH_RADIUS_M * np.cos(np.radians(lat0))
+    y = np.radians(lat - lat0) * EARTH_RADIUS_M
+    return x, y
+
+
+def _with_motion(gps: pd.DataFrame) -> pd.DataFrame:
+    """Fill speed_mps where unknown with speed from smoothed positions; add the stable course_deg."""
+    t = gps["time_s"].to_numpy()
+    x, y = local_xy_m(gps["lat"].to_numpy(), gps["lon"].to_numpy(), gps["lat"].iat[0], gps["lon"].iat[0])
+    if len(t) > 1:
+        sigma = POSITION_SMOOTH_S / max(float(np.median(np.diff(t))), 1e-3)
+        xs, ys = gaussian_filter1d(x, sigma, mode="nearest"), gaussian_filter1d(y, sigma, mode="nearest")
+        vx, vy = np.gradient(xs, t), np.gradient(ys, t)
+    else:
+        vx = vy = np.zeros(1)
+    gps = gps.copy()
+    gps["speed_mps"] = gps["speed_mps"].fillna(pd.Series(np.hypot(vx, vy), index=gps.index))
+    course = np.degrees(np.arctan2(vx, vy)) % 360.0
+    given = gps["bearing_deg"].to_numpy()
+    course = np.where(np.isnan(given), course, given % 360.0)
+    gps["course_deg"] = heading_series(course, gps["speed_mps"].to_numpy())
+    return gps
+
+
+def interpolate_frames(gps: pd.DataFrame, times_s: np.ndarray) -> pd.DataFrame:
+    """lat, lon, speed_mps, heading_deg, gps_accuracy_m at ``times_s`` (inside the GPS time range)."""
+    t = gps["time_s"].to_numpy()
+
+    def lin(col: str) -> np.ndarray:
+        return np.interp(times_s, t, gps[col].to_numpy(dtype=float))
+
+    return pd.DataFrame(
+        {
+            "lat": lin("lat"),
+            "lon": lin("lon"),
+            "speed_mps": lin("speed_mps"),
+            "heading_deg": interp_circular_deg(times_s, t, gps["course_deg"].to_numpy()),
+            "gps_accuracy_m": lin("accuracy_m"),
+        }
+    )
