@@ -200,7 +200,7 @@ def _paint_237(img: np.ndarray) -> None:
 
 def _paint_239(img: np.ndarray) -> None:
     c, r = _disc(img, BLUE, 12)
-    draw_pedestrians(img, c, 2.2 * r / 512, WHITE)
+    draw_pedestrians(img, c, 2 * r / 512, WHITE)
 
 
 def _paint_240(img: np.ndarray) -> None:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import json
 import logging
 import os
@@ -419,7 +420,8 @@ def _paste(canvas: np.ndarray, texture: np.ndarray, corners_px: np.ndarray) -> N
     roi[:] = (roi * (1.0 - alpha) + warped[..., :3] * alpha).astype(np.uint8)
 
 
-def _background(camera: PinholeCamera) -> np.ndarray:
+@functools.lru_cache(maxsize=4)
+def _sky_and_ground(camera: PinholeCamera) -> np.ndarray:
     w, h = camera.width_px, camera.height_px
     horizon = h // 2
     img = np.empty((h, w, 3), np.uint8)
@@ -471,7 +473,7 @@ def render_frame(
 ) -> np.ndarray:
     """One BGR frame seen from ``pose`` (east_m, north_m, heading_deg), with sensor-like blur and noise."""
     e, n, h = pose
-    img = _background(camera)
+    img = _sky_and_ground(camera).copy()
     _draw_road(img, camera, pose, scene.road)
     depth = [
         float(camera.project(np.array([[*f.start_enu_m, 0.0], [*f.end_enu_m, 0.0]]), e, n, h)[1].mean())
@@ -500,8 +502,9 @@ def render_frame(
         )
         corners, _ = camera.project(panel.corners_enu_m, e, n, h)
         _paste(img, panel.texture if _faces_camera(panel, e, n) else panel.back, corners)
-    img = cv2.GaussianBlur(img, (3, 3), 0.7)
-    return np.clip(img + rng.normal(0.0, 3.0, img.shape), 0, 255).astype(np.uint8)
+    img = cv2.GaussianBlur(img, (3, 3), 0.7).astype(np.float32)
+    img += 3.0 * rng.standard_normal(img.shape, dtype=np.float32)
+    return np.clip(img, 0, 255).astype(np.uint8)
 
 
 def _view_angle_deg(panel: Panel, east_m: float, north_m: float) -> float:
