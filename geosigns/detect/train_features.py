@@ -45,7 +45,7 @@ GTSDB10_CLASSES = (1, 2, 11, 12, 13, 14, 17, 18, 25, 38)
 class TrainConfig:
     """The training recipe; the defaults are the recipe of the shipped models."""
 
-    epochs: int = 12
+    epochs: int = 20
     batch_size: int = 256
     max_lr: float = 0.1
     weight_decay: float = 5e-4
@@ -58,9 +58,10 @@ class TrainConfig:
     shift_px: float = 3.0
     """Largest shift of the sign centre, in patch pixels (under the detector's stride of 4)."""
     rotation_deg: float = 10.0
-    jpeg_quality_range: tuple[int, int] = (25, 75)
+    jpeg_quality_range: tuple[int, int] = (40, 85)
     p_jpeg: float = 0.3
-    p_blur: float = 0.3
+    p_blur: float = 0.2
+    blur_sigma_range_px: tuple[float, float] = (0.3, 0.9)
     p_noise: float = 0.2
 
 
@@ -152,7 +153,7 @@ def augment(canvases_uint8: torch.Tensor, cfg: TrainConfig, gen: torch.Generator
 
     blurred = torch.rand(n, generator=gen) < cfg.p_blur
     if blurred.any():
-        sigma = float(uniform(0.4, 1.2, 1))
+        sigma = float(uniform(*cfg.blur_sigma_range_px, 1))
         x[blurred] = _blur(x[blurred], sigma)
     mean = x.mean(dim=(1, 2, 3), keepdim=True)
     contrast = uniform(0.6, 1.4).view(n, 1, 1, 1)
