@@ -111,12 +111,17 @@ def local_transformer(lat_deg: float, lon_deg: float) -> Transformer:
     return Transformer.from_crs(CRS, aeqd, always_xy=True)
 
 
-def compatible_classes(catalogue: Catalogue, classes: tuple[str, ...]) -> np.ndarray:
-    """Boolean matrix: may sightings of class i and class j be one physical sign?"""
+def compatible_classes(catalogue: Catalogue, classes: tuple[str, ...], symmetric: bool = True) -> np.ndarray:
+    """Boolean matrix: may sightings of class i and class j be one physical sign?
+
+    Yes if equal or one is a part of the other; with ``symmetric=False`` only if i is j or a part of j
+    (a detector sees the bicycle of a DE:240 as DE:237, not a pedestrian in a DE:237).
+    """
     known = set(catalogue.codes)
     parts = {c: set(catalogue[c].parts) if c in known else set() for c in classes}
     return np.array(
-        [[a == b or a in parts[b] or b in parts[a] for b in classes] for a in classes], dtype=bool
+        [[a == b or a in parts[b] or (symmetric and b in parts[a]) for b in classes] for a in classes],
+        dtype=bool,
     )
 
 
@@ -249,11 +254,12 @@ def absorb_strays(
     s: _Sightings,
     labels: np.ndarray,
     centres: dict[int, np.ndarray],
-    compatible: np.ndarray,
+    part_of: np.ndarray,
     cfg: LocalizeConfig,
 ) -> np.ndarray:
     """Move the sightings of tiny groups into a bigger group of the same tour that they belong to.
 
+    A stray may join a group of its own class or of a class it is part of (``part_of``).
     Two cues, either suffices: the stray's rays point at the bigger group's sign at a plausible
     distance (a box cut too small or too large slides the single-view point along its ray), or the
     stray lies inside the bigger group's track in time (a GPS jump or a heading spike in the middle
@@ -291,7 +297,7 @@ def absorb_strays(
             if not (on_ray[t] or in_track[t]):
                 continue
             ii, jj = np.repeat(idx, len(members[t])), np.tile(members[t], len(idx))
-            if (_pair_distance(s, ii, jj, compatible, cfg) < _NO_LINK).all():
+            if (_pair_distance(s, ii, jj, part_of, cfg) < _NO_LINK).all():
                 out[idx] = targets[t]
                 break
     return out
@@ -414,7 +420,8 @@ def fuse(
     compatible = compatible_classes(catalogue, s.classes)
     labels = group_sightings(s, compatible, cfg)
     fits = {k: fit_sign(s, np.flatnonzero(labels == k), cfg) for k in range(int(labels.max()) + 1)}
-    moved = absorb_strays(s, labels, {k: fit[0] for k, fit in fits.items()}, compatible, cfg)
+    part_of = compatible_classes(catalogue, s.classes, symmetric=False)
+    moved = absorb_strays(s, labels, {k: fit[0] for k, fit in fits.items()}, part_of, cfg)
     for k in set(moved[moved != labels]):
         fits[k] = fit_sign(s, np.flatnonzero(moved == k), cfg)
     fits = {k: fits[k] for k in np.unique(moved)}
