@@ -125,11 +125,34 @@ def process(
     out_dir = Path(out_dir)
     names = _tour_names([Path(t) for t in tour_dirs])
     model = _LazyModel(model_path)
+    try:
+        return _process(names, out_dir, base, model, force, workers, progress)
+    except OSError as exc:  # a full disk, a read-only or vanished folder: not a bug, say what failed
+        where = exc.filename or out_dir
+        raise GeosignsError(f"cannot read or write {where}: {exc.strerror or exc}") from exc
+
+
+def _process(
+    names: dict[str, Path],
+    out_dir: Path,
+    base: Config,
+    model: _LazyModel,
+    force: bool,
+    workers: int,
+    progress: bool,
+) -> ProcessResult:
+    outs = {name: out_dir if len(names) == 1 else out_dir / name for name in names}
+    tours = {tour_dir.resolve() for tour_dir in names.values()}
+    clash = [out for out in (out_dir, *outs.values()) if out.resolve() in tours]
+    if clash:
+        raise GeosignsError(
+            f"output folder {clash[0]} is a tour folder: its frames.csv would be overwritten; "
+            "choose another -o folder"
+        )
     results: dict[str, dict[str, dict[str, Any]]] = {}
     runs: dict[str, tuple[TourRun, gpd.GeoDataFrame, str]] = {}
     for name, tour_dir in names.items():
-        tour_out = out_dir if len(names) == 1 else out_dir / name
-        store = TourStore(tour_dir, tour_out, force=force)
+        store = TourStore(tour_dir, outs[name], force=force)
         cfg = _tour_config(tour_dir, base)
         results[name], runs[name] = _process_tour(name, store, cfg, model, workers, progress)
     if len(names) == 1:
@@ -184,13 +207,15 @@ def _process_tour(
     todo = _plan(store, "detect", fp, reports)
     if todo:
         kept = decisions.loc[decisions["keep"].astype(bool), "file"].astype(str).tolist()
-        detections, n_cached = _detect(store, fp, kept, model, cfg, workers, progress)
+        detected = _detect(store, fp, kept, model, cfg, workers, progress)
+        detections = detected.boxes
         _write_csv(store, DETECTIONS_NAME, detections)
         _drop_cache(_cache_path(store, fp))
         todo.report(
             started,
             frames=len(kept),
-            frames_from_cache=n_cached,
+            frames_from_cache=detected.n_cached,
+            unreadable_frames=detected.unreadable,
             frames_with_detections=int(detections["file"].nunique()),
             detections=len(detections),
             per_class=detections["class"].value_counts().to_dict(),
@@ -229,9 +254,8 @@ class _Todo:
         self.store, self.stage, self.fingerprint, self.reports = store, stage, fingerprint, reports
 
     def report(self, started_s: float, **counts: Any) -> None:
-        report = self.store.write_report(
-            self.stage, started_s, **counts, inputs=self.fingerprint, finished=True
-        )
+        self.store.write_report(self.stage, started_s, **counts, inputs=self.fingerprint, finished=True)
+        report = self.store.read_json(f"reports/{self.stage}.json")  # plain JSON types, as on a rerun
         self.reports[self.stage] = {**report, "reused": False}
         log.info("%s: %s", self.stage, {k: v for k, v in report.items() if k not in ("stage", "inputs")})
 
@@ -276,6 +300,13 @@ def _previous_report(store: TourStore, stage: str) -> dict[str, Any] | None:
 # --- detection with a per-frame cache --------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class _Detected:
+    boxes: pd.DataFrame  # DETECTION_COLUMNS, in the order of the frames asked for
+    n_cached: int  # frames taken from an interrupted run's cache
+    unreadable: list[str]  # frames the detector could not decode (already named in its warnings)
+
+
 def _detect(
     store: TourStore,
     fingerprint: str,
@@ -284,43 +315,40 @@ def _detect(
     cfg: Config,
     workers: int,
     progress: bool,
-) -> tuple[pd.DataFrame, int]:
+) -> _Detected:
+    """Detect on ``files``, appending each finished frame to the cache and skipping frames already in it."""
     from tqdm import tqdm
 
     cache = _cache_path(store, fingerprint)
     for stale in cache.parent.glob("detections-*.jsonl") if cache.parent.is_dir() else ():
         if stale != cache:
             stale.unlink()  # made with other inputs: useless for this run
-    done = _read_cache(cache) if not store.force else {}
     if store.force:
         cache.unlink(missing_ok=True)
+    done = _read_cache(cache)
     todo = [f for f in files if f not in done]
     n_cached = len(files) - len(todo)
     if n_cached:
         log.info("detect: %d of %d frames from the cache of an earlier run", n_cached, len(files))
     chunks = [todo[i : i + DETECT_CHUNK_FRAMES] for i in range(0, len(todo), DETECT_CHUNK_FRAMES)]
     cache.parent.mkdir(parents=True, exist_ok=True)
-    with (
-        cache.open("a", encoding="utf-8") as fh,
-        tqdm(
-            total=len(files),
-            initial=n_cached,
-            unit="frame",
-            desc="detect",
-            disable=None if progress else True,
-        ) as bar,
-    ):
+    bar = tqdm(
+        total=len(files), initial=n_cached, unit="frame", desc="detect", disable=None if progress else True
+    )
+    with cache.open("a", encoding="utf-8") as fh, bar:
         for chunk, boxes in _run_chunks(chunks, store.images_dir, model, cfg, workers):
+            unreadable = set(boxes.attrs.get("skipped", []))
             for file in chunk:
-                done[file] = boxes.loc[boxes["file"] == file, list(DETECTION_COLUMNS[1:])].to_numpy().tolist()
-                fh.write(json.dumps({"file": file, "boxes": done[file]}) + "\n")
+                rows = boxes.loc[boxes["file"] == file, list(DETECTION_COLUMNS[1:])].to_numpy().tolist()
+                done[file] = {"file": file, "boxes": rows, "unreadable": file in unreadable}
+                fh.write(json.dumps(done[file]) + "\n")
             fh.flush()
             bar.update(len(chunk))
-    rows = [[file, *box] for file in files for box in done.get(file, [])]
-    table = pd.DataFrame(rows, columns=list(DETECTION_COLUMNS))
-    return table.astype(
+    rows = [[file, *box] for file in files for box in done[file]["boxes"]]
+    table = pd.DataFrame(rows, columns=list(DETECTION_COLUMNS)).astype(
         {"file": str, "class": str, "score": float, "x1": float, "y1": float, "x2": float, "y2": float}
-    ), n_cached
+    )
+    return _Detected(table, n_cached, [f for f in files if done[f]["unreadable"]])
 
 
 def _run_chunks(
@@ -354,8 +382,9 @@ def _detect_chunk(model: DetectorModel, images_dir: Path, files: list[str], cfg:
     import geosigns.detect as detect_stage
 
     boxes = detect_stage.detect_images(model, [images_dir / f for f in files], cfg.detect)
-    boxes = boxes.copy()
-    boxes["file"] = [_relative(Path(p), images_dir) for p in boxes["file"]]
+    skipped = [_relative(Path(p), images_dir) for p in boxes.attrs.get("skipped", [])]
+    boxes = boxes.assign(file=[_relative(Path(p), images_dir) for p in boxes["file"]])
+    boxes.attrs["skipped"] = skipped
     return boxes
 
 
@@ -395,15 +424,19 @@ def _drop_cache(path: Path) -> None:
         path.parent.rmdir()  # only when empty
 
 
-def _read_cache(path: Path) -> dict[str, list[list[Any]]]:
+def _read_cache(path: Path) -> dict[str, dict[str, Any]]:
     """Frames already detected; a line cut off by an interrupt is ignored (that frame is redone)."""
-    done: dict[str, list[list[Any]]] = {}
+    done: dict[str, dict[str, Any]] = {}
     if not path.exists():
         return done
     for line in path.read_text(encoding="utf-8").splitlines():
         try:
             entry = json.loads(line)
-            done[str(entry["file"])] = list(entry["boxes"])
+            done[str(entry["file"])] = {
+                "file": str(entry["file"]),
+                "boxes": list(entry["boxes"]),
+                "unreadable": bool(entry.get("unreadable", False)),
+            }
         except (ValueError, KeyError, TypeError):
             continue
     return done

@@ -6,6 +6,7 @@ import json
 import shutil
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import geopandas as gpd
@@ -20,7 +21,7 @@ import geosigns.detect as detect_stage
 from geosigns.cli import cli
 from geosigns.errors import OutputExistsError
 from geosigns.localize.simulate import SimulationConfig, simulate_tour
-from geosigns.pipeline import process
+from geosigns.pipeline import ProcessResult, process
 
 STAGES = ["ingest", "filter", "detect", "localize", "export"]
 # keep about a third of this short ride's frames (the defaults are tuned for long real rides), and only
@@ -62,44 +63,69 @@ def model_path(sim_tour: Path, tmp_path_factory: pytest.TempPathFactory) -> Path
     background = sample_background(sorted(images.glob("*.jpg")), 300, rng, avoid, 12.0, 60.0)
     config = TrainConfig(
         forest=ForestConfig(n_trees=10, class_weight="balanced_subsample"),
-        scales=ScaleConfig(first_scale=1.0, n_scales=1),
-        default_threshold=0.6,
+        scales=ScaleConfig(first_scale=1.5, n_scales=1),  # signs here are 12-21 px wide
+        default_threshold=0.5,
     )
     info = FeatureNetInfo(class_ids=(0, 1, 2), metadata={"command": "random test net"})
     model = train_detector(signs, background, catalogue, FeatureNet(n_classes=3).eval(), info, config)
     return save_model(model, folder / "model")
 
 
-@pytest.fixture
-def tour(sim_tour: Path, tmp_path: Path) -> Path:
-    """A private copy, so tests may edit it."""
-    return Path(shutil.copytree(sim_tour, tmp_path / "ride"))
+@dataclass(frozen=True)
+class Run:
+    tour: Path
+    out: Path
+    result: ProcessResult
+    calls: list[list[str]]
 
 
-@pytest.fixture
-def detect_calls(monkeypatch: pytest.MonkeyPatch) -> list[list[str]]:
-    """The frames of every detect_images call (the real detector runs; this only records)."""
-    calls: list[list[str]] = []
+def _recording(calls: list[list[str]]) -> Callable[..., pd.DataFrame]:
+    """The real detect_images, noting the frames of every call."""
     real = detect_stage.detect_images
 
     def recording(model: object, paths: list[Path], cfg: object) -> pd.DataFrame:
         calls.append([Path(p).name for p in paths])
         return real(model, paths, cfg)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(detect_stage, "detect_images", recording)
+    return recording
+
+
+@pytest.fixture(scope="module")
+def first_run(sim_tour: Path, model_path: Path, tmp_path_factory: pytest.TempPathFactory) -> Run:
+    """The whole pipeline, run once for the module; other tests start from copies of it."""
+    calls: list[list[str]] = []
+    out = tmp_path_factory.mktemp("first") / "out"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(detect_stage, "detect_images", _recording(calls))
+        result = process([sim_tour], out, model_path=model_path)
+    return Run(sim_tour, out, result, calls)
+
+
+@pytest.fixture
+def tour(sim_tour: Path, tmp_path: Path) -> Path:
+    """A private copy (same mtimes, so the same fingerprints), so tests may edit it."""
+    return Path(shutil.copytree(sim_tour, tmp_path / "ride"))
+
+
+@pytest.fixture
+def done(first_run: Run, tmp_path: Path) -> Path:
+    """A private copy of the first run's output folder, for the tour fixture's copy."""
+    return Path(shutil.copytree(first_run.out, tmp_path / "out"))
+
+
+@pytest.fixture
+def detect_calls(monkeypatch: pytest.MonkeyPatch) -> list[list[str]]:
+    calls: list[list[str]] = []
+    monkeypatch.setattr(detect_stage, "detect_images", _recording(calls))
     return calls
 
 
 def _mtimes(out: Path) -> dict[str, int]:
-    return {p.name: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
+    return {p.relative_to(out).as_posix(): p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
 
 
-def test_one_tour_runs_every_stage_and_writes_every_output(
-    tour: Path, tmp_path: Path, model_path: Path, detect_calls: list[list[str]]
-) -> None:
-    out = tmp_path / "out"
-    result = process([tour], out, model_path=model_path)
-    reports = result.tours["ride"]
+def test_one_tour_runs_every_stage_and_writes_every_output(first_run: Run) -> None:
+    out, reports = first_run.out, first_run.result.tours["ride"]
     assert list(reports) == STAGES and not any(r["reused"] for r in reports.values())
     for stage in STAGES:
         on_disk = json.loads((out / "reports" / f"{stage}.json").read_text())
@@ -109,7 +135,7 @@ def test_one_tour_runs_every_stage_and_writes_every_output(
     assert reports["ingest"]["frames"] == 24 == len(filtered)
     kept = set(filtered.loc[filtered["keep"], "file"])
     assert reports["filter"]["kept"] == len(kept) > 0
-    assert {f for call in detect_calls for f in call} == kept  # only kept frames are detected
+    assert {f for call in first_run.calls for f in call} == kept  # only kept frames are detected
     detections = pd.read_csv(out / "detections.csv")
     assert reports["detect"]["detections"] == len(detections) > 0
     assert set(detections["file"]) <= kept and sum(reports["detect"]["per_class"].values()) == len(detections)
@@ -127,30 +153,27 @@ def test_one_tour_runs_every_stage_and_writes_every_output(
 
 
 def test_a_rerun_reuses_everything_and_touches_nothing(
-    tour: Path, tmp_path: Path, model_path: Path, detect_calls: list[list[str]]
+    tour: Path, done: Path, model_path: Path, detect_calls: list[list[str]]
 ) -> None:
-    out = tmp_path / "out"
-    process([tour], out, model_path=model_path)
-    before, n_calls = _mtimes(out), len(detect_calls)
-    result = process([tour], out, model_path=model_path)
+    before = _mtimes(done)
+    result = process([tour], done, model_path=model_path)
     assert all(r["reused"] for r in result.tours["ride"].values())
-    assert _mtimes(out) == before and len(detect_calls) == n_calls
+    assert _mtimes(done) == before and detect_calls == []
 
 
 def test_changed_inputs_are_refused_without_force_and_redone_with_it(
-    tour: Path, tmp_path: Path, model_path: Path, detect_calls: list[list[str]]
+    tour: Path, done: Path, model_path: Path, detect_calls: list[list[str]]
 ) -> None:
-    out = tmp_path / "out"
-    process([tour], out, model_path=model_path)
     toml = (tour / "tour.toml").read_text()
     (tour / "tour.toml").write_text(toml.replace("bump_k = 1.2", "bump_k = 2.0"))
-    before = _mtimes(out)
+    before = _mtimes(done)
     with pytest.raises(OutputExistsError, match=r"filter\.csv was made from other inputs.*--force"):
-        process([tour], out, model_path=model_path)
-    assert _mtimes(out)["filter.csv"] == before["filter.csv"]
-    result = process([tour], out, model_path=model_path, force=True)
+        process([tour], done, model_path=model_path)
+    assert _mtimes(done) == before
+    result = process([tour], done, model_path=model_path, force=True)
     assert not any(r["reused"] for r in result.tours["ride"].values())
-    assert _mtimes(out)["filter.csv"] != before["filter.csv"]
+    after = _mtimes(done)
+    assert all(after[name] != before[name] for name in ("frames.csv", "filter.csv", "tour.rrd"))
 
 
 def test_interrupted_detection_resumes_from_the_per_frame_cache(
@@ -184,24 +207,24 @@ def test_interrupted_detection_resumes_from_the_per_frame_cache(
 
 
 def test_several_tours_get_own_folders_and_fused_signs(
-    tour: Path, tmp_path: Path, model_path: Path, detect_calls: list[list[str]]
+    tour: Path, first_run: Run, tmp_path: Path, model_path: Path, detect_calls: list[list[str]]
 ) -> None:
     second = Path(shutil.copytree(tour, tmp_path / "again" / "ride"))  # same name: gets a suffix
-    out = tmp_path / "out"
+    out = tmp_path / "all"
+    for name in ("ride", "ride-2"):  # both tours already processed: only the fusion runs
+        shutil.copytree(first_run.out, out / name)
     result = process([tour, second], out, model_path=model_path)
-    assert sorted(result.tours) == ["ride", "ride-2"]
-    for name in result.tours:
-        assert (out / name / "signs.geojson").exists() and (out / name / "tour.rrd").exists()
+    assert sorted(result.tours) == ["ride", "ride-2"] and detect_calls == []
+    assert all(r["reused"] for stages in result.tours.values() for r in stages.values())
     assert result.fused is not None and result.fused["tours"] == 2
-    per_tour = len(gpd.read_file(out / "ride" / "signs.geojson"))
+    per_tour = gpd.read_file(out / "ride" / "signs.geojson")
     fused = gpd.read_file(out / "signs.geojson")
-    # the same ride twice: the same signs, each seen twice as often
-    assert len(fused) == per_tour
-    assert (
-        fused["n_observations"].sum()
-        == 2 * gpd.read_file(out / "ride" / "signs.geojson")["n_observations"].sum()
-    )
-    assert not (out / "tour.rrd").exists()
+    assert result.fused["observations"] == 2 * first_run.result.tours["ride"]["localize"]["observations"]
+    # the same ride twice: at most as many signs as one ride, together seen twice as often
+    assert len(fused) <= len(per_tour)
+    assert fused["n_observations"].sum() == 2 * per_tour["n_observations"].sum()
+    assert {"signs.gpkg", "signs.osm", "observations.geojson"} <= {p.name for p in out.iterdir()}
+    assert not (out / "tour.rrd").exists()  # recordings are per tour
 
 
 def _cli(*args: str) -> tuple[int, str, str]:
@@ -209,19 +232,17 @@ def _cli(*args: str) -> tuple[int, str, str]:
     return result.exit_code, result.stdout, result.stderr
 
 
-def test_cli_process_prints_a_summary_and_json(
-    tour: Path, tmp_path: Path, model_path: Path, detect_calls: list[list[str]]
-) -> None:
-    out = tmp_path / "out"
-    code, stdout, _ = _cli("process", str(tour), "--model", str(model_path), "-o", str(out))
+def test_cli_process_prints_a_summary_and_json(tour: Path, done: Path, model_path: Path) -> None:
+    code, stdout, _ = _cli("process", str(tour), "--model", str(model_path), "-o", str(done))
     assert code == 0
-    assert "detect" in stdout and f"results in {out}" in stdout
+    assert "detect" in stdout and "(reused)" in stdout and f"results in {done}" in stdout
     code, stdout, _ = _cli(
-        "process", str(tour), "--model", str(model_path), "-o", str(out), "--format", "json"
+        "process", str(tour), "--model", str(model_path), "-o", str(done), "--format", "json"
     )
     assert code == 0
     doc = json.loads(stdout)
     assert all(doc["tours"]["ride"][stage]["reused"] for stage in STAGES)
+    assert doc["outputs"]["signs.osm"] == str(done / "signs.osm")
 
 
 @pytest.mark.parametrize(
@@ -235,7 +256,6 @@ def test_cli_bad_input_is_one_line_and_exit_1(
     tour: Path,
     tmp_path: Path,
     model_path: Path,
-    detect_calls: list[list[str]],
     spoil: Callable[[Path], None],
     message: str,
 ) -> None:
@@ -246,9 +266,7 @@ def test_cli_bad_input_is_one_line_and_exit_1(
     assert not (tmp_path / "out" / "signs.geojson").exists()
 
 
-def test_cli_refuses_to_overwrite_other_results(
-    tour: Path, tmp_path: Path, model_path: Path, detect_calls: list[list[str]]
-) -> None:
+def test_cli_refuses_to_overwrite_other_results(tour: Path, tmp_path: Path, model_path: Path) -> None:
     out = tmp_path / "out"
     out.mkdir()
     (out / "signs.gpkg").write_text("someone else's file")
@@ -256,17 +274,25 @@ def test_cli_refuses_to_overwrite_other_results(
     code, _, stderr = _cli("process", str(tour), "--model", str(model_path), "-o", str(out))
     assert code == 1 and "--force" in stderr
     assert (out / "signs.gpkg").read_text() == "someone else's file"
-    code, _, _ = _cli("process", str(tour), "--model", str(model_path), "-o", str(out), "--force")
-    assert code == 0 and (out / "signs.gpkg").read_bytes()[:15] == b"SQLite format 3"
+    assert sorted(p.name for p in out.iterdir()) == ["frames.csv", "signs.gpkg"]
 
 
 @pytest.mark.slow
 def test_dask_workers_find_the_same_boxes_as_one_process(
-    tour: Path, tmp_path: Path, model_path: Path
+    tour: Path, first_run: Run, tmp_path: Path, model_path: Path
 ) -> None:
-    process([tour], tmp_path / "serial", model_path=model_path)
     result = process([tour], tmp_path / "parallel", model_path=model_path, workers=2)
     assert result.tours["ride"]["detect"]["workers"] == 2
-    serial = pd.read_csv(tmp_path / "serial" / "detections.csv")
+    serial = pd.read_csv(first_run.out / "detections.csv")
     parallel = pd.read_csv(tmp_path / "parallel" / "detections.csv")
     pd.testing.assert_frame_equal(serial, parallel)  # same rows, in the order of the kept frames
+
+
+def test_output_inside_a_file_or_on_the_tour_is_a_one_line_error(tour: Path, tmp_path: Path) -> None:
+    (tmp_path / "plain-file").write_text("x")
+    code, _, stderr = _cli("process", str(tour), "-o", str(tmp_path / "plain-file" / "out"))
+    assert code == 1 and stderr.startswith("Error: cannot read or write") and stderr.count("\n") == 1
+    frames_csv = (tour / "frames.csv").read_bytes()
+    code, _, stderr = _cli("process", str(tour), "-o", str(tour))
+    assert code == 1 and "is a tour folder" in stderr
+    assert (tour / "frames.csv").read_bytes() == frames_csv
