@@ -15,7 +15,7 @@ from geosigns.errors import TourFormatError
 from geosigns.ingest.heading import heading_series, interp_circular_deg
 
 EARTH_RADIUS_M = 6_371_008.8
-POSITION_SMOOTH_S = 3.0  # σ of the Gaussian over positions before deriving speed and course
+VELOCITY_SMOOTH_S = 3.0  # σ of the Gaussian over the velocity from which speed and course come
 GPS_COLUMNS = ("time_s", "lat", "lon", "altitude_m", "speed_mps", "bearing_deg", "accuracy_m")
 SENSOR_COLUMNS = ("time_s", "x", "y", "z")
 
@@ -84,13 +84,17 @@ def local_xy_m(lat: np.ndarray, lon: np.ndarray, lat0: float, lon0: float) -> tu
 
 
 def _with_motion(gps: pd.DataFrame) -> pd.DataFrame:
-    """Fill speed_mps where unknown with speed from smoothed positions; add the stable course_deg."""
+    """Fill speed_mps where unknown and add the stable course_deg, both from the smoothed velocity.
+
+    Velocity is differentiated from the raw fixes (exact for steady motion, any sampling) and then
+    smoothed: averaging velocity vectors cancels the random jitter of a stopped rider's fixes.
+    """
     t = gps["time_s"].to_numpy()
     x, y = local_xy_m(gps["lat"].to_numpy(), gps["lon"].to_numpy(), gps["lat"].iat[0], gps["lon"].iat[0])
     if len(t) > 1:
-        sigma = POSITION_SMOOTH_S / max(float(np.median(np.diff(t))), 1e-3)
-        xs, ys = gaussian_filter1d(x, sigma, mode="nearest"), gaussian_filter1d(y, sigma, mode="nearest")
-        vx, vy = np.gradient(xs, t), np.gradient(ys, t)
+        sigma = VELOCITY_SMOOTH_S / max(float(np.median(np.diff(t))), 1e-3)
+        vx = gaussian_filter1d(np.gradient(x, t), sigma, mode="nearest")
+        vy = gaussian_filter1d(np.gradient(y, t), sigma, mode="nearest")
     else:
         vx = vy = np.zeros(1)
     gps = gps.copy()

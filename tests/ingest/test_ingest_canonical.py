@@ -1,0 +1,200 @@
+from pathlib import Path
+
+import numpy as np
+import pytest
+from jpegs import write
+from tour_folders import LAT0, T0_S, east_lon, write_gps, write_tour
+
+from geosigns.errors import TourFormatError
+from geosigns.ingest import load_tour, load_tour_config
+from geosigns.records import FRAME_COLUMNS
+
+
+def test_canonical_tour_interpolates_every_frame(tmp_path: Path) -> None:
+    tour = load_tour(write_tour(tmp_path, toml="[camera]\nhfov_deg = 70.0\n"))
+    frames = tour.frames
+    assert tour.source == "canonical" and tour.problems == ()
+    assert tuple(frames.columns) == FRAME_COLUMNS and len(frames) == 20
+    # frame i is at T0 + 0.5 + i: halfway between two fixes 5 m apart
+    np.testing.assert_allclose(frames["lon"], east_lon(5.0 * (0.5 + np.arange(20))), rtol=0, atol=1e-8)
+    np.testing.assert_allclose(frames["lat"], LAT0)
+    np.testing.assert_allclose(frames["speed_mps"], 5.0, atol=0.01)
+    np.testing.assert_allclose(frames["heading_deg"], 90.0, atol=0.01)
+    np.testing.assert_allclose(frames["gps_accuracy_m"], 4.0)
+    assert tour.camera.hfov_deg == 70.0 and tour.camera.source == "tour.toml hfov_deg"
+    assert (tour.camera.image_width_px, tour.camera.image_height_px) == (32, 24)
+    assert tour.accelerometer is not None and len(tour.accelerometer) == 220
+    assert tour.gyroscope is None
+
+
+def test_column_names_match_case_insensitively(tmp_path: Path) -> None:
+    write_tour(tmp_path)
+    gps = tmp_path / "gps.csv"
+    gps.write_text(gps.read_text().replace("time,lat,lon,accuracy_m", "TIME, Lat ,LON,Accuracy_M"))
+    assert len(load_tour(tmp_path).frames) == 20
+
+
+def test_missing_or_misspelled_column_is_named(tmp_path: Path) -> None:
+    write_tour(tmp_path)
+    gps = tmp_path / "gps.csv"
+    gps.write_text(gps.read_text().replace("time,lat,", "time,latt,"))
+    with pytest.raises(TourFormatError, match=r"gps.csv: missing column 'lat' \(is 'latt' a misspelling\?\)"):
+        load_tour(tmp_path)
+
+
+def test_iso_times_with_offsets_are_read(tmp_path: Path) -> None:
+    write_tour(tmp_path)
+    frames_csv = tmp_path / "frames.csv"
+    # the first frame written as local time in +01:00: the same instant as T0 + 0.5
+    lines = frames_csv.read_text().splitlines()
+    lines[1] = "frame_000.jpg,2023-11-14T23:13:20.5+01:00"
+    frames_csv.write_text("\n".join(lines) + "\n")
+    assert load_tour(tmp_path).frames["time_s"].iat[0] == pytest.approx(T0_S + 0.5)
+
+
+def test_bad_lat_lon_rows_are_dropped_and_reported(tmp_path: Path) -> None:
+    write_tour(tmp_path)
+    gps = tmp_path / "gps.csv"
+    lines = gps.read_text().splitlines()
+    lines[3] = lines[3].replace(f"{LAT0:.8f}", "north")
+    lines[4] = lines[4].replace(f"{LAT0:.8f}", "NaN")
+    lines[5] = lines[5].replace(f"{LAT0:.8f}", "95.0")
+    gps.write_text("\n".join(lines) + "\n")
+    tour = load_tour(tmp_path)
+    assert len(tour.gps) == 19
+    assert any(
+        "dropped 3 GPS rows with missing, non-numeric or out-of-range lat/lon" in p for p in tour.problems
+    )
+    np.testing.assert_allclose(tour.frames["lat"], LAT0)
+
+
+def test_all_bad_positions_are_fatal(tmp_path: Path) -> None:
+    write_tour(tmp_path)
+    write_gps(tmp_path, T0_S + np.arange(5.0), np.full(5, 91.0), np.full(5, 13.0))
+    with pytest.raises(TourFormatError, match="none of its 5 GPS rows"):
+        load_tour(tmp_path)
+
+
+def test_unsorted_and_repeated_timestamps_are_repaired_and_reported(tmp_path: Path) -> None:
+    write_tour(tmp_path)
+    gps = tmp_path / "gps.csv"
+    header, *rows = gps.read_text().splitlines()
+    rows[2], rows[3] = rows[3], rows[2]
+    rows.insert(5, rows[5])
+    gps.write_text("\n".join([header, *rows]) + "\n")
+    tour = load_tour(tmp_path)
+    assert np.all(np.diff(tour.gps["time_s"]) > 0) and len(tour.gps) == 22
+    assert any("not in time order; sorted" in p for p in tour.problems)
+    assert any("dropped 1 GPS rows with a repeated timestamp" in p for p in tour.problems)
+
+
+def test_frames_with_repeated_time_are_dropped(tmp_path: Path) -> None:
+    write_tour(tmp_path)
+    frames_csv = tmp_path / "frames.csv"
+    frames_csv.write_text(frames_csv.read_text().replace(f"{T0_S + 1.5:.3f}", f"{T0_S + 0.5:.3f}"))
+    tour = load_tour(tmp_path)
+    assert len(tour.frames) == 19
+    assert any("dropped 1 frame(s) with a repeated time: frame_001.jpg" in p for p in tour.problems)
+
+
+def test_frames_outside_the_gps_range_are_dropped(tmp_path: Path) -> None:
+    write_tour(tmp_path, n_frames=20)
+    write_gps(tmp_path, T0_S + np.arange(11.0), np.full(11, LAT0), east_lon(5.0 * np.arange(11.0)))
+    tour = load_tour(tmp_path)
+    assert len(tour.frames) == 10  # frames at T0+0.5 ... T0+9.5
+    assert any("dropped 10 frame(s) outside the GPS time range" in p for p in tour.problems)
+
+
+def test_no_frame_inside_the_gps_range_points_at_the_offset(tmp_path: Path) -> None:
+    write_tour(tmp_path, toml="[time]\ncamera_offset_s = 3600\n")
+    with pytest.raises(TourFormatError, match="camera_offset_s"):
+        load_tour(tmp_path)
+
+
+def test_camera_and_mount_offsets_are_applied(tmp_path: Path) -> None:
+    write_tour(tmp_path, toml="[time]\ncamera_offset_s = 0.25\n[mount]\nheading_offset_deg = 280\n")
+    frames = load_tour(tmp_path).frames
+    assert frames["time_s"].iat[0] == pytest.approx(T0_S + 0.25)
+    np.testing.assert_allclose(frames["heading_deg"], 10.0, atol=0.01)  # (90 + 280) mod 360
+
+
+def test_corrupt_and_truncated_jpegs_are_skipped_and_reported(tmp_path: Path) -> None:
+    write_tour(tmp_path)
+    images = tmp_path / "images"
+    whole = (images / "frame_003.jpg").read_bytes()
+    (images / "frame_003.jpg").write_bytes(whole[: len(whole) // 2])
+    (images / "frame_007.jpg").write_bytes(b"this is not a jpeg at all")
+    (images / "frame_009.jpg").write_bytes(b"")
+    tour = load_tour(tmp_path)
+    assert len(tour.frames) == 17
+    assert not {"frame_003.jpg", "frame_007.jpg", "frame_009.jpg"} & set(tour.frames["file"])
+    line = next(p for p in tour.problems if "unreadable JPEG" in p)
+    assert line.startswith("skipped 3 unreadable JPEG(s): frame_003.jpg: truncated JPEG")
+
+
+def test_frames_csv_rows_for_missing_files_are_reported(tmp_path: Path) -> None:
+    write_tour(tmp_path)
+    (tmp_path / "images" / "frame_004.jpg").unlink()
+    tour = load_tour(tmp_path)
+    assert len(tour.frames) == 19
+    assert any("1 listed file(s) not in images/: frame_004.jpg" in p for p in tour.problems)
+
+
+def test_empty_images_folder_is_fatal(tmp_path: Path) -> None:
+    write_tour(tmp_path)
+    for image in (tmp_path / "images").iterdir():
+        image.unlink()
+    with pytest.raises(TourFormatError, match=r"no frames: .*images holds no \.jpg files"):
+        load_tour(tmp_path)
+
+
+def test_no_gps_source_is_fatal(tmp_path: Path) -> None:
+    write_tour(tmp_path)
+    (tmp_path / "gps.csv").unlink()
+    with pytest.raises(TourFormatError, match=r"no GPS source: add gps\.csv"):
+        load_tour(tmp_path)
+
+
+def test_sensor_csv_problems_are_reported_not_fatal(tmp_path: Path) -> None:
+    write_tour(tmp_path)
+    (tmp_path / "gyroscope.csv").write_text("time,x,y,z\n1700000000,a,b,c\n")
+    tour = load_tour(tmp_path)
+    assert tour.gyroscope is None
+    assert any("gyroscope.csv: no usable rows" in p for p in tour.problems)
+
+
+@pytest.mark.parametrize(
+    ("toml", "message"),
+    [
+        ("[camera\nhfov_deg = 1", "not valid TOML"),
+        ("[camara]\nhfov_deg = 60\n", r"unknown table\(s\) camara"),
+        ("[camera]\nhfov = 60\n", r"unknown key\(s\) hfov in \[camera\]"),
+        ("[camera]\nhfov_deg = -5\n", "hfov_deg must be a positive number"),
+        ("[camera]\nfocal_length_mm = 4\n", "needs both focal_length_mm and sensor_width_mm"),
+        ('[time]\ncamera_offset_s = "1h"\n', "camera_offset_s must be a number"),
+        ("[mount]\nheading_offset = 3\n", r"\[mount\] may only hold heading_offset_deg"),
+    ],
+)
+def test_bad_tour_toml_is_a_clear_error(tmp_path: Path, toml: str, message: str) -> None:
+    write_tour(tmp_path, toml=toml)
+    with pytest.raises(TourFormatError, match=message):
+        load_tour(tmp_path)
+
+
+def test_tour_toml_stage_tables_overlay_the_config(tmp_path: Path) -> None:
+    write_tour(tmp_path, toml="[filter]\nbump_k = 3.5\n")
+    assert load_tour_config(tmp_path).filter.bump_k == 3.5
+
+
+def test_frames_without_exif_time_and_no_frames_csv(tmp_path: Path) -> None:
+    write_tour(tmp_path, frames_csv=False)
+    with pytest.raises(TourFormatError, match=r"no frame has an EXIF DateTimeOriginal; add frames.csv"):
+        load_tour(tmp_path)
+
+
+def test_frames_in_subfolders_keep_their_relative_path(tmp_path: Path) -> None:
+    write_tour(tmp_path, n_frames=3)
+    write(tmp_path / "images" / "cam2" / "a.jpg", (tmp_path / "images" / "frame_000.jpg").read_bytes())
+    frames_csv = tmp_path / "frames.csv"
+    frames_csv.write_text(frames_csv.read_text() + f"cam2/a.jpg,{T0_S + 3.25}\n")
+    assert load_tour(tmp_path).frames["file"].iat[-1] == "cam2/a.jpg"
