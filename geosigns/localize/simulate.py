@@ -40,6 +40,7 @@ import cv2
 import geopandas as gpd
 import numpy as np
 import pandas as pd
+from scipy.signal import lfilter
 from scipy.spatial import cKDTree
 
 from geosigns import __version__
@@ -68,13 +69,6 @@ PLATES_FOR = {  # which plate may hang under which main sign
     "DE:1000-32": ("DE:237", "DE:240", "DE:241-30", "DE:241-31"),
 }
 MAPILLARY_CODES = {237: ("DE:237",), 240: ("DE:240",), 241: ("DE:241-30", "DE:241-31")}
-TRUTH_FILES = (
-    "ground_truth.geojson",
-    "truth_detections.csv",
-    "truth_track.csv",
-    "simulation.json",
-)
-TOUR_FILES = ("tour.toml", "frames.csv", "gps.csv", "accelerometer.csv", "gyroscope.csv", "magnetometer.csv")
 
 
 @dataclass(frozen=True)
@@ -239,6 +233,7 @@ class Scene:
 def build_panels(
     posts: list[SignPost], catalogue: Catalogue, cfg: SimulationConfig, rng: np.random.Generator
 ) -> list[Panel]:
+    """The sign faces of ``posts`` in 3-D, main sign on top, each a little faded (shade 0.8–1.05)."""
     panels: list[Panel] = []
     for post in posts:
         signs = [catalogue[c] for c in post.codes]
@@ -268,7 +263,7 @@ def build_panels(
             face = draw_sign(sign).copy()
             face[..., :3] = np.clip(face[..., :3] * shade, 0, 255).astype(np.uint8)
             panels.append(
-                Panel(len(panels), post, sign, centre, corners, outline, face, np.array(draw_sign_back(sign)))
+                Panel(len(panels), post, sign, centre, corners, outline, face, draw_sign_back(sign))
             )
     return panels
 
@@ -550,12 +545,9 @@ def gauss_markov(
     """First-order Gauss–Markov series with stationary standard deviation ``sigma`` (times ``scale``)."""
     phi = np.exp(-dt_s / tau_s)
     w = rng.normal(0.0, 1.0, n) * (np.ones(n) if scale is None else scale)
-    out = np.empty(n)
-    out[0] = sigma * w[0]
     drive = sigma * np.sqrt(1.0 - phi**2) * w
-    for i in range(1, n):
-        out[i] = phi * out[i - 1] + drive[i]
-    return out
+    drive[0] = sigma * w[0]  # start in the stationary distribution
+    return np.asarray(lfilter([1.0], [1.0, -phi], drive))
 
 
 def simulate_gps(

@@ -15,6 +15,7 @@ import numpy as np
 from pyproj import Transformer
 from scipy.interpolate import make_smoothing_spline
 from scipy.ndimage import gaussian_filter1d
+from scipy.signal import lfilter
 
 from geosigns.errors import TourFormatError
 
@@ -108,11 +109,8 @@ def _ou(rng: np.random.Generator, n: int, dt_s: float, sigma: float, tau_s: floa
     """A stationary first-order autoregressive (Ornstein–Uhlenbeck) series."""
     phi = np.exp(-dt_s / tau_s)
     drive = rng.normal(0.0, sigma * np.sqrt(1.0 - phi**2), n)
-    out = np.empty(n)
-    out[0] = rng.normal(0.0, sigma)
-    for i in range(1, n):
-        out[i] = phi * out[i - 1] + drive[i]
-    return out
+    drive[0] = rng.normal(0.0, sigma)  # start in the stationary distribution
+    return np.asarray(lfilter([1.0], [1.0, -phi], drive))
 
 
 def synthetic_trajectory(
