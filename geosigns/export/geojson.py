@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from geosigns.export.atomic import atomic_path
 from geosigns.records import CRS
 
 if TYPE_CHECKING:
@@ -23,15 +22,9 @@ def write_geojson(gdf: gpd.GeoDataFrame, path: Path) -> Path:
     text = gdf.to_json(na="null", show_bbox=False, drop_id=True, to_wgs84=False)
     collection = json.loads(text)
     collection.pop("crs", None)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(collection, fh, ensure_ascii=False, indent=1)
-            fh.write("\n")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_path(path) as tmp, tmp.open("w", encoding="utf-8") as fh:
+        json.dump(collection, fh, ensure_ascii=False, indent=1)
+        fh.write("\n")
     return path
 
 

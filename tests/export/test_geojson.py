@@ -23,3 +23,9 @@ def test_empty_layer_is_an_empty_collection(tmp_path: Path) -> None:
     gdf = gpd.GeoDataFrame({"traffic_sign": []}, geometry=[], crs="EPSG:4326")
     doc = json.loads(write_geojson(gdf, tmp_path / "e.geojson").read_text())
     assert doc["features"] == []
+
+
+def test_geojson_gets_normal_permissions(tmp_path: Path) -> None:
+    gdf = gpd.GeoDataFrame({"a": [1]}, geometry=[Point(0, 0)], crs="EPSG:4326")
+    mode = write_geojson(gdf, tmp_path / "p.geojson").stat().st_mode & 0o777
+    assert mode & 0o044, f"layer readable only by its owner: {oct(mode)}"
