@@ -331,6 +331,8 @@ def _detect(
     if n_cached:
         log.info("detect: %d of %d frames from the cache of an earlier run", n_cached, len(files))
     chunks = [todo[i : i + DETECT_CHUNK_FRAMES] for i in range(0, len(todo), DETECT_CHUNK_FRAMES)]
+    if chunks:
+        model.model  # noqa: B018 - a missing or broken model fails here, before any worker starts
     cache.parent.mkdir(parents=True, exist_ok=True)
     bar = tqdm(
         total=len(files), initial=n_cached, unit="frame", desc="detect", disable=None if progress else True

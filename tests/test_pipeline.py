@@ -296,3 +296,12 @@ def test_output_inside_a_file_or_on_the_tour_is_a_one_line_error(tour: Path, tmp
     code, _, stderr = _cli("process", str(tour), "-o", str(tour))
     assert code == 1 and "is a tour folder" in stderr
     assert (tour / "frames.csv").read_bytes() == frames_csv
+
+
+def test_a_file_that_is_no_model_fails_before_detection_starts(tour: Path, tmp_path: Path) -> None:
+    junk = tmp_path / "junk.safetensors"
+    junk.write_bytes(b"not a model")
+    out = tmp_path / "out"
+    code, _, stderr = _cli("process", str(tour), "--model", str(junk), "-o", str(out))
+    assert code == 1 and "is not a geosigns detector model" in stderr and stderr.count("\n") == 1
+    assert not (out / "cache").exists() and not (out / "detections.csv").exists()
