@@ -38,27 +38,18 @@ def parse_times(values: pd.Series, where: str) -> np.ndarray:
     iso_mask = present.to_numpy() & ~is_number
     if iso_mask.any():
         iso = text[iso_mask]
+        parsed = pd.to_datetime(iso, format="ISO8601", utc=True, errors="coerce")
+        if parsed.isna().any():
+            raise TourFormatError(
+                f"{where}: cannot read time {iso[parsed.isna()].iloc[0]!r}; use ISO 8601 with an offset "
+                "(2024-05-01T10:00:00+02:00) or Unix epoch seconds/milliseconds"
+            )
         naive = ~iso.str.contains(_OFFSET_AT_END, regex=True)
         if naive.any():
             example = iso[naive].iloc[0]
             raise TourFormatError(
                 f"{where}: time {example!r} has no UTC offset; write e.g. {example}Z or {example}+02:00"
             )
-        try:
-            parsed = pd.to_datetime(iso, format="ISO8601", utc=True)
-        except (ValueError, TypeError) as exc:
-            raise TourFormatError(
-                f"{where}: cannot read time {_first_unparsable(iso)!r}; use ISO 8601 with an offset "
-                "(2024-05-01T10:00:00+02:00) or Unix epoch seconds/milliseconds"
-            ) from exc
         out[iso_mask] = ((parsed - _EPOCH) / pd.Timedelta(seconds=1)).to_numpy(dtype=float)
     return out
 
-
-def _first_unparsable(iso: pd.Series) -> str:
-    for item in iso:
-        try:
-            pd.Timestamp(item)
-        except ValueError:
-            return str(item)
-    return str(iso.iloc[0])

@@ -1,0 +1,107 @@
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from jpegs import exif_jpeg, write
+
+from geosigns.errors import TourFormatError
+from geosigns.ingest import load_tour
+from geosigns.ingest.camera import DEFAULT_HFOV_DEG, resolve_camera
+from geosigns.ingest.exif import JpegInfo, read_jpeg
+
+T_S = 1_714_550_400.0  # 2024-05-01T08:00:00Z
+
+
+def test_exif_time_subseconds_offset_gps_and_lens(tmp_path: Path) -> None:
+    path = write(
+        tmp_path / "a.jpg",
+        exif_jpeg(
+            original="2024:05:01 10:00:00",
+            subsec="25",
+            offset="+02:00",
+            lat=-33.5,
+            lon=-70.25,
+            img_direction_deg=123.5,
+            dop=1.5,
+            focal_length_mm=4.2,
+            focal_length_35mm=26,
+            model="Phone X",
+            width_px=40,
+            height_px=30,
+        ),
+    )
+    info = read_jpeg(path)
+    assert (info.width_px, info.height_px) == (40, 30)
+    assert info.time_s == pytest.approx(T_S + 0.25) and info.time_has_offset
+    assert info.lat == pytest.approx(-33.5, abs=1e-6) and info.lon == pytest.approx(-70.25, abs=1e-6)
+    assert info.bearing_deg == pytest.approx(123.5)
+    assert info.accuracy_m == pytest.approx(7.5)
+    assert (info.focal_length_mm, info.focal_length_35mm, info.model) == (4.2, 26.0, "Phone X")
+
+
+def test_exif_only_tour_takes_gps_and_time_from_the_frames(tmp_path: Path) -> None:
+    for i in range(6):
+        write(
+            tmp_path / "images" / f"{i}.jpg",
+            exif_jpeg(original=f"2024:05:01 10:00:{2 * i:02d}", lat=52.5, lon=13.4 + i * 10 / 67_700),
+        )
+    write(tmp_path / "images" / "nogps.jpg", exif_jpeg(original="2024:05:01 10:00:05"))
+    tour = load_tour(tmp_path)
+    frames = tour.frames.set_index("file")
+    assert tour.source == "exif" and len(frames) == 7
+    np.testing.assert_allclose(frames["time_s"].drop("nogps.jpg"), T_S + 2 * np.arange(6))
+    np.testing.assert_allclose(frames["speed_mps"], 5.0, rtol=0.02)
+    np.testing.assert_allclose(frames["heading_deg"], 90.0, atol=1.0)
+    # the frame without GPS tags is placed on the track by its time, between 2.jpg and 3.jpg
+    assert frames.at["nogps.jpg", "lon"] == pytest.approx(13.4 + 25 / 67_700, abs=1e-7)
+    assert any("EXIF GPS: dropped 1 GPS rows with missing" in p for p in tour.problems)
+
+
+def test_frames_without_exif_time_are_skipped_and_naive_times_reported(tmp_path: Path) -> None:
+    for i in range(3):
+        write(
+            tmp_path / "images" / f"{i}.jpg",
+            exif_jpeg(original=f"2024:05:01 08:00:0{i}", offset=None, lat=52.5, lon=13.4 + i * 1e-4),
+        )
+    write(tmp_path / "images" / "untimed.jpg", exif_jpeg(original=None, lat=52.5, lon=13.4))
+    tour = load_tour(tmp_path)
+    assert list(tour.frames["file"]) == ["0.jpg", "1.jpg", "2.jpg"]
+    assert tour.frames["time_s"].iat[0] == pytest.approx(T_S)  # read as UTC
+    assert any("skipped 1 frame(s) without EXIF DateTimeOriginal" in p for p in tour.problems)
+    assert any("no EXIF OffsetTimeOriginal" in p for p in tour.problems)
+
+
+def test_images_without_any_gps_are_fatal(tmp_path: Path) -> None:
+    write(tmp_path / "images" / "a.jpg", exif_jpeg())
+    with pytest.raises(TourFormatError, match="no GPS source"):
+        load_tour(tmp_path)
+
+
+def test_camera_fallback_order() -> None:
+    size = (4000, 3000)
+    info = JpegInfo(4000, 3000, focal_length_mm=24.0, focal_length_35mm=112.0, model="COOLPIX P6000")
+    from_toml = resolve_camera({"focal_length_mm": 4.0, "sensor_width_mm": 6.0}, info, size)
+    assert from_toml.hfov_deg == pytest.approx(math.degrees(2 * math.atan(6 / 8)))
+    assert from_toml.source.startswith("tour.toml")
+    f35 = resolve_camera({}, info, size)
+    assert f35.hfov_deg == pytest.approx(math.degrees(2 * math.atan(36 / 224)))
+    assert f35.source == "EXIF FocalLengthIn35mmFilm"
+    table = resolve_camera({}, JpegInfo(1, 1, focal_length_mm=24.0, model="COOLPIX P6000"), size)
+    assert table.hfov_deg == pytest.approx(math.degrees(2 * math.atan(7.44 / 48)))
+    assert table.source == "EXIF FocalLength + sensor width of COOLPIX P6000"
+    default = resolve_camera({}, JpegInfo(1, 1, focal_length_mm=2.75, model="Unknown"), size)
+    assert default.hfov_deg == pytest.approx(DEFAULT_HFOV_DEG) and default.source.startswith("default")
+    assert (default.image_width_px, default.image_height_px) == size
+    sized = resolve_camera({"image_width_px": 1920, "image_height_px": 1080}, None, size)
+    assert (sized.image_width_px, sized.image_height_px) == (1920, 1080)
+
+
+def test_tour_camera_comes_from_the_first_frames_exif(tmp_path: Path) -> None:
+    for i in range(3):
+        write(
+            tmp_path / "images" / f"{i}.jpg",
+            exif_jpeg(original=f"2024:05:01 10:00:0{i}", lat=52.5, lon=13.4 + i * 1e-4, focal_length_35mm=18),
+        )
+    camera = load_tour(tmp_path).camera
+    assert camera.hfov_deg == pytest.approx(90.0) and camera.source == "EXIF FocalLengthIn35mmFilm"
