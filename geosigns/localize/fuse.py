@@ -59,6 +59,15 @@ _NO_LINK = 1e6  # "distance" of a pair that must not share a sign
 
 
 @dataclass(frozen=True)
+class _Fit:
+    """A group's fitted sign position; the covariance includes each pass's GPS error."""
+
+    xy: np.ndarray
+    cov: np.ndarray
+    n_passes: int
+
+
+@dataclass(frozen=True)
 class _Group:
     """One group of sightings after fitting: a main sign or a plate, before plates are attached."""
 
@@ -213,7 +222,7 @@ def group_sightings(s: _Sightings, compatible: np.ndarray, cfg: LocalizeConfig) 
 def merge_tours(
     s: _Sightings,
     labels: np.ndarray,
-    fits: dict[int, tuple[np.ndarray, np.ndarray, int]],
+    fits: dict[int, _Fit],
     compatible: np.ndarray,
     cfg: LocalizeConfig,
 ) -> np.ndarray:
@@ -226,8 +235,8 @@ def merge_tours(
     keys = np.array(sorted(fits))
     if len(np.unique(s.tour)) < 2 or len(keys) < 2:
         return labels
-    centre = np.array([fits[k][0] for k in keys])
-    cov = np.array([fits[k][1] for k in keys])
+    centre = np.array([fits[k].xy for k in keys])
+    cov = np.array([fits[k].cov for k in keys])
     members = [np.flatnonzero(labels == k) for k in keys]
     tour = np.array([s.tour[m[0]] for m in members])
     code = np.array([np.bincount(s.class_code[m]).argmax() for m in members])
@@ -314,8 +323,8 @@ def _passes(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> np.ndarray:
     return passes
 
 
-def fit_sign(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> tuple[np.ndarray, np.ndarray, int]:
-    """Robust position of one sign from its sightings ``idx``: (xy, 2×2 covariance, number of passes)."""
+def fit_sign(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> _Fit:
+    """Robust position of one sign from its sightings ``idx``."""
     cam = s.camera_xy[idx]
     ray = s.point_xy[idx] - cam
     dist = np.linalg.norm(ray, axis=1)
@@ -343,8 +352,24 @@ def fit_sign(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> tuple[np.nd
     x0 = np.concatenate([np.median(s.point_xy[idx], axis=0), np.zeros(2 * n_passes)])
     loss = _cauchy_then_linear(2 * len(idx), cfg.robust_scale)
     fit = least_squares(residuals, x0, loss=loss)
-    cov = np.linalg.pinv(fit.jac.T @ fit.jac)[:2, :2]
-    return fit.x[:2], cov, n_passes
+    return _Fit(
+        xy=fit.x[:2],
+        cov=np.linalg.pinv(fit.jac.T @ fit.jac)[:2, :2],
+        n_passes=n_passes,
+    )
+
+
+def _refit(
+    s: _Sightings, old: np.ndarray, new: np.ndarray, fits: dict[int, _Fit], cfg: LocalizeConfig
+) -> dict[int, _Fit]:
+    """Fits for the groups of ``new``, reusing those of ``old`` whose members did not change."""
+    out = {}
+    for k in np.unique(new):
+        members = new == k
+        before = np.unique(old[members])
+        same = len(before) == 1 and np.array_equal(old == before[0], members)
+        out[int(k)] = fits[int(before[0])] if same else fit_sign(s, np.flatnonzero(members), cfg)
+    return out
 
 
 def _cauchy_then_linear(n_robust: int, scale: float) -> Callable[[np.ndarray], np.ndarray]:
@@ -421,34 +446,30 @@ def fuse(
     labels = group_sightings(s, compatible, cfg)
     fits = {k: fit_sign(s, np.flatnonzero(labels == k), cfg) for k in range(int(labels.max()) + 1)}
     part_of = compatible_classes(catalogue, s.classes, symmetric=False)
-    moved = absorb_strays(s, labels, {k: fit[0] for k, fit in fits.items()}, part_of, cfg)
-    for k in set(moved[moved != labels]):
-        fits[k] = fit_sign(s, np.flatnonzero(moved == k), cfg)
-    fits = {k: fits[k] for k in np.unique(moved)}
-    merged = merge_tours(s, moved, fits, compatible, cfg)
-    kept, labels = np.unique(merged, return_inverse=True)
-    fits = {
-        label: fits[int(np.unique(moved[merged == k])[0])]
-        if len(np.unique(moved[merged == k])) == 1
-        else fit_sign(s, np.flatnonzero(merged == k), cfg)
-        for label, k in enumerate(kept)
-    }
+    for step in (
+        lambda lab, f: absorb_strays(s, lab, {k: fit.xy for k, fit in f.items()}, part_of, cfg),
+        lambda lab, f: merge_tours(s, lab, f, compatible, cfg),
+    ):
+        moved = step(labels, fits)
+        fits, labels = _refit(s, labels, moved, fits, cfg), moved
+    kept, labels = np.unique(labels, return_inverse=True)
+    fits = {label: fits[int(k)] for label, k in enumerate(kept)}
 
     groups = []
     for label in range(len(kept)):
         idx = np.flatnonzero(labels == label)
-        xy, cov, n_passes = fits[label]
+        fit = fits[label]
         scores = obs["score"].to_numpy(dtype=float)[idx]
         code = _main_class([s.classes[c] for c in s.class_code[idx]], scores, catalogue)
         groups.append(
             _Group(
                 label=label,
                 code=code,
-                xy=xy,
-                accuracy_m=cfg.accuracy_scale * RADIUS_68_PER_SIGMA * float(np.sqrt(np.trace(cov) / 2.0)),
+                xy=fit.xy,
+                accuracy_m=cfg.accuracy_scale * RADIUS_68_PER_SIGMA * float(np.sqrt(np.trace(fit.cov) / 2.0)),
                 direction_deg=(circular_mean_deg(s.heading_deg[idx]) + 180.0) % 360.0,
                 score=float(scores.mean()),
-                n_passes=n_passes,
+                n_passes=fit.n_passes,
                 is_plate=code in catalogue and catalogue[code].kind == "plate",
                 top_y_px=float(s.box_xyxy[idx, 1].mean()),
             )
