@@ -1,3 +1,5 @@
 from geosigns.cli import main
 
-main()
+# the guard matters: worker processes started with "spawn" (dask, --workers) import this module again
+if __name__ == "__main__":
+    main()

@@ -366,6 +366,9 @@ def _run_chunks(
         return
     from dask.distributed import Client, LocalCluster, as_completed
 
+    # dask logs its cluster's life at INFO; show that only when geosigns itself is asked for debug output
+    if not log.isEnabledFor(logging.DEBUG):
+        logging.getLogger("distributed").setLevel(logging.WARNING)
     with (
         LocalCluster(
             n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None

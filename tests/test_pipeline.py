@@ -305,3 +305,21 @@ def test_a_file_that_is_no_model_fails_before_detection_starts(tour: Path, tmp_p
     code, _, stderr = _cli("process", str(tour), "--model", str(junk), "-o", str(out))
     assert code == 1 and "is not a geosigns detector model" in stderr and stderr.count("\n") == 1
     assert not (out / "cache").exists() and not (out / "detections.csv").exists()
+
+
+def test_a_tour_where_nothing_is_kept_still_gets_every_output(
+    tour: Path, tmp_path: Path, model_path: Path, detect_calls: list[list[str]]
+) -> None:
+    toml = (tour / "tour.toml").read_text().replace("bump_k = 1.2", "bump_k = 1000.0")
+    (tour / "tour.toml").write_text(
+        toml.replace("speed_drop_threshold_mps2 = 0.1", "speed_drop_threshold_mps2 = 1e6")
+    )
+    out = tmp_path / "out"
+    result = process([tour], out, model_path=model_path)
+    reports = result.tours["ride"]
+    assert reports["filter"]["kept"] == 0 and reports["detect"]["detections"] == 0 and detect_calls == []
+    assert reports["localize"]["signs"] == 0
+    assert ET.parse(out / "signs.osm").getroot().findall("node") == []
+    assert dict(pyogrio.list_layers(out / "signs.gpkg").tolist())["signs"] == "Point"
+    assert len(gpd.read_file(out / "signs.gpkg", layer="frames")) == 24
+    assert (out / "tour.rrd").read_bytes()[:3] == b"RRF"
