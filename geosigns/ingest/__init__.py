@@ -50,7 +50,7 @@ def load_tour(tour_dir: Path) -> Tour:
         frameset.frames, gps, float(settings.get("mount", {}).get("heading_offset_deg", 0.0))
     )
     problems += more
-    first = frameset.info[frames["file"].iat[0]]
+    first = frameset.camera_info
     sizes = {(i.width_px, i.height_px) for i in frameset.info.values()}
     if len(sizes) > 1:
         problems.append(f"frames differ in size ({len(sizes)} sizes); using the first frame's")

@@ -24,10 +24,14 @@ MAX_NAMED = 3  # files named in one problem line
 
 @dataclass(frozen=True)
 class FrameSet:
-    """Readable frames sorted by time (file, time_s on the GPS clock) and their JPEG facts by file."""
+    """Readable frames sorted by time (file, time_s on the GPS clock) and their JPEG facts by file.
+
+    ``camera_info``: the first readable frame (by file name), whose EXIF describes the camera.
+    """
 
     frames: pd.DataFrame
     info: dict[str, JpegInfo]
+    camera_info: JpegInfo
     problems: tuple[str, ...]
 
 
@@ -72,7 +76,7 @@ def read_frames(tour_dir: Path, camera_offset_s: float, need_exif: bool) -> Fram
             _listing(f"dropped {int(repeated.sum())} frame(s) with a repeated time", frames.file[repeated])
         )
         frames = frames[~repeated].reset_index(drop=True)
-    return FrameSet(frames, info, tuple(problems))
+    return FrameSet(frames, info, next(iter(info.values())), tuple(problems))
 
 
 def _times_from_csv(path: Path, files: set[str], problems: list[str]) -> dict[str, float]:

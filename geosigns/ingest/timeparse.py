@@ -52,4 +52,3 @@ def parse_times(values: pd.Series, where: str) -> np.ndarray:
             )
         out[iso_mask] = ((parsed - _EPOCH) / pd.Timedelta(seconds=1)).to_numpy(dtype=float)
     return out
-

@@ -4,6 +4,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from jpegs import exif_jpeg, write
+from tour_folders import write_tour
 
 from geosigns.errors import TourFormatError
 from geosigns.ingest import load_tour
@@ -105,3 +106,11 @@ def test_tour_camera_comes_from_the_first_frames_exif(tmp_path: Path) -> None:
         )
     camera = load_tour(tmp_path).camera
     assert camera.hfov_deg == pytest.approx(90.0) and camera.source == "EXIF FocalLengthIn35mmFilm"
+
+
+def test_camera_exif_is_read_even_when_frames_csv_gives_the_times(tmp_path: Path) -> None:
+    write_tour(tmp_path, n_frames=4)
+    write(tmp_path / "images" / "frame_000.jpg", exif_jpeg(original=None, focal_length_35mm=36))
+    camera = load_tour(tmp_path).camera
+    assert camera.source == "EXIF FocalLengthIn35mmFilm"
+    assert camera.hfov_deg == pytest.approx(math.degrees(2 * math.atan(0.5)))
