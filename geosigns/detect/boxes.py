@@ -25,7 +25,7 @@ MATCH_IOU = 0.5
 
 @dataclass(frozen=True)
 class Boxes:
-    """Boxes of one image: ``xyxy`` (N, 4) in original-image pixels, ``scores`` (N,), ``labels`` (N,) codes."""
+    """Boxes of one image: ``xyxy`` (N, 4) original-image pixels, ``scores`` (N,), ``labels`` (N,) codes."""
 
     xyxy: np.ndarray
     scores: np.ndarray
@@ -81,8 +81,7 @@ def nms(boxes: Boxes, iou: float) -> Boxes:
         return boxes
     xywh = np.column_stack([boxes.xyxy[:, :2], boxes.xyxy[:, 2:] - boxes.xyxy[:, :2]])
     keep = cv2.dnn.NMSBoxes(xywh.tolist(), boxes.scores.tolist(), 0.0, iou)
-    keep = np.sort(np.asarray(keep, dtype=np.int64).reshape(-1))
-    return boxes.take(keep)
+    return boxes.take(np.sort(np.asarray(keep, dtype=np.int64).reshape(-1)))
 
 
 def nms_per_class(boxes: Boxes, iou: float) -> Boxes:

@@ -29,7 +29,7 @@ BOX_COLUMNS = ("image", "x1", "y1", "x2", "y2", "class")
 
 @dataclass(frozen=True)
 class ExampleSet:
-    """Patches (N, 32, 32, 3) uint8 RGB, their labels (class code, ``background`` or ``other``) and sources."""
+    """Patches (N, 32, 32, 3) uint8 RGB, labels (class code, ``background`` or ``other``), sources."""
 
     patches: np.ndarray
     labels: np.ndarray
@@ -206,7 +206,8 @@ def sample_background(
     if not images:
         raise DatasetError("no background images given; pass a folder of street images without signs")
     avoid = avoid or {}
-    patches, sources = [], []
+    patches: list[np.ndarray] = []
+    sources: list[str] = []
     per_image = int(np.ceil(n / len(images)))
     for path in images:
         image = read_image(path)
@@ -240,7 +241,7 @@ def augment(patches: np.ndarray, copies: int, rng: np.random.Generator) -> np.nd
     blur, noise and JPEG artefacts (new views of the same labelled examples, not new examples)."""
     out = []
     size = patches.shape[1]
-    corners = np.float32([[0, 0], [size, 0], [size, size], [0, size]])
+    corners = np.array([[0, 0], [size, 0], [size, size], [0, size]], dtype=np.float32)
     for patch in patches:
         for _ in range(copies):
             scale = rng.uniform(0.85, 1.15)
@@ -257,7 +258,7 @@ def augment(patches: np.ndarray, copies: int, rng: np.random.Generator) -> np.nd
             img = img + rng.normal(0, rng.uniform(0, 6), img.shape)
             img8 = np.clip(img, 0, 255).astype(np.uint8)
             if rng.random() < 0.5:
-                ok, buf = cv2.imencode(".jpg", img8, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(30, 90))])
+                _, buf = cv2.imencode(".jpg", img8, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(30, 90))])
                 img8 = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
             out.append(img8)
     return np.stack(out) if out else np.zeros((0, *patches.shape[1:]), np.uint8)

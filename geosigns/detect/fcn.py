@@ -18,7 +18,7 @@ import torch
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
-from geosigns.detect.features import FeatureNet, normalize
+from geosigns.detect.features import FeatureNet, preprocess
 from geosigns.detect.forest import ForestArrays, ForestNet
 
 log = logging.getLogger(__name__)
@@ -55,7 +55,7 @@ class FcnFeatures(nn.Module):
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """relu3 maps (N, D, H', W') of normalised images (N, 3, H, W)."""
         out = self.body(images.contiguous(memory_format=torch.channels_last))
-        return out.contiguous()  # type: ignore[no-any-return]
+        return out.contiguous()
 
 
 def scale_factors(first_scale: float, n_scales: int, factor: float) -> list[float]:
@@ -89,7 +89,9 @@ class DetectorNet(nn.Module):
             self.head = nn.Conv2d(dim, n_classes, 1)
             with torch.no_grad():
                 self.head.weight.copy_(torch.from_numpy(head.weight).view(n_classes, dim, 1, 1))
-                self.head.bias.copy_(torch.from_numpy(head.bias))
+                bias = self.head.bias
+                assert bias is not None
+                bias.copy_(torch.from_numpy(head.bias))
         self.combine = combine
 
     def classify_features(self, feature_map: torch.Tensor) -> torch.Tensor:
@@ -139,7 +141,7 @@ def feature_maps(features: FcnFeatures, image_rgb: np.ndarray, scales: list[floa
         scaled = resize_image(image_rgb, scale)
         if min(scaled.shape[:2]) < 32:
             continue
-        tensor = normalize(torch.from_numpy(np.ascontiguousarray(scaled)).permute(2, 0, 1)[None])
+        tensor = preprocess(scaled[None])
         values = features(tensor)[0].numpy()
         maps.append(ScaleMap(values, scaled.shape[1] / width, scaled.shape[0] / height))
     return maps

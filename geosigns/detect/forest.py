@@ -186,6 +186,14 @@ class ForestNet(torch.nn.Module):
     (D, H·W) is read without copying. Only the split features are gathered, never a dense D×splits product.
     """
 
+    feature: torch.Tensor
+    threshold: torch.Tensor
+    left: torch.Tensor
+    right: torch.Tensor
+    leaf_index: torch.Tensor
+    leaf_votes: torch.Tensor
+    roots: torch.Tensor
+
     def __init__(self, forest: ForestArrays) -> None:
         super().__init__()
         self.forest = forest
@@ -247,12 +255,13 @@ class ForestNet(torch.nn.Module):
                     col = int(split_col[node])
                     stack.append((int(f.left[node]), [*path, (col, -1.0)]))
                     stack.append((int(f.right[node]), [*path, (col, 1.0)]))
-            path = torch.sparse_coo_tensor(
+            path_matrix = torch.sparse_coo_tensor(
                 torch.tensor(np.array([rows, cols]), dtype=torch.int64),
                 torch.tensor(signs, dtype=torch.float32),
                 size=(len(f.leaf_votes), len(split_ids)),
+                check_invariants=True,
             ).coalesce()
-            self._smooth = (torch.from_numpy(split_ids), path, torch.from_numpy(path_len).float())
+            self._smooth = (torch.from_numpy(split_ids), path_matrix, torch.from_numpy(path_len).float())
         return self._smooth
 
     def smooth(self, x: torch.Tensor, c01: float, c12: float) -> torch.Tensor:

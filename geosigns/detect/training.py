@@ -120,7 +120,9 @@ def fit_detector(
         forest = forest_to_arrays(train_forest(features, y, config.forest), n_classes=len(classes))
     head = None
     if config.combine != "forest":
-        head = fit_linear_head(features, y, len(classes), config.head_c, config.head_class_weight, config.seed)
+        head = fit_linear_head(
+            features, y, len(classes), config.head_c, config.head_class_weight, config.seed
+        )
     sign_codes = [c for c in classes if c not in NON_SIGN]
     record = {
         "train_counts": dict(zip(codes.tolist(), counts.tolist(), strict=True)),

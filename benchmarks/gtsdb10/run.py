@@ -1,0 +1,634 @@
+"""GTSDB-10 few-shot detection benchmark (issue 4, paper §VI-B–D), on real street images.
+
+Reads ``../shared`` beside the repository (GTSRB and GTSDB) and the feature network trained without the ten
+target classes (``benchmarks/features/features-gtsrb33.safetensors``). Budget: exactly 15 GTSRB training
+crops per target class, one frame from each of 15 different tracks (seeded), and no other example of
+those classes. Negatives: 2,000 random background patches from the negative pool (GTSDB images without a
+target sign), plus, for the improved variants, the 33 non-target GTSRB classes as an "other sign" class
+and windows mined from the mining images (also target-free, also in the pool).
+
+Images 0–599 are split once (seed 0): pool (target-free; negatives and mining), validation (thresholds
+t_c and the choice of the default variant) and test (AP). Nothing of the pool or validation is scored.
+
+    python benchmarks/gtsdb10/run.py [--max-test N] [--jobs 2]
+
+writes results.json / results.md / pr.png and the default model to benchmarks/gtsdb10/model/.
+Feature maps of pool and validation images are cached under --cache so variants can be re-run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import subprocess
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parents[1]
+SHARED = REPO / ".." / "shared"
+GTSRB = SHARED / "data" / "gtsrb"
+GTSDB = SHARED / "data" / "gtsdb"
+FEATURES = REPO / "benchmarks" / "features" / "features-gtsrb33.safetensors"
+
+TARGETS = (1, 2, 11, 12, 13, 14, 17, 18, 25, 38)
+SEED = 0
+N_SHOTS = 15
+N_BACKGROUND = 2000
+N_POOL = 100  # target-free images reserved for negatives
+N_MINE = 3  # of those, the images scanned for hard negatives
+N_VAL = 6
+OTHER_PER_CLASS = 30
+AUGMENT_COPIES = 10
+MINE_ROUNDS = 2
+MINE_PER_IMAGE = 100
+N_TREES = 50
+ALL_SCALES = [1.0 / 1.3**k for k in range(8)]  # the paper's pyramid (upsampled scales: see results.md)
+
+log = logging.getLogger("gtsdb10")
+
+
+# ---- data ---------------------------------------------------------------------------------------------
+
+
+def read_gtsdb() -> pd.DataFrame:
+    gt = pd.read_csv(GTSDB / "gt.txt", sep=";", header=None, names=["file", "x1", "y1", "x2", "y2", "c"])
+    gt["image"] = gt["file"].str[:5].astype(int)
+    return gt
+
+
+def split_images(gt: pd.DataFrame) -> dict[str, list[int]]:
+    rng = np.random.default_rng(SEED)
+    with_target = set(gt.loc[gt["c"].isin(TARGETS), "image"])
+    free = np.array(sorted(set(range(600)) - with_target))
+    rng.shuffle(free)
+    pool = sorted(free[:N_POOL].tolist())
+    rest = np.array(sorted(set(range(600)) - set(pool)))
+    rng.shuffle(rest)
+    return {
+        "pool": pool,
+        "mine": sorted(free[:N_MINE].tolist()),
+        "val": sorted(rest[:N_VAL].tolist()),
+        "test_order": rest[N_VAL:].tolist(),  # seeded order: --max-test takes a prefix
+    }
+
+
+def image_path(n: int) -> Path:
+    return GTSDB / f"{n:05d}.jpg"
+
+
+def truth_boxes(gt: pd.DataFrame, n: int) -> Any:
+    from geosigns.detect.boxes import Boxes
+
+    rows = gt[(gt["image"] == n) & gt["c"].isin(TARGETS)]
+    # gt.txt is 1-px inclusive: the right/bottom pixel edge is x2 + 1
+    xyxy = rows[["x1", "y1", "x2", "y2"]].to_numpy(float) + np.array([0, 0, 1, 1])
+    return Boxes(xyxy, np.ones(len(rows)), rows["c"].astype(str).to_numpy(object))
+
+
+def all_boxes(gt: pd.DataFrame, n: int) -> np.ndarray:
+    rows = gt[gt["image"] == n]
+    return rows[["x1", "y1", "x2", "y2"]].to_numpy(float) + np.array([0, 0, 1, 1])
+
+
+def few_shot_crops(index: pd.DataFrame, rng: np.random.Generator) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """15 target crops per class (one frame of each of 15 tracks) and the non-target 'other' crops."""
+    stems = index["path"].map(lambda p: Path(p).stem.split("_"))
+    index = index.assign(track=stems.map(lambda s: int(s[1])))
+    chosen, other = [], []
+    for cid, rows in index.groupby("class_id"):
+        tracks = sorted(rows["track"].unique())
+        n = N_SHOTS if cid in TARGETS else min(OTHER_PER_CLASS, len(tracks))
+        picked = rng.choice(tracks, size=n, replace=False)
+        for track in sorted(picked):
+            frames = rows[rows["track"] == track]
+            row = frames.iloc[int(rng.integers(len(frames)))]
+            (chosen if cid in TARGETS else other).append(row)
+    return pd.DataFrame(chosen), pd.DataFrame(other)
+
+
+def crops_of(rows: pd.DataFrame) -> np.ndarray:
+    from geosigns.detect.examples import read_image
+    from geosigns.detect.features import PATCH_PX, SIGN_FRACTION
+    from geosigns.detect.gtsrb import crop_sign
+
+    return np.stack(
+        [
+            crop_sign(read_image(Path(r.path)), (r.x1, r.y1, r.x2, r.y2), PATCH_PX, SIGN_FRACTION)
+            for r in rows.itertuples()
+        ]
+    )
+
+
+# ---- feature-map cache ----------------------------------------------------------------------------------
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(features_path: str) -> None:
+    torch.set_num_threads(1)
+    from geosigns.detect.fcn import FcnFeatures
+    from geosigns.detect.features import load_feature_net
+
+    net, _ = load_feature_net(Path(features_path))
+    _WORKER["features"] = FcnFeatures(net)
+
+
+def _extract(job: tuple[int, str]) -> int:
+    from geosigns.detect.examples import read_image
+    from geosigns.detect.fcn import feature_maps
+
+    n, out = job
+    maps = feature_maps(_WORKER["features"], read_image(image_path(n)), ALL_SCALES)
+    arrays = {f"f{k}": m.values.astype(np.float16) for k, m in enumerate(maps)}
+    arrays["sx"] = np.array([m.scale_x for m in maps])
+    arrays["sy"] = np.array([m.scale_y for m in maps])
+    tmp = Path(out).with_suffix(".part.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(out)
+    return n
+
+
+def start_caching(images: list[int], cache: Path, features_path: Path, jobs: int) -> list[Any]:
+    """Extract missing feature maps in worker processes; returns the futures to wait on."""
+    cache.mkdir(parents=True, exist_ok=True)
+    todo = [(n, str(cache / f"{n:05d}.npz")) for n in images if not (cache / f"{n:05d}.npz").exists()]
+    if not todo:
+        return []
+    log.info("extracting feature maps of %d images with %d workers", len(todo), jobs)
+    pool = ProcessPoolExecutor(jobs, initializer=_init_worker, initargs=(str(features_path),))
+    futures = [pool.submit(_extract, job) for job in todo]
+    pool.shutdown(wait=False)
+    return futures
+
+
+def load_maps(cache: Path, n: int) -> list[Any]:
+    from geosigns.detect.fcn import ScaleMap
+
+    with np.load(cache / f"{n:05d}.npz") as data:
+        return [
+            ScaleMap(data[f"f{k}"].astype(np.float32), float(data["sx"][k]), float(data["sy"][k]))
+            for k in range(len(data["sx"]))
+        ]
+
+
+# ---- variants -----------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str
+    combine: str
+    class_weight: str | None
+    other: bool
+    augment: bool
+    mine: bool
+    first_scale_index: int  # 0: pyramid starts at 1.3 (upsampled), 1: the paper's s0 = 1
+    description: str
+
+
+VARIANTS = (
+    Variant(
+        "paper",
+        "forest",
+        None,
+        False,
+        False,
+        False,
+        0,
+        "paper: forest, 15 crops/class + 2,000 background patches, scales 1 … 1/1.3^7",
+    ),
+    Variant(
+        "forest+",
+        "forest",
+        "balanced_subsample",
+        True,
+        True,
+        True,
+        0,
+        "balanced forest, other-sign class, 10 jittered views per crop, 2 rounds of mining",
+    ),
+    Variant(
+        "head+",
+        "head",
+        None,
+        True,
+        True,
+        True,
+        0,
+        "class-weighted logistic head (1×1 conv), same data and mining as forest+",
+    ),
+    Variant(
+        "mean+",
+        "mean",
+        "balanced_subsample",
+        True,
+        True,
+        False,
+        0,
+        "mean of the forest+ and head+ probabilities (the two models side by side, no retraining)",
+    ),
+)
+
+
+def model_maps(model: Any, maps: list[Any], first: int) -> list[Any]:
+    from geosigns.detect.fcn import ScaleMap
+
+    out = []
+    with torch.no_grad():
+        for m in maps[first : first + 8]:
+            probs = model.net.classify_features(torch.from_numpy(m.values)).numpy()
+            out.append(ScaleMap(probs, m.scale_x, m.scale_y))
+    return out
+
+
+def detect_cached(model: Any, maps: list[Any], first: int) -> Any:
+    from geosigns.detect.boxes import candidates, select_boxes
+
+    probs = model_maps(model, maps, first)
+    return select_boxes(candidates(probs, model.sign_columns, 0.2), {}, model.class_nms_iou, 0.5, None)
+
+
+def mine(model: Any, gt: pd.DataFrame, images: list[int], cache: Path, first: int) -> tuple[np.ndarray, list]:
+    """Feature vectors of the windows scoring highest for a target class in target-free images."""
+    from geosigns.detect.boxes import iou_matrix
+    from geosigns.detect.features import PATCH_PX, SIGN_FRACTION, STRIDE_PX
+
+    feats, labels = [], []
+    sign_cols = list(model.sign_columns)
+    for n in images:
+        maps = load_maps(cache, n)[first : first + 8]
+        probs = model_maps(model, maps, 0)
+        scored = []
+        for k, p in enumerate(probs):
+            best = p.values[sign_cols].max(axis=0)
+            rows, cols = np.nonzero(best >= 0.1)
+            scored += [(best[r, c], k, r, c) for r, c in zip(rows, cols, strict=True)]
+        scored.sort(reverse=True)
+        boxes = all_boxes(gt, n)
+        for _, k, r, c in scored[:MINE_PER_IMAGE]:
+            m = maps[k]
+            side = PATCH_PX / m.scale_x
+            cx, cy = (c * STRIDE_PX) / m.scale_x + side / 2, (r * STRIDE_PX) / m.scale_y + side / 2
+            half = SIGN_FRACTION * side / 2
+            box = np.array([[cx - half, cy - half, cx + half, cy + half]])
+            is_sign = len(boxes) and iou_matrix(box, boxes).max() > 0.3
+            feats.append(m.values[:, r, c])
+            labels.append("other" if is_sign else "background")
+    return (np.stack(feats) if feats else np.zeros((0, 128), np.float32)), labels
+
+
+def _init_scorer(staging: str, names: list[str], firsts: list[int]) -> None:
+    torch.set_num_threads(1)
+    from geosigns.detect.fcn import FcnFeatures
+    from geosigns.detect.model import load_model
+
+    _WORKER["models"] = [(load_model(Path(staging) / n), k) for n, k in zip(names, firsts, strict=True)]
+    _WORKER["names"] = names
+    _WORKER["features"] = FcnFeatures(_WORKER["models"][0][0].feature_net)
+
+
+def _score(n: int) -> list[Any]:
+    from geosigns.detect.boxes import candidates, select_boxes
+    from geosigns.detect.examples import read_image
+    from geosigns.detect.fcn import ScaleMap, feature_maps
+
+    maps = feature_maps(_WORKER["features"], read_image(image_path(n)), ALL_SCALES)
+    probs: dict[str, list[Any]] = {}
+    out = []
+    for (model, first), name in zip(_WORKER["models"], _WORKER["names"], strict=True):
+        if model.combine == "mean" and "forest+" in probs and "head+" in probs:
+            # the mean of the two maps already computed: the same numbers as model.net, half the work
+            probs[name] = [
+                ScaleMap((a.values + b.values) / 2, a.scale_x, a.scale_y)
+                for a, b in zip(probs["forest+"], probs["head+"], strict=True)
+            ]
+        else:
+            probs[name] = model_maps(model, maps, first)
+        cand = candidates(probs[name], model.sign_columns, 0.2)
+        out.append(select_boxes(cand, {}, model.class_nms_iou, 0.5, None))
+    return out
+
+
+def score_images(
+    images: list[int], staging: Path, variants: list[Variant], jobs: int, started: float, partial: Path
+) -> dict[str, list]:
+    names = [v.name for v in variants]
+    out: dict[str, list] = {name: [] for name in names}
+    init = (str(staging), names, [v.first_scale_index for v in variants])
+    with ProcessPoolExecutor(jobs, initializer=_init_scorer, initargs=init) as pool:
+        for i, boxes in enumerate(pool.map(_score, images), start=1):
+            for name, b in zip(names, boxes, strict=True):
+                out[name].append(b)
+            if i % 4 == 0:
+                log.info("scored %d/%d images (%.0f s so far)", i, len(images), time.time() - started)
+                partial.write_text(json.dumps({k: [boxes_to_json(b) for b in v] for k, v in out.items()}))
+    return out
+
+
+def boxes_to_json(boxes: Any) -> dict[str, list]:
+    return {"xyxy": boxes.xyxy.tolist(), "scores": boxes.scores.tolist(), "labels": boxes.labels.tolist()}
+
+
+def boxes_from_json(data: dict[str, list]) -> Any:
+    from geosigns.detect.boxes import Boxes
+
+    return Boxes(
+        np.array(data["xyxy"]).reshape(-1, 4), np.array(data["scores"]), np.array(data["labels"], object)
+    )
+
+
+# ---- main ---------------------------------------------------------------------------------------------
+
+
+def git_revision() -> str:
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--features", type=Path, default=FEATURES)
+    parser.add_argument("--cache", type=Path, default=Path("/tmp/gtsdb10-cache"))
+    parser.add_argument("--max-test", type=int, default=None, help="score only the first N test images")
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--variants", default=",".join(v.name for v in VARIANTS))
+    parser.add_argument("--out", type=Path, default=HERE)
+    parser.add_argument("--reuse-boxes", action="store_true", help="reuse the scored boxes of a previous run")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    for needed in (GTSRB / "Train.csv", GTSDB / "gt.txt"):
+        if not needed.exists():
+            print(f"skip: {needed} not found (this benchmark needs ../shared beside the repository)")
+            return 0
+    if not args.features.exists():
+        print(f"skip: feature network {args.features} not found (train it: see benchmarks/features)")
+        return 0
+    torch.set_num_threads(2)
+    from geosigns.catalogue import load_catalogue
+    from geosigns.detect.boxes import average_precision, best_f1_threshold, precision_recall, rank_class
+    from geosigns.detect.examples import sample_background
+    from geosigns.detect.features import load_feature_net
+    from geosigns.detect.forest import ForestConfig
+    from geosigns.detect.gtsrb import read_index
+    from geosigns.detect.model import ScaleConfig, save_model
+    from geosigns.detect.training import TrainConfig, fit_detector, patch_features
+
+    started = time.time()
+    catalogue = load_catalogue(HERE / "catalogue.toml")
+    codes = [str(c) for c in TARGETS]
+    gt = read_gtsdb()
+    split = split_images(gt)
+    test = split["test_order"][: args.max_test] if args.max_test else split["test_order"]
+    test = sorted(test)
+    rng = np.random.default_rng(SEED)
+    index = read_index(GTSRB, "train")
+    shots, others = few_shot_crops(index, rng)
+    feature_net, feature_info = load_feature_net(args.features)
+    unseen = set(TARGETS) & set(feature_info.class_ids)
+    if unseen:
+        print(f"error: the feature network was trained on target classes {sorted(unseen)}")
+        return 1
+
+    caching = start_caching(split["mine"], args.cache, args.features, min(args.jobs, len(split["mine"])))
+    example_cache = args.cache / "examples.npz"
+    if example_cache.exists():
+        with np.load(example_cache, allow_pickle=False) as data:
+            x_shot, x_other, x_bg, x_aug = (data[k] for k in ("shot", "other", "bg", "aug"))
+            shot_labels = data["shot_labels"].astype(object)
+        aug_labels = np.repeat(shot_labels, AUGMENT_COPIES)
+    else:
+        shot_patches = crops_of(shots)
+        shot_labels = shots["class_id"].astype(str).to_numpy(object)
+        other_patches = crops_of(others)
+        background = sample_background(
+            [image_path(n) for n in split["pool"]],
+            N_BACKGROUND,
+            rng,
+            {image_path(n): all_boxes(gt, n) for n in split["pool"]},
+        )
+        from geosigns.detect.examples import augment
+
+        aug_patches = augment(shot_patches, AUGMENT_COPIES, np.random.default_rng(SEED + 1))
+        aug_labels = np.repeat(shot_labels, AUGMENT_COPIES)
+        x_shot = patch_features(feature_net, shot_patches)
+        x_other = patch_features(feature_net, other_patches)
+        x_bg = patch_features(feature_net, background.patches)
+        x_aug = patch_features(feature_net, aug_patches)
+        args.cache.mkdir(parents=True, exist_ok=True)
+        np.savez(example_cache, shot=x_shot, other=x_other, bg=x_bg, aug=x_aug,
+                 shot_labels=shot_labels.astype(str))
+    log.info(
+        "examples: %d target crops, %d other, %d background, %d jittered",
+        len(x_shot),
+        len(x_other),
+        len(x_bg),
+        len(x_aug),
+    )
+
+    for future in caching:
+        future.result()
+
+    provenance = {
+        "command": "python benchmarks/gtsdb10/run.py " + " ".join(sys.argv[1:]),
+        "data": "GTSRB Train (15 crops per GTSDB-10 class, 30 per other class) + GTSDB 00000-00599",
+        "git_revision": git_revision(),
+        "feature_net": str(
+            args.features.relative_to(REPO) if args.features.is_relative_to(REPO) else args.features
+        ),
+        "training_crops": sorted(shots["path"].map(lambda p: Path(p).name)),
+        "split_seed": SEED,
+    }
+    wanted = [v for v in VARIANTS if v.name in args.variants.split(",")]
+    models: dict[str, Any] = {}
+    for v in wanted:
+        if v.combine == "mean":
+            forest_model, head_model = models["forest+"], models["head+"]
+            models[v.name] = replace(forest_model, head=head_model.head, combine="mean")
+            continue
+        x = [x_shot, x_bg] + ([x_aug] if v.augment else []) + ([x_other] if v.other else [])
+        y = [shot_labels, np.array(["background"] * len(x_bg), object)]
+        y += [aug_labels] if v.augment else []
+        y += [np.array(["other"] * len(x_other), object)] if v.other else []
+        config = TrainConfig(
+            forest=ForestConfig(n_trees=N_TREES, class_weight=v.class_weight, seed=SEED),
+            combine=v.combine,
+            scales=ScaleConfig(first_scale=ALL_SCALES[v.first_scale_index], n_scales=8, factor=1.3),
+            seed=SEED,
+        )
+        xs, ys = np.concatenate(x), np.concatenate(y).astype(str)
+        model = fit_detector(xs, ys, catalogue, feature_net, feature_info, config, dict(provenance))
+        for round_ in range(MINE_ROUNDS if v.mine else 0):
+            x_new, y_new = mine(model, gt, split["mine"], args.cache, v.first_scale_index)
+            log.info(
+                "%s: mining round %d added %d windows (%d on non-target signs)",
+                v.name,
+                round_ + 1,
+                len(y_new),
+                sum(1 for s in y_new if s == "other"),
+            )
+            xs, ys = np.concatenate([xs, x_new]), np.concatenate([ys, np.array(y_new, str)])
+            model = fit_detector(xs, ys, catalogue, feature_net, feature_info, config, dict(provenance))
+        models[v.name] = model
+        log.info("trained %s (%.0f s so far)", v.name, time.time() - started)
+
+    # every variant scored on the same feature maps, computed once per image in worker processes
+    staging = args.cache / "models"
+    for name, model in models.items():
+        save_model(model, staging / name)
+    val_truth = [truth_boxes(gt, n) for n in split["val"]]
+    test_truth = [truth_boxes(gt, n) for n in test]
+    boxes_file = args.cache / f"boxes-{len(test)}.json"
+    if args.reuse_boxes and boxes_file.exists():
+        scored = {k: [boxes_from_json(b) for b in v] for k, v in json.loads(boxes_file.read_text()).items()}
+    else:
+        partial = args.cache / f"boxes-{len(test)}.partial.json"
+        scored = score_images(split["val"] + test, staging, wanted, args.jobs, started, partial)
+        boxes_file.write_text(json.dumps({k: [boxes_to_json(b) for b in v] for k, v in scored.items()}))
+    val_boxes = test_boxes = scored
+    val_boxes = {k: v[: len(split["val"])] for k, v in val_boxes.items()}
+    test_boxes = {k: v[len(split["val"]) :] for k, v in test_boxes.items()}
+
+    # thresholds t_c and the choice of the default from the validation images
+    results: dict[str, Any] = {"variants": {}}
+    for v in wanted:
+        thresholds, val_ap = {}, {}
+        for code in codes:
+            ranked = rank_class(val_boxes[v.name], val_truth, code)
+            thresholds[code] = best_f1_threshold(ranked)[0]
+            val_ap[code] = average_precision(ranked)
+        models[v.name] = replace(models[v.name], thresholds=thresholds)
+        results["variants"][v.name] = {
+            "description": v.description,
+            "val_mAP": float(np.nanmean(list(val_ap.values()))),
+            "thresholds": thresholds,
+        }
+    default = max(wanted, key=lambda v: results["variants"][v.name]["val_mAP"])
+    log.info(
+        "validation mAP: %s; default: %s",
+        {k: round(r["val_mAP"], 3) for k, r in results["variants"].items()},
+        default.name,
+    )
+
+    pr_curves: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {}
+    for v in wanted:
+        ap, prf = {}, {}
+        pr_curves[v.name] = {}
+        for code in codes:
+            ranked = rank_class(test_boxes[v.name], test_truth, code)
+            ap[code] = average_precision(ranked)
+            precision, recall = precision_recall(ranked)
+            pr_curves[v.name][code] = (precision, recall)
+            t_c = models[v.name].thresholds[code]
+            kept = ranked.scores >= t_c
+            tp = int(ranked.true_positive[kept].sum())
+            p = tp / max(int(kept.sum()), 1)
+            r = tp / max(ranked.n_truth, 1)
+            prf[code] = {
+                "precision": p,
+                "recall": r,
+                "f1": 2 * p * r / (p + r) if p + r else 0.0,
+                "n_truth": ranked.n_truth,
+            }
+        results["variants"][v.name].update(
+            {"test_AP": ap, "test_mAP": float(np.nanmean(list(ap.values()))), "test_at_t_c": prf}
+        )
+    results.update(
+        {
+            "default": default.name,
+            "split": {
+                "pool_images": split["pool"],
+                "mining_images": split["mine"],
+                "validation_images": split["val"],
+                "test_images": test,
+                "n_test_boxes": int(sum(len(t) for t in test_truth)),
+            },
+            "provenance": provenance,
+            "runtime_s": time.time() - started,
+        }
+    )
+    final = models[default.name]
+    final = replace(
+        final,
+        provenance={
+            **final.provenance,
+            "metrics": {
+                "test_mAP": results["variants"][default.name]["test_mAP"],
+                "test_AP": results["variants"][default.name]["test_AP"],
+                "test_images": len(test),
+            },
+            "variant": default.name,
+        },
+    )
+    save_model(final, args.out / "model")
+    if "paper" in models:
+        save_model(models["paper"], args.out / "model-paper")
+    (args.out / "results.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
+    plot(pr_curves, results, args.out / "pr.png", codes)
+    write_markdown(results, args.out / "results.md", codes)
+    log.info("done in %.0f s", time.time() - started)
+    return 0
+
+
+def plot(curves: dict, results: dict, path: Path, codes: list[str]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(curves)
+    fig, axes = plt.subplots(1, len(names), figsize=(5 * len(names), 4.5), squeeze=False)
+    for ax, name in zip(axes[0], names, strict=True):
+        for code in codes:
+            precision, recall = curves[name][code]
+            ap = results["variants"][name]["test_AP"][code]
+            ax.plot(
+                np.concatenate([[0], recall]), np.concatenate([[1], precision]), label=f"{code} ({ap:.2f})"
+            )
+        ax.set_title(f"{name}: mAP {results['variants'][name]['test_mAP']:.3f}")
+        ax.set_xlabel("recall")
+        ax.set_ylabel("precision")
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1.02)
+        ax.legend(fontsize=7, loc="lower left", title="class (AP)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def write_markdown(results: dict, path: Path, codes: list[str]) -> None:
+    lines = [
+        "# GTSDB-10 few-shot detection (benchmarks/gtsdb10/run.py)",
+        "",
+        f"Test: {len(results['split']['test_images'])} GTSDB images ({results['split']['n_test_boxes']} target "
+        f"boxes), none used for training, negatives or thresholds. Default model: **{results['default']}** "
+        "(best validation mAP).",
+        "",
+        "| variant | " + " | ".join(codes) + " | mAP (test) | mAP (val) |",
+        "|---|" + "---|" * (len(codes) + 2),
+    ]
+    for name, r in results["variants"].items():
+        aps = " | ".join(f"{r['test_AP'][c]:.3f}" for c in codes)
+        lines.append(f"| {name} | {aps} | **{r['test_mAP']:.3f}** | {r['val_mAP']:.3f} |")
+    lines += ["", "Variants:", ""] + [
+        f"- **{n}**: {r['description']}" for n, r in results["variants"].items()
+    ]
+    path.write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,80 @@
+"""Candidate boxes, NMS, the parts bonus, thresholds and the AP / F1 used to tune and score them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from geosigns.detect.boxes import (
+    Boxes,
+    add_part_bonus,
+    average_precision,
+    best_f1_threshold,
+    candidates,
+    nms,
+    rank_class,
+    select_boxes,
+)
+from geosigns.detect.fcn import ScaleMap
+
+
+def _boxes(rows: list[tuple[float, float, float, float, float, str]]) -> Boxes:
+    return Boxes(
+        np.array([r[:4] for r in rows], float),
+        np.array([r[4] for r in rows]),
+        np.array([r[5] for r in rows], object),
+    )
+
+
+def test_window_maps_to_the_sign_box_in_original_pixels() -> None:
+    values = np.zeros((2, 5, 6), np.float32)
+    values[0, 2, 3] = 0.9  # window at row 2, column 3 of the map
+    values[1, 0, 0] = 0.1  # below t_min
+    boxes = candidates([ScaleMap(values, 0.5, 0.5)], {0: "DE:237", 1: "DE:240"}, t_min=0.2)
+    # at scale 0.5 the window is 64 px wide and starts at (3·4/0.5, 2·4/0.5) = (24, 16); the sign is its
+    # central 75 %: 48 px around the centre (56, 48)
+    np.testing.assert_allclose(boxes.xyxy, [[32, 24, 80, 72]])
+    assert boxes.labels.tolist() == ["DE:237"] and boxes.scores[0] == pytest.approx(0.9)
+
+
+def test_nms_keeps_the_best_of_overlapping_boxes() -> None:
+    boxes = _boxes([(0, 0, 10, 10, 0.5, "a"), (1, 1, 11, 11, 0.9, "a"), (50, 50, 60, 60, 0.3, "a")])
+    kept = nms(boxes, 0.5)
+    assert sorted(kept.scores.tolist()) == [0.3, 0.9]
+
+
+def test_part_bonus_adds_a_fifth_of_the_part_score_divided_by_the_number_of_parts() -> None:
+    boxes = _boxes(
+        [(0, 0, 10, 10, 0.5, "DE:240"), (2, 2, 10, 10, 0.8, "DE:237"), (40, 40, 50, 50, 0.9, "DE:237")]
+    )
+    out = add_part_bonus(boxes, {"DE:240": ("DE:237", "DE:239")})
+    # one of two parts found (IoU 0.64 > 0.2): +0.8·0.2/2; the far 237 box does not count
+    assert out.scores.tolist() == pytest.approx([0.5 + 0.08, 0.8, 0.9])
+
+
+def test_select_applies_class_thresholds_after_global_nms() -> None:
+    boxes = _boxes([(0, 0, 10, 10, 0.6, "x"), (0, 0, 10, 10, 0.7, "y"), (30, 30, 40, 40, 0.4, "x")])
+    out = select_boxes(boxes, {}, class_nms_iou=0.5, nms_iou=0.5, thresholds={"x": 0.3, "y": 0.8})
+    # y wins the overlap globally but misses its threshold; the far x box passes
+    assert out.labels.tolist() == ["x"] and out.scores.tolist() == [0.4]
+
+
+def test_ap_and_best_f1_threshold_on_a_known_ranking() -> None:
+    truth = [_boxes([(0, 0, 10, 10, 1, "c"), (20, 20, 30, 30, 1, "c")])]
+    det = [
+        _boxes(
+            [
+                (0, 0, 10, 10, 0.9, "c"),
+                (50, 50, 60, 60, 0.8, "c"),
+                (20, 20, 30, 31, 0.7, "c"),
+                (0, 0, 10, 10, 0.6, "c"),
+            ]
+        )
+    ]
+    ranked = rank_class(det, truth, "c")
+    assert ranked.true_positive.tolist() == [True, False, True, False]  # the duplicate is a false positive
+    # precision 1 up to recall 0.5, then 2/3 at recall 1
+    assert average_precision(ranked) == pytest.approx(0.5 * 1 + 0.5 * 2 / 3)
+    threshold, f1 = best_f1_threshold(ranked)
+    assert threshold == pytest.approx(0.7) and f1 == pytest.approx(0.8)
+    assert np.isnan(average_precision(rank_class(det, [Boxes.empty()], "c")))

@@ -1,0 +1,82 @@
+"""`geosigns train forest` and `geosigns detect` end to end on tiny generated data."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+from click.testing import CliRunner
+from detector_fixtures import coloured_patches, random_feature_net
+
+from geosigns.cli import cli
+from geosigns.detect.features import save_feature_net
+from geosigns.records import DETECTION_COLUMNS
+
+
+def _setup(tmp_path: Path) -> tuple[Path, Path, Path]:
+    rng = np.random.default_rng(0)
+    for i, patch in enumerate(coloured_patches(15, (220, 30, 30), rng)):
+        target = tmp_path / "crops" / "DE_237" / f"{i}.png"
+        target.parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(target), patch[..., ::-1])
+    (tmp_path / "streets").mkdir()
+    street = rng.integers(60, 120, (120, 160, 3), dtype=np.uint8)
+    cv2.imwrite(str(tmp_path / "streets" / "a.jpg"), street)
+    scene = street.copy()
+    scene[40:72, 60:92] = coloured_patches(1, (220, 30, 30), rng)[0]
+    cv2.imwrite(str(tmp_path / "scene.png"), scene[..., ::-1])
+    net, info = random_feature_net()
+    save_feature_net(net, info, tmp_path / "features.safetensors")
+    return tmp_path / "crops", tmp_path / "streets", tmp_path / "features.safetensors"
+
+
+def test_train_then_detect_prints_csv_and_json(tmp_path: Path) -> None:
+    crops, streets, features = _setup(tmp_path)
+    runner = CliRunner()
+    args = [
+        "train",
+        "forest",
+        "--examples",
+        str(crops),
+        "--backgrounds",
+        str(streets),
+        "--n-background",
+        "60",
+        "--features",
+        str(features),
+        "--trees",
+        "10",
+        "--n-scales",
+        "2",
+        "-o",
+        str(tmp_path / "model"),
+    ]
+    result = runner.invoke(cli, args)
+    assert result.exit_code == 0, result.output
+    assert "DE:237 15" in result.output and "background 60" in result.output
+    again = runner.invoke(cli, args)
+    assert again.exit_code == 1 and "--force" in again.output
+
+    scene = str(tmp_path / "scene.png")
+    result = runner.invoke(cli, ["detect", scene, "--model", str(tmp_path / "model")])
+    assert result.exit_code == 0, result.output
+    lines = result.output.splitlines()
+    assert lines[0] == ",".join(DETECTION_COLUMNS)
+    rows = [line.split(",") for line in lines[1:]]
+    assert all(r[0] == scene and r[1] == "DE:237" for r in rows)
+    assert all(0 <= float(r[3]) < float(r[5]) <= 160 + 40 for r in rows)
+
+    result = runner.invoke(cli, ["detect", scene, "--model", str(tmp_path / "model"), "--format", "json"])
+    records = json.loads(result.output)
+    assert len(records) == len(rows) and all(set(r) == set(DETECTION_COLUMNS) for r in records)
+
+
+def test_detect_reports_a_file_that_is_not_a_model(tmp_path: Path) -> None:
+    junk = tmp_path / "junk.safetensors"
+    junk.write_bytes(b"nope")
+    runner = CliRunner()
+    result = runner.invoke(cli, ["detect", str(junk), "--model", str(junk)])
+    assert result.exit_code == 1
+    assert result.output.startswith("Error: ") and len(result.output.strip().splitlines()) == 1

@@ -1,0 +1,117 @@
+"""Model files: a faithful round trip, no code execution, clear errors for anything else."""
+
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from detector_fixtures import coloured_patches, random_feature_net, tiny_catalogue
+from safetensors.torch import save_file
+
+from geosigns.detect.examples import ExampleSet
+from geosigns.detect.features import save_feature_net
+from geosigns.detect.forest import ForestConfig
+from geosigns.detect.model import MODEL_FILE, README_FILE, load_model, save_model
+from geosigns.detect.training import TrainConfig, patch_features, train_detector
+from geosigns.errors import DatasetError, ModelFileError
+
+
+def _examples(rng: np.random.Generator) -> tuple[ExampleSet, ExampleSet]:
+    signs = np.concatenate(
+        [coloured_patches(15, (220, 30, 30), rng), coloured_patches(15, (30, 30, 220), rng)]
+    )
+    labels = np.array(["DE:237"] * 15 + ["DE:240"] * 15, object)
+    negatives = rng.integers(0, 256, (60, 32, 32, 3), dtype=np.uint8)
+    return (
+        ExampleSet(signs, labels, np.array(["t"] * 30, object)),
+        ExampleSet(negatives, np.array(["background"] * 60, object), np.array(["t"] * 60, object)),
+    )
+
+
+def trained_model(combine: str = "forest"):  # type: ignore[no-untyped-def]
+    rng = np.random.default_rng(0)
+    net, info = random_feature_net()
+    examples, negatives = _examples(rng)
+    config = TrainConfig(forest=ForestConfig(n_trees=10), combine=combine, augment_copies=1)
+    return train_detector(examples, negatives, tiny_catalogue(), net, info, config, {"command": "test"})
+
+
+@pytest.mark.parametrize("name", ["model", "model.safetensors"])
+def test_round_trip_keeps_predictions_thresholds_and_provenance(tmp_path: Path, name: str) -> None:
+    model = trained_model("mean")
+    model = model.with_net(thresholds={"DE:237": 0.3, "DE:240": float("inf")})
+    target = save_model(model, tmp_path / name)
+    assert target.name == (MODEL_FILE if name == "model" else name)
+    assert (tmp_path / name / README_FILE).is_file() == (name == "model")
+    loaded = load_model(tmp_path / name)
+    assert loaded.classes == ("DE:237", "DE:240", "background")
+    assert loaded.thresholds == {"DE:237": 0.3, "DE:240": float("inf")}
+    assert loaded.provenance["command"] == "test"
+    assert loaded.catalogue["DE:240"].parts == ("DE:237",)
+    features = torch.from_numpy(
+        patch_features(model.feature_net, _examples(np.random.default_rng(1))[0].patches)
+    )
+    columns = features.T.reshape(128, -1, 1)
+    with torch.no_grad():
+        assert torch.equal(model.net.classify_features(columns), loaded.net.classify_features(columns))
+
+
+def test_training_separates_easy_toy_signs() -> None:
+    model = trained_model()
+    examples, negatives = _examples(np.random.default_rng(7))
+    x = torch.from_numpy(
+        patch_features(model.feature_net, np.concatenate([examples.patches, negatives.patches]))
+    )
+    with torch.no_grad():
+        probs = model.net.classify_features(x.T.reshape(128, -1, 1))[:, :, 0]
+    predicted = np.array(model.classes)[probs.argmax(0).numpy()]
+    truth = np.concatenate([examples.labels, negatives.labels])
+    assert (predicted == truth).mean() > 0.9
+
+
+def test_training_refuses_unknown_classes_and_missing_negatives() -> None:
+    net, info = random_feature_net()
+    examples, negatives = _examples(np.random.default_rng(0))
+    bad = ExampleSet(examples.patches, np.array(["DE:999"] * 30, object), examples.sources)
+    with pytest.raises(DatasetError, match="DE:999"):
+        train_detector(bad, negatives, tiny_catalogue(), net, info, TrainConfig())
+    with pytest.raises(DatasetError, match="background"):
+        train_detector(examples, ExampleSet.empty(), tiny_catalogue(), net, info, TrainConfig())
+
+
+def test_files_that_are_not_models_give_a_clear_error(tmp_path: Path) -> None:
+    junk = tmp_path / "junk.safetensors"
+    junk.write_bytes(b"\x00not a model at all")
+    with pytest.raises(ModelFileError, match="not a geosigns detector model"):
+        load_model(junk)
+    pickled = tmp_path / "pickled.safetensors"
+    pickled.write_bytes(pickle.dumps({"weights": [1, 2, 3]}))
+    with pytest.raises(ModelFileError, match="not a geosigns detector model"):
+        load_model(pickled)
+    other = tmp_path / "other.safetensors"
+    save_file({"x": torch.zeros(2)}, str(other), metadata={"format": "something-else"})
+    with pytest.raises(ModelFileError, match="not a geosigns detector model"):
+        load_model(other)
+    net, info = random_feature_net()
+    features = tmp_path / "features.safetensors"
+    save_feature_net(net, info, features)
+    with pytest.raises(ModelFileError, match="feature"):
+        load_model(features)
+    with pytest.raises(ModelFileError, match="does not exist"):
+        load_model(tmp_path / "missing")
+
+
+def test_damaged_model_is_reported(tmp_path: Path) -> None:
+    target = save_model(trained_model(), tmp_path / "m")
+    from safetensors import safe_open
+
+    with safe_open(str(target), framework="pt") as handle:
+        meta = handle.metadata()
+        tensors = {k: handle.get_tensor(k) for k in handle.keys()}  # noqa: SIM118
+    del tensors["forest.left"]
+    save_file(tensors, str(target), metadata=meta)
+    with pytest.raises(ModelFileError, match="damaged"):
+        load_model(tmp_path / "m")
