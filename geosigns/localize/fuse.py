@@ -6,8 +6,9 @@
    not two separate boxes of one frame, and their single-view points are within ``cluster_gate``
    standard deviations. The deviation combines the distance and bearing errors of both sightings with
    the GPS error *difference* between them: near zero for frames a second apart (correlated
-   Gauss–Markov error), the full GPS error for different tours. Complete-linkage clustering inside each
-   connected group keeps every pair of a sign's sightings mutually consistent.
+   Gauss–Markov error). Complete-linkage clustering inside each connected group keeps every pair of
+   a sign's sightings mutually consistent; tiny groups then join the sign their rays point at or
+   whose track they interrupt; signs of different tours are matched afterwards on fitted positions.
 2. **Position.** Each group is a small robust least-squares problem (Cauchy loss): the sign position
    plus one GPS offset per *pass* (a tour's sightings with no gap longer than the correlation time),
    with the offsets tied to zero by the reported accuracy. Residuals are each ray's perpendicular
@@ -104,14 +105,9 @@ def angle_diff_deg(a: ArrayLike, b: ArrayLike) -> np.ndarray:
     return np.abs((np.asarray(a) - np.asarray(b) + 180.0) % 360.0 - 180.0)
 
 
-def circular_mean_deg(angles_deg: np.ndarray, weights: np.ndarray | None = None) -> float:
+def circular_mean_deg(angles_deg: np.ndarray) -> float:
     rad = np.radians(angles_deg)
-    return float(
-        np.degrees(
-            np.arctan2(np.average(np.sin(rad), weights=weights), np.average(np.cos(rad), weights=weights))
-        )
-        % 360.0
-    )
+    return float(np.degrees(np.arctan2(np.sin(rad).mean(), np.cos(rad).mean())) % 360.0)
 
 
 def local_transformer(lat_deg: float, lon_deg: float) -> Transformer:
