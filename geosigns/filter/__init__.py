@@ -25,6 +25,7 @@ FILTER_COLUMNS = ("file", "time_s", "keep", "reasons", "speed_change_mps2", "bum
 
 
 def filter_frames(tour: Tour, cfg: FilterConfig) -> pd.DataFrame:
+    """One row per frame (FILTER_COLUMNS): kept when either cue fires, then de-duplicated if configured."""
     frames = tour.frames
     at_s = frames["time_s"].to_numpy(dtype=float)
     change = speed_change_mps2(tour.gps, at_s, cfg.speed_sigma_s)
@@ -49,7 +50,8 @@ def filter_frames(tour: Tour, cfg: FilterConfig) -> pd.DataFrame:
             "reasons": reasons,
             "speed_change_mps2": change,
             "bump_ratio": ratio,
-        }
+        },
+        columns=list(FILTER_COLUMNS),
     )
 
 

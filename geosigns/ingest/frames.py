@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,7 +16,6 @@ from geosigns.ingest.track import interpolate_frames
 from geosigns.progress import progress
 from geosigns.records import FRAME_COLUMNS
 
-log = logging.getLogger(__name__)
 JPEG_SUFFIXES = {".jpg", ".jpeg"}
 MAX_NAMED = 3  # files named in one problem line
 
