@@ -332,7 +332,14 @@ def main() -> int:
     parser.add_argument("--pass-seeds", type=int, default=4, help="routes used for the passes experiment")
     parser.add_argument("--out", type=Path, default=HERE)
     parser.add_argument("--quick", action="store_true", help="2 tours of 200 frames, 3 passes")
+    parser.add_argument(
+        "--markdown-only", action="store_true", help="rewrite README.md from the results.json in --out"
+    )
     args = parser.parse_args()
+    if args.markdown_only:
+        result = json.loads((args.out / "results.json").read_text(encoding="utf-8"))
+        (args.out / "README.md").write_text(markdown(result), encoding="utf-8")
+        return 0
     if args.quick:
         args.seeds, args.frames, args.passes, args.pass_seeds = 2, 200, 3, 1
     catalogue = load_catalogue()
@@ -450,6 +457,14 @@ def markdown(r: dict[str, Any]) -> str:
             f"{p['split_share']:.1%} |"
         )
     lines += [
+        "",
+        "Notes. The floor is the mean GPS error over the frames that saw a sign, outlier fixes (10–30 m "
+        "jumps the reported accuracy does not show) included; the robust fit drops such sightings, so "
+        "some signs beat their floor. What the fused error adds on top of the floor comes from the "
+        "heading (GPS course, about 3° per fix) and the box-size distances. A *split* sign is one whose "
+        "sightings end up in more than one fused sign, i.e. a duplicate on the map. The GPS filter "
+        "(paper VI-E) is off by default: it removes every sighting of the signs passed with worse "
+        "than average GPS.",
         "",
         "![Fig. 10](fig10_single_view_error.png)",
         "",
