@@ -72,7 +72,7 @@ def main() -> int:
         if name == "model-paper":
             out["smooth_mapping"] = smooth_errors(model, x, probs)
 
-    out["speed"] = speed(load_model(HERE / "model-paper"), crop_window, feature_maps, patch_features)
+    out["speed"] = speed(load_model(HERE / "model-paper"), crop_window, feature_maps)
     out["load_average"] = os.getloadavg()
     (HERE / "extras.json").write_text(json.dumps(out, indent=2) + "\n")
     print(json.dumps(out, indent=2))
@@ -100,7 +100,7 @@ def smooth_errors(model, x: np.ndarray, exact: np.ndarray) -> list[dict]:  # typ
     return rows
 
 
-def speed(model, crop_window, feature_maps, patch_features) -> dict:  # type: ignore[no-untyped-def]
+def speed(model, crop_window, feature_maps) -> dict:  # type: ignore[no-untyped-def]
     """Seconds per 1080×1920 image at 8 scales: the FCN, and the patch-wise forest extrapolated."""
     from sklearn.ensemble import RandomForestClassifier
 
@@ -122,11 +122,15 @@ def speed(model, crop_window, feature_maps, patch_features) -> dict:  # type: ig
     forest = RandomForestClassifier(n_estimators=model.forest.n_trees, random_state=0).fit(
         x, np.arange(500) % 11
     )
+    from geosigns.detect.fcn import FcnFeatures
+    from geosigns.detect.features import preprocess
+
+    body = FcnFeatures(model.feature_net)
     n = 100
     started = time.perf_counter()
     for i in range(n):
         patch = crop_window(image, (4 * i, 8, 4 * i + 32, 40))
-        forest.predict_proba(patch_features(model.feature_net, patch[None]))
+        forest.predict_proba(body(preprocess(patch[None])).flatten(1).numpy())
     per_patch_s = (time.perf_counter() - started) / n
     return {
         "image_px": [1080, 1920],
