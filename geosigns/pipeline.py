@@ -84,7 +84,7 @@ class ProcessResult:
         for name, stages in self.tours.items():
             lines.append(f"{name}:")
             for stage, report in stages.items():
-                counts = ", ".join(f"{k} {report[k]}" for k in _SUMMARY_KEYS[stage] if k in report)
+                counts = ", ".join(f"{k} {_plain(report[k])}" for k in _SUMMARY_KEYS[stage] if k in report)
                 how = "reused" if report.get("reused") else f"{report.get('wall_s', 0):.1f} s"
                 lines.append(f"  {stage:<9} {counts} ({how})")
         if self.fused is not None:
@@ -92,6 +92,10 @@ class ProcessResult:
             lines.append(f"all tours: {n_obs} observations fused into {n_signs} signs")
         lines.append(f"results in {self.out_dir}: " + ", ".join(sorted(self.outputs)))
         return "\n".join(lines)
+
+
+def _plain(value: Any) -> str:
+    return ", ".join(map(str, value)) if isinstance(value, list) else str(value)
 
 
 _SUMMARY_KEYS = {
@@ -366,9 +370,10 @@ def _run_chunks(
         return
     from dask.distributed import Client, LocalCluster, as_completed
 
-    # dask logs its cluster's life at INFO; show that only when geosigns itself is asked for debug output
+    # dask narrates its cluster's life (and slow worker shutdowns) on its own loggers; failed tasks
+    # still raise here, so show that chatter only when geosigns itself is asked for debug output
     if not log.isEnabledFor(logging.DEBUG):
-        logging.getLogger("distributed").setLevel(logging.WARNING)
+        logging.getLogger("distributed").setLevel(logging.ERROR)
     with (
         LocalCluster(
             n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
