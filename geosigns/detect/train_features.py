@@ -45,7 +45,7 @@ GTSDB10_CLASSES = (1, 2, 11, 12, 13, 14, 17, 18, 25, 38)
 class TrainConfig:
     """The training recipe; the defaults are the recipe of the shipped models."""
 
-    epochs: int = 20
+    epochs: int = 30
     batch_size: int = 256
     max_lr: float = 0.1
     weight_decay: float = 5e-4
