@@ -120,8 +120,8 @@ def train_forest(features: np.ndarray, labels: np.ndarray, config: ForestConfig)
         n_estimators=config.n_trees,
         max_depth=config.max_depth,
         min_samples_leaf=config.min_samples_leaf,
-        max_features=config.max_features,  # type: ignore[arg-type]
-        class_weight=config.class_weight,  # type: ignore[arg-type]
+        max_features=config.max_features,
+        class_weight=config.class_weight,
         random_state=config.seed,
         n_jobs=config.n_jobs,
     )
@@ -222,7 +222,7 @@ class ForestNet(torch.nn.Module):
             reached[active] = nodes
             still_split = self.leaf_index[nodes] < 0
             active, nodes, positions = active[still_split], nodes[still_split], positions[still_split]
-        return self.leaf_index[reached].view(-1, n_pos)  # type: ignore[no-any-return]
+        return self.leaf_index[reached].view(-1, n_pos)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Exact forest probabilities (P, C) of the feature columns x (D, P)."""
@@ -270,4 +270,4 @@ class ForestNet(torch.nn.Module):
         x_split = x[self.feature[split_ids]]  # each split neuron reads its one feature: (S, P)
         h1 = torch.tanh(c01 * x_split - c01 * self.threshold[split_ids].view(-1, 1))
         h2 = torch.sigmoid(c12 * torch.sparse.mm(path, h1) - (c12 * (path_len - 1)).view(-1, 1))
-        return (h2.T @ self.leaf_votes) / self.forest.n_trees  # type: ignore[no-any-return]
+        return (h2.T @ self.leaf_votes) / self.forest.n_trees
