@@ -29,7 +29,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -370,39 +370,50 @@ def tune_thresholds(
 
 
 def evaluate(
-    found: dict[str, dict[str, list[bx.Boxes]]],
-    found_real: dict[str, dict[str, list[bx.Boxes]]],
-    val: Sequence[EvalImage],
-    test: Sequence[EvalImage],
-    real: Sequence[EvalImage],
+    found_val: dict[str, dict[str, list[bx.Boxes]]],
+    found_test: dict[str, dict[str, list[bx.Boxes]]] | None,
+    found_real: dict[str, dict[str, list[bx.Boxes]]] | None,
+    images: Mapping[str, Sequence[EvalImage]],
     codes: Sequence[str],
 ) -> dict[str, Any]:
     """Per (model, head): thresholds tuned on validation, then scores on validation, test and real 267."""
     results: dict[str, Any] = {}
-    for name, by_variant in found.items():
+    for name, by_variant in found_val.items():
         results[name] = {}
-        for variant, dets in by_variant.items():
-            d_val, d_test, d_real = dets[: len(val)], dets[len(val) :], found_real[name][variant]
-            thresholds = tune_thresholds(d_val, val, codes)
-            r = {
+        for variant, d_val in by_variant.items():
+            thresholds = tune_thresholds(d_val, images["val"], codes)
+            r: dict[str, Any] = {
                 "thresholds": {c: round(t, 4) for c, t in thresholds.items()},
-                "validation": score(d_val, val, codes, thresholds),
-                "test": score(d_test, test, codes, thresholds),
-                "real_gtsdb_267": {
-                    **score(d_real, real, ["DE:267"], thresholds),
-                    "false_positives_all_classes": all_false_positives(d_real, real, thresholds),
-                },
+                "validation": score(d_val, images["val"], codes, thresholds),
             }
+            if found_test is not None:
+                r["test"] = score(found_test[name][variant], images["test"], codes, thresholds)
+            if found_real is not None:
+                d_real = found_real[name][variant]
+                r["real_gtsdb_267"] = {
+                    **score(d_real, images["real"], ["DE:267"], thresholds),
+                    "false_positives_all_classes": all_false_positives(d_real, images["real"], thresholds),
+                }
             results[name][variant] = r
-            log.info(
-                "%s/%s: val mAP %.3f, test mAP %.3f, real 267 AP %s",
-                name,
-                variant,
-                r["validation"]["map"],
-                r["test"]["map"],
-                r["real_gtsdb_267"]["per_class"].get("DE:267", {}).get("ap"),
-            )
+            log.info("%s/%s: %s", name, variant, {k: v.get("map") for k, v in r.items() if k != "thresholds"})
     return results
+
+
+def ship(
+    model: DetectorModel, result: dict[str, Any], variant: str, provenance: dict[str, Any]
+) -> DetectorModel:
+    """The model with the chosen head and its validation thresholds, written where load_model(None) looks."""
+    shipped = model.with_net(
+        combine=variant,
+        thresholds={c: float(t) for c, t in result["thresholds"].items()},
+        provenance={
+            **model.provenance,
+            **provenance,
+            "metrics": {k: v for k, v in result.items() if k != "thresholds"},
+        },
+    )
+    save_model(shipped, SHIP_DIR)
+    return shipped
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -415,6 +426,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--features", type=Path, default=None, help="feature network (default: the shipped one)"
     )
+    parser.add_argument("--train-frames", type=int, default=None, help="limit the training frames used")
     parser.add_argument("--eval-frames", type=int, default=60, help="validation and test scenes each")
     parser.add_argument(
         "--mine-frames", type=int, default=40, help="training-frame parts to mine negatives on"
@@ -443,12 +455,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     work: Path = args.work
     work.mkdir(parents=True, exist_ok=True)
 
-    train_bg = synth.gtsdb_backgrounds(GTSDB, TRAIN_FRAMES, exclude_classes=[GTSRB_267])
     with_267 = {
         n
         for n, found in synth.read_gtsdb_boxes(GTSDB / "gt.txt").items()
         if any(c == GTSRB_267 for _, c in found)
     }
+    train_numbers = [n for n in TRAIN_FRAMES if n not in with_267][: args.train_frames]
+    train_bg = synth.gtsdb_backgrounds(GTSDB, train_numbers)
     val_bg = synth.gtsdb_backgrounds(GTSDB, [n for n in VAL_FRAMES if n not in with_267][: args.eval_frames])
     test_bg = synth.gtsdb_backgrounds(
         GTSDB, [n for n in TEST_FRAMES if n not in with_267][: args.eval_frames]
@@ -490,21 +503,37 @@ def main(argv: Sequence[str] | None = None) -> int:
         data_record[name]["mined_negatives"] = len(mined[name])
     models[f"{sizes[0]}-unmined"] = unmined
 
-    val = eval_scenes(val_bg, catalogue, cfg, SEED + 1, work / "val")
-    test = eval_scenes(test_bg, catalogue, cfg, SEED + 2, work / "test")
-    real = real_267_images()[: args.real_frames]
-    found = detect_all(models, [*val, *test], detect_cfg)
-    found_real = detect_all(models, real, GTSDB_DETECT)
-
     for name, model in models.items():
         save_model(model, work / "models" / name)
-    results = evaluate(found, found_real, val, test, real, codes)
-
-    report = {
+    val = eval_scenes(val_bg, catalogue, cfg, SEED + 1, work / "val")
+    images = {"val": val}
+    found_val = detect_all(models, val, detect_cfg)
+    results = evaluate(found_val, None, None, images, codes)
+    provenance = {
         "command": command,
         "git_revision": git_revision(),
+        "data": "../shared: data/signs/DE-png, data/gtsdb, data/gtsrb (Train, class 17)",
+    }
+    variant = ""
+    if args.ship is not None:
+        # Ship as soon as the thresholds are known; written again below with the test scores.
+        name = str(args.ship)
+        variant = max(VARIANTS, key=lambda v: results[name][v]["validation"]["map"])
+        provenance.update(examples_per_class=args.ship, training_data=data_record[name])
+        ship(models[name], results[name][variant], variant, provenance)
+        log.info("shipped %s/%s", name, variant)
+
+    test = eval_scenes(test_bg, catalogue, cfg, SEED + 2, work / "test")
+    real = real_267_images()[: args.real_frames]
+    images.update(test=test, real=real)
+    results = evaluate(
+        found_val, detect_all(models, test, detect_cfg), detect_all(models, real, GTSDB_DETECT), images, codes
+    )
+    report = {
+        "command": command,
+        "git_revision": provenance["git_revision"],
         "seconds": round(time.time() - started),
-        "shared_data": "../shared: data/signs/DE-png, data/gtsdb, data/gtsrb (Train, class 17)",
+        "shared_data": provenance["data"],
         "feature_net": feature_info.metadata.get("command", str(args.features or "shipped")),
         "classes": codes,
         "left_out": "the paper's class 9001 is not an identifiable sign code and is not in the catalogue",
@@ -522,23 +551,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "results": results,
     }
     if args.ship is not None:
-        name = str(args.ship)
-        variant = max(VARIANTS, key=lambda v: results[name][v]["validation"]["map"])
-        chosen = results[name][variant]
-        shipped = models[name].with_net(
-            combine=variant,
-            thresholds={c: float(t) for c, t in chosen["thresholds"].items()},
-            provenance={
-                **models[name].provenance,
-                "command": command,
-                "git_revision": report["git_revision"],
-                "data": report["shared_data"],
-                "examples_per_class": args.ship,
-                "training_data": data_record[name],
-                "metrics": {k: chosen[k] for k in ("validation", "test", "real_gtsdb_267")},
-            },
-        )
-        save_model(shipped, SHIP_DIR)
+        ship(models[str(args.ship)], results[str(args.ship)][variant], variant, provenance)
         report["shipped"] = {
             "examples_per_class": args.ship,
             "variant": variant,

@@ -68,9 +68,13 @@ def match(truth: pd.DataFrame, found: pd.DataFrame, files: Sequence[str]) -> pd.
     return out
 
 
-def score_tour(tour: Path, model_path: Path | None, cfg: DetectConfig) -> dict[str, Any]:
+def score_tour(
+    tour: Path, model_path: Path | None, cfg: DetectConfig, sign_frames_only: bool
+) -> dict[str, Any]:
     truth = pd.read_csv(tour / "truth_detections.csv").reset_index(drop=True)
     files = sorted(p.name for p in (tour / "images").glob("*.jpg"))
+    if sign_frames_only:
+        files = [f for f in files if f in set(truth["file"])]
     started = time.time()
     found = detect_images(load_model(model_path), [tour / "images" / f for f in files], cfg)
     seconds = time.time() - started
@@ -101,6 +105,7 @@ def score_tour(tour: Path, model_path: Path | None, cfg: DetectConfig) -> dict[s
     return {
         "tour": str(tour.relative_to(REPO)) if tour.is_relative_to(REPO) else str(tour),
         "frames": len(files),
+        "frames_scored": "frames with a true box only" if sign_frames_only else "all frames",
         "true_boxes": len(truth),
         "detections": n_found,
         "recall": round(tp / len(truth), 3) if len(truth) else None,
@@ -115,6 +120,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("tours", nargs="*", type=Path)
     parser.add_argument("--model", type=Path, default=None, help="detector model (default: the shipped one)")
+    parser.add_argument(
+        "--sign-frames-only", action="store_true", help="score only frames that show a sign (saves CPU time)"
+    )
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
@@ -128,14 +136,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = " ".join(
         ["python", "benchmarks/default_model/sample_tour.py", *(argv if argv is not None else sys.argv[1:])]
     )
-    results = [score_tour(t.resolve(), args.model, DetectConfig()) for t in tours]
+    results = [score_tour(t.resolve(), args.model, DetectConfig(), args.sign_frames_only) for t in tours]
     report = {"command": command, "model": str(args.model or "shipped default"), "tours": results}
     (HERE / "sample_tour.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
     lines = [f"# Default detector on the sample tours\n\nCommand: `{command}`\n"]
     for r in results:
         lines += [
             f"## {r['tour']}\n",
-            f"{r['frames']} frames, {r['true_boxes']} true boxes: recall {r['recall']}, "
+            f"{r['frames']} frames ({r['frames_scored']}), {r['true_boxes']} true boxes: "
+            f"recall {r['recall']}, "
             f"precision {r['precision']} ({r['detections']} detections, "
             f"{r['seconds_per_frame']} s per frame).\n",
             "| class | true boxes | recall | false positives |",
