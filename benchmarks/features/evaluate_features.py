@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -56,7 +57,12 @@ def full_image_seconds(model: Path, threads: int, repeats: int = 3) -> dict[str,
                 net.features(F.interpolate(image, size=size, mode="bilinear", align_corners=False))
             times.append(time.perf_counter() - start)
     windows = sum(output_size(h) * output_size(w) for h, w in sizes)
-    return {"seconds_median": round(float(np.median(times)), 3), "threads": threads, "windows": windows}
+    return {
+        "seconds_median": round(float(np.median(times)), 3),
+        "threads": threads,
+        "windows": windows,
+        "load_average_1min": round(os.getloadavg()[0], 2),  # the 2-core machine is shared
+    }
 
 
 def markdown(results: dict[str, Any]) -> str:
@@ -99,7 +105,8 @@ def markdown(results: dict[str, Any]) -> str:
         "",
         f"`FeatureNet.features` over a {IMAGE_HW_PX[1]}×{IMAGE_HW_PX[0]} image at {N_SCALES} scales "
         f"(factor {SCALE_STEP}): {speed['seconds_median']} s median with {speed['threads']} CPU thread(s), "
-        f"{speed['windows']} windows of 32×32 px.",
+        f"{speed['windows']} windows of 32×32 px; 1-minute load average {speed['load_average_1min']} "
+        "on this shared 2-core machine when measured.",
         "",
     ]
     return "\n".join(lines)
