@@ -327,6 +327,7 @@ def main() -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--seeds", type=int, default=10, help="independent simulated tours")
+    parser.add_argument("--first-seed", type=int, default=0, help="seeds are first-seed, first-seed + 1, ...")
     parser.add_argument("--frames", type=int, default=600, help="frames per tour (1 fps)")
     parser.add_argument("--passes", type=int, default=8, help="max passes of one route fused together")
     parser.add_argument("--pass-seeds", type=int, default=4, help="routes used for the passes experiment")
@@ -347,7 +348,8 @@ def main() -> int:
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="geosigns-bench-loc-") as tmp:
         root = Path(tmp)
-        sims = [make_tour(root, seed, args.frames, catalogue) for seed in range(args.seeds)]
+        seeds = range(args.first_seed, args.first_seed + args.seeds)
+        sims = [make_tour(root, seed, args.frames, catalogue) for seed in seeds]
         result, single, _ = evaluate(sims, catalogue, cfg)
         with_filter, _, _ = evaluate(sims, catalogue, dataclasses.replace(cfg, gps_filter=True))
         result["fused_with_gps_filter"] = {
@@ -383,6 +385,7 @@ def main() -> int:
         "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
         "git_revision": git_revision(),
         "seeds": args.seeds,
+        "first_seed": args.first_seed,
         "frames_per_tour": args.frames,
         "simulation": "geosigns.localize.simulate defaults (synthetic route, GPS 3 m RMS, τ 30 s, no images)",
         "detections": "truth_detections.csv (true boxes)",

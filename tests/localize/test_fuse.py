@@ -41,7 +41,7 @@ def test_one_ride_gives_one_sign_per_post_with_plates_merged() -> None:
     np.testing.assert_allclose(_errors(signs, truth), np.hypot(1.0, -2.0), atol=0.05)
     np.testing.assert_allclose(signs["direction"], 270.0, atol=0.1)  # eastbound rider, sign faces west
     # one pass: the radius is the GPS floor (68 % radius = the reported accuracy), not shrunk by n
-    assert signs["accuracy_m"].between(2.9, 3.5).all()
+    assert (signs["accuracy_m"] / CFG.accuracy_scale).between(2.9, 3.5).all()
     assert (signs["n_passes"] == 1).all()
     post = signs.loc[signs["traffic_sign"] == "DE:239,1022-10"].iloc[0]
     assert (
