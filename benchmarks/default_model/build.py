@@ -432,6 +432,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--mine-frames", type=int, default=40, help="training-frame parts to mine negatives on"
     )
     parser.add_argument("--real-frames", type=int, default=None, help="limit the real GTSDB-267 frames")
+    parser.add_argument("--trees", type=int, default=100)
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
@@ -473,7 +474,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     log.info("%d background patches, %d real other signs", len(negatives), len(real_others))
 
     train_config = TrainConfig(
-        forest=ForestConfig(n_trees=100, class_weight="balanced_subsample", seed=SEED),
+        forest=ForestConfig(n_trees=args.trees, class_weight="balanced_subsample", seed=SEED),
         combine="mean",
         scales=SCALES,
         seed=SEED,
@@ -489,9 +490,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         log.info("trained round 0 for %d examples per class", n)
 
-    mined = mine_negatives(models, train_bg, args.mine_frames, detect_cfg, SEED)
+    mined = mine_negatives(models, train_bg, args.mine_frames, detect_cfg, SEED) if args.mine_frames else {}
     unmined = models[str(sizes[0])]
-    for name in list(models):
+    for name in list(mined):
         models[name] = train_detector(
             examples[name],
             ExampleSet.concat([negatives, mined[name]]),
@@ -501,7 +502,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             train_config,
         )
         data_record[name]["mined_negatives"] = len(mined[name])
-    models[f"{sizes[0]}-unmined"] = unmined
+    if mined:
+        models[f"{sizes[0]}-unmined"] = unmined
 
     for name, model in models.items():
         save_model(model, work / "models" / name)
@@ -547,7 +549,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         },
         "negatives": {"background_patches": len(negatives), "real_other_signs": len(real_others)},
         "training_data": data_record,
-        "train_config": {"n_trees": 100, "class_weight": "balanced_subsample", "head": "logistic, balanced"},
+        "train_config": {
+            "n_trees": args.trees,
+            "class_weight": "balanced_subsample",
+            "head": "logistic, balanced",
+        },
         "results": results,
     }
     if args.ship is not None:
@@ -599,7 +605,8 @@ def markdown(report: dict[str, Any]) -> str:
         "plate and JPEG artefacts are the augmentation of the drawing). Negatives: "
         f"{report['negatives']['background_patches']} random background patches (the paper's 2,000), "
         f"{report['negatives']['real_other_signs']} real GTSDB signs of other classes as `other`,",
-        "rendered non-target signs as `other`, and one round of hard negatives mined from training frames.",
+        "rendered non-target signs as `other`, and (with --mine-frames > 0) one round of hard negatives",
+        "mined from training frames.",
         "",
         f"Frames: training {frames['train_backgrounds']}; validation {frames['validation']}",
         f"(thresholds t_c by best F1 per class, choice of head); test {frames['test']}; real photos:",
@@ -607,7 +614,8 @@ def markdown(report: dict[str, Any]) -> str:
         "GTSDB frames with 2–4 rendered signs; AP at IoU > 0.5; P / R / FP per image at the validation",
         "thresholds.",
         "",
-        "Heads: `forest` = the paper's random forest (100 trees, class-balanced), `head` = a class-balanced",
+        f"Heads: `forest` = the paper's random forest ({report['train_config']['n_trees']} trees, "
+        "class-balanced), `head` = a class-balanced",
         "logistic regression on the same relu3 features (one 1×1 conv), `mean` = their average.",
         "",
         "| examples/class | head | val mAP | test mAP | test P | test R | test FP/img | real 267 AP "

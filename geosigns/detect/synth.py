@@ -517,8 +517,9 @@ def synthesize(
     """``n_per_class`` single-sign training images per class, alternating the templates of each class.
 
     Companions (a plate under a main sign, a main sign over a plate) are drawn from ``distractors`` only,
-    so each class gets exactly ``n_per_class`` labelled examples. Example k of a class depends only on
-    (seed, class, k): the first 15 examples of a 50-example set are the 15-example set.
+    so each class gets ``n_per_class`` labelled examples (one fewer for each sign that found no free
+    place on its background). Example k of a class depends only on (seed, class, k): the first 15
+    examples of a 50-example set are the 15-example set.
     """
     cfg = cfg or SynthConfig()
     if not backgrounds:
