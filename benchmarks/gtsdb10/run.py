@@ -512,6 +512,11 @@ def main() -> int:
             ranked = rank_class(val_boxes[v.name], val_truth, code)
             thresholds[code] = best_f1_threshold(ranked)[0]
             val_ap[code] = average_precision(ranked)
+        # a class never found on the validation images (or absent there) would get t_c = inf and never be
+        # reported: it falls back to the median of the tuned thresholds
+        tuned = [t for t in thresholds.values() if np.isfinite(t)]
+        fallback = float(np.median(tuned)) if tuned else 0.5
+        thresholds = {c: (t if np.isfinite(t) else fallback) for c, t in thresholds.items()}
         models[v.name] = replace(models[v.name], thresholds=thresholds)
         results["variants"][v.name] = {
             "description": v.description,
