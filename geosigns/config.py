@@ -74,8 +74,8 @@ class LocalizeConfig:
     max_facing_diff_deg: float = 60.0  # sightings whose camera headings differ more: different signs
     plate_merge_radius_m: float = 2.5  # a plate this close to a main sign facing the same way joins it
     robust_scale: float = 2.0  # Cauchy loss scale, in standard deviations
-    # calibration of the 68 % radius: with 1.0, 77 % of simulated signs (seeds 0-3) fell inside it
-    accuracy_scale: float = 0.88  # (benchmarks/localization)
+    # factor on the 68 % radius: 1.0 holds 77 % of simulated signs (seeds 0-3); 0.88 held 56 % (seeds 10-13)
+    accuracy_scale: float = 1.0  # (benchmarks/localization)
 
 
 @dataclass(frozen=True)
