@@ -364,9 +364,22 @@ def all_false_positives(
 def tune_thresholds(
     detections: Sequence[bx.Boxes], images: Sequence[EvalImage], codes: Sequence[str]
 ) -> dict[str, float]:
-    """t_c by the best F1 on validation (paper §VI-C)."""
+    """t_c by the best F1 on validation (paper §VI-C).
+
+    A class never found correctly on validation would get t_c = inf and never be reported; it gets the
+    median of the other classes' thresholds instead (a small validation set must not switch a class off).
+    """
     truths = [im.truth for im in images]
-    return {code: bx.best_f1_threshold(bx.rank_class(detections, truths, code))[0] for code in codes}
+    tuned = {code: bx.best_f1_threshold(bx.rank_class(detections, truths, code))[0] for code in codes}
+    finite_values = [t for t in tuned.values() if np.isfinite(t)]
+    fallback = float(np.median(finite_values)) if finite_values else 0.5
+    for code, t in tuned.items():
+        if not np.isfinite(t):
+            log.warning(
+                "%s: no correct detection on validation; t_c = %.3f (median of the others)", code, fallback
+            )
+            tuned[code] = fallback
+    return tuned
 
 
 def evaluate(
