@@ -69,12 +69,15 @@ def match(truth: pd.DataFrame, found: pd.DataFrame, files: Sequence[str]) -> pd.
 
 
 def score_tour(
-    tour: Path, model_path: Path | None, cfg: DetectConfig, sign_frames_only: bool
+    tour: Path, model_path: Path | None, cfg: DetectConfig, sign_frames_only: bool, max_frames: int | None
 ) -> dict[str, Any]:
     truth = pd.read_csv(tour / "truth_detections.csv").reset_index(drop=True)
     files = sorted(p.name for p in (tour / "images").glob("*.jpg"))
     if sign_frames_only:
         files = [f for f in files if f in set(truth["file"])]
+    if max_frames is not None and len(files) > max_frames:
+        files = [files[i] for i in np.linspace(0, len(files) - 1, max_frames).round().astype(int)]
+        truth = truth[truth["file"].isin(files)].reset_index(drop=True)
     started = time.time()
     found = detect_images(load_model(model_path), [tour / "images" / f for f in files], cfg)
     seconds = time.time() - started
@@ -105,7 +108,8 @@ def score_tour(
     return {
         "tour": str(tour.relative_to(REPO)) if tour.is_relative_to(REPO) else str(tour),
         "frames": len(files),
-        "frames_scored": "frames with a true box only" if sign_frames_only else "all frames",
+        "frames_scored": ("frames with a true box" if sign_frames_only else "all frames")
+        + (f", {len(files)} evenly spaced" if max_frames is not None else ""),
         "true_boxes": len(truth),
         "detections": n_found,
         "recall": round(tp / len(truth), 3) if len(truth) else None,
@@ -123,6 +127,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--sign-frames-only", action="store_true", help="score only frames that show a sign (saves CPU time)"
     )
+    parser.add_argument("--max-frames", type=int, default=None, help="score this many evenly spaced frames")
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
@@ -136,7 +141,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = " ".join(
         ["python", "benchmarks/default_model/sample_tour.py", *(argv if argv is not None else sys.argv[1:])]
     )
-    results = [score_tour(t.resolve(), args.model, DetectConfig(), args.sign_frames_only) for t in tours]
+    results = [
+        score_tour(t.resolve(), args.model, DetectConfig(), args.sign_frames_only, args.max_frames)
+        for t in tours
+    ]
     report = {"command": command, "model": str(args.model or "shipped default"), "tours": results}
     (HERE / "sample_tour.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
     lines = [f"# Default detector on the sample tours\n\nCommand: `{command}`\n"]
