@@ -431,8 +431,9 @@ def main() -> int:
         x_bg = patch_features(feature_net, background.patches)
         x_aug = patch_features(feature_net, aug_patches)
         args.cache.mkdir(parents=True, exist_ok=True)
-        np.savez(example_cache, shot=x_shot, other=x_other, bg=x_bg, aug=x_aug,
-                 shot_labels=shot_labels.astype(str))
+        np.savez(
+            example_cache, shot=x_shot, other=x_other, bg=x_bg, aug=x_aug, shot_labels=shot_labels.astype(str)
+        )
     log.info(
         "examples: %d target crops, %d other, %d background, %d jittered",
         len(x_shot),
@@ -619,7 +620,8 @@ def write_markdown(results: dict, path: Path, codes: list[str]) -> None:
     lines = [
         "# GTSDB-10 few-shot detection (benchmarks/gtsdb10/run.py)",
         "",
-        f"Test: {len(results['split']['test_images'])} GTSDB images ({results['split']['n_test_boxes']} target "
+        f"Test: {len(results['split']['test_images'])} GTSDB images "
+        f"({results['split']['n_test_boxes']} target "
         f"boxes), none used for training, negatives or thresholds. Default model: **{results['default']}** "
         "(best validation mAP).",
         "",
