@@ -19,13 +19,11 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
-import tempfile
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from geosigns.atomic import atomic_path
 from geosigns.errors import OutputExistsError, TourFormatError
 
 
@@ -62,21 +60,9 @@ class TourStore:
             raise OutputExistsError(f"{path} exists; pass --force to overwrite it")
         return path
 
-    @contextlib.contextmanager
-    def atomic_path(self, name: str) -> Iterator[Path]:
-        """Yield a temporary path next to the artifact; it replaces the artifact only on success."""
-        final = self.output(name)
-        final.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=final.suffix, dir=final.parent)
-        os.close(fd)
-        os.unlink(tmp)  # writers such as pyogrio want to create the file themselves
-        tmp_path = Path(tmp)
-        try:
-            yield tmp_path
-            os.replace(tmp_path, final)
-        finally:
-            if tmp_path.exists():
-                tmp_path.unlink()
+    def atomic_path(self, name: str) -> contextlib.AbstractContextManager[Path]:
+        """A temporary path next to the artifact; it replaces the artifact only on success."""
+        return atomic_path(self.output(name))
 
     def write_text(self, name: str, text: str) -> Path:
         with self.atomic_path(name) as tmp:

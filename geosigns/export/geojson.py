@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from geosigns.export.atomic import atomic_path
+from geosigns.atomic import atomic_path
 from geosigns.records import CRS
 
 if TYPE_CHECKING:

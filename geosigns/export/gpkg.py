@@ -11,7 +11,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from geosigns.export.atomic import atomic_path
+from geosigns.atomic import atomic_path
 from geosigns.records import CRS
 
 if TYPE_CHECKING:

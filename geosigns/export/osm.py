@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from geosigns import __version__
-from geosigns.export.atomic import atomic_path
+from geosigns.atomic import atomic_path
 from geosigns.records import CRS
 
 if TYPE_CHECKING:

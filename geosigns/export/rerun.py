@@ -29,7 +29,7 @@ import pandas as pd
 import rerun as rr
 import rerun.blueprint as rrb
 
-from geosigns.export.atomic import atomic_path
+from geosigns.atomic import atomic_path
 
 if TYPE_CHECKING:
     import geopandas as gpd
