@@ -25,7 +25,6 @@ import argparse
 import csv
 import json
 import logging
-import subprocess
 import sys
 import tempfile
 import time
@@ -49,6 +48,7 @@ from geosigns.detect.features import SIGN_FRACTION, load_feature_net
 from geosigns.detect.forest import ForestConfig
 from geosigns.detect.model import BACKGROUND, OTHER, DetectorModel, ScaleConfig, save_model
 from geosigns.detect.training import TrainConfig, train_detector
+from geosigns.provenance import git_revision
 
 log = logging.getLogger("default_model")
 
@@ -85,11 +85,6 @@ class EvalImage:
     name: str
     rgb: np.ndarray
     truth: bx.Boxes
-
-
-def git_revision() -> str:
-    out = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True)
-    return out.stdout.strip() or "unknown"
 
 
 def sign_templates(catalogue: Catalogue) -> list[synth.Template]:

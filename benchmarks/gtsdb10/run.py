@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import subprocess
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -32,6 +31,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import torch
+
+from geosigns.provenance import git_revision
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
@@ -348,15 +349,6 @@ def boxes_from_json(data: dict[str, list]) -> Any:
 
 
 # ---- main ---------------------------------------------------------------------------------------------
-
-
-def git_revision() -> str:
-    try:
-        return subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def main() -> int:

@@ -23,7 +23,6 @@ import argparse
 import dataclasses
 import json
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
@@ -45,6 +44,7 @@ from geosigns.localize import fuse, project_tour
 from geosigns.localize.project import geodesic_distance_m, project_detections
 from geosigns.localize.simulate import SimulationConfig, simulate_gps, simulate_tour
 from geosigns.localize.trajectory import LocalFrame, Trajectory
+from geosigns.provenance import git_revision
 from geosigns.records import Tour
 
 HERE = Path(__file__).resolve().parent
@@ -311,15 +311,6 @@ def plot_passes(rows: list[dict[str, Any]], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def git_revision() -> str:
-    try:
-        return subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True, cwd=HERE
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def main() -> int:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import logging
 import math
-import subprocess
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -23,6 +22,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from geosigns import provenance
 from geosigns.detect.features import (
     PATCH_PX,
     SIGN_FRACTION,
@@ -86,22 +86,8 @@ _TRAINING_CODE = ("features.py", "gtsrb.py", "train_features.py")
 
 
 def git_revision() -> str:
-    """The commit the training code came from ('-dirty' if that code has local changes), or 'unknown'."""
-    here = Path(__file__).resolve().parent
-    try:
-        rev = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--", *_TRAINING_CODE],
-            cwd=here,
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return rev + ("-dirty" if dirty else "")
+    """The commit the training code came from ('-dirty' if that code has local changes)."""
+    return provenance.git_revision(tuple(f"detect/{name}" for name in _TRAINING_CODE))
 
 
 def _jpeg_copies(
