@@ -18,13 +18,6 @@ format_opt = click.option(
     help="Output format.",
 )
 force_opt = click.option("--force", is_flag=True, help="Redo work already done and overwrite outputs.")
-output_dir_opt = click.option(
-    "-o",
-    "--output",
-    "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    help="Output folder.",
-)
 model_opt = click.option(
     "--model",
     "model_path",

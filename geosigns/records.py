@@ -2,12 +2,12 @@
 
 Times are Unix epoch seconds (UTC, float) throughout: ingest converts every clock it reads.
 Positions are WGS84 degrees (EPSG:4326). Units are in the field names.
-Collections travel as (Geo)DataFrames whose columns are these fields (see ``*_COLUMNS``).
+Collections travel as (Geo)DataFrames with the columns in ``*_COLUMNS`` (DESIGN.md lists the rest).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -27,61 +27,6 @@ class Camera:
     source: str = "default"
     focal_length_mm: float | None = None
     sensor_width_mm: float | None = None
-
-
-@dataclass(frozen=True)
-class Frame:
-    """One camera frame after ingest: when and where it was taken, and where the camera looked."""
-
-    file: str  # path relative to TOUR_DIR/images
-    time_s: float
-    lat: float
-    lon: float
-    speed_mps: float
-    heading_deg: float  # compass heading of the camera axis, mount offset applied
-    gps_accuracy_m: float  # NaN when the source reports none
-
-
-@dataclass(frozen=True)
-class Detection:
-    """One box in one frame; ``traffic_sign`` is the catalogue code (e.g. ``DE:240``)."""
-
-    file: str
-    traffic_sign: str
-    score: float
-    bbox_xyxy: tuple[float, float, float, float]  # pixels of the original image
-
-
-@dataclass(frozen=True)
-class Observation:
-    """A single-view estimate of a sign's position from one detection."""
-
-    file: str
-    traffic_sign: str
-    score: float
-    lat: float
-    lon: float
-    bearing_deg: float  # from the camera to the sign
-    distance_m: float
-    camera_lat: float
-    camera_lon: float
-    camera_heading_deg: float
-    gps_accuracy_m: float
-    time_s: float
-
-
-@dataclass(frozen=True)
-class MappedSign:
-    """A physical sign estimated from one or more observations."""
-
-    traffic_sign: str  # main sign and plates on one post, e.g. "DE:239,1022-10"
-    lat: float
-    lon: float
-    direction_deg: float  # compass direction the sign faces (toward the approaching rider)
-    accuracy_m: float  # ~68 % radius
-    score: float
-    n_observations: int
-    observation_files: tuple[str, ...] = field(default_factory=tuple)
 
 
 FRAME_COLUMNS = ("file", "time_s", "lat", "lon", "speed_mps", "heading_deg", "gps_accuracy_m")
