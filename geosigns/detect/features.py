@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -142,19 +143,28 @@ def default_model_path() -> Path:
     return Path(str(resources.files("geosigns") / "data" / "models" / DEFAULT_MODEL))
 
 
-def load_feature_net(path: Path | None = None) -> tuple[FeatureNet, FeatureNetInfo]:
-    """Read a feature network (None: the shipped default) in eval mode; ModelFileError if it is not one."""
-    path = default_model_path() if path is None else path
-    if not path.is_file():
-        raise ModelFileError(f"feature model {path} does not exist; train one with `geosigns train features`")
+def read_safetensors(
+    path: Path, message: Callable[[Exception], str]
+) -> tuple[dict[str, str], dict[str, torch.Tensor]]:
+    """The JSON header and tensors of a safetensors file, without executing anything it holds;
+    ModelFileError(message(exc)) when the file is not one."""
     try:
         with safe_open(str(path), framework="pt") as handle:
             header = handle.metadata() or {}
             tensors = {name: handle.get_tensor(name) for name in handle.keys()}  # noqa: SIM118
     except (SafetensorError, OSError, ValueError) as exc:
-        raise ModelFileError(
-            f"{path} is not a safetensors model file ({exc}); pass a geosigns feature model"
-        ) from exc
+        raise ModelFileError(message(exc)) from exc
+    return header, tensors
+
+
+def load_feature_net(path: Path | None = None) -> tuple[FeatureNet, FeatureNetInfo]:
+    """Read a feature network (None: the shipped default) in eval mode; ModelFileError if it is not one."""
+    path = default_model_path() if path is None else path
+    if not path.is_file():
+        raise ModelFileError(f"feature model {path} does not exist; train one with `geosigns train features`")
+    header, tensors = read_safetensors(
+        path, lambda exc: f"{path} is not a safetensors model file ({exc}); pass a geosigns feature model"
+    )
     if header.get("format") != FORMAT_NAME:
         raise ModelFileError(f"{path} is a safetensors file but not a geosigns feature network")
     if header.get("format_version") != str(FORMAT_VERSION):

@@ -18,12 +18,11 @@ from typing import Any
 
 import numpy as np
 import torch
-from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
 from geosigns.catalogue import Catalogue
 from geosigns.detect.fcn import COMBINE_MODES, DetectorNet, LinearHead
-from geosigns.detect.features import FeatureNet, FeatureNetInfo
+from geosigns.detect.features import FeatureNet, FeatureNetInfo, read_safetensors
 from geosigns.detect.forest import ForestArrays
 from geosigns.errors import GeosignsError, ModelFileError
 
@@ -143,15 +142,13 @@ def load_model(path: Path | None = None) -> DetectorModel:
         raise ModelFileError(
             f"detector model {path} does not exist; train one with `geosigns train forest` or omit --model"
         )
-    try:
-        with safe_open(str(target), framework="pt") as handle:
-            header = handle.metadata() or {}
-            tensors = {name: handle.get_tensor(name) for name in handle.keys()}  # noqa: SIM118
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise ModelFileError(
+    header, tensors = read_safetensors(
+        target,
+        lambda exc: (
             f"{target} is not a geosigns detector model (not a safetensors file: {exc}); "
             "pass a model written by `geosigns train forest`"
-        ) from exc
+        ),
+    )
     if header.get("format") != FORMAT_NAME:
         raise ModelFileError(
             f"{target} is a safetensors file but not a geosigns detector model "
