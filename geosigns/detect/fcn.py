@@ -26,8 +26,6 @@ log = logging.getLogger(__name__)
 COMBINE_MODES = ("forest", "head", "mean")
 """How class probabilities are formed: the paper's forest alone, the linear head alone, or their mean."""
 
-_POSITIONS_PER_CHUNK = 65536  # bounds the (trees × positions) working set of the forest descent
-
 
 @dataclass(frozen=True)
 class LinearHead:
@@ -100,12 +98,7 @@ class DetectorNet(nn.Module):
         parts = []
         if self.combine != "head":
             assert self.forest is not None
-            columns = feature_map.reshape(dim, -1)
-            chunks = [
-                self.forest(columns[:, start : start + _POSITIONS_PER_CHUNK].contiguous())
-                for start in range(0, columns.shape[1], _POSITIONS_PER_CHUNK)
-            ]
-            parts.append(torch.cat(chunks).T.reshape(-1, height, width))
+            parts.append(self.forest(feature_map.reshape(dim, -1)).T.reshape(-1, height, width))
         if self.combine != "forest":
             assert self.head is not None
             parts.append(torch.softmax(self.head(feature_map[None])[0], dim=0))

@@ -3,9 +3,9 @@
 The forest is trained with scikit-learn and then kept only as plain arrays (:class:`ForestArrays`), so a
 model file never holds a pickled Python object. Two evaluations of those arrays exist:
 
-* **exact** (the default): each tree is descended level by level with ``torch.gather``, vectorised over all
-  samples (or all positions of a feature map). Every split reads exactly one feature, and the result equals
-  ``RandomForestClassifier.predict_proba``. This is the paper's network with a hard step instead of
+* **exact** (the default): every tree is descended for every sample (or feature-map position) by a
+  compiled numba loop, parallel over positions. Every split reads exactly one feature, and the result
+  equals ``RandomForestClassifier.predict_proba``. This is the paper's network with a hard step instead of
   tanh/sigmoid: the split neurons are the comparisons, the leaf neurons the reached leaf, and the output layer
   the averaged leaf votes (c23 = 1/T).
 * **smooth**: the paper's two-hidden-layer network (Sethi / Welbl): split layer ``tanh(c01·x_f − c01·θ)``,
@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import torch
 from sklearn.ensemble import RandomForestClassifier
@@ -179,11 +180,40 @@ def forest_to_arrays(forest: RandomForestClassifier, n_classes: int | None = Non
     )
 
 
+@numba.njit(parallel=True, cache=True, nogil=True)
+def _descend(
+    positions: np.ndarray,
+    feature: np.ndarray,
+    threshold: np.ndarray,
+    left: np.ndarray,
+    right: np.ndarray,
+    leaf_index: np.ndarray,
+    roots: np.ndarray,
+    leaf_votes: np.ndarray,
+    out: np.ndarray,
+) -> None:  # pragma: no cover - compiled; tested through ForestNet
+    """out[p] += mean leaf votes of position p's vector; one thread per block of positions, so each
+    vector (one row, 512 bytes) stays in cache while all trees walk it."""
+    n_trees = len(roots)
+    for p in numba.prange(len(positions)):
+        row = positions[p]
+        for t in range(n_trees):
+            node = roots[t]
+            while leaf_index[node] < 0:
+                node = left[node] if row[feature[node]] <= threshold[node] else right[node]
+            votes = leaf_votes[leaf_index[node]]
+            for c in range(len(votes)):
+                out[p, c] += votes[c]
+        for c in range(out.shape[1]):
+            out[p, c] /= n_trees
+
+
 class ForestNet(torch.nn.Module):
     """The forest as a torch module over feature columns: ``forward(x (D, P)) -> probabilities (P, C)``.
 
-    ``x`` is feature-major so that one position's vector is a column: a feature map (D, H, W) reshaped to
-    (D, H·W) is read without copying. Only the split features are gathered, never a dense D×splits product.
+    ``x`` is feature-major so that a feature map (D, H, W) reshaped to (D, H·W) is its input; the exact
+    mode transposes it once so that each position's vector is contiguous for the descent. Each split reads
+    its one feature, never a dense D×splits product.
     """
 
     feature: torch.Tensor
@@ -202,32 +232,15 @@ class ForestNet(torch.nn.Module):
             self.register_buffer(name, torch.from_numpy(np.ascontiguousarray(getattr(forest, name))))
         self._smooth: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
 
-    def leaves(self, x: torch.Tensor) -> torch.Tensor:
-        """Leaf row reached in every tree by every column of x: (T, P) int64.
-
-        Level-wise descent over (tree, position) pairs; pairs that reached a leaf drop out of the active
-        set, so the cost follows the actual path lengths rather than the deepest tree.
-        """
-        n_pos = x.shape[1]
-        x_flat = x.reshape(-1)
-        reached = self.roots.repeat_interleave(n_pos)
-        active = torch.arange(len(reached))
-        nodes = reached
-        positions = active % n_pos
-        for _ in range(self.depth):
-            if len(active) == 0:
-                break
-            values = x_flat[self.feature[nodes] * n_pos + positions]
-            nodes = torch.where(values <= self.threshold[nodes], self.left[nodes], self.right[nodes])
-            reached[active] = nodes
-            still_split = self.leaf_index[nodes] < 0
-            active, nodes, positions = active[still_split], nodes[still_split], positions[still_split]
-        return self.leaf_index[reached].view(-1, n_pos)
-
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Exact forest probabilities (P, C) of the feature columns x (D, P)."""
-        leaves = self.leaves(x)
-        return torch.nn.functional.embedding_bag(leaves.T, self.leaf_votes, mode="mean")
+        f = self.forest
+        positions = np.ascontiguousarray(x.detach().cpu().numpy().T, dtype=np.float32)
+        out = np.zeros((len(positions), f.n_classes), dtype=np.float32)
+        most = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]
+        numba.set_num_threads(max(1, min(torch.get_num_threads(), most)))  # torch's setting rules both
+        _descend(positions, f.feature, f.threshold, f.left, f.right, f.leaf_index, f.roots, f.leaf_votes, out)
+        return torch.from_numpy(out)
 
     def _smooth_layers(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Split node ids, the sparse leaf×split path matrix (±1) and |P(l)| per leaf."""
