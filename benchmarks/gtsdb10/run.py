@@ -53,7 +53,7 @@ AUGMENT_COPIES = 10
 MINE_ROUNDS = 2
 MINE_PER_IMAGE = 100
 N_TREES = 50
-ALL_SCALES = [1.0 / 1.3**k for k in range(8)]  # the paper's pyramid (upsampled scales: see results.md)
+ALL_SCALES = [1.0 / 1.3**k for k in range(8)]  # the paper's pyramid; 0.5 % of target boxes are under the 18 px it reaches
 
 log = logging.getLogger("gtsdb10")
 
@@ -193,7 +193,7 @@ class Variant:
     other: bool
     augment: bool
     mine: bool
-    first_scale_index: int  # 0: pyramid starts at 1.3 (upsampled), 1: the paper's s0 = 1
+    first_scale_index: int  # index into ALL_SCALES of the pyramid's first scale (0: the paper's s0 = 1)
     description: str
 
 
