@@ -53,7 +53,7 @@ AUGMENT_COPIES = 10
 MINE_ROUNDS = 2
 MINE_PER_IMAGE = 100
 N_TREES = 50
-ALL_SCALES = [1.0 / 1.3**k for k in range(8)]  # the paper's pyramid; 0.5 % of target boxes are under the 18 px it reaches
+ALL_SCALES = [1.0 / 1.3**k for k in range(8)]  # the paper's pyramid: boxes down to 18 px (0.5 % are smaller)
 
 log = logging.getLogger("gtsdb10")
 
