@@ -4,7 +4,7 @@ The forest is trained with scikit-learn and then kept only as plain arrays (:cla
 model file never holds a pickled Python object. Two evaluations of those arrays exist:
 
 * **exact** (the default): every tree is descended for every sample (or feature-map position) by a
-  compiled numba loop, parallel over positions. Every split reads exactly one feature, and the result
+  compiled numba loop. Every split reads exactly one feature, and the result
   equals ``RandomForestClassifier.predict_proba``. This is the paper's network with a hard step instead of
   tanh/sigmoid: the split neurons are the comparisons, the leaf neurons the reached leaf, and the output layer
   the averaged leaf votes (c23 = 1/T).
@@ -180,7 +180,7 @@ def forest_to_arrays(forest: RandomForestClassifier, n_classes: int | None = Non
     )
 
 
-@numba.njit(parallel=True, cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True)
 def _descend(
     positions: np.ndarray,
     feature: np.ndarray,
@@ -192,10 +192,11 @@ def _descend(
     leaf_votes: np.ndarray,
     out: np.ndarray,
 ) -> None:  # pragma: no cover - compiled; tested through ForestNet
-    """out[p] += mean leaf votes of position p's vector; one thread per block of positions, so each
-    vector (one row, 512 bytes) stays in cache while all trees walk it."""
+    """out[p] = mean leaf votes of position p's vector; all trees walk one vector (one row, 512 bytes)
+    while it is in cache. Serial on purpose: a parallel numba layer (GNU OpenMP) kills processes forked
+    after it ran (dask, ProcessPoolExecutor), and callers already parallelise over images."""
     n_trees = len(roots)
-    for p in numba.prange(len(positions)):
+    for p in range(len(positions)):
         row = positions[p]
         for t in range(n_trees):
             node = roots[t]
@@ -237,8 +238,6 @@ class ForestNet(torch.nn.Module):
         f = self.forest
         positions = np.ascontiguousarray(x.detach().cpu().numpy().T, dtype=np.float32)
         out = np.zeros((len(positions), f.n_classes), dtype=np.float32)
-        most = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]
-        numba.set_num_threads(max(1, min(torch.get_num_threads(), most)))  # torch's setting rules both
         _descend(positions, f.feature, f.threshold, f.left, f.right, f.leaf_index, f.roots, f.leaf_votes, out)
         return torch.from_numpy(out)
 
