@@ -45,7 +45,7 @@ GTSDB10_CLASSES = (1, 2, 11, 12, 13, 14, 17, 18, 25, 38)
 class TrainConfig:
     """The training recipe; the defaults are the recipe of the shipped models."""
 
-    epochs: int = 35
+    epochs: int = 30
     batch_size: int = 256
     max_lr: float = 0.1
     weight_decay: float = 5e-4
@@ -53,10 +53,11 @@ class TrainConfig:
     seed: int = 0
     exclude_classes: tuple[int, ...] = ()
     n_threads: int = 2
-    scale_range: float = 1.2
-    """Sign size varies by up to this factor either way (the detector's scale step is 1.3)."""
-    shift_px: float = 3.0
-    """Largest shift of the sign centre, in patch pixels (under the detector's stride of 4)."""
+    scale_range: float = 1.3**0.5
+    """Sign size varies by up to this factor either way: with the detector's scale step of 1.3 a sign
+    is never further than √1.3 from the nearest pyramid level."""
+    shift_px: float = 2.0
+    """Largest shift of the sign centre, in patch pixels: half the detector's stride of 4."""
     rotation_deg: float = 10.0
     jpeg_quality_range: tuple[int, int] = (40, 85)
     p_jpeg: float = 0.3
