@@ -22,6 +22,9 @@ from geosigns import __version__
 from geosigns.errors import GeosignsError, OutputExistsError
 from geosigns.options import force_opt, format_opt, model_opt, tour_dir_arg
 
+COMBINE_CHOICES = ["forest", "head", "mean", "geomean"]
+"""geosigns.detect.fcn.COMBINE_MODES, spelled out: the CLI imports torch only once a command runs."""
+
 F = TypeVar("F", bound=Callable[..., Any])
 log = logging.getLogger("geosigns")
 
@@ -259,10 +262,11 @@ def evaluate_features(gtsrb_dir: Path, model_path: Path | None, fmt: str) -> Non
 )
 @click.option(
     "--combine",
-    type=click.Choice(["forest", "head", "mean"]),
+    type=click.Choice(COMBINE_CHOICES),
     default="forest",
     show_default=True,
-    help="forest: the paper's; head/mean: a linear head alone / averaged with the forest.",
+    help="forest: the paper's; head: a linear head alone; mean/geomean: head and forest averaged "
+    "arithmetically / geometrically.",
 )
 @click.option(
     "--augment",

@@ -43,7 +43,7 @@ from geosigns.detect import boxes as bx
 from geosigns.detect import synth
 from geosigns.detect.detector import model_scales
 from geosigns.detect.examples import ExampleSet, crop_window, read_box_csv, sample_background
-from geosigns.detect.fcn import ScaleMap, feature_maps
+from geosigns.detect.fcn import ScaleMap, combine_probabilities, feature_maps
 from geosigns.detect.features import SIGN_FRACTION, load_feature_net
 from geosigns.detect.forest import ForestConfig
 from geosigns.detect.model import BACKGROUND, OTHER, DetectorModel, ScaleConfig, save_model
@@ -75,7 +75,7 @@ GTSDB_DETECT = DetectConfig(first_scale=1.0)
 SYNTH = synth.SynthConfig(sign_width_px=(11.0, 110.0))
 N_BACKGROUND = 2000
 MINE_PER_MODEL = 1000
-VARIANTS = ("forest", "head", "mean")
+VARIANTS = ("forest", "head", "mean", "geomean")
 """Class probabilities from the paper's forest, a linear head on the same features, or their mean."""
 SEED = 0
 
@@ -228,7 +228,10 @@ def variant_maps(model: DetectorModel, fmaps: Sequence[ScaleMap]) -> dict[str, l
             assert net.forest is not None and net.head is not None
             forest = net.forest(features.reshape(dim, -1)).T.reshape(-1, height, width)
             head = torch.softmax(net.head(features[None])[0], dim=0)
-        for name, probs in (("forest", forest), ("head", head), ("mean", (forest + head) / 2)):
+        for name in VARIANTS:
+            probs = {"forest": forest, "head": head}.get(name)
+            if probs is None:
+                probs = combine_probabilities(forest, head, name)
             out[name].append(ScaleMap(probs.numpy(), fmap.scale_x, fmap.scale_y))
     return out
 

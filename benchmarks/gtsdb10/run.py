@@ -46,7 +46,7 @@ SEED = 0
 N_SHOTS = 15
 N_BACKGROUND = 2000
 N_POOL = 100  # target-free images reserved for negatives
-N_MINE = 10  # of those, the images scanned for hard negatives
+N_MINE = 40  # of those, the images scanned for hard negatives
 N_VAL = 100
 OTHER_PER_CLASS = 30
 AUGMENT_COPIES = 10
@@ -238,6 +238,16 @@ VARIANTS = (
         0,
         "mean of the forest+ and head+ probabilities (the two models side by side, no retraining)",
     ),
+    Variant(
+        "geomean+",
+        "geomean",
+        "balanced_subsample",
+        True,
+        True,
+        False,
+        0,
+        "geometric mean √(forest+ · head+): a window must score for both (no retraining)",
+    ),
 )
 
 
@@ -301,16 +311,22 @@ def _init_scorer(staging: str, names: list[str], firsts: list[int]) -> None:
 def _score(n: int) -> list[Any]:
     from geosigns.detect.boxes import candidates, select_boxes
     from geosigns.detect.examples import read_image
-    from geosigns.detect.fcn import ScaleMap, feature_maps
+    from geosigns.detect.fcn import ScaleMap, combine_probabilities, feature_maps
 
     maps = feature_maps(_WORKER["features"], read_image(image_path(n)), ALL_SCALES)
     probs: dict[str, list[Any]] = {}
     out = []
     for (model, first), name in zip(_WORKER["models"], _WORKER["names"], strict=True):
-        if model.combine == "mean" and "forest+" in probs and "head+" in probs:
-            # the mean of the two maps already computed: the same numbers as model.net, half the work
+        if model.combine in ("mean", "geomean") and "forest+" in probs and "head+" in probs:
+            # combined from the two maps already computed: the same numbers as model.net, half the work
             probs[name] = [
-                ScaleMap((a.values + b.values) / 2, a.scale_x, a.scale_y)
+                ScaleMap(
+                    combine_probabilities(
+                        torch.from_numpy(a.values), torch.from_numpy(b.values), model.combine
+                    ).numpy(),
+                    a.scale_x,
+                    a.scale_y,
+                )
                 for a, b in zip(probs["forest+"], probs["head+"], strict=True)
             ]
         else:
@@ -450,9 +466,9 @@ def main() -> int:
     wanted = [v for v in VARIANTS if v.name in args.variants.split(",")]
     models: dict[str, Any] = {}
     for v in wanted:
-        if v.combine == "mean":
+        if v.combine in ("mean", "geomean"):
             forest_model, head_model = models["forest+"], models["head+"]
-            models[v.name] = replace(forest_model, head=head_model.head, combine="mean")
+            models[v.name] = replace(forest_model, head=head_model.head, combine=v.combine)
             continue
         x = [x_shot, x_bg] + ([x_aug] if v.augment else []) + ([x_other] if v.other else [])
         y = [shot_labels, np.array(["background"] * len(x_bg), object)]

@@ -23,8 +23,10 @@ from geosigns.detect.forest import ForestArrays, ForestNet
 
 log = logging.getLogger(__name__)
 
-COMBINE_MODES = ("forest", "head", "mean")
-"""How class probabilities are formed: the paper's forest alone, the linear head alone, or their mean."""
+COMBINE_MODES = ("forest", "head", "mean", "geomean")
+"""How class probabilities are formed: the paper's forest alone, the linear head alone, their mean, or
+their geometric mean √(p_forest · p_head), which needs both to agree: the softmax head is confidently
+wrong on background far from its training data, where the forest is not."""
 
 
 @dataclass(frozen=True)
@@ -59,6 +61,15 @@ class FcnFeatures(nn.Module):
 def scale_factors(first_scale: float, n_scales: int, factor: float) -> list[float]:
     """Image scales s_k = first_scale / factor**k (paper: s_0 = 1, 8 scales, factor 1.3)."""
     return [first_scale / factor**k for k in range(n_scales)]
+
+
+def combine_probabilities(forest: torch.Tensor, head: torch.Tensor, combine: str) -> torch.Tensor:
+    """The "mean" or "geomean" of forest and head probability maps of the same shape."""
+    if combine == "mean":
+        return (forest + head) / 2
+    if combine == "geomean":
+        return torch.sqrt(forest * head)
+    raise ValueError(f"combine {combine!r} has no forest+head rule")
 
 
 class DetectorNet(nn.Module):
@@ -102,7 +113,9 @@ class DetectorNet(nn.Module):
         if self.combine != "forest":
             assert self.head is not None
             parts.append(torch.softmax(self.head(feature_map[None])[0], dim=0))
-        return parts[0] if len(parts) == 1 else (parts[0] + parts[1]) / 2
+        if len(parts) == 1:
+            return parts[0]
+        return combine_probabilities(parts[0], parts[1], self.combine)
 
     @torch.no_grad()
     def forward(self, image: torch.Tensor) -> torch.Tensor:

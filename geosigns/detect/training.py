@@ -36,7 +36,7 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """What to train. ``combine="forest"`` is the paper's detector; "head"/"mean" add a linear head.
+    """What to train. ``combine="forest"`` is the paper's detector; the others add a linear head.
 
     ``augment_copies`` jittered views are added per sign example (still the same labelled examples).
     ``default_threshold`` is t_c for every class until thresholds are tuned on validation images.

@@ -7,13 +7,18 @@ import pytest
 import torch
 from detector_fixtures import random_feature_net
 
-from geosigns.detect.fcn import DetectorNet, probability_maps, scale_factors
+from geosigns.cli import COMBINE_CHOICES
+from geosigns.detect.fcn import COMBINE_MODES, DetectorNet, probability_maps, scale_factors
 from geosigns.detect.features import PATCH_PX, STRIDE_PX
 from geosigns.detect.forest import ForestConfig, forest_to_arrays, train_forest
 from geosigns.detect.training import fit_linear_head, patch_features
 
 
-@pytest.mark.parametrize("combine", ["forest", "head", "mean"])
+def test_cli_offers_every_combine_mode() -> None:
+    assert tuple(COMBINE_CHOICES) == COMBINE_MODES
+
+
+@pytest.mark.parametrize("combine", COMBINE_MODES)
 def test_fcn_probability_equals_patchwise_classifier(combine: str) -> None:
     rng = np.random.default_rng(0)
     net, _ = random_feature_net()
@@ -43,7 +48,12 @@ def test_fcn_probability_equals_patchwise_classifier(combine: str) -> None:
     logits = x @ head.weight.T + head.bias
     head_p = np.exp(logits - logits.max(axis=1, keepdims=True))
     head_p /= head_p.sum(axis=1, keepdims=True)
-    want = {"forest": forest_p, "head": head_p, "mean": (forest_p + head_p) / 2}[combine]
+    want = {
+        "forest": forest_p,
+        "head": head_p,
+        "mean": (forest_p + head_p) / 2,
+        "geomean": np.sqrt(forest_p * head_p),
+    }[combine]
     # the forest compares features: exact up to feature rounding; the head's logits are summed in another
     # order by the 1×1 convolution than by numpy, hence the looser bound
     assert np.abs(fcn - want).max() <= (1e-5 if combine == "forest" else 1e-4)
