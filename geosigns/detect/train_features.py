@@ -12,7 +12,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -53,21 +53,16 @@ class TrainConfig:
     seed: int = 0
     exclude_classes: tuple[int, ...] = ()
     n_threads: int = 2
-    scale_range: float = 1.3**0.5
-    """Sign size varies by up to this factor either way: with the detector's scale step of 1.3 a sign
-    is never further than √1.3 from the nearest pyramid level."""
-    shift_px: float = 2.0
-    """Largest shift of the sign centre, in patch pixels: half the detector's stride of 4."""
+    scale_range: float = 1.2
+    """Sign size varies by up to this factor either way (the detector's scale step is 1.3)."""
+    shift_px: float = 3.0
+    """Largest shift of the sign centre, in patch pixels (under the detector's stride of 4)."""
     rotation_deg: float = 10.0
     jpeg_quality_range: tuple[int, int] = (40, 85)
     p_jpeg: float = 0.3
     p_blur: float = 0.2
     blur_sigma_range_px: tuple[float, float] = (0.3, 0.9)
     p_noise: float = 0.2
-    p_shadow: float = 0.3
-    """Share of patches darkened on one side of a random soft edge: cast shadows over part of a sign
-    (trees, poles) are common in GTSRB's test tracks and otherwise read as a different pictogram."""
-    shadow_depth_range: tuple[float, float] = (0.3, 0.7)
 
 
 @dataclass(frozen=True)
@@ -121,21 +116,6 @@ def _blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
     return F.conv2d(x, k.view(1, 1, -1, 1).expand(3, 1, -1, 1), groups=3)
 
 
-def _shadow(
-    n: int, cfg: TrainConfig, gen: torch.Generator, uniform: Callable[..., torch.Tensor]
-) -> torch.Tensor:
-    """Multiplicative masks (N, 1, 32, 32): 1 on one side of a random soft line, 1 - depth on the other."""
-    t = torch.linspace(-1.0, 1.0, PATCH_PX)
-    yy, xx = torch.meshgrid(t, t, indexing="ij")
-    direction = uniform(0.0, 2 * math.pi).view(n, 1, 1)
-    offset = uniform(-0.6, 0.6).view(n, 1, 1)
-    softness = uniform(0.05, 0.3).view(n, 1, 1)
-    side = torch.sigmoid((xx * torch.cos(direction) + yy * torch.sin(direction) - offset) / softness)
-    depth = uniform(*cfg.shadow_depth_range).view(n, 1, 1)
-    depth = depth * (torch.rand(n, generator=gen) < cfg.p_shadow).float().view(n, 1, 1)
-    return (1.0 - depth * side).unsqueeze(1)
-
-
 def augment(canvases_uint8: torch.Tensor, cfg: TrainConfig, gen: torch.Generator) -> torch.Tensor:
     """Random 32×32 training patches (N, 3, 32, 32), normalised, from uint8 canvases (N, 3, C, C)."""
     n, _, canvas_px, _ = canvases_uint8.shape
@@ -161,7 +141,6 @@ def augment(canvases_uint8: torch.Tensor, cfg: TrainConfig, gen: torch.Generator
     if blurred.any():
         sigma = float(uniform(*cfg.blur_sigma_range_px, 1))
         x[blurred] = _blur(x[blurred], sigma)
-    x = x * _shadow(n, cfg, gen, uniform)
     mean = x.mean(dim=(1, 2, 3), keepdim=True)
     contrast = uniform(0.6, 1.4).view(n, 1, 1, 1)
     brightness = torch.exp(uniform(-0.5, 0.5)).view(n, 1, 1, 1)

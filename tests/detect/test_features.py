@@ -201,27 +201,6 @@ def test_augmentation_keeps_shape_range_and_seed() -> None:
     assert float(a.min()) >= -2.0 - 1e-6 and float(a.max()) <= 2.0 + 1e-6  # [0, 1] normalised by 0.5 / 0.25
 
 
-def test_shadow_darkens_one_side_of_an_edge_and_is_off_at_p_zero() -> None:
-    from geosigns.detect.train_features import _shadow
-
-    gen = torch.Generator().manual_seed(0)
-
-    def masks(n: int, p_shadow: float) -> torch.Tensor:
-        def uniform(lo: float, hi: float, size: int = n) -> torch.Tensor:
-            return lo + (hi - lo) * torch.rand(size, generator=gen)
-
-        return _shadow(n, TrainConfig(p_shadow=p_shadow), gen, uniform)
-
-    shadowed = masks(64, 1.0).flatten(1)
-    assert shadowed.shape == (64, PATCH_PX * PATCH_PX)
-    lo, hi = TrainConfig().shadow_depth_range
-    darkest = shadowed.min(dim=1).values
-    assert float(shadowed.max()) <= 1.0 and float(darkest.min()) > 0.99 - hi
-    assert bool((darkest < 1 - 0.8 * lo).all())  # every patch gets a shadow
-    assert bool((shadowed.max(dim=1).values > 0.85).all())  # ... over part of it: the lit side stays lit
-    assert torch.equal(masks(8, 0.0), torch.ones(8, 1, PATCH_PX, PATCH_PX))
-
-
 def test_cli_train_and_evaluate(tmp_path: Path) -> None:
     root = make_kaggle(tmp_path / "gtsrb", classes=(0, 3), per_class=2)
     out = tmp_path / "m.safetensors"
