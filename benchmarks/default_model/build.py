@@ -76,7 +76,8 @@ SYNTH = synth.SynthConfig(sign_width_px=(11.0, 110.0))
 N_BACKGROUND = 2000
 MINE_PER_MODEL = 1000
 VARIANTS = ("forest", "head", "mean", "geomean")
-"""Class probabilities from the paper's forest, a linear head on the same features, or their mean."""
+"""Class probabilities from the paper's forest, a linear head on the same features, or their arithmetic or
+geometric mean."""
 SEED = 0
 
 
@@ -627,7 +628,8 @@ def markdown(report: dict[str, Any]) -> str:
         "",
         f"Heads: `forest` = the paper's random forest ({report['train_config']['n_trees']} trees, "
         "class-balanced), `head` = a class-balanced",
-        "logistic regression on the same relu3 features (one 1×1 conv), `mean` = their average.",
+        "logistic regression on the same relu3 features (one 1×1 conv), `mean` = their average, "
+        "`geomean` = their geometric mean (a window must score for both).",
         "",
         "| examples/class | head | val mAP | test mAP | test P | test R | test FP/img | real 267 AP "
         "| real 267 P | real 267 R | real FP (all classes) |",
