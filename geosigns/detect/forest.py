@@ -219,17 +219,12 @@ class ForestNet(torch.nn.Module):
 
     feature: torch.Tensor
     threshold: torch.Tensor
-    left: torch.Tensor
-    right: torch.Tensor
-    leaf_index: torch.Tensor
     leaf_votes: torch.Tensor
-    roots: torch.Tensor
 
     def __init__(self, forest: ForestArrays) -> None:
         super().__init__()
         self.forest = forest
-        self.depth = forest.depth
-        for name in ("feature", "threshold", "left", "right", "leaf_index", "leaf_votes", "roots"):
+        for name in ("feature", "threshold", "leaf_votes"):  # what the smooth network reads as tensors
             self.register_buffer(name, torch.from_numpy(np.ascontiguousarray(getattr(forest, name))))
         self._smooth: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
 
