@@ -87,7 +87,8 @@ class ForestArrays:
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray]) -> ForestArrays:
-        """Inverse of :meth:`to_arrays`; checks that every index stays inside the arrays."""
+        """Inverse of :meth:`to_arrays`; checks that every index stays inside the arrays and that every
+        path from a root reaches a leaf."""
         forest = cls(
             feature=np.asarray(arrays["feature"], dtype=np.int64),
             threshold=np.asarray(arrays["threshold"], dtype=np.float32),
@@ -112,6 +113,12 @@ class ForestArrays:
         ):
             if len(idx) and (idx.min() < 0 or idx.max() >= bound):
                 raise ValueError(f"forest array {name} points outside the forest")
+        # A split's children come after it (scikit-learn's order): every descent ends in a leaf, so a
+        # damaged or hostile file cannot make the compiled loop run forever.
+        node = np.arange(n)
+        split = forest.leaf_index < 0
+        if (forest.left[split] <= node[split]).any() or (forest.right[split] <= node[split]).any():
+            raise ValueError("forest arrays have a split whose child does not follow it (a cycle)")
         return forest
 
 

@@ -59,6 +59,11 @@ def test_arrays_round_trip_and_reject_bad_indices() -> None:
     broken["left"][0] = len(broken["left"]) + 5
     with pytest.raises(ValueError, match="left"):
         ForestArrays.from_arrays(broken)
+    cycle = arrays.to_arrays()
+    cycle["right"] = cycle["right"].copy()
+    cycle["right"][cycle["roots"][0]] = cycle["roots"][0]  # a root split that loops onto itself
+    with pytest.raises(ValueError, match="cycle"):
+        ForestArrays.from_arrays(cycle)
 
 
 def test_smooth_mode_approaches_exact_as_constants_grow() -> None:
