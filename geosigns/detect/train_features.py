@@ -45,7 +45,7 @@ GTSDB10_CLASSES = (1, 2, 11, 12, 13, 14, 17, 18, 25, 38)
 class TrainConfig:
     """The training recipe; the defaults are the recipe of the shipped models."""
 
-    epochs: int = 30
+    epochs: int = 40
     batch_size: int = 256
     max_lr: float = 0.1
     weight_decay: float = 5e-4
@@ -58,6 +58,12 @@ class TrainConfig:
     shift_px: float = 3.0
     """Largest shift of the sign centre, in patch pixels (under the detector's stride of 4)."""
     rotation_deg: float = 10.0
+    shear: float = 0.15
+    """Largest horizontal shear (tan of the angle): a cheap stand-in for signs seen from the side."""
+    p_cutout: float = 0.25
+    cutout_px_range: tuple[int, int] = (6, 12)
+    """A grey square of this side hides part of the sign, so no single pictogram detail decides the class
+    (GTSRB test errors come as whole tracks of one sign with a plate, a sticker or a shadow)."""
     jpeg_quality_range: tuple[int, int] = (40, 85)
     p_jpeg: float = 0.3
     p_blur: float = 0.2
@@ -127,12 +133,13 @@ def augment(canvases_uint8: torch.Tensor, cfg: TrainConfig, gen: torch.Generator
     zoom = torch.exp(uniform(-math.log(cfg.scale_range), math.log(cfg.scale_range)))
     angle = torch.deg2rad(uniform(-cfg.rotation_deg, cfg.rotation_deg))
     aspect = torch.exp(uniform(-0.08, 0.08))
+    shear = uniform(-cfg.shear, cfg.shear)
     half = PATCH_PX / canvas_px / zoom  # half-extent of the patch in the canvas's normalised coordinates
     theta = torch.zeros(n, 2, 3)
     theta[:, 0, 0] = half * aspect * torch.cos(angle)
-    theta[:, 0, 1] = -half * torch.sin(angle)
+    theta[:, 0, 1] = half * (shear * torch.cos(angle) - torch.sin(angle))
     theta[:, 1, 0] = half * aspect * torch.sin(angle)
-    theta[:, 1, 1] = half * torch.cos(angle)
+    theta[:, 1, 1] = half * (shear * torch.sin(angle) + torch.cos(angle))
     theta[:, :, 2] = uniform(-1.0, 1.0, 2 * n).view(n, 2) * (2.0 * cfg.shift_px / canvas_px)
     grid = F.affine_grid(theta, [n, 3, PATCH_PX, PATCH_PX], align_corners=False)
     x = F.grid_sample(x, grid, mode="bilinear", padding_mode="border", align_corners=False)
@@ -148,7 +155,25 @@ def augment(canvases_uint8: torch.Tensor, cfg: TrainConfig, gen: torch.Generator
     x = ((x - mean) * contrast + mean) * brightness * colour
     noisy = (torch.rand(n, generator=gen) < cfg.p_noise).float().view(n, 1, 1, 1)
     x = x + noisy * 0.03 * torch.randn(x.shape, generator=gen)
+    x = _cutout(x, cfg, gen)
     return normalize(x.clamp(0.0, 1.0))
+
+
+def _cutout(x: torch.Tensor, cfg: TrainConfig, gen: torch.Generator) -> torch.Tensor:
+    """Cover a random square of a random subset of the patches with that patch's mean colour."""
+    n, _, h, w = x.shape
+    hit = torch.rand(n, generator=gen) < cfg.p_cutout
+    if not hit.any():
+        return x
+    lo, hi = cfg.cutout_px_range
+    side = torch.randint(lo, hi + 1, (n, 1, 1), generator=gen)
+    top = (torch.rand(n, 1, 1, generator=gen) * (h - side + 1)).long()
+    left = (torch.rand(n, 1, 1, generator=gen) * (w - side + 1)).long()
+    rows = torch.arange(h).view(1, h, 1)
+    cols = torch.arange(w).view(1, 1, w)
+    inside = (rows >= top) & (rows < top + side) & (cols >= left) & (cols < left + side) & hit.view(n, 1, 1)
+    fill = x.mean(dim=(2, 3), keepdim=True).expand_as(x)
+    return torch.where(inside.unsqueeze(1), fill, x)
 
 
 def train_feature_net(
