@@ -24,7 +24,7 @@ import logging
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -46,16 +46,27 @@ SEED = 0
 N_SHOTS = 15
 N_BACKGROUND = 2000
 N_POOL = 100  # target-free images reserved for negatives
-N_MINE = 40  # of those, the images scanned for hard negatives
 N_VAL = 100
 OTHER_PER_CLASS = 30
 AUGMENT_COPIES = 10
-MINE_ROUNDS = 2
-MINE_PER_IMAGE = 100
-N_TREES = 50
 ALL_SCALES = [1.0 / 1.3**k for k in range(8)]  # the paper's pyramid: boxes down to 18 px (0.5 % are smaller)
 
 log = logging.getLogger("gtsdb10")
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """How the improved variants are trained; the defaults are the committed run's (see tune.py/tune.md)."""
+
+    n_mine: int = 40
+    """Pool images scanned for hard negatives (at most N_POOL)."""
+    mine_rounds: int = 2
+    mine_per_image: int = 100
+    local_max: bool = False
+    """Mine only windows that are the best of their 3×3 neighbourhood (more distinct negatives per image)."""
+    n_trees: int = 50
+    head_c: float = 1.0
+    """Inverse L2 strength of the logistic head (smaller: softer, less confident probabilities)."""
 
 
 # ---- data ---------------------------------------------------------------------------------------------
@@ -67,7 +78,7 @@ def read_gtsdb() -> pd.DataFrame:
     return gt
 
 
-def split_images(gt: pd.DataFrame) -> dict[str, list[int]]:
+def split_images(gt: pd.DataFrame, n_mine: int) -> dict[str, list[int]]:
     rng = np.random.default_rng(SEED)
     with_target = set(gt.loc[gt["c"].isin(TARGETS), "image"])
     free = np.array(sorted(set(range(600)) - with_target))
@@ -77,7 +88,7 @@ def split_images(gt: pd.DataFrame) -> dict[str, list[int]]:
     rng.shuffle(rest)
     return {
         "pool": pool,
-        "mine": sorted(free[:N_MINE].tolist()),
+        "mine": sorted(free[: min(n_mine, N_POOL)].tolist()),
         "val": sorted(rest[:N_VAL].tolist()),
         "test_order": rest[N_VAL:].tolist(),  # seeded order: --max-test takes a prefix
     }
@@ -150,7 +161,7 @@ def _extract(job: tuple[int, str]) -> int:
 
     n, out = job
     maps = feature_maps(_WORKER["features"], read_image(image_path(n)), ALL_SCALES)
-    arrays = {f"f{k}": m.values.astype(np.float16) for k, m in enumerate(maps)}
+    arrays = {f"f{k}": m.values for k, m in enumerate(maps)}  # float32: scoring from cache = from image
     arrays["sx"] = np.array([m.scale_x for m in maps])
     arrays["sy"] = np.array([m.scale_y for m in maps])
     tmp = Path(out).with_suffix(".part.npz")
@@ -159,9 +170,20 @@ def _extract(job: tuple[int, str]) -> int:
     return n
 
 
+def check_cache(cache: Path, features_path: Path) -> None:
+    """Tie the cache folder to one feature network: maps of another network would be silently wrong."""
+    import hashlib
+
+    digest = hashlib.sha256(features_path.read_bytes()).hexdigest()
+    stamp = cache / "features.sha256"
+    cache.mkdir(parents=True, exist_ok=True)
+    if stamp.exists() and stamp.read_text().strip() != digest:
+        raise SystemExit(f"error: {cache} holds feature maps of another feature network; pass a new --cache")
+    stamp.write_text(digest + "\n")
+
+
 def start_caching(images: list[int], cache: Path, features_path: Path, jobs: int) -> list[Any]:
     """Extract missing feature maps in worker processes; returns the futures to wait on."""
-    cache.mkdir(parents=True, exist_ok=True)
     todo = [(n, str(cache / f"{n:05d}.npz")) for n in images if not (cache / f"{n:05d}.npz").exists()]
     if not todo:
         return []
@@ -177,7 +199,7 @@ def load_maps(cache: Path, n: int) -> list[Any]:
 
     with np.load(cache / f"{n:05d}.npz") as data:
         return [
-            ScaleMap(data[f"f{k}"].astype(np.float32), float(data["sx"][k]), float(data["sy"][k]))
+            ScaleMap(data[f"f{k}"], float(data["sx"][k]), float(data["sy"][k]))
             for k in range(len(data["sx"]))
         ]
 
@@ -269,8 +291,12 @@ def detect_cached(model: Any, maps: list[Any], first: int) -> Any:
     return select_boxes(candidates(probs, model.sign_columns, 0.2), {}, model.class_nms_iou, 0.5, None)
 
 
-def mine(model: Any, gt: pd.DataFrame, images: list[int], cache: Path, first: int) -> tuple[np.ndarray, list]:
+def mine(
+    model: Any, gt: pd.DataFrame, images: list[int], cache: Path, first: int, recipe: Recipe
+) -> tuple[np.ndarray, list]:
     """Feature vectors of the windows scoring highest for a target class in target-free images."""
+    from scipy.ndimage import maximum_filter
+
     from geosigns.detect.boxes import iou_matrix
     from geosigns.detect.features import PATCH_PX, SIGN_FRACTION, STRIDE_PX
 
@@ -282,11 +308,14 @@ def mine(model: Any, gt: pd.DataFrame, images: list[int], cache: Path, first: in
         scored = []
         for k, p in enumerate(probs):
             best = p.values[sign_cols].max(axis=0)
-            rows, cols = np.nonzero(best >= 0.1)
+            keep = best >= 0.1
+            if recipe.local_max:
+                keep &= best >= maximum_filter(best, size=3, mode="nearest")
+            rows, cols = np.nonzero(keep)
             scored += [(best[r, c], k, r, c) for r, c in zip(rows, cols, strict=True)]
         scored.sort(reverse=True)
         boxes = all_boxes(gt, n)
-        for _, k, r, c in scored[:MINE_PER_IMAGE]:
+        for _, k, r, c in scored[: recipe.mine_per_image]:
             m = maps[k]
             side = PATCH_PX / m.scale_x
             cx, cy = (c * STRIDE_PX) / m.scale_x + side / 2, (r * STRIDE_PX) / m.scale_y + side / 2
@@ -298,7 +327,7 @@ def mine(model: Any, gt: pd.DataFrame, images: list[int], cache: Path, first: in
     return (np.stack(feats) if feats else np.zeros((0, 128), np.float32)), labels
 
 
-def _init_scorer(staging: str, names: list[str], firsts: list[int]) -> None:
+def _init_scorer(staging: str, names: list[str], firsts: list[int], cache: str) -> None:
     torch.set_num_threads(1)
     from geosigns.detect.fcn import FcnFeatures
     from geosigns.detect.model import load_model
@@ -306,6 +335,7 @@ def _init_scorer(staging: str, names: list[str], firsts: list[int]) -> None:
     _WORKER["models"] = [(load_model(Path(staging) / n), k) for n, k in zip(names, firsts, strict=True)]
     _WORKER["names"] = names
     _WORKER["features"] = FcnFeatures(_WORKER["models"][0][0].feature_net)
+    _WORKER["cache"] = Path(cache)
 
 
 def _score(n: int) -> list[Any]:
@@ -313,7 +343,10 @@ def _score(n: int) -> list[Any]:
     from geosigns.detect.examples import read_image
     from geosigns.detect.fcn import ScaleMap, combine_probabilities, feature_maps
 
-    maps = feature_maps(_WORKER["features"], read_image(image_path(n)), ALL_SCALES)
+    if (_WORKER["cache"] / f"{n:05d}.npz").exists():  # the same maps, stored by start_caching
+        maps = load_maps(_WORKER["cache"], n)
+    else:
+        maps = feature_maps(_WORKER["features"], read_image(image_path(n)), ALL_SCALES)
     probs: dict[str, list[Any]] = {}
     out = []
     for (model, first), name in zip(_WORKER["models"], _WORKER["names"], strict=True):
@@ -337,17 +370,24 @@ def _score(n: int) -> list[Any]:
 
 
 def score_images(
-    images: list[int], staging: Path, variants: list[Variant], jobs: int, started: float, partial: Path
+    images: list[int],
+    staging: Path,
+    variants: list[Variant],
+    jobs: int,
+    started: float,
+    partial: Path | None,
+    cache: Path,
 ) -> dict[str, list]:
     names = [v.name for v in variants]
     out: dict[str, list] = {name: [] for name in names}
-    init = (str(staging), names, [v.first_scale_index for v in variants])
+    init = (str(staging), names, [v.first_scale_index for v in variants], str(cache))
     with ProcessPoolExecutor(jobs, initializer=_init_scorer, initargs=init) as pool:
         for i, boxes in enumerate(pool.map(_score, images), start=1):
             for name, b in zip(names, boxes, strict=True):
                 out[name].append(b)
             if i % 4 == 0:
                 log.info("scored %d/%d images (%.0f s so far)", i, len(images), time.time() - started)
+            if i % 4 == 0 and partial is not None:
                 partial.write_text(json.dumps({k: [boxes_to_json(b) for b in v] for k, v in out.items()}))
     return out
 
@@ -367,123 +407,151 @@ def boxes_from_json(data: dict[str, list]) -> Any:
 # ---- main ---------------------------------------------------------------------------------------------
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+@dataclass
+class Setup:
+    """What every variant is trained and scored from: data, split, examples and the feature network."""
+
+    gt: pd.DataFrame
+    split: dict[str, list[int]]
+    catalogue: Any
+    feature_net: Any
+    feature_info: Any
+    shots: pd.DataFrame
+    x: dict[str, np.ndarray]  # feature vectors: shot, other, bg, aug
+    shot_labels: np.ndarray
+    provenance: dict[str, Any]
+
+
+def add_options(parser: argparse.ArgumentParser) -> None:
+    """The options run.py and tune.py share."""
     parser.add_argument("--features", type=Path, default=FEATURES)
-    parser.add_argument("--cache", type=Path, default=Path("/tmp/gtsdb10-cache"))
-    parser.add_argument("--max-test", type=int, default=None, help="score only the first N test images")
+    parser.add_argument(
+        "--cache", type=Path, default=Path("/tmp/gtsdb10-cache"), help="feature maps of pool/val images"
+    )
     parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--variants", default=",".join(v.name for v in VARIANTS))
-    parser.add_argument("--out", type=Path, default=HERE)
-    parser.add_argument("--reuse-boxes", action="store_true", help="reuse the scored boxes of a previous run")
-    args = parser.parse_args()
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+
+
+def add_recipe_options(parser: argparse.ArgumentParser) -> None:
+    default = Recipe()
+    parser.add_argument("--mine-images", type=int, default=default.n_mine)
+    parser.add_argument("--mine-rounds", type=int, default=default.mine_rounds)
+    parser.add_argument("--mine-per-image", type=int, default=default.mine_per_image)
+    parser.add_argument("--local-max", action=argparse.BooleanOptionalAction, default=default.local_max)
+    parser.add_argument("--trees", type=int, default=default.n_trees)
+    parser.add_argument("--head-c", type=float, default=default.head_c)
+
+
+def recipe_from(args: argparse.Namespace) -> Recipe:
+    return Recipe(
+        n_mine=args.mine_images,
+        mine_rounds=args.mine_rounds,
+        mine_per_image=args.mine_per_image,
+        local_max=args.local_max,
+        n_trees=args.trees,
+        head_c=args.head_c,
+    )
+
+
+def missing_data(features: Path) -> str | None:
     for needed in (GTSRB / "Train.csv", GTSDB / "gt.txt"):
         if not needed.exists():
-            print(f"skip: {needed} not found (this benchmark needs ../shared beside the repository)")
-            return 0
-    if not args.features.exists():
-        print(f"skip: feature network {args.features} not found (train it: see benchmarks/features)")
-        return 0
-    torch.set_num_threads(2)
-    from geosigns.catalogue import load_catalogue
-    from geosigns.detect.boxes import average_precision, best_f1_threshold, precision_recall, rank_class
-    from geosigns.detect.examples import sample_background
-    from geosigns.detect.features import load_feature_net
-    from geosigns.detect.forest import ForestConfig
-    from geosigns.detect.gtsrb import read_index
-    from geosigns.detect.model import ScaleConfig, save_model
-    from geosigns.detect.training import TrainConfig, fit_detector, patch_features
+            return f"skip: {needed} not found (this benchmark needs ../shared beside the repository)"
+    if not features.exists():
+        return f"skip: feature network {features} not found (train it: see benchmarks/features)"
+    return None
 
-    started = time.time()
+
+def prepare(features: Path, cache: Path, recipe: Recipe, jobs: int, cache_images: list[str]) -> Setup:
+    """Split, few-shot crops, background patches and their features; feature maps of the named split parts
+    cached (the mining images always)."""
+    from geosigns.catalogue import load_catalogue
+    from geosigns.detect.examples import augment, sample_background
+    from geosigns.detect.features import load_feature_net
+    from geosigns.detect.gtsrb import read_index
+    from geosigns.detect.training import patch_features
+
     catalogue = load_catalogue(HERE / "catalogue.toml")
-    codes = [str(c) for c in TARGETS]
     gt = read_gtsdb()
-    split = split_images(gt)
-    test = split["test_order"][: args.max_test] if args.max_test else split["test_order"]
-    test = sorted(test)
+    split = split_images(gt, recipe.n_mine)
     rng = np.random.default_rng(SEED)
-    index = read_index(GTSRB, "train")
-    shots, others = few_shot_crops(index, rng)
-    feature_net, feature_info = load_feature_net(args.features)
+    shots, others = few_shot_crops(read_index(GTSRB, "train"), rng)
+    feature_net, feature_info = load_feature_net(features)
     unseen = set(TARGETS) & set(feature_info.class_ids)
     if unseen:
-        print(f"error: the feature network was trained on target classes {sorted(unseen)}")
-        return 1
-
-    caching = start_caching(split["mine"], args.cache, args.features, min(args.jobs, len(split["mine"])))
-    example_cache = args.cache / "examples.npz"
+        raise SystemExit(f"error: the feature network was trained on target classes {sorted(unseen)}")
+    check_cache(cache, features)
+    to_cache = sorted({n for part in ["mine", *cache_images] for n in split[part]})
+    caching = start_caching(to_cache, cache, features, min(jobs, len(to_cache)))
+    example_cache = cache / "examples.npz"
     if example_cache.exists():
         with np.load(example_cache, allow_pickle=False) as data:
-            x_shot, x_other, x_bg, x_aug = (data[k] for k in ("shot", "other", "bg", "aug"))
+            x = {k: data[k] for k in ("shot", "other", "bg", "aug")}
             shot_labels = data["shot_labels"].astype(object)
-        aug_labels = np.repeat(shot_labels, AUGMENT_COPIES)
     else:
         shot_patches = crops_of(shots)
         shot_labels = shots["class_id"].astype(str).to_numpy(object)
-        other_patches = crops_of(others)
         background = sample_background(
             [image_path(n) for n in split["pool"]],
             N_BACKGROUND,
             rng,
             {image_path(n): all_boxes(gt, n) for n in split["pool"]},
         )
-        from geosigns.detect.examples import augment
-
         aug_patches = augment(shot_patches, AUGMENT_COPIES, np.random.default_rng(SEED + 1))
-        aug_labels = np.repeat(shot_labels, AUGMENT_COPIES)
-        x_shot = patch_features(feature_net, shot_patches)
-        x_other = patch_features(feature_net, other_patches)
-        x_bg = patch_features(feature_net, background.patches)
-        x_aug = patch_features(feature_net, aug_patches)
-        args.cache.mkdir(parents=True, exist_ok=True)
-        np.savez(
-            example_cache, shot=x_shot, other=x_other, bg=x_bg, aug=x_aug, shot_labels=shot_labels.astype(str)
-        )
-    log.info(
-        "examples: %d target crops, %d other, %d background, %d jittered",
-        len(x_shot),
-        len(x_other),
-        len(x_bg),
-        len(x_aug),
-    )
-
+        x = {
+            "shot": patch_features(feature_net, shot_patches),
+            "other": patch_features(feature_net, crops_of(others)),
+            "bg": patch_features(feature_net, background.patches),
+            "aug": patch_features(feature_net, aug_patches),
+        }
+        np.savez(example_cache, **x, shot_labels=shot_labels.astype(str))
+    log.info("examples: %s", {k: len(v) for k, v in x.items()})
     for future in caching:
         future.result()
-
     provenance = {
-        "command": "python benchmarks/gtsdb10/run.py " + " ".join(sys.argv[1:]),
+        "command": "python benchmarks/gtsdb10/" + Path(sys.argv[0]).name + " " + " ".join(sys.argv[1:]),
         "data": "GTSRB Train (15 crops per GTSDB-10 class, 30 per other class) + GTSDB 00000-00599",
         "git_revision": git_revision(),
-        "feature_net": str(
-            args.features.relative_to(REPO) if args.features.is_relative_to(REPO) else args.features
-        ),
+        "feature_net": str(features.relative_to(REPO) if features.is_relative_to(REPO) else features),
         "training_crops": sorted(shots["path"].map(lambda p: Path(p).name)),
         "split_seed": SEED,
+        "recipe": asdict(recipe),
     }
-    wanted = [v for v in VARIANTS if v.name in args.variants.split(",")]
+    return Setup(gt, split, catalogue, feature_net, feature_info, shots, x, shot_labels, provenance)
+
+
+def train_variants(setup: Setup, recipe: Recipe, wanted: list[Variant], cache: Path) -> dict[str, Any]:
+    """Each wanted variant's model (mean/geomean reuse the forest+ and head+ models)."""
+    from geosigns.detect.forest import ForestConfig
+    from geosigns.detect.model import ScaleConfig
+    from geosigns.detect.training import TrainConfig, fit_detector
+
+    x = setup.x
+    aug_labels = np.repeat(setup.shot_labels, AUGMENT_COPIES)
     models: dict[str, Any] = {}
     for v in wanted:
         if v.combine in ("mean", "geomean"):
             forest_model, head_model = models["forest+"], models["head+"]
             models[v.name] = replace(forest_model, head=head_model.head, combine=v.combine)
             continue
-        x = [x_shot, x_bg] + ([x_aug] if v.augment else []) + ([x_other] if v.other else [])
-        y = [shot_labels, np.array(["background"] * len(x_bg), object)]
-        y += [aug_labels] if v.augment else []
-        y += [np.array(["other"] * len(x_other), object)] if v.other else []
+        xs_ = [x["shot"], x["bg"]] + ([x["aug"]] if v.augment else []) + ([x["other"]] if v.other else [])
+        ys_ = [setup.shot_labels, np.array(["background"] * len(x["bg"]), object)]
+        ys_ += [aug_labels] if v.augment else []
+        ys_ += [np.array(["other"] * len(x["other"]), object)] if v.other else []
+        improved = v.name != "paper"
         config = TrainConfig(
-            forest=ForestConfig(n_trees=N_TREES, class_weight=v.class_weight, seed=SEED),
+            forest=ForestConfig(
+                n_trees=recipe.n_trees if improved else 50, class_weight=v.class_weight, seed=SEED
+            ),
             combine=v.combine,
+            head_c=recipe.head_c,
             scales=ScaleConfig(first_scale=ALL_SCALES[v.first_scale_index], n_scales=8, factor=1.3),
             seed=SEED,
         )
-        xs, ys = np.concatenate(x), np.concatenate(y).astype(str)
-        model = fit_detector(xs, ys, catalogue, feature_net, feature_info, config, dict(provenance))
-        for round_ in range(MINE_ROUNDS if v.mine else 0):
-            x_new, y_new = mine(model, gt, split["mine"], args.cache, v.first_scale_index)
+        xs, ys = np.concatenate(xs_), np.concatenate(ys_).astype(str)
+        fit = (setup.catalogue, setup.feature_net, setup.feature_info, config, dict(setup.provenance))
+        model = fit_detector(xs, ys, *fit)
+        for round_ in range(recipe.mine_rounds if v.mine else 0):
+            x_new, y_new = mine(model, setup.gt, setup.split["mine"], cache, v.first_scale_index, recipe)
             log.info(
                 "%s: mining round %d added %d windows (%d on non-target signs)",
                 v.name,
@@ -492,9 +560,69 @@ def main() -> int:
                 sum(1 for s in y_new if s == "other"),
             )
             xs, ys = np.concatenate([xs, x_new]), np.concatenate([ys, np.array(y_new, str)])
-            model = fit_detector(xs, ys, catalogue, feature_net, feature_info, config, dict(provenance))
+            model = fit_detector(xs, ys, *fit)
         models[v.name] = model
-        log.info("trained %s (%.0f s so far)", v.name, time.time() - started)
+    return models
+
+
+def tune_thresholds(
+    models: dict[str, Any], wanted: list[Variant], val_boxes: dict[str, list], val_truth: list
+) -> dict[str, Any]:
+    """Per-class t_c by best F1 on validation images; returns {variant: {val_mAP, val_AP, thresholds}}
+    and stores the thresholds in ``models``."""
+    from geosigns.detect.boxes import average_precision, best_f1_threshold, rank_class
+
+    out: dict[str, Any] = {}
+    for v in wanted:
+        thresholds, val_ap = {}, {}
+        for code in (str(c) for c in TARGETS):
+            ranked = rank_class(val_boxes[v.name], val_truth, code)
+            thresholds[code] = best_f1_threshold(ranked)[0]
+            val_ap[code] = average_precision(ranked)
+        # a class never found on the validation images (or absent there) would get t_c = inf and never be
+        # reported: it falls back to the median of the tuned thresholds
+        tuned = [t for t in thresholds.values() if np.isfinite(t)]
+        fallback = float(np.median(tuned)) if tuned else 0.5
+        thresholds = {c: (t if np.isfinite(t) else fallback) for c, t in thresholds.items()}
+        models[v.name] = replace(models[v.name], thresholds=thresholds)
+        out[v.name] = {
+            "description": v.description,
+            "val_mAP": float(np.nanmean(list(val_ap.values()))),
+            "val_AP": val_ap,
+            "thresholds": thresholds,
+        }
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    add_options(parser)
+    add_recipe_options(parser)
+    parser.add_argument("--max-test", type=int, default=None, help="score only the first N test images")
+    parser.add_argument("--variants", default=",".join(v.name for v in VARIANTS))
+    parser.add_argument("--out", type=Path, default=HERE)
+    parser.add_argument("--reuse-boxes", action="store_true", help="reuse the scored boxes of a previous run")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    skip = missing_data(args.features)
+    if skip:
+        print(skip)
+        return 0
+    torch.set_num_threads(2)
+    from geosigns.detect.boxes import average_precision, precision_recall, rank_class
+    from geosigns.detect.model import save_model
+
+    started = time.time()
+    recipe = recipe_from(args)
+    setup = prepare(args.features, args.cache, recipe, args.jobs, ["val"])
+    gt, split = setup.gt, setup.split
+    codes = [str(c) for c in TARGETS]
+    test = sorted(split["test_order"][: args.max_test] if args.max_test else split["test_order"])
+    wanted = [v for v in VARIANTS if v.name in args.variants.split(",")]
+    models = train_variants(setup, recipe, wanted, args.cache)
+    log.info("trained %s (%.0f s so far)", list(models), time.time() - started)
 
     # every variant scored on the same feature maps, computed once per image in worker processes
     staging = args.cache / "models"
@@ -507,31 +635,13 @@ def main() -> int:
         scored = {k: [boxes_from_json(b) for b in v] for k, v in json.loads(boxes_file.read_text()).items()}
     else:
         partial = args.cache / f"boxes-{len(test)}.partial.json"
-        scored = score_images(split["val"] + test, staging, wanted, args.jobs, started, partial)
+        scored = score_images(split["val"] + test, staging, wanted, args.jobs, started, partial, args.cache)
         boxes_file.write_text(json.dumps({k: [boxes_to_json(b) for b in v] for k, v in scored.items()}))
-    val_boxes = test_boxes = scored
-    val_boxes = {k: v[: len(split["val"])] for k, v in val_boxes.items()}
-    test_boxes = {k: v[len(split["val"]) :] for k, v in test_boxes.items()}
+    val_boxes = {k: v[: len(split["val"])] for k, v in scored.items()}
+    test_boxes = {k: v[len(split["val"]) :] for k, v in scored.items()}
 
     # thresholds t_c and the choice of the default from the validation images
-    results: dict[str, Any] = {"variants": {}}
-    for v in wanted:
-        thresholds, val_ap = {}, {}
-        for code in codes:
-            ranked = rank_class(val_boxes[v.name], val_truth, code)
-            thresholds[code] = best_f1_threshold(ranked)[0]
-            val_ap[code] = average_precision(ranked)
-        # a class never found on the validation images (or absent there) would get t_c = inf and never be
-        # reported: it falls back to the median of the tuned thresholds
-        tuned = [t for t in thresholds.values() if np.isfinite(t)]
-        fallback = float(np.median(tuned)) if tuned else 0.5
-        thresholds = {c: (t if np.isfinite(t) else fallback) for c, t in thresholds.items()}
-        models[v.name] = replace(models[v.name], thresholds=thresholds)
-        results["variants"][v.name] = {
-            "description": v.description,
-            "val_mAP": float(np.nanmean(list(val_ap.values()))),
-            "thresholds": thresholds,
-        }
+    results: dict[str, Any] = {"variants": tune_thresholds(models, wanted, val_boxes, val_truth)}
     default = max(wanted, key=lambda v: results["variants"][v.name]["val_mAP"])
     log.info(
         "validation mAP: %s; default: %s",
@@ -572,7 +682,7 @@ def main() -> int:
                 "test_images": test,
                 "n_test_boxes": int(sum(len(t) for t in test_truth)),
             },
-            "provenance": provenance,
+            "provenance": setup.provenance,
             "runtime_s": time.time() - started,
         }
     )

@@ -155,11 +155,11 @@ def augment(canvases_uint8: torch.Tensor, cfg: TrainConfig, gen: torch.Generator
     x = ((x - mean) * contrast + mean) * brightness * colour
     noisy = (torch.rand(n, generator=gen) < cfg.p_noise).float().view(n, 1, 1, 1)
     x = x + noisy * 0.03 * torch.randn(x.shape, generator=gen)
-    x = _cutout(x, cfg, gen)
+    x = cutout(x, cfg, gen)
     return normalize(x.clamp(0.0, 1.0))
 
 
-def _cutout(x: torch.Tensor, cfg: TrainConfig, gen: torch.Generator) -> torch.Tensor:
+def cutout(x: torch.Tensor, cfg: TrainConfig, gen: torch.Generator) -> torch.Tensor:
     """Cover a random square of a random subset of the patches with that patch's mean colour."""
     n, _, h, w = x.shape
     hit = torch.rand(n, generator=gen) < cfg.p_cutout

@@ -30,6 +30,7 @@ from geosigns.detect.train_features import (
     CANVAS_PX,
     TrainConfig,
     augment,
+    cutout,
     evaluate_feature_net,
     summarise,
     train_feature_net,
@@ -199,6 +200,22 @@ def test_augmentation_keeps_shape_range_and_seed() -> None:
     assert a.shape == (5, 3, PATCH_PX, PATCH_PX)
     torch.testing.assert_close(a, b)
     assert float(a.min()) >= -2.0 - 1e-6 and float(a.max()) <= 2.0 + 1e-6  # [0, 1] normalised by 0.5 / 0.25
+
+
+def test_cutout_covers_one_square_with_the_patch_mean() -> None:
+    x = torch.rand(64, 3, PATCH_PX, PATCH_PX)
+    cfg = TrainConfig(p_cutout=0.5, cutout_px_range=(8, 8))
+    out = cutout(x.clone(), cfg, torch.Generator().manual_seed(0))
+    changed = (out != x).any(dim=1)  # (N, H, W) pixels that were covered
+    covered = changed.flatten(1).sum(dim=1)
+    hit = covered > 0
+    assert 15 < int(hit.sum()) < 49  # about half of the 64 patches
+    assert set(covered[hit].tolist()) <= set(range(1, 65)) and int(covered.max()) == 64  # one 8×8 square
+    for i in torch.nonzero(hit).flatten().tolist():
+        rows, cols = torch.nonzero(changed[i], as_tuple=True)
+        assert int(rows.max() - rows.min()) <= 7 and int(cols.max() - cols.min()) <= 7
+        mean = x[i].mean(dim=(1, 2))
+        torch.testing.assert_close(out[i][:, rows[0], cols[0]], mean)
 
 
 def test_cli_train_and_evaluate(tmp_path: Path) -> None:
