@@ -15,6 +15,7 @@ import json
 import logging
 import sys
 import time
+from collections import Counter
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
@@ -29,13 +30,15 @@ import run  # noqa: E402  (the benchmark's data, training and scoring)
 BASE = run.Recipe()
 RECIPES = (
     BASE,
-    replace(BASE, n_mine=100),
     replace(BASE, n_mine=100, local_max=True),
     replace(BASE, n_mine=100, local_max=True, mine_rounds=3),
     replace(BASE, n_mine=100, local_max=True, n_trees=150),
     replace(BASE, n_mine=100, local_max=True, head_c=0.1),
 )
 VARIANT_NAMES = ("forest+", "head+", "mean+", "geomean+")
+MIN_BOXES = 5
+"""Classes with fewer validation boxes (11: 2, 14: 1, 18: 3) make the plain validation mAP jump by up to 0.1
+on one box; recipes are compared on the mean AP of the classes with at least this many boxes."""
 
 
 def main() -> int:
@@ -56,7 +59,6 @@ def main() -> int:
     wanted = [v for v in run.VARIANTS if v.name in VARIANT_NAMES]
     chosen = [int(i) for i in args.only.split(",")] if args.only else range(len(RECIPES))
     out_json = HERE / "tune.json"
-    rows: list[dict[str, Any]] = json.loads(out_json.read_text())["runs"] if out_json.exists() else []
     for index in chosen:
         recipe = RECIPES[index]
         started = time.time()
@@ -68,15 +70,22 @@ def main() -> int:
         boxes = run.score_images(setup.split["val"], staging, wanted, args.jobs, started, None, args.cache)
         truth = [run.truth_boxes(setup.gt, n) for n in setup.split["val"]]
         scores = run.tune_thresholds(models, wanted, boxes, truth)
+        counts = Counter(str(c) for t in truth for c in t.labels)
+        stable = [c for c, k in counts.items() if k >= MIN_BOXES]
         row = {
             "recipe": asdict(recipe),
             "val_mAP": {k: round(v["val_mAP"], 4) for k, v in scores.items()},
+            "val_mAP_stable": {
+                k: round(sum(v["val_AP"][c] for c in stable) / len(stable), 4) for k, v in scores.items()
+            },
+            "stable_classes": sorted(stable, key=int),
             "val_AP": {k: {c: round(a, 3) for c, a in v["val_AP"].items()} for k, v in scores.items()},
             "features": setup.provenance["feature_net"],
             "git_revision": setup.provenance["git_revision"],
             "runtime_s": round(time.time() - started),
         }
         logging.info("recipe %d %s: %s", index, asdict(recipe), row["val_mAP"])
+        rows: list[dict[str, Any]] = json.loads(out_json.read_text())["runs"] if out_json.exists() else []
         rows = [r for r in rows if not (r["recipe"] == row["recipe"] and r["features"] == row["features"])]
         rows.append(row)
         out_json.write_text(json.dumps({"runs": rows}, indent=2) + "\n")
@@ -89,14 +98,17 @@ def write_markdown(rows: list[dict[str, Any]], path: Path) -> None:
     lines = [
         "# GTSDB-10 recipe tuning on the 100 validation images (tune.py)",
         "",
-        "Validation mAP only; test images are not scored here. Feature network: see `features`.",
+        "Validation only; test images are not scored here. Each cell: mAP over the ten classes / mean AP",
+        f"over the classes with at least {MIN_BOXES} validation boxes (the recipe is chosen on the second).",
         "",
         "| " + " | ".join(keys) + " | " + " | ".join(VARIANT_NAMES) + " | features | time (s) |",
         "|" + "---|" * (len(keys) + len(VARIANT_NAMES) + 2),
     ]
     for r in rows:
         values = " | ".join(str(r["recipe"][k]) for k in keys)
-        maps = " | ".join(f"{r['val_mAP'].get(n, float('nan')):.3f}" for n in VARIANT_NAMES)
+        stable = r.get("val_mAP_stable", {})
+        nan = float("nan")
+        maps = " | ".join(f"{r['val_mAP'].get(n, nan):.3f} / {stable.get(n, nan):.3f}" for n in VARIANT_NAMES)
         lines.append(f"| {values} | {maps} | {Path(r['features']).name} | {r['runtime_s']} |")
     path.write_text("\n".join(lines) + "\n")
 
