@@ -58,11 +58,11 @@ log = logging.getLogger("gtsdb10")
 class Recipe:
     """How the improved variants are trained; the defaults are the committed run's (see tune.py/tune.md)."""
 
-    n_mine: int = 40
+    n_mine: int = 100
     """Pool images scanned for hard negatives (at most N_POOL)."""
     mine_rounds: int = 2
     mine_per_image: int = 100
-    local_max: bool = False
+    local_max: bool = True
     """Mine only windows that are the best of their 3×3 neighbourhood (more distinct negatives per image)."""
     n_trees: int = 50
     head_c: float = 1.0

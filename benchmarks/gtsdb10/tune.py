@@ -27,13 +27,13 @@ sys.path.insert(0, str(HERE))
 
 import run  # noqa: E402  (the benchmark's data, training and scoring)
 
-BASE = run.Recipe()
+BASE = replace(run.Recipe(), n_mine=40, local_max=False)  # session 2's recipe
 RECIPES = (
     BASE,
-    replace(BASE, n_mine=100, local_max=True),
-    replace(BASE, n_mine=100, local_max=True, mine_rounds=3),
-    replace(BASE, n_mine=100, local_max=True, n_trees=150),
-    replace(BASE, n_mine=100, local_max=True, head_c=0.1),
+    run.Recipe(),  # the committed run's: every pool image mined, local maxima only
+    replace(run.Recipe(), mine_rounds=3),
+    replace(run.Recipe(), n_trees=150),
+    replace(run.Recipe(), head_c=0.1),
 )
 VARIANT_NAMES = ("forest+", "head+", "mean+", "geomean+")
 MIN_BOXES = 5
