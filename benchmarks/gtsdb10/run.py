@@ -13,7 +13,8 @@ t_c and the choice of the default variant) and test (AP). Nothing of the pool or
     python benchmarks/gtsdb10/run.py [--max-test N] [--jobs 2]
 
 writes results.json / results.md / pr.png and the default model to benchmarks/gtsdb10/model/.
-Feature maps of pool and validation images are cached under --cache so variants can be re-run.
+Feature maps (float32) of pool and validation images are cached under --cache, which is tied to one feature
+network, so variants can be re-run; ``tune.py`` compares training recipes on the validation images alone.
 """
 
 from __future__ import annotations
