@@ -50,6 +50,7 @@ N_POOL = 100  # target-free images reserved for negatives
 N_VAL = 100
 OTHER_PER_CLASS = 30
 AUGMENT_COPIES = 10
+PAPER_TREES = 50  # the paper variant keeps session 1's forest size whatever the recipe says
 ALL_SCALES = [1.0 / 1.3**k for k in range(8)]  # the paper's pyramid: boxes down to 18 px (0.5 % are smaller)
 
 log = logging.getLogger("gtsdb10")
@@ -285,13 +286,6 @@ def model_maps(model: Any, maps: list[Any], first: int) -> list[Any]:
     return out
 
 
-def detect_cached(model: Any, maps: list[Any], first: int) -> Any:
-    from geosigns.detect.boxes import candidates, select_boxes
-
-    probs = model_maps(model, maps, first)
-    return select_boxes(candidates(probs, model.sign_columns, 0.2), {}, model.class_nms_iou, 0.5, None)
-
-
 def mine(
     model: Any, gt: pd.DataFrame, images: list[int], cache: Path, first: int, recipe: Recipe
 ) -> tuple[np.ndarray, list]:
@@ -408,7 +402,7 @@ def boxes_from_json(data: dict[str, list]) -> Any:
 # ---- main ---------------------------------------------------------------------------------------------
 
 
-@dataclass
+@dataclass(frozen=True)
 class Setup:
     """What every variant is trained and scored from: data, split, examples and the feature network."""
 
@@ -417,7 +411,6 @@ class Setup:
     catalogue: Any
     feature_net: Any
     feature_info: Any
-    shots: pd.DataFrame
     x: dict[str, np.ndarray]  # feature vectors: shot, other, bg, aug
     shot_labels: np.ndarray
     provenance: dict[str, Any]
@@ -517,7 +510,7 @@ def prepare(features: Path, cache: Path, recipe: Recipe, jobs: int, cache_images
         "split_seed": SEED,
         "recipe": asdict(recipe),
     }
-    return Setup(gt, split, catalogue, feature_net, feature_info, shots, x, shot_labels, provenance)
+    return Setup(gt, split, catalogue, feature_net, feature_info, x, shot_labels, provenance)
 
 
 def train_variants(setup: Setup, recipe: Recipe, wanted: list[Variant], cache: Path) -> dict[str, Any]:
@@ -541,7 +534,7 @@ def train_variants(setup: Setup, recipe: Recipe, wanted: list[Variant], cache: P
         improved = v.name != "paper"
         config = TrainConfig(
             forest=ForestConfig(
-                n_trees=recipe.n_trees if improved else 50, class_weight=v.class_weight, seed=SEED
+                n_trees=recipe.n_trees if improved else PAPER_TREES, class_weight=v.class_weight, seed=SEED
             ),
             combine=v.combine,
             head_c=recipe.head_c,
