@@ -275,6 +275,13 @@ def evaluate_features(gtsrb_dir: Path, model_path: Path | None, fmt: str) -> Non
     show_default=True,
     help="Jittered views added per example.",
 )
+@click.option(
+    "--colour-cells/--no-colour-cells",
+    default=False,
+    show_default=True,
+    help="Add a 4×4 grid of mean intensity and chromaticity to the CNN features (colours the feature "
+    "network never had to tell apart).",
+)
 @click.option("--first-scale", type=click.FloatRange(min=0, min_open=True), default=1.0, show_default=True)
 @click.option("--n-scales", type=click.IntRange(min=1), default=8, show_default=True)
 @click.option("--scale-factor", type=click.FloatRange(min=1, min_open=True), default=1.3, show_default=True)
@@ -301,6 +308,7 @@ def train_forest_command(
     balanced: bool,
     combine: str,
     augment: int,
+    colour_cells: bool,
     first_scale: float,
     n_scales: int,
     scale_factor: float,
@@ -322,6 +330,7 @@ def train_forest_command(
         ),
         combine=combine,
         augment_copies=augment,
+        colour_cells=colour_cells,
         seed=seed,
         scales=ScaleConfig(first_scale=first_scale, n_scales=n_scales, factor=scale_factor),
     )

@@ -69,6 +69,8 @@ class Recipe:
     n_trees: int = 50
     head_c: float = 1.0
     """Inverse L2 strength of the logistic head (smaller: softer, less confident probabilities)."""
+    colour: bool = True
+    """Append the colour-layout features (geosigns.detect.colour) to relu3 (not in the paper variant)."""
 
 
 # ---- data ---------------------------------------------------------------------------------------------
@@ -196,14 +198,33 @@ def start_caching(images: list[int], cache: Path, features_path: Path, jobs: int
     return futures
 
 
-def load_maps(cache: Path, n: int) -> list[Any]:
+def load_maps(cache: Path, n: int, colour: bool = False) -> list[Any]:
+    """Cached relu3 maps of one image; with ``colour`` the colour-layout maps (cheap, computed from the
+    image at the same scales) are appended, giving what FcnFeatures(colour=True) computes."""
     from geosigns.detect.fcn import ScaleMap
 
     with np.load(cache / f"{n:05d}.npz") as data:
-        return [
+        maps = [
             ScaleMap(data[f"f{k}"], float(data["sx"][k]), float(data["sy"][k]))
             for k in range(len(data["sx"]))
         ]
+    if not colour:
+        return maps
+    from geosigns.detect.colour import ColourCells
+    from geosigns.detect.examples import read_image
+    from geosigns.detect.fcn import resize_image
+    from geosigns.detect.features import preprocess
+
+    image = read_image(image_path(n))
+    cells = ColourCells()
+    out = []
+    for m, scale in zip(maps, ALL_SCALES, strict=True):
+        with torch.no_grad():
+            extra = cells(preprocess(resize_image(image, scale)[None]))[0].numpy()
+        if extra.shape[1:] != m.values.shape[1:]:
+            raise RuntimeError(f"colour maps of image {n} do not match its cached maps: pass a new --cache")
+        out.append(ScaleMap(np.concatenate([m.values, extra]), m.scale_x, m.scale_y))
+    return out
 
 
 # ---- variants -----------------------------------------------------------------------------------------
@@ -281,7 +302,9 @@ def model_maps(model: Any, maps: list[Any], first: int) -> list[Any]:
     out = []
     with torch.no_grad():
         for m in maps[first : first + 8]:
-            probs = model.net.classify_features(torch.from_numpy(m.values)).numpy()
+            # maps may carry colour channels after relu3 that this model does not read
+            values = torch.from_numpy(np.ascontiguousarray(m.values[: model.feature_dim]))
+            probs = model.net.classify_features(values).numpy()
             out.append(ScaleMap(probs, m.scale_x, m.scale_y))
     return out
 
@@ -298,7 +321,7 @@ def mine(
     feats, labels = [], []
     sign_cols = list(model.sign_columns)
     for n in images:
-        maps = load_maps(cache, n)[first : first + 8]
+        maps = load_maps(cache, n, recipe.colour)[first : first + 8]
         probs = model_maps(model, maps, 0)
         scored = []
         for k, p in enumerate(probs):
@@ -317,9 +340,9 @@ def mine(
             half = SIGN_FRACTION * side / 2
             box = np.array([[cx - half, cy - half, cx + half, cy + half]])
             is_sign = len(boxes) and iou_matrix(box, boxes).max() > 0.3
-            feats.append(m.values[:, r, c])
+            feats.append(m.values[: model.feature_dim, r, c])
             labels.append("other" if is_sign else "background")
-    return (np.stack(feats) if feats else np.zeros((0, 128), np.float32)), labels
+    return (np.stack(feats) if feats else np.zeros((0, model.feature_dim), np.float32)), labels
 
 
 def _init_scorer(staging: str, names: list[str], firsts: list[int], cache: str) -> None:
@@ -329,7 +352,8 @@ def _init_scorer(staging: str, names: list[str], firsts: list[int], cache: str) 
 
     _WORKER["models"] = [(load_model(Path(staging) / n), k) for n, k in zip(names, firsts, strict=True)]
     _WORKER["names"] = names
-    _WORKER["features"] = FcnFeatures(_WORKER["models"][0][0].feature_net)
+    colour = any(model.colour_cells for model, _ in _WORKER["models"])  # the superset of every model's input
+    _WORKER["features"] = FcnFeatures(_WORKER["models"][0][0].feature_net, colour)
     _WORKER["cache"] = Path(cache)
 
 
@@ -339,7 +363,7 @@ def _score(n: int) -> list[Any]:
     from geosigns.detect.fcn import ScaleMap, combine_probabilities, feature_maps
 
     if (_WORKER["cache"] / f"{n:05d}.npz").exists():  # the same maps, stored by start_caching
-        maps = load_maps(_WORKER["cache"], n)
+        maps = load_maps(_WORKER["cache"], n, _WORKER["features"].colour is not None)
     else:
         maps = feature_maps(_WORKER["features"], read_image(image_path(n)), ALL_SCALES)
     probs: dict[str, list[Any]] = {}
@@ -433,6 +457,7 @@ def add_recipe_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--local-max", action=argparse.BooleanOptionalAction, default=default.local_max)
     parser.add_argument("--trees", type=int, default=default.n_trees)
     parser.add_argument("--head-c", type=float, default=default.head_c)
+    parser.add_argument("--colour", action=argparse.BooleanOptionalAction, default=default.colour)
 
 
 def recipe_from(args: argparse.Namespace) -> Recipe:
@@ -443,6 +468,7 @@ def recipe_from(args: argparse.Namespace) -> Recipe:
         local_max=args.local_max,
         n_trees=args.trees,
         head_c=args.head_c,
+        colour=args.colour,
     )
 
 
@@ -476,7 +502,7 @@ def prepare(features: Path, cache: Path, recipe: Recipe, jobs: int, cache_images
     check_cache(cache, features)
     to_cache = sorted({n for part in ["mine", *cache_images] for n in split[part]})
     caching = start_caching(to_cache, cache, features, min(jobs, len(to_cache)))
-    example_cache = cache / "examples.npz"
+    example_cache = cache / ("examples-colour.npz" if recipe.colour else "examples.npz")
     if example_cache.exists():
         with np.load(example_cache, allow_pickle=False) as data:
             x = {k: data[k] for k in ("shot", "other", "bg", "aug")}
@@ -492,10 +518,10 @@ def prepare(features: Path, cache: Path, recipe: Recipe, jobs: int, cache_images
         )
         aug_patches = augment(shot_patches, AUGMENT_COPIES, np.random.default_rng(SEED + 1))
         x = {
-            "shot": patch_features(feature_net, shot_patches),
-            "other": patch_features(feature_net, crops_of(others)),
-            "bg": patch_features(feature_net, background.patches),
-            "aug": patch_features(feature_net, aug_patches),
+            "shot": patch_features(feature_net, shot_patches, recipe.colour),
+            "other": patch_features(feature_net, crops_of(others), recipe.colour),
+            "bg": patch_features(feature_net, background.patches, recipe.colour),
+            "aug": patch_features(feature_net, aug_patches, recipe.colour),
         }
         np.savez(example_cache, **x, shot_labels=shot_labels.astype(str))
     log.info("examples: %s", {k: len(v) for k, v in x.items()})
@@ -515,6 +541,8 @@ def prepare(features: Path, cache: Path, recipe: Recipe, jobs: int, cache_images
 
 def train_variants(setup: Setup, recipe: Recipe, wanted: list[Variant], cache: Path) -> dict[str, Any]:
     """Each wanted variant's model (mean/geomean reuse the forest+ and head+ models)."""
+    from geosigns.detect.colour import COLOUR_DIM
+    from geosigns.detect.features import FEATURE_DIM
     from geosigns.detect.forest import ForestConfig
     from geosigns.detect.model import ScaleConfig
     from geosigns.detect.training import TrainConfig, fit_detector
@@ -538,10 +566,12 @@ def train_variants(setup: Setup, recipe: Recipe, wanted: list[Variant], cache: P
             ),
             combine=v.combine,
             head_c=recipe.head_c,
+            colour_cells=recipe.colour and improved,
             scales=ScaleConfig(first_scale=ALL_SCALES[v.first_scale_index], n_scales=8, factor=1.3),
             seed=SEED,
         )
         xs, ys = np.concatenate(xs_), np.concatenate(ys_).astype(str)
+        xs = xs[:, : FEATURE_DIM + (COLOUR_DIM if config.colour_cells else 0)]  # the paper's: relu3 only
         fit = (setup.catalogue, setup.feature_net, setup.feature_info, config, dict(setup.provenance))
         model = fit_detector(xs, ys, *fit)
         for round_ in range(recipe.mine_rounds if v.mine else 0):

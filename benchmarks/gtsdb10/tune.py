@@ -27,13 +27,15 @@ sys.path.insert(0, str(HERE))
 
 import run  # noqa: E402  (the benchmark's data, training and scoring)
 
-BASE = replace(run.Recipe(), n_mine=40, local_max=False)  # session 2's recipe
+SESSION3 = replace(run.Recipe(), colour=False)  # every pool image mined, local maxima only
+BASE = replace(SESSION3, n_mine=40, local_max=False)  # session 2's recipe
 RECIPES = (
     BASE,
-    run.Recipe(),  # the committed run's: every pool image mined, local maxima only
-    replace(run.Recipe(), mine_rounds=3),
-    replace(run.Recipe(), n_trees=150),
-    replace(run.Recipe(), head_c=0.1),
+    SESSION3,
+    replace(SESSION3, mine_rounds=3),
+    replace(SESSION3, n_trees=150),
+    replace(SESSION3, head_c=0.1),
+    run.Recipe(),  # session 4 = session 3 + colour-layout features
 )
 VARIANT_NAMES = ("forest+", "head+", "mean+", "geomean+")
 MIN_BOXES = 5
@@ -105,7 +107,7 @@ def write_markdown(rows: list[dict[str, Any]], path: Path) -> None:
         "|" + "---|" * (len(keys) + len(VARIANT_NAMES) + 2),
     ]
     for r in rows:
-        values = " | ".join(str(r["recipe"][k]) for k in keys)
+        values = " | ".join(str(r["recipe"].get(k, False)) for k in keys)  # older rows: no colour
         stable = r.get("val_mAP_stable", {})
         nan = float("nan")
         maps = " | ".join(f"{r['val_mAP'].get(n, nan):.3f} / {stable.get(n, nan):.3f}" for n in VARIANT_NAMES)

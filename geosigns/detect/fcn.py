@@ -18,6 +18,7 @@ import torch
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
+from geosigns.detect.colour import ColourCells
 from geosigns.detect.features import FeatureNet, preprocess
 from geosigns.detect.forest import ForestArrays, ForestNet
 
@@ -39,9 +40,10 @@ class LinearHead:
 
 class FcnFeatures(nn.Module):
     """CNN^F up to relu3 with each batch norm folded into its convolution: in eval mode the same function
-    to float rounding, about twice as fast on a CPU. Used for training patches and full images alike."""
+    to float rounding, about twice as fast on a CPU. Used for training patches and full images alike.
+    With ``colour`` the colour-layout channels (:mod:`geosigns.detect.colour`) follow the relu3 ones."""
 
-    def __init__(self, feature_net: FeatureNet) -> None:
+    def __init__(self, feature_net: FeatureNet, colour: bool = False) -> None:
         super().__init__()
         layers: list[nn.Module] = []
         for module in feature_net.eval().body:
@@ -50,12 +52,15 @@ class FcnFeatures(nn.Module):
             else:
                 layers.append(module)
         self.body = nn.Sequential(*layers).eval()
+        self.colour = ColourCells() if colour else None
 
     @torch.no_grad()
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        """relu3 maps (N, D, H', W') of normalised images (N, 3, H, W)."""
-        out = self.body(images.contiguous(memory_format=torch.channels_last))
-        return out.contiguous()
+        """Feature maps (N, D, H', W') of normalised images (N, 3, H, W): relu3 (+ colour layout)."""
+        out = self.body(images.contiguous(memory_format=torch.channels_last)).contiguous()
+        if self.colour is None:
+            return out
+        return torch.cat([out, self.colour(images)], dim=1)
 
 
 def scale_factors(first_scale: float, n_scales: int, factor: float) -> list[float]:
@@ -81,6 +86,7 @@ class DetectorNet(nn.Module):
         forest: ForestArrays | None,
         head: LinearHead | None,
         combine: str = "forest",
+        colour: bool = False,
     ) -> None:
         super().__init__()
         if combine not in COMBINE_MODES:
@@ -90,7 +96,7 @@ class DetectorNet(nn.Module):
         if combine != "forest" and head is None:
             raise ValueError(f"combine={combine!r} needs a linear head")
         self.feature_net = feature_net
-        self.features = FcnFeatures(feature_net)
+        self.features = FcnFeatures(feature_net, colour)
         self.forest = ForestNet(forest) if forest is not None else None
         self.head: nn.Conv2d | None = None
         if head is not None:
@@ -104,7 +110,7 @@ class DetectorNet(nn.Module):
         self.combine = combine
 
     def classify_features(self, feature_map: torch.Tensor) -> torch.Tensor:
-        """Probabilities (C, H', W') from one relu3 map (D, H', W')."""
+        """Probabilities (C, H', W') from one feature map (D, H', W') of :class:`FcnFeatures`."""
         dim, height, width = feature_map.shape
         parts = []
         if self.combine != "head":

@@ -21,8 +21,9 @@ import torch
 from safetensors.torch import save_file
 
 from geosigns.catalogue import Catalogue
+from geosigns.detect.colour import COLOUR_DIM
 from geosigns.detect.fcn import COMBINE_MODES, DetectorNet, LinearHead
-from geosigns.detect.features import FeatureNet, FeatureNetInfo, read_safetensors
+from geosigns.detect.features import FEATURE_DIM, FeatureNet, FeatureNetInfo, read_safetensors
 from geosigns.detect.forest import ForestArrays
 from geosigns.errors import GeosignsError, ModelFileError
 
@@ -62,10 +63,17 @@ class DetectorModel:
     thresholds: dict[str, float] = field(default_factory=dict)
     class_nms_iou: float = 0.5
     provenance: dict[str, Any] = field(default_factory=dict)
+    colour_cells: bool = False
+    """Whether the colour-layout features (:mod:`geosigns.detect.colour`) follow relu3 in the input."""
 
     @cached_property
     def net(self) -> DetectorNet:
-        return DetectorNet(self.feature_net, self.forest, self.head, self.combine).eval()
+        return DetectorNet(self.feature_net, self.forest, self.head, self.combine, self.colour_cells).eval()
+
+    @property
+    def feature_dim(self) -> int:
+        """Length of the feature vector the forest and head read."""
+        return FEATURE_DIM + (COLOUR_DIM if self.colour_cells else 0)
 
     @property
     def sign_columns(self) -> dict[int, str]:
@@ -105,6 +113,7 @@ def save_model(model: DetectorModel, path: Path) -> Path:
         "scales": asdict(model.scales),
         "thresholds": model.thresholds,
         "class_nms_iou": model.class_nms_iou,
+        "colour_cells": model.colour_cells,
         "provenance": model.provenance,
     }
     text = json.dumps(document, sort_keys=True, default=_json_default)
@@ -196,6 +205,12 @@ def _from_parts(doc: dict[str, Any], tensors: dict[str, torch.Tensor]) -> Detect
     combine = str(doc["combine"])
     if combine not in COMBINE_MODES:
         raise ValueError(f"unknown combine mode {combine!r}")
+    colour_cells = bool(doc.get("colour_cells", False))  # files before colour features lack the key
+    dim = FEATURE_DIM + (COLOUR_DIM if colour_cells else 0)
+    if forest is not None and forest.n_features != dim:
+        raise ValueError(f"the forest reads {forest.n_features} features, the feature layers give {dim}")
+    if head is not None and head.weight.shape[1] != dim:
+        raise ValueError(f"the head reads {head.weight.shape[1]} features, the feature layers give {dim}")
     return DetectorModel(
         feature_net=feature_net,
         feature_info=info,
@@ -208,4 +223,5 @@ def _from_parts(doc: dict[str, Any], tensors: dict[str, torch.Tensor]) -> Detect
         thresholds={str(k): float(v) for k, v in doc["thresholds"].items()},
         class_nms_iou=float(doc.get("class_nms_iou", 0.5)),
         provenance=dict(doc["provenance"]),
+        colour_cells=colour_cells,
     )

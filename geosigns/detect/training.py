@@ -16,6 +16,7 @@ import torch
 from sklearn.linear_model import LogisticRegression
 
 from geosigns.catalogue import Catalogue
+from geosigns.detect.colour import COLOUR_DIM
 from geosigns.detect.examples import (
     IMAGE_SUFFIXES,
     ExampleSet,
@@ -26,7 +27,7 @@ from geosigns.detect.examples import (
     sample_background,
 )
 from geosigns.detect.fcn import FcnFeatures, LinearHead
-from geosigns.detect.features import FeatureNet, FeatureNetInfo, preprocess
+from geosigns.detect.features import FEATURE_DIM, FeatureNet, FeatureNetInfo, preprocess
 from geosigns.detect.forest import ForestConfig, forest_to_arrays, train_forest
 from geosigns.detect.model import BACKGROUND, NON_SIGN, OTHER, DetectorModel, ScaleConfig
 from geosigns.errors import DatasetError
@@ -50,14 +51,17 @@ class TrainConfig:
     scales: ScaleConfig = field(default_factory=ScaleConfig)
     default_threshold: float = 0.5
     class_nms_iou: float = 0.5
+    colour_cells: bool = False
     seed: int = 0
 
 
 @torch.no_grad()
-def patch_features(feature_net: FeatureNet, patches: np.ndarray, batch: int = 512) -> np.ndarray:
-    """relu3 feature vectors (N, D) of uint8 RGB patches (N, 32, 32, 3), computed exactly as the fully
-    convolutional detector computes them."""
-    body = FcnFeatures(feature_net)
+def patch_features(
+    feature_net: FeatureNet, patches: np.ndarray, colour: bool = False, batch: int = 512
+) -> np.ndarray:
+    """Feature vectors (N, D) of uint8 RGB patches (N, 32, 32, 3): relu3 (+ colour layout), computed
+    exactly as the fully convolutional detector computes them."""
+    body = FcnFeatures(feature_net, colour)
     out = [body(preprocess(patches[i : i + batch])).flatten(1).numpy() for i in range(0, len(patches), batch)]
     return np.concatenate(out) if out else np.zeros((0, 0), np.float32)
 
@@ -95,7 +99,7 @@ def train_detector(
         labels = np.repeat(examples.labels[signs], config.augment_copies)
         sources = np.repeat(examples.sources[signs], config.augment_copies)
         train = ExampleSet.concat([train, ExampleSet(extra, labels, sources)])
-    x = patch_features(feature_net, train.patches)
+    x = patch_features(feature_net, train.patches, config.colour_cells)
     return fit_detector(x, train.labels.astype(str), catalogue, feature_net, feature_info, config, provenance)
 
 
@@ -110,6 +114,9 @@ def fit_detector(
 ) -> DetectorModel:
     """The forest (and head) from ready feature vectors (N, D) and their string labels; lets callers add
     negatives mined straight from cached feature maps."""
+    dim = FEATURE_DIM + (COLOUR_DIM if config.colour_cells else 0)
+    if features.ndim != 2 or features.shape[1] != dim:
+        raise ValueError(f"expected feature vectors of length {dim}, got an array of shape {features.shape}")
     classes = class_list(catalogue, list(labels))
     column = {code: i for i, code in enumerate(classes)}
     y = np.array([column[str(c)] for c in labels], dtype=np.int64)
@@ -142,6 +149,7 @@ def fit_detector(
         thresholds=dict.fromkeys(sign_codes, config.default_threshold),
         class_nms_iou=config.class_nms_iou,
         provenance=record,
+        colour_cells=config.colour_cells,
     )
 
 

@@ -7,11 +7,13 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 from click.testing import CliRunner
 from detector_fixtures import coloured_patches, random_feature_net
 
 from geosigns.cli import cli
 from geosigns.detect.features import save_feature_net
+from geosigns.detect.model import load_model
 from geosigns.records import DETECTION_COLUMNS
 
 
@@ -32,7 +34,8 @@ def _setup(tmp_path: Path) -> tuple[Path, Path, Path]:
     return tmp_path / "crops", tmp_path / "streets", tmp_path / "features.safetensors"
 
 
-def test_train_then_detect_prints_csv_and_json(tmp_path: Path) -> None:
+@pytest.mark.parametrize("colour", [False, True])
+def test_train_then_detect_prints_csv_and_json(tmp_path: Path, colour: bool) -> None:
     crops, streets, features = _setup(tmp_path)
     runner = CliRunner()
     args = [
@@ -50,11 +53,13 @@ def test_train_then_detect_prints_csv_and_json(tmp_path: Path) -> None:
         "10",
         "--n-scales",
         "2",
+        "--colour-cells" if colour else "--no-colour-cells",
         "-o",
         str(tmp_path / "model"),
     ]
     result = runner.invoke(cli, args)
     assert result.exit_code == 0, result.output
+    assert load_model(tmp_path / "model").colour_cells is colour
     assert "DE:237 15" in result.output and "background 60" in result.output
     again = runner.invoke(cli, args)
     assert again.exit_code == 1 and "--force" in again.output

@@ -8,8 +8,9 @@ import torch
 from detector_fixtures import random_feature_net
 
 from geosigns.cli import COMBINE_CHOICES
+from geosigns.detect.colour import COLOUR_DIM
 from geosigns.detect.fcn import COMBINE_MODES, DetectorNet, probability_maps, scale_factors
-from geosigns.detect.features import PATCH_PX, STRIDE_PX
+from geosigns.detect.features import FEATURE_DIM, PATCH_PX, STRIDE_PX
 from geosigns.detect.forest import ForestConfig, forest_to_arrays, train_forest
 from geosigns.detect.training import fit_linear_head, patch_features
 
@@ -18,8 +19,10 @@ def test_cli_offers_every_combine_mode() -> None:
     assert tuple(COMBINE_CHOICES) == COMBINE_MODES
 
 
-@pytest.mark.parametrize("combine", COMBINE_MODES)
-def test_fcn_probability_equals_patchwise_classifier(combine: str) -> None:
+@pytest.mark.parametrize(
+    ("combine", "colour"), [(mode, False) for mode in COMBINE_MODES] + [("mean", True), ("forest", True)]
+)
+def test_fcn_probability_equals_patchwise_classifier(combine: str, colour: bool) -> None:
     rng = np.random.default_rng(0)
     net, _ = random_feature_net()
     image = rng.integers(0, 256, (72, 96, 3), dtype=np.uint8)
@@ -32,13 +35,14 @@ def test_fcn_probability_equals_patchwise_classifier(combine: str) -> None:
             for j in range(cols)
         ]
     )
-    x = patch_features(net, patches)
+    x = patch_features(net, patches, colour)
+    assert x.shape[1] == FEATURE_DIM + (COLOUR_DIM if colour else 0)
     score = x @ rng.normal(size=x.shape[1])
     labels = np.digitize(score, np.quantile(score, [1 / 3, 2 / 3]))  # three classes of equal size
     sk = train_forest(x, labels, ForestConfig(n_trees=20))
     forest = forest_to_arrays(sk, n_classes=3)
     head = fit_linear_head(x, labels, 3, 1.0, "balanced", 0)
-    detector = DetectorNet(net, forest, head, combine)
+    detector = DetectorNet(net, forest, head, combine, colour)
 
     maps = probability_maps(detector, image, [1.0])
     assert maps[0].values.shape == (3, rows, cols)

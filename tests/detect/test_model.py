@@ -15,7 +15,7 @@ from geosigns.detect.examples import ExampleSet
 from geosigns.detect.features import save_feature_net
 from geosigns.detect.forest import ForestConfig
 from geosigns.detect.model import MODEL_FILE, README_FILE, load_model, save_model
-from geosigns.detect.training import TrainConfig, patch_features, train_detector
+from geosigns.detect.training import TrainConfig, fit_detector, patch_features, train_detector
 from geosigns.errors import DatasetError, ModelFileError
 
 
@@ -31,17 +31,23 @@ def _examples(rng: np.random.Generator) -> tuple[ExampleSet, ExampleSet]:
     )
 
 
-def trained_model(combine: str = "forest"):  # type: ignore[no-untyped-def]
+def trained_model(combine: str = "forest", colour: bool = False):  # type: ignore[no-untyped-def]
     rng = np.random.default_rng(0)
     net, info = random_feature_net()
     examples, negatives = _examples(rng)
-    config = TrainConfig(forest=ForestConfig(n_trees=10), combine=combine, augment_copies=1)
+    config = TrainConfig(
+        forest=ForestConfig(n_trees=10), combine=combine, augment_copies=1, colour_cells=colour
+    )
     return train_detector(examples, negatives, tiny_catalogue(), net, info, config, {"command": "test"})
 
 
-@pytest.mark.parametrize("name", ["model", "model.safetensors"])
-def test_round_trip_keeps_predictions_thresholds_and_provenance(tmp_path: Path, name: str) -> None:
-    model = trained_model("mean")
+@pytest.mark.parametrize(
+    ("name", "colour"), [("model", False), ("model.safetensors", False), ("model", True)]
+)
+def test_round_trip_keeps_predictions_thresholds_and_provenance(
+    tmp_path: Path, name: str, colour: bool
+) -> None:
+    model = trained_model("mean", colour)
     model = model.with_net(thresholds={"DE:237": 0.3, "DE:240": float("inf")})
     target = save_model(model, tmp_path / name)
     assert target.name == (MODEL_FILE if name == "model" else name)
@@ -51,10 +57,11 @@ def test_round_trip_keeps_predictions_thresholds_and_provenance(tmp_path: Path, 
     assert loaded.thresholds == {"DE:237": 0.3, "DE:240": float("inf")}
     assert loaded.provenance["command"] == "test"
     assert loaded.catalogue["DE:240"].parts == ("DE:237",)
+    assert loaded.colour_cells is colour and loaded.feature_dim == model.feature_dim
     features = torch.from_numpy(
-        patch_features(model.feature_net, _examples(np.random.default_rng(1))[0].patches)
+        patch_features(model.feature_net, _examples(np.random.default_rng(1))[0].patches, colour)
     )
-    columns = features.T.reshape(128, -1, 1)
+    columns = features.T.reshape(model.feature_dim, -1, 1)
     with torch.no_grad():
         assert torch.equal(model.net.classify_features(columns), loaded.net.classify_features(columns))
 
@@ -115,3 +122,25 @@ def test_damaged_model_is_reported(tmp_path: Path) -> None:
     save_file(tensors, str(target), metadata=meta)
     with pytest.raises(ModelFileError, match="damaged"):
         load_model(tmp_path / "m")
+
+
+def test_model_whose_forest_reads_other_features_than_its_layers_give_is_refused(tmp_path: Path) -> None:
+    target = save_model(trained_model(colour=True), tmp_path / "m")
+    from safetensors import safe_open
+
+    with safe_open(str(target), framework="pt") as handle:
+        meta = handle.metadata()
+        tensors = {k: handle.get_tensor(k) for k in handle.keys()}  # noqa: SIM118
+    meta["model"] = meta["model"].replace('"colour_cells": true', '"colour_cells": false')
+    save_file(tensors, str(target), metadata=meta)
+    with pytest.raises(ModelFileError, match="reads 176 features, the feature layers give 128"):
+        load_model(tmp_path / "m")
+
+
+def test_fit_refuses_feature_vectors_of_the_wrong_length() -> None:
+    net, info = random_feature_net()
+    x = np.zeros((4, 128), np.float32)
+    labels = np.array(["DE:237", "DE:237", "background", "background"])
+    config = TrainConfig(forest=ForestConfig(n_trees=2), colour_cells=True)
+    with pytest.raises(ValueError, match="length 176"):
+        fit_detector(x, labels, tiny_catalogue(), net, info, config)
