@@ -446,6 +446,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--real-frames", type=int, default=None, help="limit the real GTSDB-267 frames")
     parser.add_argument("--trees", type=int, default=100)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument(
+        "--colour-cells",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="colour-layout features beside relu3 (geosigns.detect.colour)",
+    )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     missing = [p for p in (GTSDB / "gt.txt", GTSRB / "Train.csv", SIGNS_PNG) if not p.exists()]
@@ -489,6 +495,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         forest=ForestConfig(n_trees=args.trees, class_weight="balanced_subsample", seed=SEED),
         combine="mean",
         scales=SCALES,
+        colour_cells=args.colour_cells,
         seed=SEED,
     )
     examples: dict[str, ExampleSet] = {}
@@ -565,6 +572,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "n_trees": args.trees,
             "class_weight": "balanced_subsample",
             "head": "logistic, balanced",
+            "colour_cells": args.colour_cells,
         },
         "results": results,
     }
