@@ -56,7 +56,7 @@ def main() -> int:
     out: dict = {"n_sign_patches": len(signs), "n_background_patches": len(background), "models": {}}
     for name in ("model-paper", "model"):
         model = load_model(HERE / name)
-        x = patch_features(model.feature_net, np.concatenate([signs, background.patches]))
+        x = patch_features(model.feature_net, np.concatenate([signs, background.patches]), model.colour_cells)
         columns = torch.from_numpy(np.ascontiguousarray(x.T)).reshape(x.shape[1], -1, 1)
         with torch.no_grad():
             probs = model.net.classify_features(columns)[:, :, 0].T.numpy()
@@ -73,6 +73,7 @@ def main() -> int:
             out["smooth_mapping"] = smooth_errors(model, x, probs)
 
     out["speed"] = speed(load_model(HERE / "model-paper"), crop_window, feature_maps)
+    out["speed"]["fcn_default_s"] = fcn_seconds(load_model(HERE / "model"), feature_maps)
     out["load_average"] = os.getloadavg()
     (HERE / "extras.json").write_text(json.dumps(out, indent=2) + "\n")
     print(json.dumps(out, indent=2))
@@ -98,6 +99,16 @@ def smooth_errors(model, x: np.ndarray, exact: np.ndarray) -> list[dict]:  # typ
                 }
             )
     return rows
+
+
+def fcn_seconds(model, feature_maps) -> float:  # type: ignore[no-untyped-def]
+    """Seconds per 1080×1920 image at 8 scales through one model's whole network (features + classifier)."""
+    image = np.random.default_rng(0).integers(0, 256, (1080, 1920, 3), dtype=np.uint8)
+    started = time.perf_counter()
+    with torch.no_grad():
+        for m in feature_maps(model.net.features, image, [1 / 1.3**k for k in range(8)]):
+            model.net.classify_features(torch.from_numpy(m.values))
+    return time.perf_counter() - started
 
 
 def speed(model, crop_window, feature_maps) -> dict:  # type: ignore[no-untyped-def]
