@@ -636,8 +636,13 @@ def markdown(report: dict[str, Any]) -> str:
         "",
         f"Heads: `forest` = the paper's random forest ({report['train_config']['n_trees']} trees, "
         "class-balanced), `head` = a class-balanced",
-        "logistic regression on the same relu3 features (one 1×1 conv), `mean` = their average, "
-        "`geomean` = their geometric mean (a window must score for both).",
+        "logistic regression on the same features (one 1×1 conv), `mean` = their average, "
+        "`geomean` = their geometric mean (a window must score for both). Features: relu3"
+        + (
+            " + the 48 colour-layout cells (geosigns/detect/colour.py)."
+            if report["train_config"].get("colour_cells")
+            else " only."
+        ),
         "",
         "| examples/class | head | val mAP | test mAP | test P | test R | test FP/img | real 267 AP "
         "| real 267 P | real 267 R | real FP (all classes) |",
