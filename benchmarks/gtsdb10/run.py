@@ -82,8 +82,8 @@ def read_gtsdb() -> pd.DataFrame:
     return gt
 
 
-def split_images(gt: pd.DataFrame, n_mine: int) -> dict[str, list[int]]:
-    rng = np.random.default_rng(SEED)
+def split_images(gt: pd.DataFrame, n_mine: int, seed: int = SEED) -> dict[str, list[int]]:
+    rng = np.random.default_rng(seed)
     with_target = set(gt.loc[gt["c"].isin(TARGETS), "image"])
     free = np.array(sorted(set(range(600)) - with_target))
     rng.shuffle(free)
@@ -438,6 +438,7 @@ class Setup:
     x: dict[str, np.ndarray]  # feature vectors: shot, other, bg, aug
     shot_labels: np.ndarray
     provenance: dict[str, Any]
+    seed: int  # of the split, the few-shot crops, the jitter and the forests
 
 
 def add_options(parser: argparse.ArgumentParser) -> None:
@@ -481,7 +482,9 @@ def missing_data(features: Path) -> str | None:
     return None
 
 
-def prepare(features: Path, cache: Path, recipe: Recipe, jobs: int, cache_images: list[str]) -> Setup:
+def prepare(
+    features: Path, cache: Path, recipe: Recipe, jobs: int, cache_images: list[str], seed: int = SEED
+) -> Setup:
     """Split, few-shot crops, background patches and their features; feature maps of the named split parts
     cached (the mining images always)."""
     from geosigns.catalogue import load_catalogue
@@ -492,8 +495,8 @@ def prepare(features: Path, cache: Path, recipe: Recipe, jobs: int, cache_images
 
     catalogue = load_catalogue(HERE / "catalogue.toml")
     gt = read_gtsdb()
-    split = split_images(gt, recipe.n_mine)
-    rng = np.random.default_rng(SEED)
+    split = split_images(gt, recipe.n_mine, seed)
+    rng = np.random.default_rng(seed)
     shots, others = few_shot_crops(read_index(GTSRB, "train"), rng)
     feature_net, feature_info = load_feature_net(features)
     unseen = set(TARGETS) & set(feature_info.class_ids)
@@ -502,7 +505,8 @@ def prepare(features: Path, cache: Path, recipe: Recipe, jobs: int, cache_images
     check_cache(cache, features)
     to_cache = sorted({n for part in ["mine", *cache_images] for n in split[part]})
     caching = start_caching(to_cache, cache, features, min(jobs, len(to_cache)))
-    example_cache = cache / ("examples-colour.npz" if recipe.colour else "examples.npz")
+    suffix = ("-colour" if recipe.colour else "") + (f"-seed{seed}" if seed != SEED else "")
+    example_cache = cache / f"examples{suffix}.npz"  # feature maps of images do not depend on the seed
     if example_cache.exists():
         with np.load(example_cache, allow_pickle=False) as data:
             x = {k: data[k] for k in ("shot", "other", "bg", "aug")}
@@ -516,7 +520,7 @@ def prepare(features: Path, cache: Path, recipe: Recipe, jobs: int, cache_images
             rng,
             {image_path(n): all_boxes(gt, n) for n in split["pool"]},
         )
-        aug_patches = augment(shot_patches, AUGMENT_COPIES, np.random.default_rng(SEED + 1))
+        aug_patches = augment(shot_patches, AUGMENT_COPIES, np.random.default_rng(seed + 1))
         x = {
             "shot": patch_features(feature_net, shot_patches, recipe.colour),
             "other": patch_features(feature_net, crops_of(others), recipe.colour),
@@ -533,10 +537,10 @@ def prepare(features: Path, cache: Path, recipe: Recipe, jobs: int, cache_images
         "git_revision": git_revision(),
         "feature_net": str(features.relative_to(REPO) if features.is_relative_to(REPO) else features),
         "training_crops": sorted(shots["path"].map(lambda p: Path(p).name)),
-        "split_seed": SEED,
+        "split_seed": seed,
         "recipe": asdict(recipe),
     }
-    return Setup(gt, split, catalogue, feature_net, feature_info, x, shot_labels, provenance)
+    return Setup(gt, split, catalogue, feature_net, feature_info, x, shot_labels, provenance, seed)
 
 
 def train_variants(setup: Setup, recipe: Recipe, wanted: list[Variant], cache: Path) -> dict[str, Any]:
@@ -562,13 +566,15 @@ def train_variants(setup: Setup, recipe: Recipe, wanted: list[Variant], cache: P
         improved = v.name != "paper"
         config = TrainConfig(
             forest=ForestConfig(
-                n_trees=recipe.n_trees if improved else PAPER_TREES, class_weight=v.class_weight, seed=SEED
+                n_trees=recipe.n_trees if improved else PAPER_TREES,
+                class_weight=v.class_weight,
+                seed=setup.seed,
             ),
             combine=v.combine,
             head_c=recipe.head_c,
             colour_cells=recipe.colour and improved,
             scales=ScaleConfig(first_scale=ALL_SCALES[v.first_scale_index], n_scales=8, factor=1.3),
-            seed=SEED,
+            seed=setup.seed,
         )
         xs, ys = np.concatenate(xs_), np.concatenate(ys_).astype(str)
         xs = xs[:, : FEATURE_DIM + (COLOUR_DIM if config.colour_cells else 0)]  # the paper's: relu3 only
@@ -628,6 +634,15 @@ def main() -> int:
     parser.add_argument("--variants", default=",".join(v.name for v in VARIANTS))
     parser.add_argument("--out", type=Path, default=HERE)
     parser.add_argument("--reuse-boxes", action="store_true", help="reuse the scored boxes of a previous run")
+    parser.add_argument(
+        "--seed", type=int, default=SEED, help="another split, other few-shot crops (a check of the spread)"
+    )
+    parser.add_argument(
+        "--save-models",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="write model/, model-paper/",
+    )
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     skip = missing_data(args.features)
@@ -640,7 +655,7 @@ def main() -> int:
 
     started = time.time()
     recipe = recipe_from(args)
-    setup = prepare(args.features, args.cache, recipe, args.jobs, ["val"])
+    setup = prepare(args.features, args.cache, recipe, args.jobs, ["val"], args.seed)
     gt, split = setup.gt, setup.split
     codes = [str(c) for c in TARGETS]
     test = sorted(split["test_order"][: args.max_test] if args.max_test else split["test_order"])
@@ -654,11 +669,13 @@ def main() -> int:
         save_model(model, staging / name)
     val_truth = [truth_boxes(gt, n) for n in split["val"]]
     test_truth = [truth_boxes(gt, n) for n in test]
-    boxes_file = args.cache / f"boxes-{len(test)}.json"
+    boxes_file = args.cache / (
+        f"boxes-{len(test)}" + (f"-seed{args.seed}" if args.seed != SEED else "") + ".json"
+    )
     if args.reuse_boxes and boxes_file.exists():
         scored = {k: [boxes_from_json(b) for b in v] for k, v in json.loads(boxes_file.read_text()).items()}
     else:
-        partial = args.cache / f"boxes-{len(test)}.partial.json"
+        partial = boxes_file.with_suffix(".partial.json")
         scored = score_images(split["val"] + test, staging, wanted, args.jobs, started, partial, args.cache)
         boxes_file.write_text(json.dumps({k: [boxes_to_json(b) for b in v] for k, v in scored.items()}))
     val_boxes = {k: v[: len(split["val"])] for k, v in scored.items()}
@@ -723,9 +740,10 @@ def main() -> int:
             "variant": default.name,
         },
     )
-    save_model(final, args.out / "model")
-    if "paper" in models:
-        save_model(models["paper"], args.out / "model-paper")
+    if args.save_models:
+        save_model(final, args.out / "model")
+        if "paper" in models:
+            save_model(models["paper"], args.out / "model-paper")
     (args.out / "results.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
     plot(pr_curves, results, args.out / "pr.png", codes)
     write_markdown(results, args.out / "results.md", codes)
@@ -765,7 +783,8 @@ def write_markdown(results: dict, path: Path, codes: list[str]) -> None:
         f"Test: {len(results['split']['test_images'])} GTSDB images "
         f"({results['split']['n_test_boxes']} target "
         f"boxes), none used for training, negatives or thresholds. Default model: **{results['default']}** "
-        "(best validation mAP).",
+        "(best validation mAP). Split, few-shot crops and forests: seed "
+        f"{results['provenance']['split_seed']}.",
         "",
         "| variant | " + " | ".join(codes) + " | mAP (test) | mAP (val) |",
         "|---|" + "---|" * (len(codes) + 2),
