@@ -545,8 +545,7 @@ def prepare(
 
 def train_variants(setup: Setup, recipe: Recipe, wanted: list[Variant], cache: Path) -> dict[str, Any]:
     """Each wanted variant's model (mean/geomean reuse the forest+ and head+ models)."""
-    from geosigns.detect.colour import COLOUR_DIM
-    from geosigns.detect.features import FEATURE_DIM
+    from geosigns.detect.fcn import feature_dim
     from geosigns.detect.forest import ForestConfig
     from geosigns.detect.model import ScaleConfig
     from geosigns.detect.training import TrainConfig, fit_detector
@@ -577,7 +576,7 @@ def train_variants(setup: Setup, recipe: Recipe, wanted: list[Variant], cache: P
             seed=setup.seed,
         )
         xs, ys = np.concatenate(xs_), np.concatenate(ys_).astype(str)
-        xs = xs[:, : FEATURE_DIM + (COLOUR_DIM if config.colour_cells else 0)]  # the paper's: relu3 only
+        xs = xs[:, : feature_dim(config.colour_cells)]  # the paper's variant reads relu3 only
         fit = (setup.catalogue, setup.feature_net, setup.feature_info, config, dict(setup.provenance))
         model = fit_detector(xs, ys, *fit)
         for round_ in range(recipe.mine_rounds if v.mine else 0):

@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from geosigns.detect.features import MEAN_RGB, PATCH_PX, STD_RGB, STRIDE_PX
+from geosigns.detect.features import MEAN_RGB, PATCH_PX, STD_RGB, STRIDE_PX, output_size
 
 CELLS = 4
 """Cells per patch side."""
@@ -35,8 +35,7 @@ class ColourCells(nn.Module):
         total = rgb.sum(dim=1, keepdim=True)
         per_pixel = torch.cat([total / 3, rgb[:, :2] / (total + DARK)], dim=1)
         pooled = F.avg_pool2d(per_pixel, CELL_PX, stride=STRIDE_PX)
-        height = (images.shape[2] - PATCH_PX) // STRIDE_PX + 1
-        width = (images.shape[3] - PATCH_PX) // STRIDE_PX + 1
+        height, width = output_size(images.shape[2]), output_size(images.shape[3])
         step = CELL_PX // STRIDE_PX
         views = [
             pooled[:, :, step * a : step * a + height, step * b : step * b + width]

@@ -18,8 +18,8 @@ import torch
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
-from geosigns.detect.colour import ColourCells
-from geosigns.detect.features import FeatureNet, preprocess
+from geosigns.detect.colour import COLOUR_DIM, ColourCells
+from geosigns.detect.features import FEATURE_DIM, FeatureNet, preprocess
 from geosigns.detect.forest import ForestArrays, ForestNet
 
 log = logging.getLogger(__name__)
@@ -36,6 +36,11 @@ class LinearHead:
 
     weight: np.ndarray  # (C, D) float32
     bias: np.ndarray  # (C,) float32
+
+
+def feature_dim(colour: bool) -> int:
+    """Channels of :class:`FcnFeatures`' output: the length of the vector the forest and head read."""
+    return FEATURE_DIM + (COLOUR_DIM if colour else 0)
 
 
 class FcnFeatures(nn.Module):

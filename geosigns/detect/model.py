@@ -21,9 +21,8 @@ import torch
 from safetensors.torch import save_file
 
 from geosigns.catalogue import Catalogue
-from geosigns.detect.colour import COLOUR_DIM
-from geosigns.detect.fcn import COMBINE_MODES, DetectorNet, LinearHead
-from geosigns.detect.features import FEATURE_DIM, FeatureNet, FeatureNetInfo, read_safetensors
+from geosigns.detect.fcn import COMBINE_MODES, DetectorNet, LinearHead, feature_dim
+from geosigns.detect.features import FeatureNet, FeatureNetInfo, read_safetensors
 from geosigns.detect.forest import ForestArrays
 from geosigns.errors import GeosignsError, ModelFileError
 
@@ -73,7 +72,7 @@ class DetectorModel:
     @property
     def feature_dim(self) -> int:
         """Length of the feature vector the forest and head read."""
-        return FEATURE_DIM + (COLOUR_DIM if self.colour_cells else 0)
+        return feature_dim(self.colour_cells)
 
     @property
     def sign_columns(self) -> dict[int, str]:
@@ -206,7 +205,7 @@ def _from_parts(doc: dict[str, Any], tensors: dict[str, torch.Tensor]) -> Detect
     if combine not in COMBINE_MODES:
         raise ValueError(f"unknown combine mode {combine!r}")
     colour_cells = bool(doc.get("colour_cells", False))  # files before colour features lack the key
-    dim = FEATURE_DIM + (COLOUR_DIM if colour_cells else 0)
+    dim = feature_dim(colour_cells)
     if forest is not None and forest.n_features != dim:
         raise ValueError(f"the forest reads {forest.n_features} features, the feature layers give {dim}")
     if head is not None and head.weight.shape[1] != dim:

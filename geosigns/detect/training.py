@@ -16,7 +16,6 @@ import torch
 from sklearn.linear_model import LogisticRegression
 
 from geosigns.catalogue import Catalogue
-from geosigns.detect.colour import COLOUR_DIM
 from geosigns.detect.examples import (
     IMAGE_SUFFIXES,
     ExampleSet,
@@ -26,8 +25,8 @@ from geosigns.detect.examples import (
     read_crop_folder,
     sample_background,
 )
-from geosigns.detect.fcn import FcnFeatures, LinearHead
-from geosigns.detect.features import FEATURE_DIM, FeatureNet, FeatureNetInfo, preprocess
+from geosigns.detect.fcn import FcnFeatures, LinearHead, feature_dim
+from geosigns.detect.features import FeatureNet, FeatureNetInfo, preprocess
 from geosigns.detect.forest import ForestConfig, forest_to_arrays, train_forest
 from geosigns.detect.model import BACKGROUND, NON_SIGN, OTHER, DetectorModel, ScaleConfig
 from geosigns.errors import DatasetError
@@ -114,7 +113,7 @@ def fit_detector(
 ) -> DetectorModel:
     """The forest (and head) from ready feature vectors (N, D) and their string labels; lets callers add
     negatives mined straight from cached feature maps."""
-    dim = FEATURE_DIM + (COLOUR_DIM if config.colour_cells else 0)
+    dim = feature_dim(config.colour_cells)
     if features.ndim != 2 or features.shape[1] != dim:
         raise ValueError(f"expected feature vectors of length {dim}, got an array of shape {features.shape}")
     classes = class_list(catalogue, list(labels))
