@@ -107,7 +107,7 @@ def write_markdown(rows: list[dict[str, Any]], path: Path) -> None:
         "|" + "---|" * (len(keys) + len(VARIANT_NAMES) + 2),
     ]
     for r in rows:
-        values = " | ".join(str(r["recipe"].get(k, False)) for k in keys)  # older rows: no colour
+        values = " | ".join(str(r["recipe"][k]) for k in keys)
         stable = r.get("val_mAP_stable", {})
         nan = float("nan")
         maps = " | ".join(f"{r['val_mAP'].get(n, nan):.3f} / {stable.get(n, nan):.3f}" for n in VARIANT_NAMES)
