@@ -64,10 +64,13 @@ class DetectorModel:
     provenance: dict[str, Any] = field(default_factory=dict)
     colour_cells: bool = False
     """Whether the colour-layout features (:mod:`geosigns.detect.colour`) follow relu3 in the input."""
+    device: str = "cpu"
+    """Where the network runs (a torch device name); not part of the file."""
 
     @cached_property
     def net(self) -> DetectorNet:
-        return DetectorNet(self.feature_net, self.forest, self.head, self.combine, self.colour_cells).eval()
+        net = DetectorNet(self.feature_net, self.forest, self.head, self.combine, self.colour_cells)
+        return net.eval().to(self.device)
 
     @property
     def feature_dim(self) -> int:
@@ -142,8 +145,13 @@ def default_model_path() -> Path:
     return Path(str(resources.files("geosigns") / "data" / "models" / MODEL_FILE))
 
 
-def load_model(path: Path | None = None) -> DetectorModel:
-    """Read a detector model (file or folder; None: the shipped default). Never executes code."""
+def load_model(path: Path | None = None, device: str = "cpu") -> DetectorModel:
+    """Read a detector model (file or folder; None: the shipped default). Never executes code.
+
+    ``device`` is ``auto``, ``cpu`` or ``cuda`` (:func:`geosigns.detect.device.resolve_device`)."""
+    from geosigns.detect.device import resolve_device
+
+    torch_device = str(resolve_device(device))
     path = default_model_path() if path is None else Path(path)
     target = _resolve(path)
     if not target.is_file():
@@ -168,7 +176,8 @@ def load_model(path: Path | None = None) -> DetectorModel:
             f"{FORMAT_VERSION}: retrain it with `geosigns train forest`"
         )
     try:
-        return _from_parts(json.loads(header["model"]), tensors)
+        model = _from_parts(json.loads(header["model"]), tensors)
+        return model if torch_device == "cpu" else model.with_net(device=torch_device)
     except (KeyError, TypeError, ValueError, RuntimeError, GeosignsError) as exc:
         raise ModelFileError(f"{target} is a damaged geosigns detector model ({exc}); retrain it") from exc
 
