@@ -20,7 +20,7 @@ import click
 
 from geosigns import __version__
 from geosigns.errors import GeosignsError, OutputExistsError
-from geosigns.options import force_opt, format_opt, model_opt, tour_dir_arg
+from geosigns.options import device_opt, force_opt, format_opt, model_opt, tour_dir_arg
 
 COMBINE_CHOICES = ["forest", "head", "mean", "geomean"]
 """geosigns.detect.fcn.COMBINE_MODES, spelled out: the CLI imports torch only once a command runs."""
@@ -503,7 +503,14 @@ def simulate(
 # pipeline: process ----------------------------------------------------------------------------------
 
 
-@cli.command("process")
+EXIT_SOME_TOURS_FAILED = 3
+
+
+@cli.command(
+    "process",
+    epilog="Exit codes: 0 done; 1 error (with several tours: every tour failed); 2 usage "
+    "error; 3 some tours failed and were skipped, the others were processed and fused.",
+)
 @click.argument(
     "tour_dirs", nargs=-1, required=True, type=click.Path(exists=True, file_okay=False, path_type=Path)
 )
@@ -530,27 +537,56 @@ def simulate(
     show_default=True,
     help="Detect on a local dask cluster of N worker processes (0: in this process).",
 )
+@click.option(
+    "--scheduler",
+    metavar="ADDRESS",
+    default=None,
+    help="Detect on the workers of this running dask scheduler, e.g. tcp://host:8786 (they need geosigns "
+    "installed, not the tours or the model file).",
+)
+@device_opt
 @format_opt
 @fail_cleanly
 def process_command(
-    tour_dirs: tuple[Path, ...], out_dir: Path, model_path: Path | None, force: bool, workers: int, fmt: str
+    tour_dirs: tuple[Path, ...],
+    out_dir: Path,
+    model_path: Path | None,
+    force: bool,
+    workers: int,
+    scheduler: str | None,
+    device: str,
+    fmt: str,
 ) -> None:
     """Detect and map the signs of one or more tours: GeoJSON, GeoPackage, JOSM .osm, Rerun .rrd.
 
     A rerun reuses every stage whose inputs are unchanged (an interrupted detection resumes where it
-    stopped); results made from other inputs are never overwritten without --force.
+    stopped); results made from other inputs are never overwritten without --force. Of several tours, one
+    that fails is skipped and named; the others go on.
     """
-    from geosigns.pipeline import process
+    from geosigns.pipeline import ToursFailedError, process
 
-    result = process(
-        list(tour_dirs),
-        out_dir,
-        model_path=model_path,
-        force=force,
-        workers=workers,
-        progress=log.isEnabledFor(logging.WARNING),
-    )
+    if workers and scheduler:
+        raise click.UsageError("--workers and --scheduler exclude each other: pass one of them")
+    try:
+        result = process(
+            list(tour_dirs),
+            out_dir,
+            model_path=model_path,
+            force=force,
+            workers=workers,
+            scheduler=scheduler,
+            device=device,
+            progress=log.isEnabledFor(logging.WARNING),
+        )
+    except ToursFailedError as exc:
+        for name, message in exc.failed.items():
+            click.echo(f"Error: tour {name}: {message}", err=True)
+        sys.exit(1)
     click.echo(json.dumps(result.to_json(), indent=2) if fmt == "json" else result.summary())
+    for name, message in result.failed.items():
+        click.echo(f"Error: tour {name}: {message}", err=True)
+    if result.failed:
+        sys.exit(EXIT_SOME_TOURS_FAILED)
 
 
 def main() -> None:

@@ -25,3 +25,10 @@ model_opt = click.option(
     default=None,
     help="Detector model file or folder (default: the model shipped with geosigns).",
 )
+device_opt = click.option(
+    "--device",
+    type=click.Choice(["auto", "cpu", "cuda"]),  # geosigns.detect.device.DEVICE_CHOICES, without torch
+    default="auto",
+    show_default=True,
+    help="Where the detector network runs: auto picks a CUDA GPU when torch sees one, else the CPU.",
+)

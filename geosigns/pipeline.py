@@ -12,7 +12,11 @@ in ``OUT/reports/<stage>.json``. On a rerun without ``force``:
 
 Ingest runs every time: it is cheap and every later stage needs the in-memory tour; its artifact
 ``frames.csv`` is what is reused or refused like the others. Several tours give one output folder
-per tour (``OUT/<tour name>/``) plus the signs of all tours fused again in ``OUT/``.
+per tour (``OUT/<tour name>/``) plus the signs of all tours fused again in ``OUT/``. A tour that fails
+(a GeosignsError in any stage) is reported and skipped, so one broken ride does not stop a season's
+batch; problems of the whole run (the model, the dask cluster) still stop it.
+
+Where detection runs (this process, a local dask cluster, a running scheduler) is geosigns/cluster.py.
 """
 
 from __future__ import annotations
@@ -24,13 +28,14 @@ import json
 import logging
 import os
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
+from geosigns.cluster import ClusterError, DetectRunner
 from geosigns.config import Config
 from geosigns.errors import GeosignsError, OutputExistsError
 from geosigns.export import GPKG_NAME, OSM_NAME, RRD_NAME, TourRun, write_outputs
@@ -58,17 +63,30 @@ ARTIFACTS = {
     "export": (GPKG_NAME, OSM_NAME, RRD_NAME),
     "fuse": (OBSERVATIONS_NAME, SIGNS_NAME, GPKG_NAME, OSM_NAME),
 }
-DETECT_CHUNK_FRAMES = 4  # frames per detect_images call: the unit of caching and of parallel work
+DETECT_CHUNK_FRAMES = 4  # frames per task: the unit of caching and of parallel work
+
+
+class ToursFailedError(GeosignsError):
+    """Every tour of a batch failed; ``failed`` holds each tour's one-line message."""
+
+    def __init__(self, failed: dict[str, str]) -> None:
+        self.failed = dict(failed)
+        super().__init__(
+            f"all {len(failed)} tours failed: "
+            + "; ".join(f"{name}: {message}" for name, message in failed.items())
+        )
 
 
 @dataclass(frozen=True)
 class ProcessResult:
-    """What ``process`` did: per tour, each stage's report (``reused`` says whether it was skipped)."""
+    """What ``process`` did: per tour, each stage's report (``reused`` says whether it was skipped);
+    ``failed``: the tours skipped because of an error, with its message."""
 
     out_dir: Path
     tours: dict[str, dict[str, dict[str, Any]]]
     fused: dict[str, Any] | None = None
     outputs: dict[str, Path] = field(default_factory=dict)
+    failed: dict[str, str] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -76,6 +94,7 @@ class ProcessResult:
             "tours": self.tours,
             "fused": self.fused,
             "outputs": {name: str(path) for name, path in self.outputs.items()},
+            "failed": self.failed,
         }
 
     def summary(self) -> str:
@@ -86,10 +105,15 @@ class ProcessResult:
             for stage, report in stages.items():
                 counts = ", ".join(f"{k} {_plain(report[k])}" for k in _SUMMARY_KEYS[stage] if k in report)
                 how = "reused" if report.get("reused") else f"{report.get('wall_s', 0):.1f} s"
+                if not report.get("reused") and report.get("frames_per_s") is not None:
+                    how += f", {report['frames_per_s']:g} frames/s"
                 lines.append(f"  {stage:<9} {counts} ({how})")
+        for name, message in self.failed.items():
+            lines.append(f"{name}: skipped: {message}")
         if self.fused is not None:
             n_obs, n_signs = self.fused.get("observations"), self.fused.get("signs")
-            lines.append(f"all tours: {n_obs} observations fused into {n_signs} signs")
+            n_tours = self.fused.get("tours")
+            lines.append(f"all {n_tours} tours: {n_obs} observations fused into {n_signs} signs")
         lines.append(f"results in {self.out_dir}: " + ", ".join(sorted(self.outputs)))
         return "\n".join(lines)
 
@@ -115,22 +139,35 @@ def process(
     model_path: Path | None = None,
     force: bool = False,
     workers: int = 0,
+    scheduler: str | None = None,
+    device: str = "auto",
     progress: bool = False,
 ) -> ProcessResult:
-    """Run every stage on each tour; ``workers`` > 0 detects on a local dask cluster of that many processes.
+    """Run every stage on each tour. Detection runs in this process, or with ``workers`` > 0 on a local
+    dask cluster of that many processes, or on the dask scheduler at ``scheduler`` (``tcp://host:port``);
+    ``device`` (auto, cpu, cuda) is where the network runs, on the workers too.
 
-    Returns the per-stage reports; raises GeosignsError subclasses with a one-line message.
+    Returns the per-stage reports. A tour that fails is skipped and named in ``failed`` when other tours
+    succeed; a single tour's error, or every tour failing (ToursFailedError), raises. Raises
+    GeosignsError subclasses with a one-line message.
     """
     if not tour_dirs:
         raise GeosignsError("no tour given; pass at least one TOUR_DIR")
     if workers < 0:
         raise GeosignsError(f"--workers must be 0 (in-process) or more, not {workers}")
+    if workers and scheduler:
+        raise GeosignsError("--workers and --scheduler exclude each other; pass one of them")
     base = config or Config()
     out_dir = Path(out_dir)
     names = _tour_names([Path(t) for t in tour_dirs])
-    model = _LazyModel(model_path)
+    # with a remote scheduler the workers pick their device; here the model only has to load
+    model = _LazyModel(model_path, "cpu" if scheduler else device)
+    runner = DetectRunner(
+        lambda: model.model, model.file, workers=workers, scheduler=scheduler, device=device
+    )
     try:
-        return _process(names, out_dir, base, model, force, workers, progress)
+        with runner:
+            return _process(names, out_dir, base, model, force, runner, progress)
     except OSError as exc:  # a full disk, a read-only or vanished folder: not a bug, say what failed
         where = exc.filename or out_dir
         raise GeosignsError(f"cannot read or write {where}: {exc.strerror or exc}") from exc
@@ -142,7 +179,7 @@ def _process(
     base: Config,
     model: _LazyModel,
     force: bool,
-    workers: int,
+    runner: DetectRunner,
     progress: bool,
 ) -> ProcessResult:
     outs = {name: out_dir if len(names) == 1 else out_dir / name for name in names}
@@ -155,23 +192,44 @@ def _process(
         )
     results: dict[str, dict[str, dict[str, Any]]] = {}
     runs: dict[str, tuple[TourRun, gpd.GeoDataFrame, str]] = {}
+    failed: dict[str, str] = {}
     for name, tour_dir in names.items():
-        store = TourStore(tour_dir, outs[name], force=force)
-        cfg = _tour_config(tour_dir, base)
-        results[name], runs[name] = _process_tour(name, store, cfg, model, workers, progress)
+        try:
+            store = TourStore(tour_dir, outs[name], force=force)
+            cfg = _tour_config(tour_dir, base)
+            results[name], runs[name] = _process_tour(name, store, cfg, model, runner, progress)
+        except GeosignsError as exc:
+            if isinstance(exc, ClusterError) or exc is model.error:
+                raise  # the whole run's problem: every other tour would fail the same way
+            if len(names) == 1:
+                raise _naming_tour(exc, name) from exc
+            failed[name] = str(exc)
+            log.warning("tour %s skipped: %s", name, exc)
+    if not runs:
+        raise ToursFailedError(failed)
     if len(names) == 1:
         outputs = {n: out_dir / n for n in (*ARTIFACTS["localize"], *ARTIFACTS["export"])}
         return ProcessResult(out_dir, results, None, outputs)
-    fused = _fuse_tours(TourStore(next(iter(names.values())), out_dir, force=force), runs, base, model)
+    fuse_store = TourStore(names[next(iter(runs))], out_dir, force=force)
+    fused = _fuse_tours(fuse_store, runs, base, model, sorted(failed))
     outputs = {n: out_dir / n for n in ARTIFACTS["fuse"]}
-    return ProcessResult(out_dir, results, fused, outputs)
+    return ProcessResult(out_dir, results, fused, outputs, failed)
+
+
+def _naming_tour(exc: GeosignsError, name: str) -> GeosignsError:
+    """The same error, its message starting with the tour's name (a batch's log names every tour)."""
+    message = f"tour {name}: {exc}"
+    try:
+        return type(exc)(message)
+    except TypeError:  # a subclass with another constructor
+        return GeosignsError(message)
 
 
 # --- one tour --------------------------------------------------------------------------------------
 
 
 def _process_tour(
-    name: str, store: TourStore, cfg: Config, model: _LazyModel, workers: int, progress: bool
+    name: str, store: TourStore, cfg: Config, model: _LazyModel, runner: DetectRunner, progress: bool
 ) -> tuple[dict[str, dict[str, Any]], tuple[TourRun, gpd.GeoDataFrame, str]]:
     import geosigns.filter as filter_stage
     import geosigns.ingest as ingest_stage
@@ -187,6 +245,7 @@ def _process_tour(
         _write_csv(store, FRAMES_NAME, tour.frames)
         todo.report(
             started,
+            n_frames=len(tour.frames),
             frames=len(tour.frames),
             gps_fixes=len(tour.gps),
             accelerometer_samples=0 if tour.accelerometer is None else len(tour.accelerometer),
@@ -202,7 +261,9 @@ def _process_tour(
     if todo:
         decisions = filter_stage.filter_frames(tour, cfg.filter)
         _write_csv(store, FILTER_NAME, decisions)
-        todo.report(started, frames=len(decisions), kept=int(decisions["keep"].sum()))
+        todo.report(
+            started, n_frames=len(decisions), frames=len(decisions), kept=int(decisions["keep"].sum())
+        )
     else:
         decisions = _read_filter(store)
 
@@ -211,19 +272,22 @@ def _process_tour(
     todo = _plan(store, "detect", fp, reports)
     if todo:
         kept = decisions.loc[decisions["keep"].astype(bool), "file"].astype(str).tolist()
-        detected = _detect(store, fp, kept, model, cfg, workers, progress)
+        detected = _detect(store, fp, kept, model, cfg, runner, progress)
         detections = detected.boxes
         _write_csv(store, DETECTIONS_NAME, detections)
         _drop_cache(_cache_path(store, fp))
         todo.report(
             started,
+            n_frames=len(kept) - detected.n_cached,
             frames=len(kept),
             frames_from_cache=detected.n_cached,
             unreadable_frames=detected.unreadable,
             frames_with_detections=int(detections["file"].nunique()),
             detections=len(detections),
             per_class=detections["class"].value_counts().to_dict(),
-            workers=workers,
+            workers=runner.workers,
+            scheduler=runner.scheduler,
+            devices=detected.devices,
         )
     else:
         detections = _read_detections(store)
@@ -235,7 +299,13 @@ def _process_tour(
         observations, signs = localize_stage.localize(tour, detections, model.catalogue, cfg.localize)
         write_geojson(observations, store.output(OBSERVATIONS_NAME))
         write_geojson(signs, store.output(SIGNS_NAME))
-        todo.report(started, detections=len(detections), observations=len(observations), signs=len(signs))
+        todo.report(
+            started,
+            n_frames=len(tour.frames),
+            detections=len(detections),
+            observations=len(observations),
+            signs=len(signs),
+        )
     else:
         observations = read_geojson(store.output(OBSERVATIONS_NAME))
         signs = read_geojson(store.output(SIGNS_NAME))
@@ -247,7 +317,12 @@ def _process_tour(
     todo = _plan(store, "export", fp, reports)
     if todo:
         written = write_outputs(store.out_dir, {name: run}, signs, observations, model.catalogue)
-        todo.report(started, signs=len(signs), files=sorted(p.name for p in written.values()))
+        todo.report(
+            started,
+            n_frames=len(tour.frames),
+            signs=len(signs),
+            files=sorted(p.name for p in written.values()),
+        )
     return reports, (run, observations, localize_fp)
 
 
@@ -257,7 +332,11 @@ class _Todo:
     def __init__(self, store: TourStore, stage: str, fingerprint: str, reports: dict[str, dict[str, Any]]):
         self.store, self.stage, self.fingerprint, self.reports = store, stage, fingerprint, reports
 
-    def report(self, started_s: float, **counts: Any) -> None:
+    def report(self, started_s: float, n_frames: int | None = None, **counts: Any) -> None:
+        """``n_frames``: the frames the stage handled, for its throughput ``frames_per_s``."""
+        if n_frames is not None:
+            elapsed = time.perf_counter() - started_s
+            counts["frames_per_s"] = round(n_frames / elapsed, 2) if n_frames and elapsed > 0 else None
         self.store.write_report(self.stage, started_s, **counts, inputs=self.fingerprint, finished=True)
         report = self.store.read_json(f"reports/{self.stage}.json")  # plain JSON types, as on a rerun
         self.reports[self.stage] = {**report, "reused": False}
@@ -269,11 +348,14 @@ def _plan(store: TourStore, stage: str, fingerprint: str, reports: dict[str, dic
 
     Before a stage runs, its report is written with ``finished: false``: a later run on the same
     inputs then knows the artifacts are its own leftovers and redoes the stage without ``--force``.
+    A fusion that left out failed tours is meant to be replaced once they are fixed, so it is too.
     """
     artifacts = ARTIFACTS[stage]
     present = [n for n in artifacts if store.output(n).exists()]
     previous = _previous_report(store, stage)
     same_inputs = previous is not None and previous.get("inputs") == fingerprint
+    if previous is not None and previous.get("failed_tours") and previous.get("inputs") != fingerprint:
+        present = []  # our own partial fusion: replace it
     if present and not store.force:
         if (
             same_inputs
@@ -308,7 +390,8 @@ def _previous_report(store: TourStore, stage: str) -> dict[str, Any] | None:
 class _Detected:
     boxes: pd.DataFrame  # DETECTION_COLUMNS, in the order of the frames asked for
     n_cached: int  # frames taken from an interrupted run's cache
-    unreadable: list[str]  # frames the detector could not decode (already named in its warnings)
+    unreadable: list[str]  # frames that did not decode (a warning names each)
+    devices: list[str]  # where the network ran in this run
 
 
 def _detect(
@@ -317,10 +400,14 @@ def _detect(
     files: list[str],
     model: _LazyModel,
     cfg: Config,
-    workers: int,
+    runner: DetectRunner,
     progress: bool,
 ) -> _Detected:
-    """Detect on ``files``, appending each finished frame to the cache and skipping frames already in it."""
+    """Detect on ``files``, appending each finished chunk to the cache and skipping frames already in it.
+
+    Only this process writes the cache, one chunk per result and each frame keyed by name, so chunks
+    finishing in any order (or a chunk dask redid after a worker died) give each frame exactly once.
+    """
     from tqdm import tqdm
 
     cache = _cache_path(store, fingerprint)
@@ -341,87 +428,32 @@ def _detect(
     bar = tqdm(
         total=len(files), initial=n_cached, unit="frame", desc="detect", disable=None if progress else True
     )
+    devices: set[str] = set()
     with cache.open("a", encoding="utf-8") as fh, bar:
-        for chunk, boxes in _run_chunks(chunks, store.images_dir, model, cfg, workers):
-            unreadable = set(boxes.attrs.get("skipped", []))
+        for chunk, result in runner.run(store.images_dir, chunks, cfg.detect):
+            unreadable = set(result.unreadable)
+            for name in sorted(unreadable):  # as detect_images words it
+                log.warning(
+                    "skipping cannot read image %s: missing or not a JPEG/PNG/PPM file",
+                    store.images_dir / name,
+                )
+            columns = list(DETECTION_COLUMNS[1:])
+            by_file = {f: b[columns].to_numpy().tolist() for f, b in result.boxes.groupby("file", sort=False)}
+            lines = []
             for file in chunk:
-                rows = boxes.loc[boxes["file"] == file, list(DETECTION_COLUMNS[1:])].to_numpy().tolist()
-                done[file] = {"file": file, "boxes": rows, "unreadable": file in unreadable}
-                fh.write(json.dumps(done[file]) + "\n")
+                if file in done:
+                    continue  # recorded already: never twice
+                done[file] = {"file": file, "boxes": by_file.get(file, []), "unreadable": file in unreadable}
+                lines.append(json.dumps(done[file]) + "\n")
+            fh.write("".join(lines))
             fh.flush()
-            bar.update(len(chunk))
+            devices.add(result.device)
+            bar.update(len(lines))
     rows = [[file, *box] for file in files for box in done[file]["boxes"]]
     table = pd.DataFrame(rows, columns=list(DETECTION_COLUMNS)).astype(
         {"file": str, "class": str, "score": float, "x1": float, "y1": float, "x2": float, "y2": float}
     )
-    return _Detected(table, n_cached, [f for f in files if done[f]["unreadable"]])
-
-
-def _run_chunks(
-    chunks: list[list[str]], images_dir: Path, model: _LazyModel, cfg: Config, workers: int
-) -> Iterator[tuple[list[str], pd.DataFrame]]:
-    """Yield (chunk, its boxes) as chunks finish: in this process, or on a local dask cluster."""
-    if not chunks:
-        return
-    if workers == 0:
-        loaded = model.model
-        for chunk in chunks:
-            yield chunk, _detect_chunk(loaded, images_dir, chunk, cfg)
-        return
-    from dask.distributed import Client, LocalCluster, as_completed
-
-    # dask narrates its cluster's life (and slow worker shutdowns) on its own loggers; failed tasks
-    # still raise here, so show that chatter only when geosigns itself is asked for debug output
-    if not log.isEnabledFor(logging.DEBUG):
-        logging.getLogger("distributed").setLevel(logging.ERROR)
-    with (
-        LocalCluster(
-            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
-        ) as cluster,
-        Client(cluster) as client,
-    ):
-        futures = {
-            client.submit(_detect_chunk_in_worker, model.path, images_dir, chunk, cfg, pure=False): chunk
-            for chunk in chunks
-        }
-        for future in as_completed(futures):
-            yield futures[future], future.result()
-
-
-def _detect_chunk(model: DetectorModel, images_dir: Path, files: list[str], cfg: Config) -> pd.DataFrame:
-    import geosigns.detect as detect_stage
-
-    boxes = detect_stage.detect_images(model, [images_dir / f for f in files], cfg.detect)
-    skipped = [_relative(Path(p), images_dir) for p in boxes.attrs.get("skipped", [])]
-    boxes = boxes.assign(file=[_relative(Path(p), images_dir) for p in boxes["file"]])
-    boxes.attrs["skipped"] = skipped
-    return boxes
-
-
-_WORKER_MODELS: dict[str, DetectorModel] = {}
-
-
-def _detect_chunk_in_worker(
-    model_path: Path | None, images_dir: Path, files: list[str], cfg: Config
-) -> pd.DataFrame:
-    """Runs on a dask worker process: the model is loaded once per process, torch uses one thread."""
-    import geosigns.detect as detect_stage
-
-    key = str(model_path)
-    if key not in _WORKER_MODELS:
-        import torch
-
-        torch.set_num_threads(1)
-        _WORKER_MODELS[key] = detect_stage.load_model(model_path)
-    return _detect_chunk(_WORKER_MODELS[key], images_dir, files, cfg)
-
-
-def _relative(path: Path, images_dir: Path) -> str:
-    """detect_images may echo the path it was given; the tables use names relative to images/."""
-    try:
-        return path.relative_to(images_dir).as_posix()
-    except ValueError:
-        return path.as_posix()
+    return _Detected(table, n_cached, [f for f in files if done[f]["unreadable"]], sorted(devices))
 
 
 def _cache_path(store: TourStore, fingerprint: str) -> Path:
@@ -460,8 +492,11 @@ def _fuse_tours(
     runs: dict[str, tuple[TourRun, gpd.GeoDataFrame, str]],
     config: Config,
     model: _LazyModel,
+    failed: list[str],
 ) -> dict[str, Any]:
-    """Fuse the observations of all tours again: sightings of one sign from several rides."""
+    """Fuse the observations of all tours again: sightings of one sign from several rides.
+
+    ``failed``: tours left out; the fusion is then replaced without ``--force`` once they are fixed."""
     import geopandas as gpd
 
     from geosigns.localize.fuse import fuse
@@ -482,7 +517,9 @@ def _fuse_tours(
         write_geojson(signs, store.output(SIGNS_NAME))
         tours = {name: run for name, (run, _, _) in runs.items()}
         write_outputs(store.out_dir, tours, signs, observations, model.catalogue, recording=False)
-        todo.report(started, tours=len(runs), observations=len(observations), signs=len(signs))
+        todo.report(
+            started, tours=len(runs), observations=len(observations), signs=len(signs), failed_tours=failed
+        )
     return reports["fuse"]
 
 
@@ -492,17 +529,33 @@ def _fuse_tours(
 class _LazyModel:
     """The detector, loaded on first use: a fully resumed run never pays for loading it."""
 
-    def __init__(self, path: Path | None) -> None:
+    def __init__(self, path: Path | None, device: str = "auto") -> None:
         self.path = None if path is None else Path(path)
+        self.device = device
         self._model: DetectorModel | None = None
+        self.error: GeosignsError | None = None  # why it did not load: the whole run's problem
 
     @property
     def model(self) -> DetectorModel:
+        if self.error is not None:
+            raise self.error
         if self._model is None:
             import geosigns.detect as detect_stage
 
-            self._model = detect_stage.load_model(self.path)
+            try:
+                self._model = detect_stage.load_model(self.path, self.device)
+            except GeosignsError as exc:
+                self.error = exc
+                raise
         return self._model
+
+    @property
+    def file(self) -> Path:
+        """The model file itself (a model folder holds it), whose bytes dask workers get."""
+        from geosigns.detect.model import MODEL_FILE, default_model_path
+
+        path = default_model_path() if self.path is None else self.path
+        return path / MODEL_FILE if path.is_dir() else path
 
     @property
     def catalogue(self) -> Catalogue:

@@ -17,7 +17,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-import geosigns.detect as detect_stage
+import geosigns.cluster as cluster
 from geosigns.cli import cli
 from geosigns.errors import OutputExistsError
 from geosigns.localize.simulate import SimulationConfig, simulate_tour
@@ -79,13 +79,13 @@ class Run:
     calls: list[list[str]]
 
 
-def _recording(calls: list[list[str]]) -> Callable[..., pd.DataFrame]:
-    """The real detect_images, noting the frames of every call."""
-    real = detect_stage.detect_images
+def _recording(calls: list[list[str]]) -> Callable[..., cluster.ChunkResult]:
+    """The real detection of a chunk of decoded frames, noting the frames of every call."""
+    real = cluster.detect_decoded
 
-    def recording(model: object, paths: list[Path], cfg: object) -> pd.DataFrame:
-        calls.append([Path(p).name for p in paths])
-        return real(model, paths, cfg)  # type: ignore[arg-type]
+    def recording(model: object, frames: list[cluster.Decoded], cfg: object) -> cluster.ChunkResult:
+        calls.append([name for name, _ in frames])
+        return real(model, frames, cfg)  # type: ignore[arg-type]
 
     return recording
 
@@ -96,8 +96,8 @@ def first_run(sim_tour: Path, model_path: Path, tmp_path_factory: pytest.TempPat
     calls: list[list[str]] = []
     out = tmp_path_factory.mktemp("first") / "out"
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(detect_stage, "detect_images", _recording(calls))
-        result = process([sim_tour], out, model_path=model_path)
+        mp.setattr(cluster, "detect_decoded", _recording(calls))
+        result = process([sim_tour], out, model_path=model_path, device="cpu")
     return Run(sim_tour, out, result, calls)
 
 
@@ -116,7 +116,7 @@ def done(first_run: Run, tmp_path: Path) -> Path:
 @pytest.fixture
 def detect_calls(monkeypatch: pytest.MonkeyPatch) -> list[list[str]]:
     calls: list[list[str]] = []
-    monkeypatch.setattr(detect_stage, "detect_images", _recording(calls))
+    monkeypatch.setattr(cluster, "detect_decoded", _recording(calls))
     return calls
 
 
@@ -184,21 +184,21 @@ def test_interrupted_detection_resumes_from_the_per_frame_cache(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     out = tmp_path / "out"
-    detect = detect_stage.detect_images
+    detect = cluster.detect_decoded
 
-    def interrupted(model: object, paths: list[Path], cfg: object) -> pd.DataFrame:
+    def interrupted(model: object, frames: list[cluster.Decoded], cfg: object) -> cluster.ChunkResult:
         if len(detect_calls) == 1:  # the first chunk went through; Ctrl+C during the second
             raise KeyboardInterrupt
-        return detect(model, paths, cfg)
+        return detect(model, frames, cfg)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(detect_stage, "detect_images", interrupted)
+    monkeypatch.setattr(cluster, "detect_decoded", interrupted)
     with pytest.raises(KeyboardInterrupt):
         process([tour], out, model_path=model_path)
     first_chunk = detect_calls[0]
     assert not (out / "detections.csv").exists()
     assert json.loads((out / "reports" / "detect.json").read_text())["finished"] is False
 
-    monkeypatch.setattr(detect_stage, "detect_images", detect)
+    monkeypatch.setattr(cluster, "detect_decoded", detect)
     result = process([tour], out, model_path=model_path)  # same inputs: no --force needed
     detect_report = result.tours["ride"]["detect"]
     assert detect_report["frames_from_cache"] == len(first_chunk)
