@@ -6,99 +6,20 @@ import json
 import shutil
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import geopandas as gpd
-import numpy as np
 import pandas as pd
 import pyogrio
 import pytest
 import torch
 from click.testing import CliRunner
+from pipeline_fixtures import STAGES, Run, recording
 
 import geosigns.cluster as cluster
 from geosigns.cli import cli
 from geosigns.errors import OutputExistsError
-from geosigns.localize.simulate import SimulationConfig, simulate_tour
-from geosigns.pipeline import ProcessResult, process
-
-STAGES = ["ingest", "filter", "detect", "localize", "export"]
-# keep about a third of this short ride's frames (the defaults are tuned for long real rides), and only
-# candidates the tiny test model is fairly sure of (its random features make many weak ones)
-TEST_TOML = "\n[filter]\nbump_k = 1.2\nspeed_drop_threshold_mps2 = 0.1\n\n[detect]\nt_min = 0.5\n"
-
-
-@pytest.fixture(scope="module")
-def sim_tour(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("sim") / "ride"
-    simulate_tour(root, SimulationConfig(seed=2, n_frames=24, image_width_px=320, image_height_px=180))
-    with (root / "tour.toml").open("a") as fh:
-        fh.write(TEST_TOML)
-    return root
-
-
-@pytest.fixture(scope="module")
-def model_path(sim_tour: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A tiny real detector: random CNN features, a 10-tree forest fitted on the tour's true boxes."""
-    from geosigns.catalogue import load_catalogue
-    from geosigns.detect.examples import read_box_csv, sample_background
-    from geosigns.detect.features import FeatureNet, FeatureNetInfo
-    from geosigns.detect.forest import ForestConfig
-    from geosigns.detect.model import ScaleConfig, save_model
-    from geosigns.detect.training import TrainConfig, train_detector
-
-    torch.set_num_threads(1)
-    torch.manual_seed(0)
-    folder = tmp_path_factory.mktemp("model")
-    truth = pd.read_csv(sim_tour / "truth_detections.csv")
-    truth.rename(columns={"file": "image"})[["image", "x1", "y1", "x2", "y2", "class"]].to_csv(
-        folder / "boxes.csv", index=False
-    )
-    catalogue = load_catalogue()
-    images = sim_tour / "images"
-    signs = read_box_csv(folder / "boxes.csv", catalogue.codes, images)
-    avoid = {images / f: b[["x1", "y1", "x2", "y2"]].to_numpy() for f, b in truth.groupby("file")}
-    rng = np.random.default_rng(0)
-    background = sample_background(sorted(images.glob("*.jpg")), 300, rng, avoid, 12.0, 60.0)
-    config = TrainConfig(
-        forest=ForestConfig(n_trees=10, class_weight="balanced_subsample"),
-        scales=ScaleConfig(first_scale=1.5, n_scales=1),  # signs here are 12-21 px wide
-        default_threshold=0.5,
-    )
-    info = FeatureNetInfo(class_ids=(0, 1, 2), metadata={"command": "random test net"})
-    model = train_detector(signs, background, catalogue, FeatureNet(n_classes=3).eval(), info, config)
-    return save_model(model, folder / "model")
-
-
-@dataclass(frozen=True)
-class Run:
-    tour: Path
-    out: Path
-    result: ProcessResult
-    calls: list[list[str]]
-
-
-def _recording(calls: list[list[str]]) -> Callable[..., cluster.ChunkResult]:
-    """The real detection of a chunk of decoded frames, noting the frames of every call."""
-    real = cluster.detect_decoded
-
-    def recording(model: object, frames: list[cluster.Decoded], cfg: object) -> cluster.ChunkResult:
-        calls.append([name for name, _ in frames])
-        return real(model, frames, cfg)  # type: ignore[arg-type]
-
-    return recording
-
-
-@pytest.fixture(scope="module")
-def first_run(sim_tour: Path, model_path: Path, tmp_path_factory: pytest.TempPathFactory) -> Run:
-    """The whole pipeline, run once for the module; other tests start from copies of it."""
-    calls: list[list[str]] = []
-    out = tmp_path_factory.mktemp("first") / "out"
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(cluster, "detect_decoded", _recording(calls))
-        result = process([sim_tour], out, model_path=model_path, device="cpu")
-    return Run(sim_tour, out, result, calls)
+from geosigns.pipeline import process
 
 
 @pytest.fixture
@@ -116,7 +37,7 @@ def done(first_run: Run, tmp_path: Path) -> Path:
 @pytest.fixture
 def detect_calls(monkeypatch: pytest.MonkeyPatch) -> list[list[str]]:
     calls: list[list[str]] = []
-    monkeypatch.setattr(cluster, "detect_decoded", _recording(calls))
+    monkeypatch.setattr(cluster, "detect_decoded", recording(calls))
     return calls
 
 
@@ -262,7 +183,7 @@ def test_cli_bad_input_is_one_line_and_exit_1(
     spoil(tour)
     code, stdout, stderr = _cli("process", str(tour), "--model", str(model_path), "-o", str(tmp_path / "out"))
     assert code == 1 and stdout == ""
-    assert stderr.startswith("Error: ") and message in stderr and stderr.count("\n") == 1
+    assert stderr.startswith("Error: tour ride: ") and message in stderr and stderr.count("\n") == 1
     assert not (tmp_path / "out" / "signs.geojson").exists()
 
 
@@ -323,3 +244,90 @@ def test_a_tour_where_nothing_is_kept_still_gets_every_output(
     assert dict(pyogrio.list_layers(out / "signs.gpkg").tolist())["signs"] == "Point"
     assert len(gpd.read_file(out / "signs.gpkg", layer="frames")) == 24
     assert (out / "tour.rrd").read_bytes()[:3] == b"RRF"
+
+
+def test_every_stage_reports_frames_per_second(first_run: Run) -> None:
+    reports = first_run.result.tours["ride"]
+    kept = reports["filter"]["kept"]
+    for stage in STAGES:
+        report = reports[stage]
+        frames = kept if stage == "detect" else 24
+        assert report["frames_per_s"] == pytest.approx(frames / report["wall_s"], rel=0.05, abs=0.5)
+    summary = first_run.result.summary()
+    assert summary.count("frames/s") == len(STAGES)
+
+
+def test_auto_device_resumes_a_cpu_run(
+    tour: Path, done: Path, model_path: Path, detect_calls: list[list[str]]
+) -> None:
+    """first_run detected with --device cpu; auto (the CPU on a machine without GPU) gives the same boxes."""
+    result = process([tour], done, model_path=model_path, device="auto")
+    assert all(r["reused"] for r in result.tours["ride"].values()) and detect_calls == []
+    assert json.loads((done / "reports" / "detect.json").read_text())["devices"] == ["cpu"]
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a CUDA GPU")
+def test_cli_cuda_without_a_gpu_is_a_one_line_error(tour: Path, tmp_path: Path, model_path: Path) -> None:
+    out = tmp_path / "out"
+    code, _, stderr = _cli(
+        "process", str(tour), "--model", str(model_path), "-o", str(out), "--device", "cuda"
+    )
+    assert code == 1 and "--device cuda" in stderr and "--device cpu" in stderr and stderr.count("\n") == 1
+
+
+def test_cli_workers_and_scheduler_exclude_each_other(tour: Path, tmp_path: Path) -> None:
+    args = ["process", str(tour), "-o", str(tmp_path / "out"), "--workers", "2"]
+    code, _, stderr = _cli(*args, "--scheduler", "tcp://127.0.0.1:8786")
+    assert code == 2 and "--workers and --scheduler" in stderr and not (tmp_path / "out").exists()
+
+
+def _broken(tour: Path, name: str) -> Path:
+    bad = Path(shutil.copytree(tour, tour.parent / name))
+    (bad / "gps.csv").unlink()
+    return bad
+
+
+def test_a_failing_tour_is_skipped_and_the_others_fused(
+    tour: Path, first_run: Run, tmp_path: Path, model_path: Path, detect_calls: list[list[str]]
+) -> None:
+    bad = _broken(tour, "bad")
+    out = tmp_path / "all"
+    shutil.copytree(first_run.out, out / "ride")  # the good tour is done: only the fusion runs
+    result = process([bad, tour], out, model_path=model_path)
+    assert list(result.tours) == ["ride"] and list(result.failed) == ["bad"] and detect_calls == []
+    assert "gps" in result.failed["bad"]
+    assert result.fused is not None and result.fused["tours"] == 1 and result.fused["failed_tours"] == ["bad"]
+    assert "bad: skipped: " in result.summary() and result.to_json()["failed"] == result.failed
+    assert len(gpd.read_file(out / "signs.geojson")) == first_run.result.tours["ride"]["localize"]["signs"]
+
+    shutil.rmtree(bad)  # fixed: the fusion of the good tours alone is replaced without --force
+    shutil.copytree(tour, bad)
+    shutil.copytree(first_run.out, out / "bad", dirs_exist_ok=True)
+    again = process([bad, tour], out, model_path=model_path)
+    assert again.failed == {} and again.fused is not None and again.fused["tours"] == 2
+    assert again.fused["failed_tours"] == [] and not again.fused["reused"]
+
+
+def test_cli_some_tours_failing_exits_3_naming_each(
+    tour: Path, first_run: Run, tmp_path: Path, model_path: Path
+) -> None:
+    bad = _broken(tour, "bad")
+    out = tmp_path / "all"
+    shutil.copytree(first_run.out, out / "ride")
+    code, stdout, stderr = _cli("process", str(bad), str(tour), "--model", str(model_path), "-o", str(out))
+    assert code == 3 and "all 1 tours:" in stdout and f"results in {out}" in stdout
+    # a warning as the tour fails (a season's batch runs long), the error line at the end
+    errors = [line for line in stderr.splitlines() if line.startswith("Error: ")]
+    assert len(errors) == 1 and errors[0].startswith("Error: tour bad: ") and "gps" in errors[0]
+    assert stderr.splitlines()[-1] == errors[0] and (out / "signs.osm").exists()
+
+
+def test_cli_every_tour_failing_exits_1_naming_each(tour: Path, tmp_path: Path, model_path: Path) -> None:
+    bad, worse = _broken(tour, "bad"), _broken(tour, "worse")
+    code, stdout, stderr = _cli(
+        "process", str(bad), str(worse), "--model", str(model_path), "-o", str(tmp_path / "out")
+    )
+    assert code == 1 and stdout == ""
+    errors = [line for line in stderr.splitlines() if line.startswith("Error: ")]
+    assert len(errors) == 2 and errors[0].startswith("Error: tour bad: ") and "gps" in errors[0]
+    assert errors[1].startswith("Error: tour worse: ")
