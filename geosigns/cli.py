@@ -350,13 +350,35 @@ def train_forest_command(
 @click.argument("images", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
 @model_opt
 @click.option("--format", "fmt", type=click.Choice(["csv", "json"]), default="csv", show_default=True)
+@click.option(
+    "--all-candidates",
+    is_flag=True,
+    help="Every box down to t_min after NMS, not only those above each class's threshold t_c "
+    "(for precision-recall curves).",
+)
+@click.option(
+    "--t-min",
+    type=click.FloatRange(0, 1),
+    default=None,
+    help="Lowest window score that becomes a candidate box (default: the detect config's, 0.2).",
+)
+@device_opt
 @fail_cleanly
-def detect_command(images: tuple[Path, ...], model_path: Path | None, fmt: str) -> None:
+def detect_command(
+    images: tuple[Path, ...],
+    model_path: Path | None,
+    fmt: str,
+    all_candidates: bool,
+    t_min: float | None,
+    device: str,
+) -> None:
     """Detect signs in images: one row per box (file,class,score,x1,y1,x2,y2; original pixels)."""
     from geosigns.config import DetectConfig
     from geosigns.detect import detect_images, load_model
 
-    frame = detect_images(load_model(model_path), images, DetectConfig())
+    cfg = DetectConfig() if t_min is None else DetectConfig(t_min=t_min)
+    model = load_model(model_path, device=device)
+    frame = detect_images(model, images, cfg, apply_thresholds=not all_candidates)
     if fmt == "json":
         click.echo(frame.to_json(orient="records", indent=2))
     else:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -12,7 +13,7 @@ import pandas as pd
 from geosigns.config import DetectConfig
 from geosigns.detect.boxes import Boxes, candidates, select_boxes
 from geosigns.detect.examples import read_image
-from geosigns.detect.fcn import probability_maps, scale_factors
+from geosigns.detect.fcn import Timings, probability_maps, scale_factors
 from geosigns.detect.model import DetectorModel
 from geosigns.errors import DatasetError
 from geosigns.records import DETECTION_COLUMNS
@@ -29,23 +30,34 @@ def model_scales(model: DetectorModel, cfg: DetectConfig) -> list[float]:
 
 
 def detect_image(
-    model: DetectorModel, image_rgb: np.ndarray, cfg: DetectConfig, apply_thresholds: bool = True
+    model: DetectorModel,
+    image_rgb: np.ndarray,
+    cfg: DetectConfig,
+    apply_thresholds: bool = True,
+    timings: Timings | None = None,
 ) -> Boxes:
-    """Boxes of one uint8 RGB image; without thresholds every box above t_min survives (for PR curves)."""
-    maps = probability_maps(model.net, image_rgb, model_scales(model, cfg))
+    """Boxes of one uint8 RGB image; without thresholds every box above t_min survives (for PR curves).
+    ``timings`` collects the seconds of each step (resize, cnn, colour, forest, head, boxes)."""
+    maps = probability_maps(model.net, image_rgb, model_scales(model, cfg), timings)
     parts = {s.code: s.parts for s in model.catalogue.signs}
-    return select_boxes(
+    started = time.perf_counter()
+    boxes = select_boxes(
         candidates(maps, model.sign_columns, cfg.t_min),
         parts,
         class_nms_iou=model.class_nms_iou if cfg.class_nms_iou is None else cfg.class_nms_iou,
         nms_iou=cfg.nms_iou,
         thresholds=model.thresholds if apply_thresholds else None,
     )
+    if timings is not None:
+        timings["boxes"] = timings.get("boxes", 0.0) + time.perf_counter() - started
+    return boxes
 
 
-def detect_images(model: DetectorModel, paths: Iterable[Path], cfg: DetectConfig) -> pd.DataFrame:
+def detect_images(
+    model: DetectorModel, paths: Iterable[Path], cfg: DetectConfig, apply_thresholds: bool = True
+) -> pd.DataFrame:
     """One row per box (DETECTION_COLUMNS, original-image pixels). Unreadable images are skipped with a
-    warning and listed in ``frame.attrs["skipped"]``."""
+    warning and listed in ``frame.attrs["skipped"]``. Without thresholds: every box down to t_min."""
     rows = []
     skipped = []
     for path in paths:
@@ -55,7 +67,7 @@ def detect_images(model: DetectorModel, paths: Iterable[Path], cfg: DetectConfig
             log.warning("skipping %s", exc)
             skipped.append(str(path))
             continue
-        boxes = detect_image(model, image, cfg)
+        boxes = detect_image(model, image, cfg, apply_thresholds)
         for (x1, y1, x2, y2), score, code in zip(boxes.xyxy, boxes.scores, boxes.labels, strict=True):
             rows.append((str(path), code, float(score), float(x1), float(y1), float(x2), float(y2)))
     frame = pd.DataFrame(rows, columns=list(DETECTION_COLUMNS))

@@ -10,6 +10,9 @@ image so that signs smaller than a patch still fill one.
 from __future__ import annotations
 
 import logging
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import cv2
@@ -19,7 +22,7 @@ from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from geosigns.detect.colour import COLOUR_DIM, ColourCells
-from geosigns.detect.features import FEATURE_DIM, FeatureNet, preprocess
+from geosigns.detect.features import FEATURE_DIM, PATCH_PX, FeatureNet, preprocess
 from geosigns.detect.forest import ForestArrays, ForestNet
 
 log = logging.getLogger(__name__)
@@ -60,12 +63,14 @@ class FcnFeatures(nn.Module):
         self.colour = ColourCells() if colour else None
 
     @torch.no_grad()
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
+    def forward(self, images: torch.Tensor, timings: Timings | None = None) -> torch.Tensor:
         """Feature maps (N, D, H', W') of normalised images (N, 3, H, W): relu3 (+ colour layout)."""
-        out = self.body(images.contiguous(memory_format=torch.channels_last)).contiguous()
+        with _timed(timings, "cnn"):
+            out = self.body(images.contiguous(memory_format=torch.channels_last)).contiguous()
         if self.colour is None:
             return out
-        return torch.cat([out, self.colour(images)], dim=1)
+        with _timed(timings, "colour"):
+            return torch.cat([out, self.colour(images)], dim=1)
 
 
 def scale_factors(first_scale: float, n_scales: int, factor: float) -> list[float]:
@@ -114,16 +119,20 @@ class DetectorNet(nn.Module):
                 bias.copy_(torch.from_numpy(head.bias))
         self.combine = combine
 
-    def classify_features(self, feature_map: torch.Tensor) -> torch.Tensor:
+    def classify_features(self, feature_map: torch.Tensor, timings: Timings | None = None) -> torch.Tensor:
         """Probabilities (C, H', W') from one feature map (D, H', W') of :class:`FcnFeatures`."""
         dim, height, width = feature_map.shape
         parts = []
         if self.combine != "head":
             assert self.forest is not None
-            parts.append(self.forest(feature_map.reshape(dim, -1)).T.reshape(-1, height, width))
+            with _timed(timings, "forest"):
+                rows = feature_map.reshape(dim, -1).T.cpu().numpy()
+                forest = torch.from_numpy(self.forest.predict_rows(rows)).to(feature_map.device)
+                parts.append(forest.T.reshape(-1, height, width))
         if self.combine != "forest":
             assert self.head is not None
-            parts.append(torch.softmax(self.head(feature_map[None])[0], dim=0))
+            with _timed(timings, "head"):
+                parts.append(torch.softmax(self.head(feature_map[None])[0], dim=0))
         if len(parts) == 1:
             return parts[0]
         return combine_probabilities(parts[0], parts[1], self.combine)
@@ -131,6 +140,22 @@ class DetectorNet(nn.Module):
     @torch.no_grad()
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         return self.classify_features(self.features(image)[0])
+
+
+Timings = dict[str, float]
+"""Seconds per step (resize, cnn, colour, forest, head, boxes), summed over scales (benchmarks/speed)."""
+
+
+@contextmanager
+def _timed(timings: Timings | None, step: str) -> Iterator[None]:
+    if timings is None:
+        yield
+        return
+    started = time.perf_counter()
+    try:
+        yield
+    finally:
+        timings[step] = timings.get(step, 0.0) + time.perf_counter() - started
 
 
 def resize_image(image_rgb: np.ndarray, scale: float) -> np.ndarray:
@@ -150,25 +175,39 @@ class ScaleMap:
     scale_y: float
 
 
-def feature_maps(features: FcnFeatures, image_rgb: np.ndarray, scales: list[float]) -> list[ScaleMap]:
-    """relu3 maps of one uint8 RGB image at each scale (scales whose image is under a patch are skipped)."""
-    maps = []
+def _scaled_inputs(
+    image_rgb: np.ndarray, scales: list[float], device: torch.device, timings: Timings | None
+) -> Iterator[tuple[torch.Tensor, float, float]]:
+    """The normalised image at each scale (scales whose image is under a patch are skipped)."""
     height, width = image_rgb.shape[:2]
     for scale in scales:
-        scaled = resize_image(image_rgb, scale)
-        if min(scaled.shape[:2]) < 32:
-            continue
-        tensor = preprocess(scaled[None])
-        values = features(tensor)[0].numpy()
-        maps.append(ScaleMap(values, scaled.shape[1] / width, scaled.shape[0] / height))
-    return maps
+        with _timed(timings, "resize"):
+            scaled = resize_image(image_rgb, scale)
+            if min(scaled.shape[:2]) < PATCH_PX:
+                continue
+            tensor = preprocess(scaled[None]).to(device)
+        yield tensor, scaled.shape[1] / width, scaled.shape[0] / height
 
 
-def probability_maps(net: DetectorNet, image_rgb: np.ndarray, scales: list[float]) -> list[ScaleMap]:
+def _device(module: nn.Module) -> torch.device:
+    return next(module.parameters()).device
+
+
+def feature_maps(features: FcnFeatures, image_rgb: np.ndarray, scales: list[float]) -> list[ScaleMap]:
+    """relu3 maps of one uint8 RGB image at each scale (scales whose image is under a patch are skipped)."""
+    return [
+        ScaleMap(features(tensor)[0].cpu().numpy(), scale_x, scale_y)
+        for tensor, scale_x, scale_y in _scaled_inputs(image_rgb, scales, _device(features), None)
+    ]
+
+
+@torch.no_grad()
+def probability_maps(
+    net: DetectorNet, image_rgb: np.ndarray, scales: list[float], timings: Timings | None = None
+) -> list[ScaleMap]:
     """Class probability maps of one uint8 RGB image (H, W, 3) at each scale."""
     out = []
-    for fmap in feature_maps(net.features, image_rgb, scales):
-        with torch.no_grad():
-            probs = net.classify_features(torch.from_numpy(fmap.values))
-        out.append(ScaleMap(probs.numpy(), fmap.scale_x, fmap.scale_y))
+    for tensor, scale_x, scale_y in _scaled_inputs(image_rgb, scales, _device(net.features), timings):
+        probs = net.classify_features(net.features(tensor, timings)[0], timings)
+        out.append(ScaleMap(probs.cpu().numpy(), scale_x, scale_y))
     return out

@@ -4,7 +4,7 @@ The forest is trained with scikit-learn and then kept only as plain arrays (:cla
 model file never holds a pickled Python object. Two evaluations of those arrays exist:
 
 * **exact** (the default): every tree is descended for every sample (or feature-map position) by a
-  compiled numba loop. Every split reads exactly one feature, and the result
+  compiled numba loop, on both cores. Every split reads exactly one feature, and the result
   equals ``RandomForestClassifier.predict_proba``. This is the paper's network with a hard step instead of
   tanh/sigmoid: the split neurons are the comparisons, the leaf neurons the reached leaf, and the output layer
   the averaged leaf votes (c23 = 1/T).
@@ -18,7 +18,9 @@ the exact mode reproduces the trained forest bit for bit (the two differ only on
 
 from __future__ import annotations
 
+import itertools
 import logging
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numba
@@ -189,31 +191,53 @@ def forest_to_arrays(forest: RandomForestClassifier, n_classes: int | None = Non
 
 @numba.njit(cache=True, nogil=True)
 def _descend(
-    positions: np.ndarray,
-    feature: np.ndarray,
+    rows: np.ndarray,
+    code: np.ndarray,
     threshold: np.ndarray,
     left: np.ndarray,
     right: np.ndarray,
-    leaf_index: np.ndarray,
     roots: np.ndarray,
     leaf_votes: np.ndarray,
     out: np.ndarray,
+    start: int,
+    stop: int,
 ) -> None:  # pragma: no cover - compiled; tested through ForestNet
-    """out[p] = mean leaf votes of position p's vector; all trees walk one vector (one row, 512 bytes)
-    while it is in cache. Serial on purpose: a parallel numba layer (GNU OpenMP) kills processes forked
-    after it ran (dask, ProcessPoolExecutor), and callers already parallelise over images."""
+    """out[p] = mean leaf votes of row p, for rows start..stop.
+
+    ``code`` is the split's feature, or -1 - leaf row for a leaf, so one load tells both. Rows are taken
+    in blocks of 64 and each tree walks the whole block before the next tree: the tree's few kilobytes
+    of nodes stay in L1 while 64 independent descents overlap their memory latency (3-4x faster than
+    all trees per row). Releases the GIL, so callers run several calls on threads; numba's own parallel
+    layer (GNU OpenMP) is avoided because it kills processes forked after it ran (dask, multiprocessing).
+    """
     n_trees = len(roots)
-    for p in range(len(positions)):
-        row = positions[p]
+    n_classes = leaf_votes.shape[1]
+    for b0 in range(start, stop, _BLOCK_ROWS):
+        b1 = min(b0 + _BLOCK_ROWS, stop)
         for t in range(n_trees):
-            node = roots[t]
-            while leaf_index[node] < 0:
-                node = left[node] if row[feature[node]] <= threshold[node] else right[node]
-            votes = leaf_votes[leaf_index[node]]
-            for c in range(len(votes)):
-                out[p, c] += votes[c]
-        for c in range(out.shape[1]):
-            out[p, c] /= n_trees
+            root = roots[t]
+            for p in range(b0, b1):
+                node = root
+                c = code[node]
+                while c >= 0:
+                    node = left[node] if rows[p, c] <= threshold[node] else right[node]
+                    c = code[node]
+                leaf = -1 - c
+                for k in range(n_classes):
+                    out[p, k] += leaf_votes[leaf, k]
+    for p in range(start, stop):
+        for k in range(n_classes):
+            out[p, k] /= n_trees
+
+
+_BLOCK_ROWS = 64
+_ROWS_PER_TASK = 4096
+"""Rows per thread task: small enough to balance two cores, large enough that dispatch is negligible."""
+
+
+def _threads() -> int:
+    """As many forest threads as torch uses for convolutions (dask workers set 1)."""
+    return max(1, torch.get_num_threads())
 
 
 class ForestNet(torch.nn.Module):
@@ -234,14 +258,33 @@ class ForestNet(torch.nn.Module):
         for name in ("feature", "threshold", "leaf_votes"):  # what the smooth network reads as tensors
             self.register_buffer(name, torch.from_numpy(np.ascontiguousarray(getattr(forest, name))))
         self._smooth: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+        is_leaf = forest.leaf_index >= 0
+        self._code = np.where(is_leaf, -1 - forest.leaf_index, forest.feature).astype(np.int32)
+        self._left = forest.left.astype(np.int32)
+        self._right = forest.right.astype(np.int32)
+        self._roots = forest.roots.astype(np.int32)
+        self._threshold = np.ascontiguousarray(forest.threshold, dtype=np.float32)
+        self._votes = np.ascontiguousarray(forest.leaf_votes, dtype=np.float32)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Exact forest probabilities (P, C) of the feature columns x (D, P)."""
-        f = self.forest
-        positions = np.ascontiguousarray(x.detach().cpu().numpy().T, dtype=np.float32)
-        out = np.zeros((len(positions), f.n_classes), dtype=np.float32)
-        _descend(positions, f.feature, f.threshold, f.left, f.right, f.leaf_index, f.roots, f.leaf_votes, out)
-        return torch.from_numpy(out)
+        return torch.from_numpy(self.predict_rows(x.detach().cpu().numpy().T))
+
+    def predict_rows(self, rows: np.ndarray) -> np.ndarray:
+        """Exact forest probabilities (P, C) of feature rows (P, D), on :func:`_threads` threads."""
+        rows = np.ascontiguousarray(rows, dtype=np.float32)
+        out = np.zeros((len(rows), self.forest.n_classes), dtype=np.float32)
+        edges = [*range(0, len(rows), _ROWS_PER_TASK), len(rows)]
+        tasks = list(itertools.pairwise(edges))
+        args = (self._code, self._threshold, self._left, self._right, self._roots, self._votes, out)
+        threads = min(_threads(), len(tasks))
+        if threads <= 1:
+            for a, b in tasks:
+                _descend(rows, *args, a, b)
+        else:
+            with ThreadPoolExecutor(threads) as pool:
+                list(pool.map(lambda ab: _descend(rows, *args, ab[0], ab[1]), tasks))
+        return out
 
     def _smooth_layers(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Split node ids, the sparse leaf×split path matrix (±1) and |P(l)| per leaf."""

@@ -8,6 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import torch
 from click.testing import CliRunner
 from detector_fixtures import coloured_patches, random_feature_net
 
@@ -85,3 +86,30 @@ def test_detect_reports_a_file_that_is_not_a_model(tmp_path: Path) -> None:
     result = runner.invoke(cli, ["detect", str(junk), "--model", str(junk)])
     assert result.exit_code == 1
     assert result.output.startswith("Error: ") and len(result.output.strip().splitlines()) == 1
+
+
+def test_detect_all_candidates_adds_the_boxes_below_each_threshold(tmp_path: Path) -> None:
+    crops, streets, features = _setup(tmp_path)
+    runner = CliRunner()
+    train = ["train", "forest", "--examples", str(crops), "--backgrounds", str(streets)]
+    train += ["--n-background", "60", "--features", str(features), "--trees", "10", "--n-scales", "2"]
+    assert runner.invoke(cli, [*train, "-o", str(tmp_path / "model")]).exit_code == 0
+    scene, model = str(tmp_path / "scene.png"), str(tmp_path / "model")
+    final = runner.invoke(cli, ["detect", scene, "--model", model, "--device", "cpu"])
+    every = runner.invoke(cli, ["detect", scene, "--model", model, "--all-candidates", "--t-min", "0.05"])
+    assert final.exit_code == 0 and every.exit_code == 0, every.output
+    final_rows = {tuple(line.split(",")[1:]) for line in final.output.splitlines()[1:]}
+    every_rows = [line.split(",") for line in every.output.splitlines()[1:]]
+    assert final_rows <= {tuple(r[1:]) for r in every_rows}
+    t_c = load_model(tmp_path / "model").thresholds["DE:237"]
+    assert any(float(r[2]) < t_c for r in every_rows)  # candidates a t_c would have dropped
+    assert all(float(r[2]) >= 0.05 for r in every_rows)
+    bad = runner.invoke(cli, ["detect", scene, "--model", model, "--device", "tpu"])
+    assert bad.exit_code == 2
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the message on a machine without a GPU")
+def test_detect_on_cuda_without_a_gpu_says_what_to_do(tmp_path: Path) -> None:
+    result = CliRunner().invoke(cli, ["detect", str(tmp_path / "x.jpg"), "--device", "cuda"])
+    assert result.exit_code == 1
+    assert "no CUDA GPU" in result.output and "--device cpu" in result.output

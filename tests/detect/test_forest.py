@@ -78,3 +78,17 @@ def test_smooth_mode_approaches_exact_as_constants_grow() -> None:
     ]
     assert errors[0] > errors[1] > errors[2]
     assert errors[2] < 1e-3
+
+
+def test_threaded_descent_equals_one_thread_and_scikit_learn(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Rows are split into tasks on threads: every row is scored once, bit for bit as on one thread."""
+    x, y = _data(2)
+    forest = train_forest(x[:600], y[:600], ForestConfig(n_trees=20))
+    net = ForestNet(forest_to_arrays(forest))
+    rows = np.tile(x, (8, 1))[:9001]  # three tasks of 4096 rows, the last one short
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 2)
+    threaded = net.predict_rows(rows)
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 1)
+    single = net.predict_rows(rows)
+    assert np.array_equal(threaded, single)
+    assert np.abs(threaded - _proba(forest, rows, 4)).max() <= 1e-5
