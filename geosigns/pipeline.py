@@ -112,8 +112,8 @@ class ProcessResult:
             lines.append(f"{name}: skipped: {message}")
         if self.fused is not None:
             n_obs, n_signs = self.fused.get("observations"), self.fused.get("signs")
-            n_tours = self.fused.get("tours")
-            lines.append(f"all {n_tours} tours: {n_obs} observations fused into {n_signs} signs")
+            n_tours, n_given = self.fused.get("tours"), len(self.tours) + len(self.failed)
+            lines.append(f"{n_tours} of {n_given} tours: {n_obs} observations fused into {n_signs} signs")
         lines.append(f"results in {self.out_dir}: " + ", ".join(sorted(self.outputs)))
         return "\n".join(lines)
 

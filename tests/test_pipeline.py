@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import logging
 import shutil
+import threading
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from pathlib import Path
@@ -315,7 +317,7 @@ def test_cli_some_tours_failing_exits_3_naming_each(
     out = tmp_path / "all"
     shutil.copytree(first_run.out, out / "ride")
     code, stdout, stderr = _cli("process", str(bad), str(tour), "--model", str(model_path), "-o", str(out))
-    assert code == 3 and "all 1 tours:" in stdout and f"results in {out}" in stdout
+    assert code == 3 and "1 of 2 tours:" in stdout and f"results in {out}" in stdout
     # a warning as the tour fails (a season's batch runs long), the error line at the end
     errors = [line for line in stderr.splitlines() if line.startswith("Error: ")]
     assert len(errors) == 1 and errors[0].startswith("Error: tour bad: ") and "gps" in errors[0]
@@ -331,3 +333,36 @@ def test_cli_every_tour_failing_exits_1_naming_each(tour: Path, tmp_path: Path, 
     errors = [line for line in stderr.splitlines() if line.startswith("Error: ")]
     assert len(errors) == 2 and errors[0].startswith("Error: tour bad: ") and "gps" in errors[0]
     assert errors[1].startswith("Error: tour worse: ")
+
+
+def test_unreadable_frames_are_skipped_and_decoding_runs_ahead_in_a_thread(
+    tour: Path,
+    first_run: Run,
+    tmp_path: Path,
+    model_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    kept = [f for call in first_run.calls for f in call]
+    frame = tour / "images" / kept[1]
+    data = bytearray(frame.read_bytes())  # a sound header (ingest keeps it), a bogus Huffman table
+    dht = data.find(b"\xff\xc4")
+    data[dht + 5 : dht + 21] = b"\xff" * 16
+    frame.write_bytes(bytes(data))
+    threads: list[str] = []
+    decode = cluster.decode_frames
+
+    def noting_thread(frames: list[cluster.Frame]) -> list[cluster.Decoded]:
+        threads.append(threading.current_thread().name)
+        return decode(frames)
+
+    monkeypatch.setattr(cluster, "decode_frames", noting_thread)
+    with caplog.at_level(logging.WARNING, logger="geosigns"):
+        result = process([tour], tmp_path / "out", model_path=model_path)
+    detect = result.tours["ride"]["detect"]
+    assert detect["unreadable_frames"] == [kept[1]] and detect["frames"] == len(kept)
+    assert f"skipping cannot read image {tour / 'images' / kept[1]}" in caplog.text
+    assert threads and all(name.startswith("geosigns-decode") for name in threads)
+    ours = pd.read_csv(tmp_path / "out" / "detections.csv")
+    theirs = pd.read_csv(first_run.out / "detections.csv")
+    pd.testing.assert_frame_equal(ours, theirs[theirs["file"] != kept[1]].reset_index(drop=True))
