@@ -60,7 +60,7 @@ def _stop(procs: list[subprocess.Popen[bytes]]) -> None:
             proc.terminate()
     for proc in procs:
         try:
-            proc.wait(timeout=10)
+            proc.wait(timeout=3)  # a worker may linger saying goodbye to the scheduler
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
