@@ -23,10 +23,14 @@ import logging
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
+from typing import TYPE_CHECKING
+
 import numba
 import numpy as np
 import torch
-from sklearn.ensemble import RandomForestClassifier
+
+if TYPE_CHECKING:  # scikit-learn costs 2 s of import, and only training needs it
+    from sklearn.ensemble import RandomForestClassifier
 
 log = logging.getLogger(__name__)
 
@@ -126,6 +130,8 @@ class ForestArrays:
 
 def train_forest(features: np.ndarray, labels: np.ndarray, config: ForestConfig) -> RandomForestClassifier:
     """Fit scikit-learn's forest on (N, D) feature vectors and integer labels 0..C-1."""
+    from sklearn.ensemble import RandomForestClassifier
+
     forest = RandomForestClassifier(
         n_estimators=config.n_trees,
         max_depth=config.max_depth,

@@ -24,6 +24,7 @@ from geosigns.catalogue import Catalogue
 from geosigns.detect.fcn import COMBINE_MODES, DetectorNet, LinearHead, feature_dim
 from geosigns.detect.features import FeatureNet, FeatureNetInfo, read_safetensors
 from geosigns.detect.forest import ForestArrays
+from geosigns.detect.memory import keep_freed_memory
 from geosigns.errors import GeosignsError, ModelFileError
 
 log = logging.getLogger(__name__)
@@ -69,6 +70,7 @@ class DetectorModel:
 
     @cached_property
     def net(self) -> DetectorNet:
+        keep_freed_memory()  # the network is about to allocate per-scale maps over and over
         net = DetectorNet(self.feature_net, self.forest, self.head, self.combine, self.colour_cells)
         return net.eval().to(self.device)
 
