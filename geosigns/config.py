@@ -48,6 +48,8 @@ class DetectConfig:
     t_min: float = 0.2
     nms_iou: float = 0.5
     class_nms_iou: float | None = None
+    gate: bool = True  # score only the windows the model's gate passes (geosigns/detect/gate.py); false:
+    # every window, the exact path (models without a gate always take it)
 
 
 @dataclass(frozen=True)

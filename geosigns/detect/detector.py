@@ -13,7 +13,7 @@ import pandas as pd
 from geosigns.config import DetectConfig
 from geosigns.detect.boxes import Boxes, candidates, select_boxes
 from geosigns.detect.examples import read_image
-from geosigns.detect.fcn import Timings, probability_maps, scale_factors
+from geosigns.detect.fcn import Floor, Timings, probability_maps, scale_factors
 from geosigns.detect.model import DetectorModel
 from geosigns.errors import DatasetError
 from geosigns.records import DETECTION_COLUMNS
@@ -37,8 +37,9 @@ def detect_image(
     timings: Timings | None = None,
 ) -> Boxes:
     """Boxes of one uint8 RGB image; without thresholds every box above t_min survives (for PR curves).
-    ``timings`` collects the seconds of each step (resize, cnn, colour, forest, head, boxes)."""
-    maps = probability_maps(model.net, image_rgb, model_scales(model, cfg), timings)
+    ``timings`` collects the seconds of each step (resize, gate, cnn, colour, forest, head, boxes)."""
+    floor = Floor(cfg.t_min, tuple(model.sign_columns))
+    maps = probability_maps(model.net, image_rgb, model_scales(model, cfg), timings, floor, cfg.gate)
     parts = {s.code: s.parts for s in model.catalogue.signs}
     started = time.perf_counter()
     boxes = select_boxes(

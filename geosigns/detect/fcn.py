@@ -22,8 +22,9 @@ from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from geosigns.detect.colour import COLOUR_DIM, ColourCells
-from geosigns.detect.features import FEATURE_DIM, PATCH_PX, FeatureNet, preprocess
+from geosigns.detect.features import FEATURE_DIM, PATCH_PX, STRIDE_PX, FeatureNet, output_size, preprocess
 from geosigns.detect.forest import ForestArrays, ForestNet
+from geosigns.detect.gate import TILE_BATCH, TILE_POSITIONS, WindowGate, pass_mask, tile_origins
 
 log = logging.getLogger(__name__)
 
@@ -78,6 +79,33 @@ def scale_factors(first_scale: float, n_scales: int, factor: float) -> list[floa
     return [first_scale / factor**k for k in range(n_scales)]
 
 
+@dataclass(frozen=True)
+class Floor:
+    """What the boxes can use: scores of at least ``t_min`` in the ``sign_columns`` (candidates)."""
+
+    t_min: float
+    sign_columns: tuple[int, ...]
+
+
+def forest_need(
+    head: np.ndarray | None, combine: str, floor: Floor, n_rows: int, n_classes: int
+) -> np.ndarray:
+    """(P, C): the forest probability each window would need in each class to reach t_min once combined
+    with the head's (P, C); +inf where it cannot (non-sign columns, or a geometric mean with p_head 0)."""
+    need = np.full((1 if head is None else n_rows, n_classes), np.inf, dtype=np.float32)
+    columns = list(floor.sign_columns)
+    if combine == "forest" or head is None:
+        need[:, columns] = floor.t_min
+    elif combine == "mean":  # (f + h) / 2 >= t  <=>  f >= 2t - h
+        need[:, columns] = 2 * floor.t_min - head[:, columns]
+    elif combine == "geomean":  # sqrt(f h) >= t  <=>  f >= t² / h
+        with np.errstate(divide="ignore"):
+            need[:, columns] = floor.t_min**2 / head[:, columns]
+    else:
+        raise ValueError(f"combine {combine!r} has no forest")
+    return np.broadcast_to(need, (n_rows, n_classes))
+
+
 def combine_probabilities(forest: torch.Tensor, head: torch.Tensor, combine: str) -> torch.Tensor:
     """The "mean" or "geomean" of forest and head probability maps of the same shape."""
     if combine == "mean":
@@ -97,6 +125,8 @@ class DetectorNet(nn.Module):
         head: LinearHead | None,
         combine: str = "forest",
         colour: bool = False,
+        gate: WindowGate | None = None,
+        background_column: int = 0,
     ) -> None:
         super().__init__()
         if combine not in COMBINE_MODES:
@@ -118,24 +148,47 @@ class DetectorNet(nn.Module):
                 assert bias is not None
                 bias.copy_(torch.from_numpy(head.bias))
         self.combine = combine
+        self.gate = gate.net if gate is not None else None
+        self.gate_threshold = gate.threshold if gate is not None else float("inf")
+        self.background_column = background_column
+        """Where the windows the gate rejects put their probability 1 (background)."""
 
-    def classify_features(self, feature_map: torch.Tensor, timings: Timings | None = None) -> torch.Tensor:
-        """Probabilities (C, H', W') from one feature map (D, H', W') of :class:`FcnFeatures`."""
+    def classify_features(
+        self, feature_map: torch.Tensor, timings: Timings | None = None, floor: Floor | None = None
+    ) -> torch.Tensor:
+        """Probabilities (C, H', W') from one feature map (D, H', W') of :class:`FcnFeatures`.
+
+        With a ``floor``, windows whose every sign class is sure to score below t_min are scored by a
+        forest that stops early (:meth:`ForestNet.predict_rows`): their values are then only known to
+        be below t_min, while every window that can reach t_min is exact. Boxes are unchanged."""
         dim, height, width = feature_map.shape
-        parts = []
-        if self.combine != "head":
-            assert self.forest is not None
-            with _timed(timings, "forest"):
-                rows = feature_map.reshape(dim, -1).T.cpu().numpy()
-                forest = torch.from_numpy(self.forest.predict_rows(rows)).to(feature_map.device)
-                parts.append(forest.T.reshape(-1, height, width))
+        head = None
         if self.combine != "forest":
             assert self.head is not None
             with _timed(timings, "head"):
-                parts.append(torch.softmax(self.head(feature_map[None])[0], dim=0))
-        if len(parts) == 1:
-            return parts[0]
-        return combine_probabilities(parts[0], parts[1], self.combine)
+                head = torch.softmax(self.head(feature_map[None])[0], dim=0)
+        if self.combine == "head":
+            assert head is not None
+            return head
+        assert self.forest is not None
+        with _timed(timings, "forest"):
+            rows = feature_map.reshape(dim, -1).T.cpu().numpy()
+            need = None
+            if floor is not None:
+                head_rows = None if head is None else head.reshape(len(head), -1).T.cpu().numpy()
+                need = forest_need(head_rows, self.combine, floor, len(rows), self.forest.forest.n_classes)
+            forest = torch.from_numpy(self.forest.predict_rows(rows, need)).to(feature_map.device)
+            forest = forest.T.reshape(-1, height, width)
+        if head is None:
+            return forest
+        return combine_probabilities(forest, head, self.combine)
+
+    def classify_rows(
+        self, rows: torch.Tensor, timings: Timings | None = None, floor: Floor | None = None
+    ) -> torch.Tensor:
+        """Probabilities (M, C) of feature vectors (M, D): :meth:`classify_features` for a list of windows."""
+        columns = rows.T.reshape(rows.shape[1], 1, -1)  # (D, 1, M): a one-row feature map
+        return self.classify_features(columns, timings, floor)[:, 0, :].T
 
     @torch.no_grad()
     def forward(self, image: torch.Tensor) -> torch.Tensor:
@@ -143,7 +196,7 @@ class DetectorNet(nn.Module):
 
 
 Timings = dict[str, float]
-"""Seconds per step (resize, cnn, colour, forest, head, boxes), summed over scales (benchmarks/speed)."""
+"""Seconds per step (resize, gate, cnn, colour, forest, head, boxes), summed over scales."""
 
 
 @contextmanager
@@ -203,11 +256,59 @@ def feature_maps(features: FcnFeatures, image_rgb: np.ndarray, scales: list[floa
 
 @torch.no_grad()
 def probability_maps(
-    net: DetectorNet, image_rgb: np.ndarray, scales: list[float], timings: Timings | None = None
+    net: DetectorNet,
+    image_rgb: np.ndarray,
+    scales: list[float],
+    timings: Timings | None = None,
+    floor: Floor | None = None,
+    use_gate: bool = True,
 ) -> list[ScaleMap]:
-    """Class probability maps of one uint8 RGB image (H, W, 3) at each scale."""
+    """Class probability maps of one uint8 RGB image (H, W, 3) at each scale; with a ``floor`` only the
+    values that can reach its t_min are exact (see :meth:`DetectorNet.classify_features`). With the
+    model's gate and ``use_gate``, only the windows the gate passes are scored (:mod:`gate`)."""
     out = []
+    gated = use_gate and net.gate is not None
     for tensor, scale_x, scale_y in _scaled_inputs(image_rgb, scales, _device(net.features), timings):
-        probs = net.classify_features(net.features(tensor, timings)[0], timings)
-        out.append(ScaleMap(probs.cpu().numpy(), scale_x, scale_y))
+        if gated:
+            probs = _gated_probabilities(net, tensor, timings, floor)
+        else:
+            probs = net.classify_features(net.features(tensor, timings)[0], timings, floor).cpu().numpy()
+        out.append(ScaleMap(probs, scale_x, scale_y))
     return out
+
+
+def _gated_probabilities(
+    net: DetectorNet, image: torch.Tensor, timings: Timings | None, floor: Floor | None
+) -> np.ndarray:
+    """Probabilities (C, H', W') where only the gate's windows are scored, tile by tile."""
+    assert net.gate is not None
+    height, width = output_size(image.shape[2]), output_size(image.shape[3])
+    with _timed(timings, "gate"):
+        mask = pass_mask(net.gate(image)[0, 0], net.gate_threshold)
+        origins = tile_origins(mask)
+    probs = np.zeros((_n_classes(net), height, width), dtype=np.float32)
+    probs[net.background_column] = 1.0
+    th, tw = min(TILE_POSITIONS, height), min(TILE_POSITIONS, width)
+    crop_h, crop_w = STRIDE_PX * (th - 1) + PATCH_PX, STRIDE_PX * (tw - 1) + PATCH_PX
+    for b in range(0, len(origins), TILE_BATCH):
+        batch = origins[b : b + TILE_BATCH]
+        crops = torch.cat([_crop(image, STRIDE_PX * i, STRIDE_PX * j, crop_h, crop_w) for i, j in batch])
+        feats = net.features(crops, timings)  # (N, D, th, tw)
+        keep = np.stack([mask[i : i + th, j : j + tw] for i, j in batch])  # (N, th, tw)
+        rows = feats.permute(0, 2, 3, 1)[torch.from_numpy(keep).to(feats.device)]  # (M, D)
+        scored = net.classify_rows(rows, timings, floor).cpu().numpy()  # (M, C)
+        n, ii, jj = np.nonzero(keep)
+        origin = np.asarray(batch)
+        probs[:, origin[n, 0] + ii, origin[n, 1] + jj] = scored.T
+    return probs
+
+
+def _crop(image: torch.Tensor, top: int, left: int, height: int, width: int) -> torch.Tensor:
+    return image[:, :, top : top + height, left : left + width]
+
+
+def _n_classes(net: DetectorNet) -> int:
+    if net.forest is not None:
+        return net.forest.forest.n_classes
+    assert net.head is not None
+    return int(net.head.weight.shape[0])

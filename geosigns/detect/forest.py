@@ -22,7 +22,6 @@ import itertools
 import logging
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-
 from typing import TYPE_CHECKING
 
 import numba
@@ -204,6 +203,8 @@ def _descend(
     right: np.ndarray,
     roots: np.ndarray,
     leaf_votes: np.ndarray,
+    max_votes: np.ndarray,
+    need: np.ndarray,
     out: np.ndarray,
     start: int,
     stop: int,
@@ -215,14 +216,24 @@ def _descend(
     of nodes stay in L1 while 64 independent descents overlap their memory latency (3-4x faster than
     all trees per row). Releases the GIL, so callers run several calls on threads; numba's own parallel
     layer (GNU OpenMP) is avoided because it kills processes forked after it ran (dask, multiprocessing).
+
+    Early stop: every _CHECK_TREES trees, a row whose every class c is sure to end below ``need[p, c]``
+    (votes so far plus the most the remaining trees can give, ``max_votes[t, c]`` summed from tree t on)
+    stops; its output is then its partial mean, below ``need`` like the full one. ``need`` = +inf
+    everywhere stops every row at the first check; callers pass -inf for the exact mean of every row.
     """
     n_trees = len(roots)
     n_classes = leaf_votes.shape[1]
+    active = np.empty(_BLOCK_ROWS, dtype=np.int64)
     for b0 in range(start, stop, _BLOCK_ROWS):
         b1 = min(b0 + _BLOCK_ROWS, stop)
+        n_active = b1 - b0
+        for i in range(n_active):
+            active[i] = b0 + i
         for t in range(n_trees):
             root = roots[t]
-            for p in range(b0, b1):
+            for i in range(n_active):
+                p = active[i]
                 node = root
                 c = code[node]
                 while c >= 0:
@@ -231,12 +242,26 @@ def _descend(
                 leaf = -1 - c
                 for k in range(n_classes):
                     out[p, k] += leaf_votes[leaf, k]
+            if (t + 1) % _CHECK_TREES == 0 and t + 1 < n_trees:
+                kept = 0
+                for i in range(n_active):
+                    p = active[i]
+                    hopeless = True
+                    for k in range(n_classes):
+                        if (out[p, k] + max_votes[t + 1, k]) / n_trees >= need[p, k] - 1e-6:
+                            hopeless = False
+                            break
+                    if not hopeless:
+                        active[kept] = p
+                        kept += 1
+                n_active = kept
     for p in range(start, stop):
         for k in range(n_classes):
             out[p, k] /= n_trees
 
 
 _BLOCK_ROWS = 64
+_CHECK_TREES = 10
 _ROWS_PER_TASK = 4096
 """Rows per thread task: small enough to balance two cores, large enough that dispatch is negligible."""
 
@@ -271,18 +296,37 @@ class ForestNet(torch.nn.Module):
         self._roots = forest.roots.astype(np.int32)
         self._threshold = np.ascontiguousarray(forest.threshold, dtype=np.float32)
         self._votes = np.ascontiguousarray(forest.leaf_votes, dtype=np.float32)
+        # the most votes trees t.. can still give each class: the early stop's bound
+        best = np.zeros((forest.n_trees + 1, forest.n_classes), dtype=np.float64)
+        ends = [*forest.roots[1:], len(forest.feature)]
+        for t, (a, b) in enumerate(zip(forest.roots, ends, strict=True)):
+            leaves = forest.leaf_index[a:b]
+            best[t] = forest.leaf_votes[leaves[leaves >= 0]].max(axis=0)
+        self._max_votes = np.ascontiguousarray(np.cumsum(best[::-1], axis=0)[::-1], dtype=np.float32)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Exact forest probabilities (P, C) of the feature columns x (D, P)."""
         return torch.from_numpy(self.predict_rows(x.detach().cpu().numpy().T))
 
-    def predict_rows(self, rows: np.ndarray) -> np.ndarray:
-        """Exact forest probabilities (P, C) of feature rows (P, D), on :func:`_threads` threads."""
+    def predict_rows(self, rows: np.ndarray, need: np.ndarray | None = None) -> np.ndarray:
+        """Exact forest probabilities (P, C) of feature rows (P, D), on :func:`_threads` threads.
+
+        With ``need`` (P, C), a row whose forest probability is sure to stay below ``need`` for every
+        class stops early and reports a partial mean that is below ``need`` too: exact for every row
+        that can reach it, cheaper for the rest (most of an image, for a detector's t_min)."""
         rows = np.ascontiguousarray(rows, dtype=np.float32)
-        out = np.zeros((len(rows), self.forest.n_classes), dtype=np.float32)
+        n_classes = self.forest.n_classes
+        if need is None:
+            need = np.full((1, 1), -np.inf, dtype=np.float32)
+            need = np.broadcast_to(need, (len(rows), n_classes))
+        need = np.ascontiguousarray(need, dtype=np.float32)
+        out = np.zeros((len(rows), n_classes), dtype=np.float32)
         edges = [*range(0, len(rows), _ROWS_PER_TASK), len(rows)]
         tasks = list(itertools.pairwise(edges))
-        args = (self._code, self._threshold, self._left, self._right, self._roots, self._votes, out)
+        args = (
+            *(self._code, self._threshold, self._left, self._right, self._roots, self._votes),
+            *(self._max_votes, need, out),
+        )
         threads = min(_threads(), len(tasks))
         if threads <= 1:
             for a, b in tasks:

@@ -24,6 +24,7 @@ from geosigns.catalogue import Catalogue
 from geosigns.detect.fcn import COMBINE_MODES, DetectorNet, LinearHead, feature_dim
 from geosigns.detect.features import FeatureNet, FeatureNetInfo, read_safetensors
 from geosigns.detect.forest import ForestArrays
+from geosigns.detect.gate import WindowGate
 from geosigns.detect.memory import keep_freed_memory
 from geosigns.errors import GeosignsError, ModelFileError
 
@@ -65,13 +66,18 @@ class DetectorModel:
     provenance: dict[str, Any] = field(default_factory=dict)
     colour_cells: bool = False
     """Whether the colour-layout features (:mod:`geosigns.detect.colour`) follow relu3 in the input."""
+    gate: WindowGate | None = None
+    """The cascade's first stage (:mod:`geosigns.detect.gate`); None: every window is scored."""
     device: str = "cpu"
     """Where the network runs (a torch device name); not part of the file."""
 
     @cached_property
     def net(self) -> DetectorNet:
         keep_freed_memory()  # the network is about to allocate per-scale maps over and over
-        net = DetectorNet(self.feature_net, self.forest, self.head, self.combine, self.colour_cells)
+        background = self.classes.index(BACKGROUND) if BACKGROUND in self.classes else 0
+        net = DetectorNet(
+            self.feature_net, self.forest, self.head, self.combine, self.colour_cells, self.gate, background
+        )
         return net.eval().to(self.device)
 
     @property
@@ -106,6 +112,8 @@ def save_model(model: DetectorModel, path: Path) -> Path:
     if model.forest is not None:
         for name, array in model.forest.to_arrays().items():
             tensors[f"forest.{name}"] = torch.from_numpy(np.ascontiguousarray(array))
+    if model.gate is not None:
+        tensors.update(model.gate.to_tensors())
     if model.head is not None:
         tensors["head.weight"] = torch.from_numpy(np.ascontiguousarray(model.head.weight, dtype=np.float32))
         tensors["head.bias"] = torch.from_numpy(np.ascontiguousarray(model.head.bias, dtype=np.float32))
@@ -118,6 +126,7 @@ def save_model(model: DetectorModel, path: Path) -> Path:
         "thresholds": model.thresholds,
         "class_nms_iou": model.class_nms_iou,
         "colour_cells": model.colour_cells,
+        "gate": None if model.gate is None else model.gate.to_document(),
         "provenance": model.provenance,
     }
     text = json.dumps(document, sort_keys=True, default=_json_default)
@@ -221,7 +230,9 @@ def _from_parts(doc: dict[str, Any], tensors: dict[str, torch.Tensor]) -> Detect
         raise ValueError(f"the forest reads {forest.n_features} features, the feature layers give {dim}")
     if head is not None and head.weight.shape[1] != dim:
         raise ValueError(f"the head reads {head.weight.shape[1]} features, the feature layers give {dim}")
+    gate = WindowGate.from_parts(doc["gate"], tensors) if doc.get("gate") else None  # older files: none
     return DetectorModel(
+        gate=gate,
         feature_net=feature_net,
         feature_info=info,
         classes=classes,
