@@ -362,6 +362,12 @@ def train_forest_command(
     default=None,
     help="Lowest window score that becomes a candidate box (default: the detect config's, 0.2).",
 )
+@click.option(
+    "--exact",
+    is_flag=True,
+    help="Score every window, not only those the model's window gate passes (slower; same boxes for a "
+    "model without a gate).",
+)
 @device_opt
 @fail_cleanly
 def detect_command(
@@ -370,13 +376,14 @@ def detect_command(
     fmt: str,
     all_candidates: bool,
     t_min: float | None,
+    exact: bool,
     device: str,
 ) -> None:
     """Detect signs in images: one row per box (file,class,score,x1,y1,x2,y2; original pixels)."""
     from geosigns.config import DetectConfig
     from geosigns.detect import detect_images, load_model
 
-    cfg = DetectConfig() if t_min is None else DetectConfig(t_min=t_min)
+    cfg = DetectConfig(gate=not exact) if t_min is None else DetectConfig(t_min=t_min, gate=not exact)
     model = load_model(model_path, device=device)
     frame = detect_images(model, images, cfg, apply_thresholds=not all_candidates)
     if fmt == "json":

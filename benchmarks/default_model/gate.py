@@ -57,7 +57,7 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
 TRAIN_SEED = 321
 SIM_SEEDS = (101, 102, 103)
-"""Simulated training tours (the sample tours are seeds 0 and 1 of `geosigns simulate`)."""
+"""Simulated training tours (the sample tour in sample_tours/ is seed 9)."""
 
 
 def simulated_frames(work: Path, n_frames: int) -> list[build.EvalImage]:

@@ -104,6 +104,8 @@ def test_detect_all_candidates_adds_the_boxes_below_each_threshold(tmp_path: Pat
     t_c = load_model(tmp_path / "model").thresholds["DE:237"]
     assert any(float(r[2]) < t_c for r in every_rows)  # candidates a t_c would have dropped
     assert all(float(r[2]) >= 0.05 for r in every_rows)
+    exact = runner.invoke(cli, ["detect", scene, "--model", model, "--exact"])
+    assert exact.output == final.output  # a model without a gate: the same boxes
     bad = runner.invoke(cli, ["detect", scene, "--model", model, "--device", "tpu"])
     assert bad.exit_code == 2
 
