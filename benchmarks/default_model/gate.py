@@ -70,6 +70,24 @@ def simulated_frames(work: Path, n_frames: int) -> list[build.EvalImage]:
     return out
 
 
+def real_frames(numbers: Sequence[int]) -> list[build.EvalImage]:
+    """Real GTSDB frames with every annotated sign (any class) as a positive: the gate must learn real
+    signs too, not only rendered ones (trained on rendered ones alone it lost 16 % of the real DE:267)."""
+    gt = synth.read_gtsdb_boxes(build.GTSDB / "gt.txt")
+    out = []
+    for n in numbers:
+        found = gt.get(n, [])
+        boxes = bx.Boxes(
+            np.array([b for b, _ in found], dtype=np.float64).reshape(-1, 4),
+            np.ones(len(found)),
+            np.array(["sign"] * len(found), dtype=object),
+        )
+        out.append(
+            build.EvalImage(f"gtsdb/{n:05d}", synth.read_image_rgb(build.GTSDB / f"{n:05d}.jpg"), boxes)
+        )
+    return out
+
+
 def tour_images(tour: Path, step: int) -> list[build.EvalImage]:
     truth = pd.read_csv(tour / "truth_detections.csv", dtype={"file": str, "class": str})
     images = []
@@ -138,6 +156,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "geosigns-gate")
     parser.add_argument("--train-scenes", type=int, default=160)
     parser.add_argument("--sim-frames", type=int, default=40, help="frames per simulated training tour")
+    parser.add_argument("--real-frames", type=int, default=60, help="real GTSDB training frames with signs")
     parser.add_argument("--recall", type=float, default=GateTrainConfig.recall)
     parser.add_argument("--epochs", type=int, default=GateTrainConfig.epochs)
     parser.add_argument("--extra-test-scenes", type=int, default=90)
@@ -169,7 +188,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         TRAIN_SEED,
         args.work / "train",
     )
-    frames = [*scenes, *simulated_frames(args.work, args.sim_frames)]
+    gt = synth.read_gtsdb_boxes(build.GTSDB / "gt.txt")
+    with_signs = [n for n in train_numbers[::-1] if gt.get(n)][
+        : args.real_frames
+    ]  # other frames than the scenes'
+    frames = [*scenes, *simulated_frames(args.work, args.sim_frames), *real_frames(with_signs)]
     rng = np.random.default_rng(TRAIN_SEED)
     order = rng.permutation(len(frames))
     n_held = len(frames) // 5
@@ -189,7 +212,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "command": command,
             "git_revision": git_revision(),
             "data": f"{len(scenes)} rendered scenes on GTSDB training frames (../shared) + "
-            f"{len(frames) - len(scenes)} frames of simulated tours (seeds {list(SIM_SEEDS)}); 1/5 held out",
+            f"{len(SIM_SEEDS) * args.sim_frames} frames of simulated tours (seeds {list(SIM_SEEDS)}) + "
+            f"{len(with_signs)} real GTSDB training frames with all their signs; 1/5 held out",
         },
     )
     log.info("gate threshold %.3f: %s", gate.threshold, gate.metadata)
