@@ -124,19 +124,30 @@ def patchwise_s(frame: Path, windows: int) -> dict[str, Any]:
     return {"per_window_s": per_window, "windows": windows, "extrapolated_s": round(per_window * windows, 1)}
 
 
+_MEASURE = (
+    "import json, resource, subprocess, sys, time; t = time.perf_counter(); "
+    "subprocess.run(sys.argv[1:], check=True, capture_output=True); w = time.perf_counter() - t; "
+    "r = resource.getrusage(resource.RUSAGE_CHILDREN); "
+    "print(json.dumps([w, r.ru_utime + r.ru_stime, r.ru_maxrss]))"
+)
+"""Runs a command as the only child of a fresh process, so that its peak memory is its own (a process's
+RUSAGE_CHILDREN keeps the largest child it ever waited for, e.g. the reference pyramid)."""
+
+
 def cli_detect(frame: Path) -> dict[str, Any]:
     """`geosigns detect FRAME` in a fresh process: wall, CPU/wall and peak resident memory."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    started = time.perf_counter()
-    subprocess.run(["geosigns", "-q", "detect", str(frame)], check=True, capture_output=True)
-    wall = time.perf_counter() - started
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    out = subprocess.run(
+        [sys.executable, "-c", _MEASURE, "geosigns", "-q", "detect", str(frame)],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    wall, cpu, peak_kb = json.loads(out.stdout)
     return {
         "wall_s": round(wall, 2),
         "cpu_s": round(cpu, 2),
         "cores_busy": round(cpu / wall, 2),
-        "peak_rss_mb": round(after.ru_maxrss / 1024),
+        "peak_rss_mb": round(peak_kb / 1024),
     }
 
 
