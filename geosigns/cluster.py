@@ -74,18 +74,9 @@ def read_frames(images_dir: Path, names: Sequence[str]) -> list[Frame]:
     return frames
 
 
-def decode_image(data: bytes | None, name: str) -> np.ndarray:
-    """Image bytes as uint8 RGB, as :func:`geosigns.detect.examples.read_image` decodes a file."""
-    import cv2
-
-    buffer = np.frombuffer(data, dtype=np.uint8) if data else None
-    image = cv2.imdecode(buffer, cv2.IMREAD_COLOR) if buffer is not None else None
-    if image is None:
-        raise DatasetError(f"cannot read image {name}: missing or not a JPEG/PNG/PPM file")
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-
-
 def decode_frames(frames: Sequence[Frame]) -> list[Decoded]:
+    from geosigns.detect.examples import decode_image
+
     decoded: list[Decoded] = []
     for name, data in frames:
         try:

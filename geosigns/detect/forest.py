@@ -205,6 +205,7 @@ def _descend(
     leaf_votes: np.ndarray,
     max_votes: np.ndarray,
     need: np.ndarray,
+    check_trees: int,
     out: np.ndarray,
     start: int,
     stop: int,
@@ -217,10 +218,10 @@ def _descend(
     all trees per row). Releases the GIL, so callers run several calls on threads; numba's own parallel
     layer (GNU OpenMP) is avoided because it kills processes forked after it ran (dask, multiprocessing).
 
-    Early stop: every _CHECK_TREES trees, a row whose every class c is sure to end below ``need[p, c]``
-    (votes so far plus the most the remaining trees can give, ``max_votes[t, c]`` summed from tree t on)
-    stops; its output is then its partial mean, below ``need`` like the full one. ``need`` = +inf
-    everywhere stops every row at the first check; callers pass -inf for the exact mean of every row.
+    Early stop: every ``check_trees`` trees (0: never, the exact mean of every row), a row whose every
+    class c is sure to end below ``need[p, c]`` (votes so far plus the most the remaining trees can give,
+    ``max_votes[t, c]`` summed from tree t on) stops; its output is then its partial mean, below
+    ``need`` like the full one.
     """
     n_trees = len(roots)
     n_classes = leaf_votes.shape[1]
@@ -242,7 +243,7 @@ def _descend(
                 leaf = -1 - c
                 for k in range(n_classes):
                     out[p, k] += leaf_votes[leaf, k]
-            if (t + 1) % _CHECK_TREES == 0 and t + 1 < n_trees:
+            if check_trees > 0 and (t + 1) % check_trees == 0 and t + 1 < n_trees:
                 kept = 0
                 for i in range(n_active):
                     p = active[i]
@@ -316,16 +317,16 @@ class ForestNet(torch.nn.Module):
         that can reach it, cheaper for the rest (most of an image, for a detector's t_min)."""
         rows = np.ascontiguousarray(rows, dtype=np.float32)
         n_classes = self.forest.n_classes
-        if need is None:
-            need = np.full((1, 1), -np.inf, dtype=np.float32)
-            need = np.broadcast_to(need, (len(rows), n_classes))
-        need = np.ascontiguousarray(need, dtype=np.float32)
+        check_trees = 0 if need is None else _CHECK_TREES
+        need = (
+            np.zeros((1, n_classes), np.float32) if need is None else np.ascontiguousarray(need, np.float32)
+        )
         out = np.zeros((len(rows), n_classes), dtype=np.float32)
         edges = [*range(0, len(rows), _ROWS_PER_TASK), len(rows)]
         tasks = list(itertools.pairwise(edges))
         args = (
             *(self._code, self._threshold, self._left, self._right, self._roots, self._votes),
-            *(self._max_votes, need, out),
+            *(self._max_votes, need, check_trees, out),
         )
         threads = min(_threads(), len(tasks))
         if threads <= 1:

@@ -71,19 +71,17 @@ def _gate(threshold: float) -> WindowGate:
     return WindowGate(GateNet().eval(), threshold, {})
 
 
+def _with_gate(net: DetectorNet, gate: WindowGate) -> DetectorNet:
+    """The same detector (colour cells on) behind a gate; column 2 takes the rejected windows."""
+    forest = net.forest.forest if net.forest else None
+    return DetectorNet(net.feature_net, forest, _head_of(net), net.combine, True, gate, background_column=2)
+
+
 @pytest.mark.parametrize("combine", ["mean", "forest", "geomean"])
 def test_gated_windows_score_like_the_exact_path(combine: str) -> None:
     exact_net, image = _detector(combine=combine)
     gate = _gate(0.0)
-    net = DetectorNet(
-        exact_net.feature_net,
-        exact_net.forest.forest if exact_net.forest else None,
-        _head_of(exact_net),
-        combine,
-        True,
-        gate,
-        background_column=2,
-    )
+    net = _with_gate(exact_net, gate)
     scales = [1.3, 1.0, 0.6]
     exact = probability_maps(exact_net, image, scales)
     gated = probability_maps(net, image, scales)
@@ -94,14 +92,7 @@ def test_gated_windows_score_like_the_exact_path(combine: str) -> None:
         assert g.values.shape == e.values.shape
         np.testing.assert_allclose(g.values[:, mask], e.values[:, mask], atol=1e-5)
         assert (g.values[:2, ~mask] == 0).all() and (g.values[2, ~mask] == 1).all()
-    everything = DetectorNet(
-        exact_net.feature_net,
-        net.forest.forest if net.forest else None,
-        _head_of(exact_net),
-        combine,
-        True,
-        _gate(-np.inf),
-    )
+    everything = _with_gate(exact_net, _gate(-np.inf))
     for e, g in zip(exact, probability_maps(everything, image, scales), strict=True):
         np.testing.assert_allclose(g.values, e.values, atol=1e-5)
 
@@ -180,3 +171,33 @@ def test_a_trained_gate_passes_signs_and_rejects_plain_background() -> None:
     gate = train_gate(train, held, GateTrainConfig(epochs=6, recall=0.95))
     assert gate.metadata["held_out_recall"] >= 0.95
     assert gate.metadata["held_out_pass_fraction"] < 0.5
+
+
+def test_a_model_file_whose_gate_does_not_fit_its_weights_is_a_clear_error(tmp_path: Path) -> None:
+    import json
+
+    from safetensors.torch import load_file, safe_open, save_file
+
+    from geosigns.errors import ModelFileError
+
+    net, _ = _detector()
+    model = DetectorModel(
+        feature_net=net.feature_net,
+        feature_info=random_feature_net()[1],
+        classes=("DE:237", "DE:240", "background"),
+        catalogue=tiny_catalogue(),
+        forest=net.forest.forest if net.forest else None,
+        head=_head_of(net),
+        combine="mean",
+        colour_cells=True,
+        gate=_gate(0.0),
+    )
+    path = save_model(model, tmp_path / "m.safetensors")
+    with safe_open(str(path), framework="pt") as handle:
+        header = dict(handle.metadata())
+    doc = json.loads(header["model"])
+    doc["gate"]["channels"] = [8, 16, 16]
+    header["model"] = json.dumps(doc)
+    save_file(load_file(str(path)), str(path), metadata=header)
+    with pytest.raises(ModelFileError, match="damaged geosigns detector model"):
+        load_model(path)
