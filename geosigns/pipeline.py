@@ -334,10 +334,12 @@ class _Todo:
 
     def report(self, started_s: float, n_frames: int | None = None, **counts: Any) -> None:
         """``n_frames``: the frames the stage handled, for its throughput ``frames_per_s``."""
+        elapsed_s = time.perf_counter() - started_s  # one clock reading for wall_s and frames_per_s
         if n_frames is not None:
-            elapsed = time.perf_counter() - started_s
-            counts["frames_per_s"] = round(n_frames / elapsed, 2) if n_frames and elapsed > 0 else None
-        self.store.write_report(self.stage, started_s, **counts, inputs=self.fingerprint, finished=True)
+            counts["frames_per_s"] = round(n_frames / elapsed_s, 2) if n_frames and elapsed_s > 0 else None
+        self.store.write_report(
+            self.stage, started_s, elapsed_s=elapsed_s, **counts, inputs=self.fingerprint, finished=True
+        )
         report = self.store.read_json(f"reports/{self.stage}.json")  # plain JSON types, as on a rerun
         self.reports[self.stage] = {**report, "reused": False}
         log.info("%s: %s", self.stage, {k: v for k, v in report.items() if k not in ("stage", "inputs")})

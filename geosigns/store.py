@@ -75,8 +75,12 @@ class TourStore:
     def read_json(self, name: str) -> Any:
         return json.loads(self.output(name).read_text(encoding="utf-8"))
 
-    def write_report(self, stage: str, started_s: float, **counts: Any) -> dict[str, Any]:
-        """The small per-stage JSON report: counts plus wall time."""
-        report = {"stage": stage, **counts, "wall_s": round(time.perf_counter() - started_s, 3)}
+    def write_report(
+        self, stage: str, started_s: float, elapsed_s: float | None = None, **counts: Any
+    ) -> dict[str, Any]:
+        """The small per-stage JSON report: counts plus wall time (``elapsed_s`` when the caller measured it)."""
+        if elapsed_s is None:
+            elapsed_s = time.perf_counter() - started_s
+        report = {"stage": stage, **counts, "wall_s": round(elapsed_s, 3)}
         self.write_json(f"reports/{stage}.json", report)
         return report

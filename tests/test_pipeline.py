@@ -254,7 +254,9 @@ def test_every_stage_reports_frames_per_second(first_run: Run) -> None:
     for stage in STAGES:
         report = reports[stage]
         frames = kept if stage == "detect" else 24
-        assert report["frames_per_s"] == pytest.approx(frames / report["wall_s"], rel=0.05, abs=0.5)
+        # wall_s is rounded to 1 ms and frames_per_s to 0.01: both come from one clock reading
+        low, high = frames / (report["wall_s"] + 0.0005), frames / max(report["wall_s"] - 0.0005, 1e-9)
+        assert low - 0.005 <= report["frames_per_s"] <= high + 0.005
     summary = first_run.result.summary()
     assert summary.count("frames/s") == len(STAGES)
 
