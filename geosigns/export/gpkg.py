@@ -3,6 +3,11 @@
 The whole package is written to a temporary file beside the target and renamed into place, so a
 crash never leaves a GeoPackage with only some of its layers (GeoPackage is a SQLite file; a partly
 written one would open and look valid).
+
+The file is GeoPackage 1.2 (GDAL's ``VERSION`` creation option): GDAL ≥ 3.7 writes 1.4 by default,
+which GDAL 3.6 (Debian 12, the QGIS LTR of that era) opens with "may only be partially supported";
+nothing written here needs 1.3/1.4. The SQLite header then says ``application_id`` 0x47504B47 ("GPKG")
+and ``user_version`` 10200.
 """
 
 from __future__ import annotations
@@ -11,6 +16,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from geosigns.atomic import atomic_path
 from geosigns.records import CRS
 
@@ -18,7 +25,15 @@ if TYPE_CHECKING:
     import geopandas as gpd
 
 #: Geometry type per known layer; an empty layer still gets the right type so QGIS styles it.
-LAYER_GEOMETRY = {"signs": "Point", "observations": "Point", "track": "LineString", "frames": "Point"}
+LAYER_GEOMETRY = {
+    "signs": "Point",
+    "observations": "Point",
+    "track": "LineString",
+    "frames": "Point",
+    "review": "Point",
+}
+GPKG_VERSION = "1.2"
+GPKG_USER_VERSION = 10200  # PRAGMA user_version of a GeoPackage 1.2 file
 
 
 def write_gpkg(path: Path, layers: Mapping[str, gpd.GeoDataFrame]) -> Path:
@@ -27,7 +42,7 @@ def write_gpkg(path: Path, layers: Mapping[str, gpd.GeoDataFrame]) -> Path:
 
     path = Path(path)
     with atomic_path(path) as tmp:
-        for name, gdf in layers.items():
+        for i, (name, gdf) in enumerate(layers.items()):
             out = _plain_columns(gdf.to_crs(CRS) if gdf.crs is not None and gdf.crs != CRS else gdf)
             if out.crs is None:
                 out = out.set_crs(CRS)
@@ -38,16 +53,20 @@ def write_gpkg(path: Path, layers: Mapping[str, gpd.GeoDataFrame]) -> Path:
                 driver="GPKG",
                 geometry_type=LAYER_GEOMETRY.get(name),
                 promote_to_multi=False,
+                dataset_options={"VERSION": GPKG_VERSION} if i == 0 else None,
             )
     return path
 
 
 def _plain_columns(gdf: gpd.GeoDataFrame) -> gpd.GeoDataFrame:
-    """GeoPackage columns hold scalars: join list/tuple cells (e.g. observation files) with ';'."""
+    """GeoPackage columns hold scalars: join list cells (e.g. a sign's frames) with ';'.
+
+    Lists read back from GeoJSON arrive as numpy arrays; they are joined the same way."""
     out = gdf.copy()
+    listy = list | tuple | np.ndarray
     for col in out.columns:
         if col == out.geometry.name or out[col].dtype != object:
             continue
-        if out[col].map(lambda v: isinstance(v, list | tuple)).any():
-            out[col] = out[col].map(lambda v: ";".join(map(str, v)) if isinstance(v, list | tuple) else v)
+        if out[col].map(lambda v: isinstance(v, listy)).any():
+            out[col] = out[col].map(lambda v: ";".join(map(str, v)) if isinstance(v, listy) else v)
     return out

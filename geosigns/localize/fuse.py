@@ -15,7 +15,9 @@
    miss and each distance estimate's mismatch. Because a pass's sightings share one offset, its GPS
    error is never averaged away within the pass; the covariance therefore keeps a GPS floor that does
    not shrink with more frames and shrinks as 1/√N over N independent passes.
-3. **Attributes.** ``accuracy_m`` is the 68 % radius of that covariance (× ``accuracy_scale``,
+3. **Attributes.** ``first_seen`` / ``last_seen`` (ISO 8601 UTC) and ``frames`` (the image files that
+   show the sign, in time order; ``<tour>/<file>`` when several tours are fused) let a mapper find its
+   photos; ``accuracy_m`` is the 68 % radius of that covariance (× ``accuracy_scale``,
    calibrated in ``benchmarks/localization``); ``direction`` is the circular mean of the camera
    headings + 180° (the sign faces the approaching rider); plates (catalogue kind ``plate``) close to
    a main sign that faces the same way join its ``traffic_sign`` value, e.g. ``DE:239,1022-10``.
@@ -55,6 +57,9 @@ SIGN_COLUMNS = (
     "score",
     "n_observations",
     "n_passes",
+    "first_seen",
+    "last_seen",
+    "frames",
 )
 _NO_LINK = 1e6  # "distance" of a pair that must not share a sign
 
@@ -472,6 +477,7 @@ def fuse(
         )
     owner = _attach_plates(groups, cfg)
 
+    several_tours = "tour" in obs and obs["tour"].nunique() > 1
     rows: list[dict[str, object]] = []
     sign_of_group = np.zeros(len(groups), dtype=int)
     for main in (g for g in groups if owner[g.label] == g.label):
@@ -479,6 +485,7 @@ def fuse(
         plates = sorted((g for g in members if g is not main), key=lambda g: g.top_y_px)
         member_labels = [g.label for g in members]
         sign_of_group[member_labels] = len(rows)
+        seen = obs.loc[np.isin(labels, member_labels)].sort_values("time_s", kind="stable")
         lon, lat = transformer.transform(main.xy[0], main.xy[1], direction="INVERSE")
         rows.append(
             {
@@ -489,6 +496,9 @@ def fuse(
                 "score": round(main.score, 4),
                 "n_observations": len(np.unique(s.file[np.isin(labels, member_labels)])),
                 "n_passes": main.n_passes,
+                "first_seen": _iso_time(float(seen["time_s"].iloc[0])),
+                "last_seen": _iso_time(float(seen["time_s"].iloc[-1])),
+                "frames": _frame_names(seen, several_tours),
                 "geometry": Point(lon, lat),
             }
         )
@@ -512,6 +522,19 @@ def _attach_plates(groups: list[_Group], cfg: LocalizeConfig) -> list[int]:
         if near:
             owner[plate.label] = min(near)[1]
     return owner
+
+
+def _iso_time(time_s: float) -> str:
+    """Epoch seconds → ISO 8601 UTC with milliseconds, as the track and frames layers write times."""
+    return pd.Timestamp(time_s, unit="s", tz="UTC").strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
+
+
+def _frame_names(seen: pd.DataFrame, several_tours: bool) -> list[str]:
+    """The distinct image files of a sign's sightings in time order (``<tour>/<file>`` across tours)."""
+    names = seen["file"].astype(str)
+    if several_tours:
+        names = seen["tour"].astype(str) + "/" + names
+    return list(dict.fromkeys(names))
 
 
 def _short_code(plate: str, main: str) -> str:

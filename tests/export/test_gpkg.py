@@ -74,3 +74,30 @@ def test_a_failed_write_leaves_the_old_file_and_no_temp_files(
         gpkg.write_gpkg(path, _layers(tables))
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["signs.gpkg", "tour"]
+
+
+def test_written_as_geopackage_1_2_which_gdal_3_6_reads_without_a_warning(
+    tables: Tables, tmp_path: Path
+) -> None:
+    import sqlite3
+
+    path = write_gpkg(tmp_path / "signs.gpkg", _layers(tables))
+    header = path.read_bytes()[:100]  # the SQLite header: user_version at 60, application_id at 68
+    assert int.from_bytes(header[60:64], "big") == gpkg.GPKG_USER_VERSION == 10200
+    assert header[68:72] == b"GPKG"
+    with sqlite3.connect(path) as db:
+        assert db.execute("PRAGMA application_id").fetchone()[0] == 0x47504B47
+        assert db.execute("PRAGMA user_version").fetchone()[0] == 10200
+        assert len(db.execute("SELECT table_name FROM gpkg_contents").fetchall()) == 4
+
+
+def test_lists_read_back_from_geojson_are_joined_too(tmp_path: Path) -> None:
+    import numpy as np
+
+    signs = gpd.GeoDataFrame(
+        {"traffic_sign": ["DE:240"], "frames": [np.array(["a.jpg", "b.jpg"])]},
+        geometry=[Point(13.4, 52.5)],
+        crs="EPSG:4326",
+    )
+    path = write_gpkg(tmp_path / "s.gpkg", {"signs": signs})
+    assert gpd.read_file(path, layer="signs").loc[0, "frames"] == "a.jpg;b.jpg"

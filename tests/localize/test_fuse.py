@@ -137,3 +137,20 @@ def test_the_same_sign_from_two_tours_stays_one_sign_but_neighbours_do_not_merge
     _, signs = fuse(obs, CAT, CFG)
     assert len(signs) == 2 and (signs["n_passes"] == 2).all()
     assert _errors(signs, truth).max() < 0.6  # the two passes' GPS errors nearly cancel
+
+
+def test_signs_say_when_they_were_seen_and_in_which_frames() -> None:
+    obs, _ = _observe([TrueSign("DE:240", 60.0, 4.0)])
+    _, signs = fuse(obs, CAT, CFG)
+    sign = signs.iloc[0]
+    seen = obs.sort_values("time_s")
+    assert sign["frames"] == list(dict.fromkeys(seen["file"]))
+    assert len(sign["frames"]) == sign["n_observations"]
+    first = pd.Timestamp(sign["first_seen"])
+    assert first.tzinfo is not None and sign["first_seen"].endswith("Z")
+    assert first.timestamp() == pytest.approx(seen["time_s"].iloc[0], abs=1e-3)
+    assert pd.Timestamp(sign["last_seen"]).timestamp() == pytest.approx(seen["time_s"].iloc[-1], abs=1e-3)
+    # fused across tours, a frame is named with its tour
+    both = pd.concat([obs.assign(tour="a"), obs.assign(tour="b")], ignore_index=True)
+    _, fused = fuse(gpd.GeoDataFrame(both, crs=obs.crs), CAT, CFG)
+    assert all(f.split("/")[0] in {"a", "b"} for f in fused["frames"].iloc[0])
