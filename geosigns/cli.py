@@ -162,7 +162,7 @@ def train_features(
 ) -> None:
     """Train the feature network CNN^F on GTSRB and write it as a safetensors model file."""
     from geosigns.detect.features import save_feature_net
-    from geosigns.detect.train_features import TrainConfig, train_feature_net
+    from geosigns.train.feature_net import TrainConfig, train_feature_net
 
     if out_file.exists() and not force:
         raise OutputExistsError(f"{out_file} exists; pass --force to overwrite it")
@@ -196,8 +196,8 @@ def train_features(
 def evaluate_features(gtsrb_dir: Path, model_path: Path | None, fmt: str) -> None:
     """Accuracy of the feature network's classifier on the GTSRB test images of its classes."""
     from geosigns.detect.features import load_feature_net
-    from geosigns.detect.gtsrb import CLASS_NAMES
-    from geosigns.detect.train_features import evaluate_feature_net
+    from geosigns.train.feature_net import evaluate_feature_net
+    from geosigns.train.gtsrb import CLASS_NAMES
 
     net, info = load_feature_net(model_path)
     result = evaluate_feature_net(net, info, gtsrb_dir)
@@ -320,7 +320,7 @@ def train_forest_command(
     from geosigns.detect import save_model
     from geosigns.detect.forest import ForestConfig
     from geosigns.detect.model import ScaleConfig
-    from geosigns.detect.training import TrainConfig, TrainingData, train_from_files
+    from geosigns.train.detector import TrainConfig, TrainingData, train_from_files
 
     if out_path.exists() and not force:
         raise OutputExistsError(f"{out_path} exists; pass --force to overwrite it")
@@ -504,7 +504,7 @@ def simulate(
     force: bool,
 ) -> None:
     """Write a simulated tour with its ground truth (sign positions, true boxes, true track)."""
-    from geosigns.localize.simulate import SimulationConfig, simulate_tour
+    from geosigns.simulate.tour import SimulationConfig, simulate_tour
 
     if synthetic and ride is not None:
         raise click.UsageError("--synthetic and --ride exclude each other")

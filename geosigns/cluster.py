@@ -75,7 +75,7 @@ def read_frames(images_dir: Path, names: Sequence[str]) -> list[Frame]:
 
 
 def decode_frames(frames: Sequence[Frame]) -> list[Decoded]:
-    from geosigns.detect.examples import decode_image
+    from geosigns.images import decode_image
 
     decoded: list[Decoded] = []
     for name, data in frames:

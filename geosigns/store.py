@@ -78,7 +78,7 @@ class TourStore:
     def write_report(
         self, stage: str, started_s: float, elapsed_s: float | None = None, **counts: Any
     ) -> dict[str, Any]:
-        """The small per-stage JSON report: counts plus wall time (``elapsed_s`` when the caller measured it)."""
+        """The small per-stage JSON report: counts plus wall time (``elapsed_s`` if the caller timed it)."""
         if elapsed_s is None:
             elapsed_s = time.perf_counter() - started_s
         report = {"stage": stage, **counts, "wall_s": round(elapsed_s, 3)}

@@ -15,8 +15,8 @@ import pandas as pd
 import torch
 
 import geosigns.cluster as cluster
-from geosigns.localize.simulate import SimulationConfig, simulate_tour
 from geosigns.pipeline import ProcessResult
+from geosigns.simulate.tour import SimulationConfig, simulate_tour
 
 STAGES = ["ingest", "filter", "detect", "localize", "export"]
 # keep about a third of this short ride's frames (the defaults are tuned for long real rides), and only
@@ -34,11 +34,11 @@ def make_sim_tour(root: Path) -> Path:
 def make_model(sim_tour: Path, folder: Path) -> Path:
     """A tiny real detector: random CNN features, a 10-tree forest fitted on the tour's true boxes."""
     from geosigns.catalogue import load_catalogue
-    from geosigns.detect.examples import read_box_csv, sample_background
     from geosigns.detect.features import FeatureNet, FeatureNetInfo
     from geosigns.detect.forest import ForestConfig
     from geosigns.detect.model import ScaleConfig, save_model
-    from geosigns.detect.training import TrainConfig, train_detector
+    from geosigns.train.detector import TrainConfig, train_detector
+    from geosigns.train.examples import read_box_csv, sample_background
 
     torch.set_num_threads(1)
     torch.manual_seed(0)

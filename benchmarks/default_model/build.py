@@ -1,8 +1,8 @@
 """Build the shipped default detector (the paper's cyclist signs) and its report: 15 examples vs more.
 
 There are no public photos of most of these signs, so examples are rendered from drawings (two per class:
-the official drawing in ``../shared/data/signs/DE-png`` and the project's own, ``geosigns.localize.drawings``,
-which the simulator paints into sample tours) with :mod:`geosigns.detect.synth`, composited onto GTSDB
+the official drawing in ``../shared/data/signs/DE-png`` and the project's own, ``geosigns.simulate.drawings``,
+which the simulator paints into sample tours) with :mod:`geosigns.train.synth`, composited onto GTSDB
 street frames. DE:267 exists in GTSRB (class 17): half of its examples are real GTSRB crops, one per
 physical sign (track). Everything else the forest sees is a negative: 2,000 random background patches
 (the paper), real GTSDB signs of other classes and rendered non-target signs as ``other``, and one round of
@@ -40,15 +40,17 @@ import torch
 from geosigns.catalogue import Catalogue, load_catalogue
 from geosigns.config import DetectConfig
 from geosigns.detect import boxes as bx
-from geosigns.detect import synth
 from geosigns.detect.detector import model_scales
-from geosigns.detect.examples import ExampleSet, crop_window, read_box_csv, sample_background
 from geosigns.detect.fcn import ScaleMap, combine_probabilities, feature_maps
 from geosigns.detect.features import SIGN_FRACTION, load_feature_net
 from geosigns.detect.forest import ForestConfig
 from geosigns.detect.model import BACKGROUND, OTHER, DetectorModel, ScaleConfig, save_model
-from geosigns.detect.training import TrainConfig, train_detector
+from geosigns.evaluate import detection as ev
+from geosigns.images import read_image
 from geosigns.provenance import git_revision
+from geosigns.train import synth
+from geosigns.train.detector import TrainConfig, train_detector
+from geosigns.train.examples import ExampleSet, crop_window, read_box_csv, sample_background
 
 log = logging.getLogger("default_model")
 
@@ -90,7 +92,7 @@ class EvalImage:
 
 def sign_templates(catalogue: Catalogue) -> list[synth.Template]:
     """Two drawings per class: the official one (../shared) and the project's own (what sample tours show)."""
-    from geosigns.localize import drawings
+    from geosigns.simulate import drawings
 
     out = []
     for sign in catalogue.signs:
@@ -98,7 +100,7 @@ def sign_templates(catalogue: Catalogue) -> list[synth.Template]:
         png = SIGNS_PNG / Path(sign.template).with_suffix(".png").name
         out.append(synth.template_from_png(png, sign.code))
         rgba = cv2.cvtColor(np.ascontiguousarray(drawings.draw_sign(sign)), cv2.COLOR_BGRA2RGBA)
-        out.append(synth.Template(sign.code, rgba, f"geosigns.localize.drawings:{sign.code}"))
+        out.append(synth.Template(sign.code, rgba, f"geosigns.simulate.drawings:{sign.code}"))
     return out
 
 
@@ -213,7 +215,7 @@ def real_267_images() -> list[EvalImage]:
     for number in sorted(gt):
         boxes = [(b, "DE:267") for b, c in gt[number] if c == GTSRB_267]
         if boxes:
-            rgb = synth.read_image_rgb(GTSDB / f"{number:05d}.jpg")
+            rgb = read_image(GTSDB / f"{number:05d}.jpg")
             out.append(EvalImage(f"gtsdb/{number:05d}", rgb, truth_boxes(boxes)))
     return out
 
@@ -317,7 +319,7 @@ def score(
     truths = [im.truth for im in images]
     per_class: dict[str, Any] = {}
     for code in codes:
-        ranked = bx.rank_class(detections, truths, code)
+        ranked = ev.rank_class(detections, truths, code)
         if ranked.n_truth == 0:
             continue
         kept = ranked.scores >= thresholds.get(code, np.inf)
@@ -326,7 +328,7 @@ def score(
         precision = tp / n_det if n_det else float("nan")
         recall = tp / ranked.n_truth
         per_class[code] = {
-            "ap": round(bx.average_precision(ranked), 4),
+            "ap": round(ev.average_precision(ranked), 4),
             "n_truth": ranked.n_truth,
             "precision": round(precision, 4),
             "recall": round(recall, 4),
@@ -355,7 +357,7 @@ def all_false_positives(
         t_c = np.array([thresholds.get(c, np.inf) for c in det.labels])
         kept = det.take(np.flatnonzero(det.scores >= t_c))
         for code in np.unique(kept.labels):
-            ranked = bx.rank_class([kept], [image.truth], code)
+            ranked = ev.rank_class([kept], [image.truth], code)
             n += int((~ranked.true_positive).sum())
     return n
 
@@ -369,7 +371,7 @@ def tune_thresholds(
     median of the other classes' thresholds instead (a small validation set must not switch a class off).
     """
     truths = [im.truth for im in images]
-    tuned = {code: bx.best_f1_threshold(bx.rank_class(detections, truths, code))[0] for code in codes}
+    tuned = {code: ev.best_f1_threshold(ev.rank_class(detections, truths, code))[0] for code in codes}
     finite_values = [t for t in tuned.values() if np.isfinite(t)]
     fallback = float(np.median(finite_values)) if finite_values else 0.5
     for code, t in tuned.items():
@@ -618,8 +620,8 @@ def markdown(report: dict[str, Any]) -> str:
         f"Classes: {', '.join(report['classes'])}. The paper's tenth class, 9001, is left out: it is not",
         "an identifiable sign code.",
         "",
-        "Examples per class: rendered by `geosigns.detect.synth` from two drawings per class (the",
-        "official drawing and the project's own `geosigns.localize.drawings`, alternating) onto GTSDB",
+        "Examples per class: rendered by `geosigns.train.synth` from two drawings per class (the",
+        "official drawing and the project's own `geosigns.simulate.drawings`, alternating) onto GTSDB",
         "training frames; for DE:267 half of them are real GTSRB class-17 crops, one per physical sign.",
         "Each rendered image is one example (its perspective, light, blur, occlusion, pole, companion",
         "plate and JPEG artefacts are the augmentation of the drawing). Negatives: "

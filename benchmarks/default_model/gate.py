@@ -41,16 +41,17 @@ import torch.nn.functional as F
 
 from geosigns.config import DetectConfig
 from geosigns.detect import boxes as bx
-from geosigns.detect import load_model, save_model, synth
+from geosigns.detect import load_model, save_model
 from geosigns.detect.detector import model_scales
-from geosigns.detect.examples import read_image
 from geosigns.detect.fcn import ScaleMap, probability_maps, resize_image
 from geosigns.detect.features import preprocess
 from geosigns.detect.gate import WindowGate
 from geosigns.detect.model import DetectorModel
-from geosigns.detect.train_gate import GateTrainConfig, gate_samples, train_gate
-from geosigns.localize.simulate import SimulationConfig, simulate_tour
+from geosigns.images import read_image
 from geosigns.provenance import git_revision
+from geosigns.simulate.tour import SimulationConfig, simulate_tour
+from geosigns.train import synth
+from geosigns.train.gate import GateTrainConfig, gate_samples, train_gate
 
 log = logging.getLogger("gate")
 HERE = Path(__file__).resolve().parent
@@ -82,9 +83,7 @@ def real_frames(numbers: Sequence[int]) -> list[build.EvalImage]:
             np.ones(len(found)),
             np.array(["sign"] * len(found), dtype=object),
         )
-        out.append(
-            build.EvalImage(f"gtsdb/{n:05d}", synth.read_image_rgb(build.GTSDB / f"{n:05d}.jpg"), boxes)
-        )
+        out.append(build.EvalImage(f"gtsdb/{n:05d}", read_image(build.GTSDB / f"{n:05d}.jpg"), boxes))
     return out
 
 

@@ -29,6 +29,7 @@ import torch
 from geosigns.config import DetectConfig
 from geosigns.detect import boxes as bx
 from geosigns.detect import detect_images, load_model
+from geosigns.evaluate import detection as ev
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
@@ -58,7 +59,7 @@ def match(truth: pd.DataFrame, found: pd.DataFrame, files: Sequence[str]) -> pd.
             for k in range(len(dc)):
                 if len(tc):
                     best = int(np.argmax(overlaps[k]))
-                    if overlaps[k, best] > bx.MATCH_IOU and not used[best]:
+                    if overlaps[k, best] > ev.MATCH_IOU and not used[best]:
                         used[best] = True
                         continue
                 false_by_class[code] = false_by_class.get(code, 0) + 1

@@ -25,8 +25,8 @@ import torch
 import torch.nn.functional as F
 
 from geosigns.detect.features import load_feature_net, output_size
-from geosigns.detect.gtsrb import CLASS_NAMES
-from geosigns.detect.train_features import evaluate_feature_net
+from geosigns.train.feature_net import evaluate_feature_net
+from geosigns.train.gtsrb import CLASS_NAMES
 
 HERE = Path(__file__).resolve().parent
 REPO = Path(__file__).resolve().parents[2]

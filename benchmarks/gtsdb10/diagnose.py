@@ -32,7 +32,8 @@ def main() -> int:
     if not (run.GTSDB / "gt.txt").exists() or not boxes_file.exists():
         print(f"skip: needs ../shared and {boxes_file} (run benchmarks/gtsdb10/run.py first)")
         return 0
-    from geosigns.detect.boxes import iou_matrix, rank_class
+    from geosigns.detect.boxes import iou_matrix
+    from geosigns.evaluate.detection import rank_class
 
     gt = run.read_gtsdb()
     truth = [run.truth_boxes(gt, n) for n in test]

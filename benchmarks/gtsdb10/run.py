@@ -133,9 +133,9 @@ def few_shot_crops(index: pd.DataFrame, rng: np.random.Generator) -> tuple[pd.Da
 
 
 def crops_of(rows: pd.DataFrame) -> np.ndarray:
-    from geosigns.detect.examples import read_image
     from geosigns.detect.features import PATCH_PX, SIGN_FRACTION
-    from geosigns.detect.gtsrb import crop_sign
+    from geosigns.images import read_image
+    from geosigns.train.gtsrb import crop_sign
 
     return np.stack(
         [
@@ -160,8 +160,8 @@ def _init_worker(features_path: str) -> None:
 
 
 def _extract(job: tuple[int, str]) -> int:
-    from geosigns.detect.examples import read_image
     from geosigns.detect.fcn import feature_maps
+    from geosigns.images import read_image
 
     n, out = job
     maps = feature_maps(_WORKER["features"], read_image(image_path(n)), ALL_SCALES)
@@ -211,9 +211,9 @@ def load_maps(cache: Path, n: int, colour: bool = False) -> list[Any]:
     if not colour:
         return maps
     from geosigns.detect.colour import ColourCells
-    from geosigns.detect.examples import read_image
     from geosigns.detect.fcn import resize_image
     from geosigns.detect.features import preprocess
+    from geosigns.images import read_image
 
     image = read_image(image_path(n))
     cells = ColourCells()
@@ -359,8 +359,8 @@ def _init_scorer(staging: str, names: list[str], firsts: list[int], cache: str) 
 
 def _score(n: int) -> list[Any]:
     from geosigns.detect.boxes import candidates, select_boxes
-    from geosigns.detect.examples import read_image
     from geosigns.detect.fcn import ScaleMap, combine_probabilities, feature_maps
+    from geosigns.images import read_image
 
     if (_WORKER["cache"] / f"{n:05d}.npz").exists():  # the same maps, stored by start_caching
         maps = load_maps(_WORKER["cache"], n, _WORKER["features"].colour is not None)
@@ -488,10 +488,10 @@ def prepare(
     """Split, few-shot crops, background patches and their features; feature maps of the named split parts
     cached (the mining images always)."""
     from geosigns.catalogue import load_catalogue
-    from geosigns.detect.examples import augment, sample_background
     from geosigns.detect.features import load_feature_net
-    from geosigns.detect.gtsrb import read_index
-    from geosigns.detect.training import patch_features
+    from geosigns.train.detector import patch_features
+    from geosigns.train.examples import augment, sample_background
+    from geosigns.train.gtsrb import read_index
 
     catalogue = load_catalogue(HERE / "catalogue.toml")
     gt = read_gtsdb()
@@ -548,7 +548,7 @@ def train_variants(setup: Setup, recipe: Recipe, wanted: list[Variant], cache: P
     from geosigns.detect.fcn import feature_dim
     from geosigns.detect.forest import ForestConfig
     from geosigns.detect.model import ScaleConfig
-    from geosigns.detect.training import TrainConfig, fit_detector
+    from geosigns.train.detector import TrainConfig, fit_detector
 
     x = setup.x
     aug_labels = np.repeat(setup.shot_labels, AUGMENT_COPIES)
@@ -599,7 +599,7 @@ def tune_thresholds(
 ) -> dict[str, Any]:
     """Per-class t_c by best F1 on validation images; returns {variant: {val_mAP, val_AP, thresholds}}
     and stores the thresholds in ``models``."""
-    from geosigns.detect.boxes import average_precision, best_f1_threshold, rank_class
+    from geosigns.evaluate.detection import average_precision, best_f1_threshold, rank_class
 
     out: dict[str, Any] = {}
     for v in wanted:
@@ -649,8 +649,8 @@ def main() -> int:
         print(skip)
         return 0
     torch.set_num_threads(2)
-    from geosigns.detect.boxes import average_precision, precision_recall, rank_class
     from geosigns.detect.model import save_model
+    from geosigns.evaluate.detection import average_precision, precision_recall, rank_class
 
     started = time.time()
     recipe = recipe_from(args)

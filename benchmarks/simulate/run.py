@@ -1,6 +1,6 @@
 """How faithful the simulator is: its sign drawings against the official ones, its GPS error, its speed.
 
-1. Drawings: each of the project's own drawings (``geosigns/localize/drawings.py``) and each official
+1. Drawings: each of the project's own drawings (``geosigns/simulate/drawings.py``) and each official
    drawing (``../shared/data/signs/DE-png``, rendered from Wikimedia Commons) is reduced to a 32×32 RGB
    patch on grey — the detector's window size — and compared by normalised cross-correlation. A drawing
    is faithful when it correlates best with its own official sign, clearly above every other class.
@@ -28,9 +28,9 @@ import cv2
 import numpy as np
 
 from geosigns.catalogue import load_catalogue
-from geosigns.localize.drawings import draw_sign
-from geosigns.localize.simulate import SimulationConfig, simulate_gps, simulate_tour
-from geosigns.localize.trajectory import LocalFrame, synthetic_trajectory
+from geosigns.simulate.drawings import draw_sign
+from geosigns.simulate.tour import SimulationConfig, simulate_gps, simulate_tour
+from geosigns.simulate.trajectory import LocalFrame, synthetic_trajectory
 
 HERE = Path(__file__).resolve().parent
 REPO = Path(__file__).resolve().parents[2]

@@ -42,8 +42,8 @@ import torch
 from geosigns.config import DetectConfig
 from geosigns.detect import load_model
 from geosigns.detect.detector import detect_image, model_scales
-from geosigns.detect.examples import read_image
 from geosigns.detect.features import output_size
+from geosigns.images import read_image
 from geosigns.provenance import git_revision
 
 HERE = Path(__file__).resolve().parent
@@ -104,9 +104,9 @@ def patchwise_s(frame: Path, windows: int) -> dict[str, Any]:
     """Per-window cost of the patch-wise classifier, extrapolated to ``windows`` windows."""
     from sklearn.ensemble import RandomForestClassifier
 
-    from geosigns.detect.examples import crop_window
     from geosigns.detect.fcn import FcnFeatures
     from geosigns.detect.features import preprocess
+    from geosigns.train.examples import crop_window
 
     model = load_model(None)
     image = read_image(frame)
@@ -180,7 +180,7 @@ def main() -> int:
     if not REF.exists():
         print(f"skip: reference workload {REF} not found (../shared beside the repository)")
         return 0
-    from geosigns.localize.simulate import SimulationConfig, simulate_tour
+    from geosigns.simulate.tour import SimulationConfig, simulate_tour
 
     tour = args.work / "tour-1080p"
     if not (tour / "frames.csv").exists():

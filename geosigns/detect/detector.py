@@ -12,10 +12,10 @@ import pandas as pd
 
 from geosigns.config import DetectConfig
 from geosigns.detect.boxes import Boxes, candidates, select_boxes
-from geosigns.detect.examples import read_image
 from geosigns.detect.fcn import Floor, Timings, probability_maps, scale_factors
 from geosigns.detect.model import DetectorModel
 from geosigns.errors import DatasetError
+from geosigns.images import read_image
 from geosigns.records import DETECTION_COLUMNS
 
 log = logging.getLogger(__name__)

@@ -3,7 +3,7 @@
 On a street frame fewer than 0.2 % of the windows reach a sign score of t_min, yet the exact path runs
 CNN^F, the colour cells, the forest and the head on every window of eight scales. The gate is a cascade's
 first stage in the manner of Viola & Jones: a network of about 3 % of CNN^F's cost per pixel, trained
-(:mod:`geosigns.detect.train_gate`) to say whether a window holds a sign of about the window's size.
+(:mod:`geosigns.train.gate`) to say whether a window holds a sign of about the window's size.
 Only tiles around the windows it passes go through the detector; every other window is background.
 The windows it passes are scored by the same network as without it (to float rounding), so what changes
 is a sign window the gate wrongly rejects (recall) and a background window it rejects (fewer false

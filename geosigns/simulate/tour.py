@@ -47,14 +47,14 @@ from geosigns import __version__
 from geosigns.catalogue import Catalogue, SignClass, load_catalogue
 from geosigns.errors import DatasetError, GeosignsError, OutputExistsError
 from geosigns.export.geojson import write_geojson
-from geosigns.localize.drawings import draw_sign, draw_sign_back, drawable_codes
-from geosigns.localize.trajectory import (
+from geosigns.records import CRS, DETECTION_COLUMNS
+from geosigns.simulate.drawings import draw_sign, draw_sign_back, drawable_codes
+from geosigns.simulate.trajectory import (
     LocalFrame,
     Trajectory,
     ride_trajectory,
     synthetic_trajectory,
 )
-from geosigns.records import CRS, DETECTION_COLUMNS
 
 log = logging.getLogger(__name__)
 

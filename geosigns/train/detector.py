@@ -16,7 +16,12 @@ import torch
 from sklearn.linear_model import LogisticRegression
 
 from geosigns.catalogue import Catalogue
-from geosigns.detect.examples import (
+from geosigns.detect.fcn import FcnFeatures, LinearHead, feature_dim
+from geosigns.detect.features import FeatureNet, FeatureNetInfo, preprocess
+from geosigns.detect.forest import ForestConfig, forest_to_arrays, train_forest
+from geosigns.detect.model import BACKGROUND, NON_SIGN, OTHER, DetectorModel, ScaleConfig
+from geosigns.errors import DatasetError
+from geosigns.train.examples import (
     IMAGE_SUFFIXES,
     ExampleSet,
     augment,
@@ -25,11 +30,6 @@ from geosigns.detect.examples import (
     read_crop_folder,
     sample_background,
 )
-from geosigns.detect.fcn import FcnFeatures, LinearHead, feature_dim
-from geosigns.detect.features import FeatureNet, FeatureNetInfo, preprocess
-from geosigns.detect.forest import ForestConfig, forest_to_arrays, train_forest
-from geosigns.detect.model import BACKGROUND, NON_SIGN, OTHER, DetectorModel, ScaleConfig
-from geosigns.errors import DatasetError
 
 log = logging.getLogger(__name__)
 

@@ -18,8 +18,9 @@ import cv2
 import numpy as np
 
 from geosigns.detect.features import PATCH_PX, SIGN_FRACTION
-from geosigns.detect.gtsrb import crop_sign
 from geosigns.errors import DatasetError
+from geosigns.images import read_image
+from geosigns.train.gtsrb import crop_sign
 
 log = logging.getLogger(__name__)
 
@@ -63,20 +64,6 @@ class ExampleSet:
     def counts(self) -> dict[str, int]:
         codes, n = np.unique(self.labels.astype(str), return_counts=True)
         return dict(zip(codes.tolist(), n.tolist(), strict=True))
-
-
-def read_image(path: Path) -> np.ndarray:
-    """An image file as uint8 RGB (H, W, 3); DatasetError when it cannot be decoded."""
-    return decode_image(path.read_bytes() if path.is_file() else None, str(path))
-
-
-def decode_image(data: bytes | None, name: str) -> np.ndarray:
-    """Image file bytes (JPEG/PNG/PPM) as uint8 RGB; DatasetError naming ``name`` when they are not one."""
-    buffer = np.frombuffer(data, dtype=np.uint8) if data else None
-    image = cv2.imdecode(buffer, cv2.IMREAD_COLOR) if buffer is not None else None
-    if image is None:
-        raise DatasetError(f"cannot read image {name}: missing or not a JPEG/PNG/PPM file")
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
 def crop_window(image_rgb: np.ndarray, window_xyxy: Sequence[float], out_px: int = PATCH_PX) -> np.ndarray:

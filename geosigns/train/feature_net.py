@@ -31,7 +31,7 @@ from geosigns.detect.features import (
     normalize,
     preprocess,
 )
-from geosigns.detect.gtsrb import N_CLASSES, load_crops
+from geosigns.train.gtsrb import N_CLASSES, load_crops
 
 log = logging.getLogger(__name__)
 

@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 
 from geosigns.errors import DatasetError
+from geosigns.images import read_image
 
 log = logging.getLogger(__name__)
 
@@ -146,13 +147,6 @@ def template_from_png(path: Path, code: str) -> Template:
     return Template(code=code, rgba=cv2.cvtColor(data, cv2.COLOR_BGRA2RGBA), source=str(path))
 
 
-def read_image_rgb(path: Path) -> np.ndarray:
-    data = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if data is None:
-        raise DatasetError(f"cannot read image {path}; expected a JPEG/PNG/PPM file")
-    return cv2.cvtColor(data, cv2.COLOR_BGR2RGB)
-
-
 def read_gtsdb_boxes(gt_path: Path) -> dict[int, list[tuple[BoxXyxy, int]]]:
     """GTSDB ``gt.txt`` (``ImgNo.ppm;x1;y1;x2;y2;ClassId``, inclusive pixels) → image number → boxes.
 
@@ -199,7 +193,7 @@ def gtsdb_backgrounds(
         path = gtsdb_dir / f"{number:05d}.jpg"
         if not path.exists():
             raise DatasetError(f"GTSDB image {path} is missing; expected {gtsdb_dir} to hold 00000.jpg ...")
-        out.append(Background(read_image_rgb(path), tuple(b for b, _ in annotated), str(path)))
+        out.append(Background(read_image(path), tuple(b for b, _ in annotated), str(path)))
     if not out:
         raise DatasetError(f"no usable GTSDB background among {len(numbers)} image numbers in {gtsdb_dir}")
     return out

@@ -1,4 +1,4 @@
-"""Candidate boxes, NMS, the parts bonus, thresholds and the AP / F1 used to tune and score them."""
+"""Candidate boxes, NMS, the parts bonus and the per-class thresholds."""
 
 from __future__ import annotations
 
@@ -8,11 +8,8 @@ import pytest
 from geosigns.detect.boxes import (
     Boxes,
     add_part_bonus,
-    average_precision,
-    best_f1_threshold,
     candidates,
     nms,
-    rank_class,
     select_boxes,
 )
 from geosigns.detect.fcn import ScaleMap
@@ -57,24 +54,3 @@ def test_select_applies_class_thresholds_after_global_nms() -> None:
     out = select_boxes(boxes, {}, class_nms_iou=0.5, nms_iou=0.5, thresholds={"x": 0.3, "y": 0.8})
     # y wins the overlap globally but misses its threshold; the far x box passes
     assert out.labels.tolist() == ["x"] and out.scores.tolist() == [0.4]
-
-
-def test_ap_and_best_f1_threshold_on_a_known_ranking() -> None:
-    truth = [_boxes([(0, 0, 10, 10, 1, "c"), (20, 20, 30, 30, 1, "c")])]
-    det = [
-        _boxes(
-            [
-                (0, 0, 10, 10, 0.9, "c"),
-                (50, 50, 60, 60, 0.8, "c"),
-                (20, 20, 30, 31, 0.7, "c"),
-                (0, 0, 10, 10, 0.6, "c"),
-            ]
-        )
-    ]
-    ranked = rank_class(det, truth, "c")
-    assert ranked.true_positive.tolist() == [True, False, True, False]  # the duplicate is a false positive
-    # precision 1 up to recall 0.5, then 2/3 at recall 1
-    assert average_precision(ranked) == pytest.approx(0.5 * 1 + 0.5 * 2 / 3)
-    threshold, f1 = best_f1_threshold(ranked)
-    assert threshold == pytest.approx(0.7) and f1 == pytest.approx(0.8)
-    assert np.isnan(average_precision(rank_class(det, [Boxes.empty()], "c")))

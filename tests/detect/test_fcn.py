@@ -12,7 +12,7 @@ from geosigns.detect.colour import COLOUR_DIM
 from geosigns.detect.fcn import COMBINE_MODES, DetectorNet, probability_maps, scale_factors
 from geosigns.detect.features import FEATURE_DIM, PATCH_PX, STRIDE_PX
 from geosigns.detect.forest import ForestConfig, forest_to_arrays, train_forest
-from geosigns.detect.training import fit_linear_head, patch_features
+from geosigns.train.detector import fit_linear_head, patch_features
 
 
 def test_cli_offers_every_combine_mode() -> None:

@@ -17,8 +17,8 @@ from geosigns.detect.features import output_size, preprocess
 from geosigns.detect.forest import ForestConfig, forest_to_arrays, train_forest
 from geosigns.detect.gate import TILE_POSITIONS, GateNet, WindowGate, pass_mask, tile_origins
 from geosigns.detect.model import DetectorModel, load_model, save_model
-from geosigns.detect.train_gate import GateSample, GateTrainConfig, train_gate, window_labels
-from geosigns.detect.training import fit_linear_head, patch_features
+from geosigns.train.detector import fit_linear_head, patch_features
+from geosigns.train.gate import GateSample, GateTrainConfig, train_gate, window_labels
 
 
 @pytest.mark.parametrize(("height", "width"), [(32, 32), (40, 50), (101, 77), (250, 333)])

@@ -11,12 +11,12 @@ import torch
 from detector_fixtures import coloured_patches, random_feature_net, tiny_catalogue
 from safetensors.torch import save_file
 
-from geosigns.detect.examples import ExampleSet
 from geosigns.detect.features import save_feature_net
 from geosigns.detect.forest import ForestConfig
 from geosigns.detect.model import MODEL_FILE, README_FILE, load_model, save_model
-from geosigns.detect.training import TrainConfig, fit_detector, patch_features, train_detector
 from geosigns.errors import DatasetError, ModelFileError
+from geosigns.train.detector import TrainConfig, fit_detector, patch_features, train_detector
+from geosigns.train.examples import ExampleSet
 
 
 def _examples(rng: np.random.Generator) -> tuple[ExampleSet, ExampleSet]:

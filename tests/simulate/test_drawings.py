@@ -7,7 +7,7 @@ import pytest
 
 from geosigns.catalogue import SignClass, load_catalogue
 from geosigns.errors import GeosignsError
-from geosigns.localize.drawings import BLUE, RED, WHITE, draw_sign, draw_sign_back, drawable_codes
+from geosigns.simulate.drawings import BLUE, RED, WHITE, draw_sign, draw_sign_back, drawable_codes
 
 CATALOGUE = load_catalogue()
 

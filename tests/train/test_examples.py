@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from geosigns.detect.examples import read_box_csv, read_crop_folder, sample_background
 from geosigns.errors import DatasetError
+from geosigns.train.examples import read_box_csv, read_crop_folder, sample_background
 
 CODES = ["DE:237", "DE:240"]
 

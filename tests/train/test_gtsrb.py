@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from gtsrb_fixtures import ROI_XYXY, make_kaggle, make_official, sign_image
 
-from geosigns.detect.gtsrb import crop_sign, load_crops, read_index
 from geosigns.errors import DatasetError
+from geosigns.train.gtsrb import crop_sign, load_crops, read_index
 
 
 @pytest.mark.parametrize("ext", ["png", "jpg", "ppm"])
@@ -92,7 +92,7 @@ def test_unreadable_images_are_reported_and_skipped(tmp_path: Path, caplog: pyte
     root = make_kaggle(tmp_path)
     (root / "Train" / "0" / "00000_00001.png").write_bytes(b"not an image")
     (root / "Train" / "3" / "00003_00002.png").unlink()
-    with caplog.at_level(logging.WARNING, logger="geosigns.detect.gtsrb"):
+    with caplog.at_level(logging.WARNING, logger="geosigns.train.gtsrb"):
         train = load_crops(root, "train", out_px=32, sign_fraction=0.75)
     assert len(train.images) == 4 and train.class_ids.tolist() == [0, 0, 3, 3]
     assert len(train.skipped) == 2 and all("not a readable image" in s for s in train.skipped)

@@ -6,8 +6,9 @@ import cv2
 import numpy as np
 import pytest
 
-from geosigns.detect import synth
 from geosigns.errors import DatasetError
+from geosigns.images import read_image
+from geosigns.train import synth
 
 RED = (220, 20, 20)
 BLUE = (20, 40, 200)
@@ -150,7 +151,7 @@ def test_write_box_dataset_round_trips(tmp_path: Path) -> None:
     assert len(rows) == 3
     for row, im in zip(rows, images, strict=True):
         assert (tmp_path / "set" / row["image"]).is_file()
-        assert np.array_equal(synth.read_image_rgb(tmp_path / "set" / row["image"]), im.rgb)
+        assert np.array_equal(read_image(tmp_path / "set" / row["image"]), im.rgb)
         assert tuple(int(row[k]) for k in ("x1", "y1", "x2", "y2")) == im.boxes[0].box_xyxy
     assert not list((tmp_path / "set").glob("*.tmp"))
 

@@ -1,0 +1,1 @@
+"""Evaluation shared by training and benchmarks: detection AP and matching (:mod:`.detection`)."""
