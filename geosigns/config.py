@@ -3,19 +3,131 @@
 Each stage reads only its own section. Unknown keys in a config file are an error (typos must not
 silently fall back to defaults). Values the paper gives in garbled units are interpreted here and the
 interpretation is documented next to the field.
+
+**Every value is validated when a config is made** (construction, ``dataclasses.replace`` and
+:meth:`Config.overlay` alike), so a wrong value stops the run with one line before any stage starts:
+``/rides/a/tour.toml [filter] bump_k = 'high': expected a number > 0`` (:class:`ConfigError`, exit 1 on
+the command line). A field's type comes from its annotation (``float`` takes any number but not
+``true``; ``int`` only integers; ``bool`` only ``true``/``false``; ``X | None``: ``None`` means "not
+set", which a TOML file expresses by leaving the key out) and its range or choices from
+``metadata=allowed(...)`` next to it. The ranges are listed for users in docs/tour-format.md.
+
+CLI options that set these values (``geosigns filter --min-distance-m/--min-turn-deg``, ``geosigns detect
+--t-min``) are click range types with the same bounds, so a bad one is a click usage error (exit 2) before
+any config is made; :func:`option_type` gives the click type of a field, and tests/test_config.py checks
+that each of those options equals it. The config built from them is then validated like any other.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
+import types
+import typing
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar, Union
 
 from geosigns.errors import GeosignsError
 
+if typing.TYPE_CHECKING:
+    import click
+
+
+class ConfigError(GeosignsError):
+    """A stage setting (tour.toml ``[filter]``/``[detect]``/``[localize]``, a CLI option) is not allowed."""
+
+
+# ---- the declarative part: what a field allows -----------------------------------------------------
+
 
 @dataclass(frozen=True)
-class FilterConfig:
+class Range:
+    """Numbers between ``lo`` and ``hi`` (either may be absent); ``*_open`` excludes the bound itself."""
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+
+    def __contains__(self, x: float) -> bool:
+        if math.isnan(x):
+            return False
+        above = self.lo is None or (x > self.lo if self.lo_open else x >= self.lo)
+        below = self.hi is None or (x < self.hi if self.hi_open else x <= self.hi)
+        return above and below
+
+    def text(self) -> str:
+        """``> 0``, ``>= 1``, ``in (0, 1]``, or '' for every number."""
+        if self.lo is not None and self.hi is not None:
+            left, right = "(" if self.lo_open else "[", ")" if self.hi_open else "]"
+            return f"in {left}{_num(self.lo)}, {_num(self.hi)}{right}"
+        if self.lo is not None:
+            return f"{'>' if self.lo_open else '>='} {_num(self.lo)}"
+        if self.hi is not None:
+            return f"{'<' if self.hi_open else '<='} {_num(self.hi)}"
+        return ""
+
+
+def allowed(
+    *,
+    gt: float | None = None,
+    ge: float | None = None,
+    lt: float | None = None,
+    le: float | None = None,
+    choices: tuple[str, ...] | None = None,
+) -> dict[str, Any]:
+    """Field metadata: the range (``gt``/``ge`` below, ``lt``/``le`` above) or the choices of a string."""
+    if choices is not None:
+        return {"choices": choices}
+    lo, hi = ge if gt is None else gt, le if lt is None else lt
+    return {"range": Range(lo, hi, lo_open=gt is not None, hi_open=lt is not None)}
+
+
+@dataclass(frozen=True)
+class Rule:
+    """What one field allows: its kind (from the annotation), whether None is allowed, range, choices."""
+
+    kind: type  # float, int, bool or str
+    optional: bool
+    range: Range = Range()
+    choices: tuple[str, ...] = ()
+
+    def accepts(self, value: Any) -> bool:
+        if value is None:
+            return self.optional
+        if self.kind is bool:
+            return isinstance(value, bool)
+        if self.kind is str:
+            return isinstance(value, str) and (not self.choices or value in self.choices)
+        # bool is an int subclass: `true` is not a number here; numpy's numbers are Real/Integral
+        number = numbers.Integral if self.kind is int else numbers.Real
+        return isinstance(value, number) and not isinstance(value, bool) and float(value) in self.range
+
+    def text(self) -> str:
+        """What is allowed, as the error message says it."""
+        if self.kind is bool:
+            return "true or false"
+        if self.kind is str:
+            return "one of " + ", ".join(map(repr, self.choices)) if self.choices else "text"
+        return " ".join(filter(None, ["an integer" if self.kind is int else "a number", self.range.text()]))
+
+
+# ---- the stage tables -------------------------------------------------------------------------------
+
+
+class _Validated:
+    """Mixin of the stage configs: every field is checked against its :class:`Rule` on construction."""
+
+    table: ClassVar[str]  # its name in tour.toml
+
+    def __post_init__(self) -> None:
+        for name in rules(type(self)):
+            check_value(type(self), name, getattr(self, name))
+
+
+@dataclass(frozen=True)
+class FilterConfig(_Validated):
     """Motion filter (paper V-B). Owned by geosigns/filter.
 
     The paper's bandwidths "2 km/h²", "1.5 g" and "10 g" are read as Gaussian σ in seconds; the bump
@@ -24,17 +136,23 @@ class FilterConfig:
     the frames shrink about 5x, as in the paper (benchmarks/filter/reduction.md).
     """
 
-    speed_sigma_s: float = 2.0  # σ of the derivative-of-Gaussian over GPS speed ("2 km/h²")
-    speed_drop_threshold_mps2: float = 0.09  # keep where dv/dt < -threshold
-    bump_short_sigma_s: float = 1.5  # "1.5 g"
-    bump_long_sigma_s: float = 10.0  # "10 g"
-    bump_k: float = 2.8  # keep where short/long > k
-    dedup_min_distance_m: float | None = None  # de-duplication off unless set
-    dedup_min_turn_deg: float | None = None
+    table: ClassVar[str] = "filter"
+
+    # σ of the derivative-of-Gaussian over GPS speed ("2 km/h²"); > 0
+    speed_sigma_s: float = field(default=2.0, metadata=allowed(gt=0))
+    # keep where dv/dt < -threshold; >= 0 (0: every slowing down)
+    speed_drop_threshold_mps2: float = field(default=0.09, metadata=allowed(ge=0))
+    bump_short_sigma_s: float = field(default=1.5, metadata=allowed(gt=0))  # "1.5 g"; > 0
+    bump_long_sigma_s: float = field(default=10.0, metadata=allowed(gt=0))  # "10 g"; > 0
+    bump_k: float = field(default=2.8, metadata=allowed(gt=0))  # keep where short/long > k; > 0
+    # de-duplication off unless set: keep a frame only after moving this far (>= 0) ...
+    dedup_min_distance_m: float | None = field(default=None, metadata=allowed(ge=0))
+    # ... or turning this much (either suffices); in [0, 180]
+    dedup_min_turn_deg: float | None = field(default=None, metadata=allowed(ge=0, le=180))
 
 
 @dataclass(frozen=True)
-class DetectConfig:
+class DetectConfig(_Validated):
     """Detector at run time (paper III-E). Owned by geosigns/detect.
 
     The pyramid (s_k = first_scale / scale_factor**k, k < n_scales; paper: 1, 1.3, 8) and the per-class
@@ -42,42 +160,62 @@ class DetectConfig:
     first_scale above 1 upsamples the image so that signs smaller than a 32 px patch are found.
     """
 
-    n_scales: int | None = None
-    scale_factor: float | None = None
-    first_scale: float | None = None
-    t_min: float = 0.2
-    nms_iou: float = 0.5
-    class_nms_iou: float | None = None
+    table: ClassVar[str] = "detect"
+
+    n_scales: int | None = field(default=None, metadata=allowed(ge=1))  # >= 1
+    scale_factor: float | None = field(default=None, metadata=allowed(gt=1))  # > 1: each scale smaller
+    first_scale: float | None = field(default=None, metadata=allowed(gt=0))  # > 0
+    # lowest window score that becomes a candidate box; in [0, 1]
+    t_min: float = field(default=0.2, metadata=allowed(ge=0, le=1))
+    # NMS across classes: drop boxes overlapping a better one by IoU > this; in (0, 1]
+    nms_iou: float = field(default=0.5, metadata=allowed(gt=0, le=1))
+    class_nms_iou: float | None = field(default=None, metadata=allowed(gt=0, le=1))  # per class; (0, 1]
     gate: bool = True  # score only the windows the model's gate passes (geosigns/detect/gate.py); false:
     # every window, the exact path (models without a gate always take it)
 
 
+PROJECTIONS = ("pinhole", "paper")  # geosigns.localize.project.PROJECTIONS
+
+
 @dataclass(frozen=True)
-class LocalizeConfig:
+class LocalizeConfig(_Validated):
     """Single-view projection and fusion (paper IV). Owned by geosigns/localize.
 
     GPS accuracies are read as the radius holding the true position 68 % of the time (Android's
     convention), i.e. 1.515 × the per-axis standard deviation.
     """
 
-    projection: str = "pinhole"  # or "paper": the linear AOV bearing and depth-as-range of Sec. IV
+    table: ClassVar[str] = "localize"
+
+    # or "paper": the linear AOV bearing and depth-as-range of Sec. IV
+    projection: str = field(default="pinhole", metadata=allowed(choices=PROJECTIONS))
     gps_filter: bool = False  # paper VI-E: drop sightings with worse GPS than max_gps_accuracy_m. Off:
     # fusion weighs passes by their accuracy already, and the filter loses ~18 % of the signs
     # (benchmarks/localization)
-    max_gps_accuracy_m: float | None = None  # None: the tour's mean accuracy, as in the paper
-    max_distance_m: float = 60.0  # farther sightings (boxes of a few pixels) are dropped
-    default_gps_accuracy_m: float = 5.0  # assumed where a fix reports no accuracy
-    bearing_sigma_deg: float = 3.0  # heading error of one sighting (GPS course: ~3° at 5 m/s)
-    distance_sigma_rel: float = 0.1  # relative error of the box-width distance
-    gps_correlation_s: float = 30.0  # GPS error correlation time (Gauss-Markov); passes split at gaps
-    cluster_gate: float = 3.5  # max normalized distance between two sightings of one sign
-    max_stray_size: int = 2  # groups this small may join a bigger one their rays point at
-    max_distance_ratio: float = 1.6  # ... if their distances are within this factor of the sign's
-    max_facing_diff_deg: float = 60.0  # sightings whose camera headings differ more: different signs
-    plate_merge_radius_m: float = 2.5  # a plate this close to a main sign facing the same way joins it
-    robust_scale: float = 2.0  # Cauchy loss scale, in standard deviations
+    # None: the tour's mean accuracy, as in the paper; > 0
+    max_gps_accuracy_m: float | None = field(default=None, metadata=allowed(gt=0))
+    # farther sightings (boxes of a few pixels) are dropped; > 0 (inf: none)
+    max_distance_m: float = field(default=60.0, metadata=allowed(gt=0))
+    default_gps_accuracy_m: float = field(default=5.0, metadata=allowed(gt=0))  # where a fix has none; > 0
+    # heading error of one sighting (GPS course: ~3° at 5 m/s); > 0
+    bearing_sigma_deg: float = field(default=3.0, metadata=allowed(gt=0))
+    # relative error of the box-width distance; > 0
+    distance_sigma_rel: float = field(default=0.1, metadata=allowed(gt=0))
+    # GPS error correlation time (Gauss-Markov); passes split at gaps; > 0
+    gps_correlation_s: float = field(default=30.0, metadata=allowed(gt=0))
+    # max normalized distance between two sightings of one sign; > 0
+    cluster_gate: float = field(default=3.5, metadata=allowed(gt=0))
+    # groups this small may join a bigger one their rays point at; >= 0 (0: none)
+    max_stray_size: int = field(default=2, metadata=allowed(ge=0))
+    # ... if their distances are within this factor of the sign's; >= 1
+    max_distance_ratio: float = field(default=1.6, metadata=allowed(ge=1))
+    # sightings whose camera headings differ more: different signs; in [0, 180]
+    max_facing_diff_deg: float = field(default=60.0, metadata=allowed(ge=0, le=180))
+    # a plate this close to a main sign facing the same way joins it; >= 0
+    plate_merge_radius_m: float = field(default=2.5, metadata=allowed(ge=0))
+    robust_scale: float = field(default=2.0, metadata=allowed(gt=0))  # Cauchy loss scale, in σ; > 0
     # factor on the 68 % radius: 1.0 holds 77 % of simulated signs (seeds 0-3); 0.88 held 56 % (seeds 10-13)
-    accuracy_scale: float = 1.0  # (benchmarks/localization)
+    accuracy_scale: float = field(default=1.0, metadata=allowed(gt=0))  # (benchmarks/localization); > 0
 
 
 @dataclass(frozen=True)
@@ -87,21 +225,83 @@ class Config:
     localize: LocalizeConfig = field(default_factory=LocalizeConfig)
 
     def overlay(self, data: dict[str, Any], source: str = "config") -> Config:
-        """Return a copy with ``{section: {key: value}}`` applied; unknown sections/keys are errors."""
+        """Return a copy with ``{section: {key: value}}`` applied; unknown keys and bad values are errors.
+
+        ``source`` (the tour.toml path) starts every error message.
+        """
         sections = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         updated = dict(sections)
         for name, values in data.items():
             if name not in sections:
                 continue  # other tables (camera, time, mount) belong to the tour format, not the config
             if not isinstance(values, dict):
-                raise GeosignsError(f"{source}: [{name}] must be a table of key = value")
+                raise ConfigError(f"{source}: [{name}] must be a table of key = value")
             current = sections[name]
             known = {f.name for f in dataclasses.fields(current)}
             unknown = sorted(set(values) - known)
             if unknown:
-                raise GeosignsError(
+                raise ConfigError(
                     f"{source}: unknown key(s) {', '.join(unknown)} in [{name}]; "
                     f"known keys: {', '.join(sorted(known))}"
                 )
+            for key, value in values.items():
+                check_value(type(current), key, value, source)
             updated[name] = dataclasses.replace(current, **values)
         return Config(**updated)
+
+
+# ---- checking ---------------------------------------------------------------------------------------
+
+
+_RULES: dict[type, dict[str, Rule]] = {}
+
+
+def rules(cls: type) -> dict[str, Rule]:
+    """Each field's :class:`Rule`: kind and optionality from the annotation, range/choices from metadata."""
+    if cls in _RULES:
+        return _RULES[cls]
+    hints = typing.get_type_hints(cls)
+    out = {}
+    for f in dataclasses.fields(cls):
+        kind, optional = hints[f.name], False
+        if typing.get_origin(kind) in (Union, types.UnionType):
+            args = [a for a in typing.get_args(kind) if a is not type(None)]
+            kind, optional = args[0], len(args) < len(typing.get_args(kind))
+        if kind not in (float, int, bool, str):
+            raise TypeError(f"{cls.__name__}.{f.name}: no rule for type {kind}")
+        out[f.name] = Rule(kind, optional, f.metadata.get("range", Range()), f.metadata.get("choices", ()))
+    _RULES[cls] = out
+    return out
+
+
+def check_value(cls: type[_Validated], key: str, value: Any, source: str | None = None) -> None:
+    """Raise :class:`ConfigError` naming the source, table, key, value and what is allowed, if not allowed."""
+    rule = rules(cls)[key]
+    if not rule.accepts(value):
+        where = f"{source} " if source else ""
+        raise ConfigError(f"{where}[{cls.table}] {key} = {_show(value)}: expected {rule.text()}")
+
+
+def option_type(cls: type[_Validated], key: str) -> click.ParamType:
+    """The click type of a CLI option that sets ``cls.key``: the same range or choices as the config's."""
+    import click
+
+    rule = rules(cls)[key]
+    if rule.kind is str:
+        return click.Choice(rule.choices)
+    if rule.kind not in (int, float):
+        raise TypeError(f"{cls.__name__}.{key} is a {rule.kind.__name__}: make it a flag")
+    r = rule.range
+    range_type = click.IntRange if rule.kind is int else click.FloatRange
+    return range_type(min=r.lo, max=r.hi, min_open=r.lo_open, max_open=r.hi_open)
+
+
+def _num(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() else str(x)
+
+
+def _show(value: Any) -> str:
+    """A value as the user wrote it: TOML's true/false, strings quoted."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(value)
