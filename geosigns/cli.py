@@ -1,7 +1,10 @@
 """The ``geosigns`` command line: thin click commands over the library.
 
 The CLI owns logging (-v/-q) and exit codes: usage errors exit 2 (click), data/runtime errors
-(GeosignsError) exit 1 with a one-line message. No pipeline logic lives here.
+(GeosignsError) exit 1 with a one-line message. No pipeline logic lives here. Options that set a stage
+config value (``--t-min``, ``--min-turn-deg``, ...) take their click type from
+``geosigns.config.option_type``: the range tour.toml is checked against, so out of range they are usage
+errors.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from typing import Any, TypeVar
 import click
 
 from geosigns import __version__
+from geosigns.config import DetectConfig, FilterConfig, option_type
 from geosigns.errors import GeosignsError, OutputExistsError
 from geosigns.options import device_opt, force_opt, format_opt, model_opt, tour_dir_arg
 
@@ -100,13 +104,13 @@ def inspect(tour_dir: Path, fmt: str) -> None:
 @format_opt
 @click.option(
     "--min-distance-m",
-    type=click.FloatRange(min=0),
+    type=option_type(FilterConfig, "dedup_min_distance_m"),
     default=None,
     help="De-duplicate: keep a frame only if the rider moved this far since the last kept one.",
 )
 @click.option(
     "--min-turn-deg",
-    type=click.FloatRange(min=0, max=180),
+    type=option_type(FilterConfig, "dedup_min_turn_deg"),
     default=None,
     help="De-duplicate: ...or turned this much (either suffices).",
 )
@@ -358,7 +362,7 @@ def train_forest_command(
 )
 @click.option(
     "--t-min",
-    type=click.FloatRange(0, 1),
+    type=option_type(DetectConfig, "t_min"),
     default=None,
     help="Lowest window score that becomes a candidate box (default: the detect config's, 0.2).",
 )
@@ -380,7 +384,6 @@ def detect_command(
     device: str,
 ) -> None:
     """Detect signs in images: one row per box (file,class,score,x1,y1,x2,y2; original pixels)."""
-    from geosigns.config import DetectConfig
     from geosigns.detect import detect_images, load_model
 
     cfg = DetectConfig(gate=not exact) if t_min is None else DetectConfig(t_min=t_min, gate=not exact)

@@ -13,9 +13,9 @@ set", which a TOML file expresses by leaving the key out) and its range or choic
 ``metadata=allowed(...)`` next to it. The ranges are listed for users in docs/tour-format.md.
 
 CLI options that set these values (``geosigns filter --min-distance-m/--min-turn-deg``, ``geosigns detect
---t-min``) are click range types with the same bounds, so a bad one is a click usage error (exit 2) before
-any config is made; :func:`option_type` gives the click type of a field, and tests/test_config.py checks
-that each of those options equals it. The config built from them is then validated like any other.
+--t-min``) take their click type from the same declaration (:func:`option_type`: a click range type with
+the field's bounds), so a bad one is a click usage error (exit 2, click's message) before any config is
+made. The config built from them is then validated like any other.
 """
 
 from __future__ import annotations
