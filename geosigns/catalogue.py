@@ -3,6 +3,9 @@
 The catalogue is data (``data/signs-de.toml``); a model file embeds the catalogue it was trained
 with, so a shared model carries its own class list. Codes look like ``DE:240``; a catalogue may also
 use bare codes (the GTSDB-10 benchmark uses GTSRB ids such as ``17``).
+
+Besides the classes, a catalogue file may say which tags a sign implies for the way it governs
+(``[[implies]]`` tables, from the OSM wiki): ``geosigns compare`` checks them against OSM.
 """
 
 from __future__ import annotations
@@ -43,8 +46,51 @@ class SignClass:
 
 
 @dataclass(frozen=True)
+class WayImplication:
+    """One tag a sign (or a main sign with plates) implies for the way it governs, per the OSM wiki.
+
+    ``implied_by``: tags that already say it (``highway=cycleway`` means ``bicycle=designated``), so a
+    way carrying one of them does not lack the tag. ``highways``: the ``highway=*`` values of the ways
+    the sign can govern (a cycleway sign governs a cycleway or path, not the carriageway beside it);
+    empty: any highway.
+    """
+
+    sign: tuple[str, ...]
+    key: str
+    value: str
+    implied_by: tuple[str, ...] = ()
+    highways: tuple[str, ...] = ()
+    source: str = ""
+
+    @property
+    def tag(self) -> str:
+        return f"{self.key}={self.value}"
+
+
+def sign_codes(value: str) -> tuple[str, ...]:
+    """The codes of a traffic_sign value, each with its country prefix.
+
+    ``DE:239,1022-10`` (a main sign with its plate) and ``DE:239;DE:1022-10`` (OSM's list form) both
+    give ``("DE:239", "DE:1022-10")``; a code without a prefix takes the one before it.
+    """
+    codes: list[str] = []
+    prefix = ""
+    for raw in str(value).replace(";", ",").split(","):
+        code = raw.strip()
+        if not code:
+            continue
+        if ":" in code:
+            prefix = code.split(":", 1)[0] + ":"
+        elif prefix:
+            code = prefix + code
+        codes.append(code)
+    return tuple(codes)
+
+
+@dataclass(frozen=True)
 class Catalogue:
     signs: tuple[SignClass, ...] = field(default_factory=tuple)
+    implications: tuple[WayImplication, ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
         codes = [s.code for s in self.signs]
@@ -59,6 +105,22 @@ class Catalogue:
                     f"sign catalogue: {s.code} names unknown part(s) {', '.join(missing)}; "
                     "add them or remove the parts"
                 )
+
+    def implied_way_tags(self, value: str) -> tuple[WayImplication, ...]:
+        """The way tags a sign value implies; for each code, the rows of the most specific entry.
+
+        An entry applies when all its codes are on the post; a code covered by a larger entry
+        (``DE:267,1022-10`` → ``oneway:bicycle=no``) does not also use its own rows
+        (``DE:1022-10`` → ``bicycle=yes``).
+        """
+        codes = set(sign_codes(value))
+        entries = sorted({row.sign for row in self.implications if set(row.sign) <= codes}, key=len)
+        chosen: dict[str, tuple[str, ...]] = {}
+        for entry in entries:  # larger entries last: they take over their codes
+            for code in entry:
+                chosen[code] = entry
+        used = set(chosen.values())
+        return tuple(row for row in self.implications if row.sign in used)
 
     @property
     def codes(self) -> list[str]:
@@ -139,4 +201,32 @@ def load_catalogue(path: Path | None = None) -> Catalogue:
         raise GeosignsError(
             f"{source} has no [[sign]] tables; see geosigns/data/signs-de.toml for the format"
         )
-    return Catalogue.from_records(rows, source=source)
+    catalogue = Catalogue.from_records(rows, source=source)
+    implications = _implications(data.get("implies", []), catalogue, source)
+    return Catalogue(catalogue.signs, implications)
+
+
+def _implications(rows: object, catalogue: Catalogue, source: str) -> tuple[WayImplication, ...]:
+    """Parse the ``[[implies]]`` tables: sign, tag = "key=value", optional implied_by, highways, source."""
+    if not isinstance(rows, list):
+        raise GeosignsError(f"{source}: 'implies' must be a list of [[implies]] tables")
+    out = []
+    for i, row in enumerate(rows):
+        where = f"{source}: [[implies]] #{i + 1}"
+        try:
+            sign = sign_codes(str(row["sign"]))
+            key, sep, value = str(row["tag"]).partition("=")
+            implied_by = tuple(str(t) for t in row.get("implied_by", ()))
+            highways = tuple(str(h) for h in row.get("highways", ()))
+            wiki = str(row.get("source", ""))
+        except (KeyError, TypeError, AttributeError) as exc:
+            raise GeosignsError(f"{where} is malformed ({exc}); it needs sign and tag") from exc
+        if not sep or not key.strip() or not value.strip():
+            raise GeosignsError(f"{where}: tag {row['tag']!r} must read key=value")
+        unknown = [c for c in sign if c not in catalogue]
+        if not sign or unknown:
+            raise GeosignsError(f"{where}: sign {row['sign']!r} names codes not in the catalogue")
+        if any("=" not in t for t in implied_by):
+            raise GeosignsError(f"{where}: implied_by entries must read key=value")
+        out.append(WayImplication(sign, key.strip(), value.strip(), implied_by, highways, wiki))
+    return tuple(out)

@@ -24,7 +24,7 @@ import click
 from geosigns import __version__
 from geosigns.config import DetectConfig, FilterConfig, option_type
 from geosigns.errors import GeosignsError, OutputExistsError
-from geosigns.options import device_opt, force_opt, format_opt, model_opt, tour_dir_arg
+from geosigns.options import catalogue_opt, device_opt, force_opt, format_opt, model_opt, tour_dir_arg
 
 COMBINE_CHOICES = ["forest", "head", "mean", "geomean"]
 """geosigns.detect.fcn.COMBINE_MODES, spelled out: the CLI imports torch only once a command runs."""
@@ -81,6 +81,7 @@ def evaluate() -> None:
 # detect: train features, evaluate features, train forest, detect
 # localize: localize, simulate
 # pipeline: process
+# compare: compare
 
 
 # ingest / filter: inspect, filter ------------------------------------------------------------------
@@ -619,6 +620,54 @@ def process_command(
         click.echo(f"Error: tour {name}: {message}", err=True)
     if result.failed:
         sys.exit(EXIT_SOME_TOURS_FAILED)
+
+
+# compare: what OSM is missing ----------------------------------------------------------------------
+
+
+@cli.command("compare")
+@click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
+@click.option(
+    "--osm",
+    "extract",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="OSM extract (.osm or .osm.pbf) of the tour's region; a city or Land extract is fine.",
+)
+@click.option(
+    "-o",
+    "--output",
+    "review_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Folder for review.geojson, review.gpkg and new-signs.osm (default: OUT_DIR).",
+)
+@catalogue_opt
+@click.option(
+    "--no-same", is_flag=True, help="Leave signs already in OSM out of the files (e.g. for MapRoulette)."
+)
+@force_opt
+@format_opt
+@fail_cleanly
+def compare_command(
+    out_dir: Path,
+    extract: Path,
+    review_dir: Path | None,
+    catalogue_path: Path | None,
+    no_same: bool,
+    force: bool,
+    fmt: str,
+) -> None:
+    """What OSM is missing: new and changed signs, and the tags the signs imply for their ways.
+
+    OUT_DIR is a `geosigns process` output folder. Check every finding on the photos before editing OSM.
+    """
+    from geosigns.compare import compare_outputs
+
+    result = compare_outputs(
+        out_dir, extract, review_dir, catalogue_path=catalogue_path, force=force, include_same=not no_same
+    )
+    click.echo(json.dumps(result.to_json(), indent=2) if fmt == "json" else result.summary())
 
 
 def main() -> None:

@@ -32,3 +32,10 @@ device_opt = click.option(
     show_default=True,
     help="Where the detector network runs: auto picks a CUDA GPU when torch sees one, else the CPU.",
 )
+catalogue_opt = click.option(
+    "--catalogue",
+    "catalogue_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="Sign catalogue TOML (default: the built-in German one).",
+)
