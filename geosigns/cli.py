@@ -115,19 +115,31 @@ def inspect(tour_dir: Path, fmt: str) -> None:
     default=None,
     help="De-duplicate: ...or turned this much (either suffices).",
 )
+@click.option(
+    "-o",
+    "--output",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Also write frames.csv and filter.csv there, as `process -o` would (and reuses).",
+)
+@force_opt
 @fail_cleanly
 def filter_command(
-    tour_dir: Path, fmt: str, min_distance_m: float | None, min_turn_deg: float | None
+    tour_dir: Path,
+    fmt: str,
+    min_distance_m: float | None,
+    min_turn_deg: float | None,
+    out_dir: Path | None,
+    force: bool,
 ) -> None:
     """Which frames the motion filter keeps, and why (speed_drop, bump)."""
-    from geosigns.filter import filter_frames, filter_report, format_filter_report
-    from geosigns.ingest import load_tour, load_tour_config
+    from geosigns.filter import filter_report, format_filter_report
+    from geosigns.pipeline import filter_tour
 
     given = {"dedup_min_distance_m": min_distance_m, "dedup_min_turn_deg": min_turn_deg}
-    cfg = dataclasses.replace(
-        load_tour_config(tour_dir).filter, **{k: v for k, v in given.items() if v is not None}
-    )
-    report = filter_report(filter_frames(load_tour(tour_dir), cfg))
+    overrides = {k: v for k, v in given.items() if v is not None}
+    report = filter_report(filter_tour(tour_dir, out_dir, overrides=overrides, force=force))
     click.echo(json.dumps(report, indent=2) if fmt == "json" else format_filter_report(report))
 
 
@@ -423,19 +435,24 @@ def detect_command(
 def localize_command(
     tour_dir: Path, detections_csv: Path, out_dir: Path, catalogue_path: Path | None, force: bool
 ) -> None:
-    """Map detections: OUT/observations.geojson (single views) and OUT/signs.geojson (fused signs)."""
-    from geosigns.localize import localize_tour_dir
+    """Map detections: OUT/observations.geojson (single views) and OUT/signs.geojson (fused signs).
 
-    report = localize_tour_dir(tour_dir, detections_csv, out_dir, force=force, catalogue_path=catalogue_path)
-    if report["skipped_detections"]:
+    Like `process`, a rerun with the same inputs reuses the results; other inputs need --force.
+    """
+    from geosigns.pipeline import localize_tour
+
+    reports = localize_tour(tour_dir, detections_csv, out_dir, catalogue_path=catalogue_path, force=force)
+    read, mapped = reports["detect"], reports["localize"]
+    if read.get("skipped_detections"):
         click.echo(
-            f"skipped {report['skipped_detections']} detection(s) of file(s) not in the tour: "
-            + ", ".join(report["skipped_files"]),
+            f"skipped {read['skipped_detections']} detection(s) of file(s) not in the tour: "
+            + ", ".join(read["skipped_files"]),
             err=True,
         )
+    how = " (reused)" if mapped["reused"] else ""
     click.echo(
-        f"{out_dir}: {report['observations']} observations from {report['detections']} detections, "
-        f"{report['signs']} signs"
+        f"{out_dir}: {mapped['observations']} observations from {mapped['detections']} detections, "
+        f"{mapped['signs']} signs{how}"
     )
 
 

@@ -1,8 +1,9 @@
-"""``process``: the stages in order, each persisted through TourStore so a run can be resumed.
+"""``process``: every tour through the stage table (geosigns/stages.py), then the tours fused again.
 
-ingest → filter → detect (kept frames only) → localize → export. Each stage records a fingerprint
-of its inputs (the tour's files, its config section, the model, the upstream stage's fingerprint)
-in ``OUT/reports/<stage>.json``. On a rerun without ``force``:
+ingest → filter → detect (kept frames only) → localize → export, each persisted through a
+TourDataset so a run can be resumed. Each stage records a fingerprint of its inputs (the tour's
+files, its config section, the model file's hash, the geosigns version, the upstream stage's
+fingerprint) in ``OUT/reports/<stage>.json``. On a rerun without ``force``:
 
 - a stage whose artifacts exist and whose fingerprint matches is skipped and its artifacts reused;
 - a stage whose artifacts exist but were made from other inputs stops the run with an
@@ -21,49 +22,37 @@ Where detection runs (this process, a local dask cluster, a running scheduler) i
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import hashlib
-import json
 import logging
-import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import pandas as pd
 
 from geosigns.cluster import ClusterError, DetectRunner
 from geosigns.config import Config
-from geosigns.errors import GeosignsError, OutputExistsError
-from geosigns.export import GPKG_NAME, OSM_NAME, RRD_NAME, TourRun, write_outputs
-from geosigns.export.geojson import read_geojson, write_geojson
-from geosigns.records import CRS, DETECTION_COLUMNS
-from geosigns.store import TourStore
-
-if TYPE_CHECKING:
-    import geopandas as gpd
-
-    from geosigns.catalogue import Catalogue
-    from geosigns.detect import DetectorModel
-    from geosigns.records import Tour
+from geosigns.dataset import OBSERVATIONS, SIGNS, TourDataset, fingerprint
+from geosigns.errors import GeosignsError
+from geosigns.export import FORMATS, write_outputs
+from geosigns.records import CRS
+from geosigns.stages import (
+    FILTER_ONLY,
+    LOCALIZE_CSV,
+    PROCESS,
+    STAGE_NAMES,
+    ModelSource,
+    TourState,
+    run_stages,
+)
 
 log = logging.getLogger(__name__)
 
-STAGES = ("ingest", "filter", "detect", "localize", "export")
-FRAMES_NAME, FILTER_NAME, DETECTIONS_NAME = "frames.csv", "filter.csv", "detections.csv"
-OBSERVATIONS_NAME, SIGNS_NAME = "observations.geojson", "signs.geojson"
-ARTIFACTS = {
-    "ingest": (FRAMES_NAME,),
-    "filter": (FILTER_NAME,),
-    "detect": (DETECTIONS_NAME,),
-    "localize": (OBSERVATIONS_NAME, SIGNS_NAME),
-    "export": (GPKG_NAME, OSM_NAME, RRD_NAME),
-    "fuse": (OBSERVATIONS_NAME, SIGNS_NAME, GPKG_NAME, OSM_NAME),
-}
-DETECT_CHUNK_FRAMES = 4  # frames per task: the unit of caching and of parallel work
+STAGES = STAGE_NAMES
+TOUR_OUTPUTS = (OBSERVATIONS, SIGNS, *(f.file for f in FORMATS))
+FUSED_OUTPUTS = (OBSERVATIONS, SIGNS, *(f.file for f in FORMATS if f.fused))
 
 
 class ToursFailedError(GeosignsError):
@@ -161,7 +150,7 @@ def process(
     out_dir = Path(out_dir)
     names = _tour_names([Path(t) for t in tour_dirs])
     # with a remote scheduler the workers pick their device; here the model only has to load
-    model = _LazyModel(model_path, "cpu" if scheduler else device)
+    model = ModelSource(model_path, "cpu" if scheduler else device)
     runner = DetectRunner(
         lambda: model.model, model.file, workers=workers, scheduler=scheduler, device=device
     )
@@ -177,7 +166,7 @@ def _process(
     names: dict[str, Path],
     out_dir: Path,
     base: Config,
-    model: _LazyModel,
+    model: ModelSource,
     force: bool,
     runner: DetectRunner,
     progress: bool,
@@ -191,13 +180,16 @@ def _process(
             "choose another -o folder"
         )
     results: dict[str, dict[str, dict[str, Any]]] = {}
-    runs: dict[str, tuple[TourRun, gpd.GeoDataFrame, str]] = {}
+    states: dict[str, TourState] = {}
     failed: dict[str, str] = {}
     for name, tour_dir in names.items():
         try:
-            store = TourStore(tour_dir, outs[name], force=force)
-            cfg = _tour_config(tour_dir, base)
-            results[name], runs[name] = _process_tour(name, store, cfg, model, runner, progress)
+            dataset = TourDataset(tour_dir, outs[name], force=force)
+            state = TourState(
+                name, dataset, _tour_config(tour_dir, base), model=model, runner=runner, progress=progress
+            )
+            results[name] = run_stages(state, PROCESS)
+            states[name] = state
         except GeosignsError as exc:
             if isinstance(exc, ClusterError) or exc is model.error:
                 raise  # the whole run's problem: every other tour would fail the same way
@@ -205,14 +197,13 @@ def _process(
                 raise _naming_tour(exc, name) from exc
             failed[name] = str(exc)
             log.warning("tour %s skipped: %s", name, exc)
-    if not runs:
+    if not states:
         raise ToursFailedError(failed)
     if len(names) == 1:
-        outputs = {n: out_dir / n for n in (*ARTIFACTS["localize"], *ARTIFACTS["export"])}
-        return ProcessResult(out_dir, results, None, outputs)
-    fuse_store = TourStore(names[next(iter(runs))], out_dir, force=force)
-    fused = _fuse_tours(fuse_store, runs, base, model, sorted(failed))
-    outputs = {n: out_dir / n for n in ARTIFACTS["fuse"]}
+        return ProcessResult(out_dir, results, None, {n: out_dir / n for n in TOUR_OUTPUTS})
+    fuse_dataset = TourDataset(names[next(iter(states))], out_dir, force=force)
+    fused = _fuse_tours(fuse_dataset, states, base, model, sorted(failed))
+    outputs = {n: out_dir / n for n in FUSED_OUTPUTS}
     return ProcessResult(out_dir, results, fused, outputs, failed)
 
 
@@ -225,275 +216,14 @@ def _naming_tour(exc: GeosignsError, name: str) -> GeosignsError:
         return GeosignsError(message)
 
 
-# --- one tour --------------------------------------------------------------------------------------
-
-
-def _process_tour(
-    name: str, store: TourStore, cfg: Config, model: _LazyModel, runner: DetectRunner, progress: bool
-) -> tuple[dict[str, dict[str, Any]], tuple[TourRun, gpd.GeoDataFrame, str]]:
-    import geosigns.filter as filter_stage
-    import geosigns.ingest as ingest_stage
-    import geosigns.localize as localize_stage
-
-    reports: dict[str, dict[str, Any]] = {}
-
-    started = time.perf_counter()
-    tour: Tour = ingest_stage.load_tour(store.tour_dir)
-    fp = _fingerprint("ingest", _tour_files(store.tour_dir, store.out_dir), _tour_tables(store.tour_dir))
-    todo = _plan(store, "ingest", fp, reports)
-    if todo:
-        _write_csv(store, FRAMES_NAME, tour.frames)
-        todo.report(
-            started,
-            n_frames=len(tour.frames),
-            frames=len(tour.frames),
-            gps_fixes=len(tour.gps),
-            accelerometer_samples=0 if tour.accelerometer is None else len(tour.accelerometer),
-            camera_source=tour.camera.source,
-            hfov_deg=tour.camera.hfov_deg,
-            tour_source=tour.source,
-            problems=list(tour.problems),
-        )
-
-    started = time.perf_counter()
-    fp = _fingerprint("filter", fp, dataclasses.asdict(cfg.filter))
-    todo = _plan(store, "filter", fp, reports)
-    if todo:
-        decisions = filter_stage.filter_frames(tour, cfg.filter)
-        _write_csv(store, FILTER_NAME, decisions)
-        todo.report(
-            started, n_frames=len(decisions), frames=len(decisions), kept=int(decisions["keep"].sum())
-        )
-    else:
-        decisions = _read_filter(store)
-
-    started = time.perf_counter()
-    fp = _fingerprint("detect", fp, dataclasses.asdict(cfg.detect), model.identity)
-    todo = _plan(store, "detect", fp, reports)
-    if todo:
-        kept = decisions.loc[decisions["keep"].astype(bool), "file"].astype(str).tolist()
-        detected = _detect(store, fp, kept, model, cfg, runner, progress)
-        detections = detected.boxes
-        _write_csv(store, DETECTIONS_NAME, detections)
-        _drop_cache(_cache_path(store, fp))
-        todo.report(
-            started,
-            n_frames=len(kept) - detected.n_cached,
-            frames=len(kept),
-            frames_from_cache=detected.n_cached,
-            unreadable_frames=detected.unreadable,
-            frames_with_detections=int(detections["file"].nunique()),
-            detections=len(detections),
-            per_class=detections["class"].value_counts().to_dict(),
-            workers=runner.workers,
-            scheduler=runner.scheduler,
-            devices=detected.devices,
-        )
-    else:
-        detections = _read_detections(store)
-
-    started = time.perf_counter()
-    fp = _fingerprint("localize", fp, dataclasses.asdict(cfg.localize))
-    todo = _plan(store, "localize", fp, reports)
-    if todo:
-        observations, signs = localize_stage.localize(tour, detections, model.catalogue, cfg.localize)
-        write_geojson(observations, store.output(OBSERVATIONS_NAME))
-        write_geojson(signs, store.output(SIGNS_NAME))
-        todo.report(
-            started,
-            n_frames=len(tour.frames),
-            detections=len(detections),
-            observations=len(observations),
-            signs=len(signs),
-        )
-    else:
-        observations = read_geojson(store.output(OBSERVATIONS_NAME))
-        signs = read_geojson(store.output(SIGNS_NAME))
-
-    run = TourRun(tour=tour, decisions=decisions, detections=detections)
-    started = time.perf_counter()
-    localize_fp = fp
-    fp = _fingerprint("export", fp)
-    todo = _plan(store, "export", fp, reports)
-    if todo:
-        written = write_outputs(store.out_dir, {name: run}, signs, observations, model.catalogue)
-        todo.report(
-            started,
-            n_frames=len(tour.frames),
-            signs=len(signs),
-            files=sorted(p.name for p in written.values()),
-        )
-    return reports, (run, observations, localize_fp)
-
-
-class _Todo:
-    """A stage that has to run; ``report`` records its counts and input fingerprint when it is done."""
-
-    def __init__(self, store: TourStore, stage: str, fingerprint: str, reports: dict[str, dict[str, Any]]):
-        self.store, self.stage, self.fingerprint, self.reports = store, stage, fingerprint, reports
-
-    def report(self, started_s: float, n_frames: int | None = None, **counts: Any) -> None:
-        """``n_frames``: the frames the stage handled, for its throughput ``frames_per_s``."""
-        elapsed_s = time.perf_counter() - started_s  # one clock reading for wall_s and frames_per_s
-        if n_frames is not None:
-            counts["frames_per_s"] = round(n_frames / elapsed_s, 2) if n_frames and elapsed_s > 0 else None
-        self.store.write_report(
-            self.stage, started_s, elapsed_s=elapsed_s, **counts, inputs=self.fingerprint, finished=True
-        )
-        report = self.store.read_json(f"reports/{self.stage}.json")  # plain JSON types, as on a rerun
-        self.reports[self.stage] = {**report, "reused": False}
-        log.info("%s: %s", self.stage, {k: v for k, v in report.items() if k not in ("stage", "inputs")})
-
-
-def _plan(store: TourStore, stage: str, fingerprint: str, reports: dict[str, dict[str, Any]]) -> _Todo | None:
-    """None when the stage's artifacts can be reused; raises rather than overwrite other inputs' results.
-
-    Before a stage runs, its report is written with ``finished: false``: a later run on the same
-    inputs then knows the artifacts are its own leftovers and redoes the stage without ``--force``.
-    A fusion that left out failed tours is meant to be replaced once they are fixed, so it is too.
-    """
-    artifacts = ARTIFACTS[stage]
-    present = [n for n in artifacts if store.output(n).exists()]
-    previous = _previous_report(store, stage)
-    same_inputs = previous is not None and previous.get("inputs") == fingerprint
-    if previous is not None and previous.get("failed_tours") and previous.get("inputs") != fingerprint:
-        present = []  # our own partial fusion: replace it
-    if present and not store.force:
-        if (
-            same_inputs
-            and previous is not None
-            and previous.get("finished")
-            and len(present) == len(artifacts)
-        ):
-            reports[stage] = {**previous, "reused": True}
-            log.info("%s: reusing %s (inputs unchanged)", stage, ", ".join(artifacts))
-            return None
-        if not same_inputs:
-            raise OutputExistsError(
-                f"{store.output(present[0])} was made from other inputs (stage {stage}); "
-                "pass --force to redo every stage, or choose another output folder"
-            )
-    store.write_json(f"reports/{stage}.json", {"stage": stage, "inputs": fingerprint, "finished": False})
-    return _Todo(store, stage, fingerprint, reports)
-
-
-def _previous_report(store: TourStore, stage: str) -> dict[str, Any] | None:
-    try:
-        report = store.read_json(f"reports/{stage}.json")
-    except (OSError, ValueError):
-        return None
-    return report if isinstance(report, dict) else None
-
-
-# --- detection with a per-frame cache --------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class _Detected:
-    boxes: pd.DataFrame  # DETECTION_COLUMNS, in the order of the frames asked for
-    n_cached: int  # frames taken from an interrupted run's cache
-    unreadable: list[str]  # frames that did not decode (a warning names each)
-    devices: list[str]  # where the network ran in this run
-
-
-def _detect(
-    store: TourStore,
-    fingerprint: str,
-    files: list[str],
-    model: _LazyModel,
-    cfg: Config,
-    runner: DetectRunner,
-    progress: bool,
-) -> _Detected:
-    """Detect on ``files``, appending each finished chunk to the cache and skipping frames already in it.
-
-    Only this process writes the cache, one chunk per result and each frame keyed by name, so chunks
-    finishing in any order (or a chunk dask redid after a worker died) give each frame exactly once.
-    """
-    from tqdm import tqdm
-
-    cache = _cache_path(store, fingerprint)
-    for stale in cache.parent.glob("detections-*.jsonl") if cache.parent.is_dir() else ():
-        if stale != cache:
-            stale.unlink()  # made with other inputs: useless for this run
-    if store.force:
-        cache.unlink(missing_ok=True)
-    done = _read_cache(cache)
-    todo = [f for f in files if f not in done]
-    n_cached = len(files) - len(todo)
-    if n_cached:
-        log.info("detect: %d of %d frames from the cache of an earlier run", n_cached, len(files))
-    chunks = [todo[i : i + DETECT_CHUNK_FRAMES] for i in range(0, len(todo), DETECT_CHUNK_FRAMES)]
-    if chunks:
-        model.model  # noqa: B018 - a missing or broken model fails here, before any worker starts
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    bar = tqdm(
-        total=len(files), initial=n_cached, unit="frame", desc="detect", disable=None if progress else True
-    )
-    devices: set[str] = set()
-    with cache.open("a", encoding="utf-8") as fh, bar:
-        for chunk, result in runner.run(store.images_dir, chunks, cfg.detect):
-            unreadable = set(result.unreadable)
-            for name in sorted(unreadable):  # as detect_images words it
-                log.warning(
-                    "skipping cannot read image %s: missing or not a JPEG/PNG/PPM file",
-                    store.images_dir / name,
-                )
-            columns = list(DETECTION_COLUMNS[1:])
-            by_file = {f: b[columns].to_numpy().tolist() for f, b in result.boxes.groupby("file", sort=False)}
-            lines = []
-            for file in chunk:
-                if file in done:
-                    continue  # recorded already: never twice
-                done[file] = {"file": file, "boxes": by_file.get(file, []), "unreadable": file in unreadable}
-                lines.append(json.dumps(done[file]) + "\n")
-            fh.write("".join(lines))
-            fh.flush()
-            devices.add(result.device)
-            bar.update(len(lines))
-    rows = [[file, *box] for file in files for box in done[file]["boxes"]]
-    table = pd.DataFrame(rows, columns=list(DETECTION_COLUMNS)).astype(
-        {"file": str, "class": str, "score": float, "x1": float, "y1": float, "x2": float, "y2": float}
-    )
-    return _Detected(table, n_cached, [f for f in files if done[f]["unreadable"]], sorted(devices))
-
-
-def _cache_path(store: TourStore, fingerprint: str) -> Path:
-    return store.output(f"cache/detections-{fingerprint}.jsonl")
-
-
-def _drop_cache(path: Path) -> None:
-    path.unlink(missing_ok=True)
-    with contextlib.suppress(OSError):
-        path.parent.rmdir()  # only when empty
-
-
-def _read_cache(path: Path) -> dict[str, dict[str, Any]]:
-    """Frames already detected; a line cut off by an interrupt is ignored (that frame is redone)."""
-    done: dict[str, dict[str, Any]] = {}
-    if not path.exists():
-        return done
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            entry = json.loads(line)
-            done[str(entry["file"])] = {
-                "file": str(entry["file"]),
-                "boxes": list(entry["boxes"]),
-                "unreadable": bool(entry.get("unreadable", False)),
-            }
-        except (ValueError, KeyError, TypeError):
-            continue
-    return done
-
-
 # --- several tours ---------------------------------------------------------------------------------
 
 
 def _fuse_tours(
-    store: TourStore,
-    runs: dict[str, tuple[TourRun, gpd.GeoDataFrame, str]],
+    dataset: TourDataset,
+    states: dict[str, TourState],
     config: Config,
-    model: _LazyModel,
+    model: ModelSource,
     failed: list[str],
 ) -> dict[str, Any]:
     """Fuse the observations of all tours again: sightings of one sign from several rides.
@@ -504,74 +234,40 @@ def _fuse_tours(
     from geosigns.localize.fuse import fuse
 
     started = time.perf_counter()
-    fp = _fingerprint("fuse", sorted(fp for _, _, fp in runs.values()), dataclasses.asdict(config.localize))
-    reports: dict[str, dict[str, Any]] = {}
-    todo = _plan(store, "fuse", fp, reports)
-    if todo:
-        every = gpd.GeoDataFrame(
-            pd.concat([obs.assign(tour=name) for name, (_, obs, _) in runs.items()], ignore_index=True),
-            crs=CRS,
-        )
-        observations, signs = fuse(
-            every.drop(columns=["sign_id"], errors="ignore"), model.catalogue, config.localize
-        )
-        write_geojson(observations, store.output(OBSERVATIONS_NAME))
-        write_geojson(signs, store.output(SIGNS_NAME))
-        tours = {name: run for name, (run, _, _) in runs.items()}
-        write_outputs(store.out_dir, tours, signs, observations, model.catalogue, recording=False)
-        todo.report(
-            started, tours=len(runs), observations=len(observations), signs=len(signs), failed_tours=failed
-        )
-    return reports["fuse"]
+    stage_fp = fingerprint(
+        "fuse",
+        sorted(s.fingerprints["localize"] for s in states.values()),
+        dataclasses.asdict(config.localize),
+    )
+    plan = dataset.plan("fuse", stage_fp, FUSED_OUTPUTS)
+    if not plan.run:
+        return {**(plan.previous or {}), "reused": True}
+    every = gpd.GeoDataFrame(
+        pd.concat(
+            [s.need(s.observations, "").assign(tour=name) for name, s in states.items()], ignore_index=True
+        ),
+        crs=CRS,
+    )
+    observations, signs = fuse(
+        every.drop(columns=["sign_id"], errors="ignore"), model.catalogue, config.localize
+    )
+    dataset.save_observations(observations)
+    dataset.save_signs(signs)
+    runs = {name: s.tour_run() for name, s in states.items()}
+    write_outputs(dataset.path(""), runs, signs, observations, model.catalogue, fused=True)
+    report = {
+        "tours": len(states),
+        "observations": len(observations),
+        "signs": len(signs),
+        "failed_tours": failed,
+        "wall_s": round(time.perf_counter() - started, 3),
+        "inputs": stage_fp,
+        "finished": True,
+    }
+    return {**dataset.write_report("fuse", report), "reused": False}
 
 
 # --- helpers ---------------------------------------------------------------------------------------
-
-
-class _LazyModel:
-    """The detector, loaded on first use: a fully resumed run never pays for loading it."""
-
-    def __init__(self, path: Path | None, device: str = "auto") -> None:
-        self.path = None if path is None else Path(path)
-        self.device = device
-        self._model: DetectorModel | None = None
-        self.error: GeosignsError | None = None  # why it did not load: the whole run's problem
-
-    @property
-    def model(self) -> DetectorModel:
-        if self.error is not None:
-            raise self.error
-        if self._model is None:
-            import geosigns.detect as detect_stage
-
-            try:
-                self._model = detect_stage.load_model(self.path, self.device)
-            except GeosignsError as exc:
-                self.error = exc
-                raise
-        return self._model
-
-    @property
-    def file(self) -> Path:
-        """The model file itself (a model folder holds it), whose bytes dask workers get."""
-        from geosigns.detect.model import MODEL_FILE, default_model_path
-
-        path = default_model_path() if self.path is None else self.path
-        return path / MODEL_FILE if path.is_dir() else path
-
-    @property
-    def catalogue(self) -> Catalogue:
-        return self.model.catalogue
-
-    @property
-    def identity(self) -> list[Any]:
-        """What the detections depend on: the model file(s) by name, size and mtime."""
-        from geosigns.detect.model import default_model_path
-
-        path = default_model_path() if self.path is None else self.path
-        if path.is_dir():
-            return _tour_files(path, None)
-        return [_stat(path, path.parent)] if path.exists() else [str(path)]
 
 
 def _tour_names(tour_dirs: list[Path]) -> dict[str, Path]:
@@ -592,53 +288,47 @@ def _tour_config(tour_dir: Path, base: Config) -> Config:
     return base.overlay(read_tour_toml(tour_dir), source=str(tour_dir / "tour.toml"))
 
 
-def _tour_tables(tour_dir: Path) -> dict[str, Any]:
-    """tour.toml without the stage tables: those are part of the later stages' fingerprints."""
-    from geosigns.ingest.canonical import read_tour_toml
-
-    stages = {f.name for f in dataclasses.fields(Config)}
-    return {k: v for k, v in read_tour_toml(tour_dir).items() if k not in stages}
+# --- the single-stage commands, through the same table ----------------------------------------------
 
 
-def _tour_files(root: Path, skip: Path | None) -> list[list[Any]]:
-    """(name, size, mtime) of every input file: enough to notice an added, removed or edited file.
+def filter_tour(
+    tour_dir: Path,
+    out_dir: Path | None = None,
+    *,
+    overrides: dict[str, Any] | None = None,
+    force: bool = False,
+) -> pd.DataFrame:
+    """``geosigns filter``: ingest + filter; the frames with ``keep`` and ``reasons``.
 
-    The tour's tour.toml is left out; :func:`_tour_tables` fingerprints what in it matters to ingest.
+    ``overrides``: [filter] settings over the tour's tour.toml. With ``out_dir`` the artifacts are
+    written (and reused, or refused) exactly as ``process`` does, so a later ``process -o`` into the
+    same folder reuses them; without it nothing is written.
     """
-    skip_resolved = skip.resolve() if skip is not None else None
-    entries = []
-    for dirpath, dirnames, filenames in os.walk(root):
-        here = Path(dirpath)
-        dirnames[:] = sorted(
-            d for d in dirnames if not d.startswith(".") and (here / d).resolve() != skip_resolved
-        )
-        entries += [
-            _stat(here / f, root)
-            for f in sorted(filenames)
-            if not f.startswith(".") and (here / f) != root / "tour.toml"
-        ]
-    return entries
+    config = _tour_config(Path(tour_dir), Config()).overlay(
+        {"filter": overrides or {}}, source="command line"
+    )
+    state = TourState(Path(tour_dir).name, TourDataset(tour_dir, out_dir, force=force), config)
+    run_stages(state, FILTER_ONLY)
+    return state.need(state.decisions, "the filter's decisions")
 
 
-def _stat(path: Path, root: Path) -> list[Any]:
-    st = path.stat()
-    return [path.relative_to(root).as_posix(), st.st_size, st.st_mtime_ns]
+def localize_tour(
+    tour_dir: Path,
+    detections_csv: Path,
+    out_dir: Path,
+    *,
+    catalogue_path: Path | None = None,
+    force: bool = False,
+) -> dict[str, dict[str, Any]]:
+    """``geosigns localize``: ingest + a detections CSV + localize into ``out_dir`` (frames.csv,
+    detections.csv, observations.geojson, signs.geojson and the reports), resumable like ``process``."""
+    from geosigns.catalogue import load_catalogue
 
-
-def _fingerprint(*parts: Any) -> str:
-    text = json.dumps(parts, sort_keys=True, default=str)
-    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
-
-
-def _write_csv(store: TourStore, name: str, table: pd.DataFrame) -> None:
-    with store.atomic_path(name) as tmp:
-        table.to_csv(tmp, index=False)
-
-
-def _read_filter(store: TourStore) -> pd.DataFrame:
-    table = pd.read_csv(store.output(FILTER_NAME), dtype={"file": str, "reasons": str}, keep_default_na=False)
-    return table.assign(keep=table["keep"].astype(str).str.lower().eq("true"))
-
-
-def _read_detections(store: TourStore) -> pd.DataFrame:
-    return pd.read_csv(store.output(DETECTIONS_NAME), dtype={"file": str, "class": str})
+    state = TourState(
+        Path(tour_dir).name,
+        TourDataset(tour_dir, out_dir, force=force),
+        _tour_config(Path(tour_dir), Config()),
+        detections_csv=Path(detections_csv),
+        catalogue_override=load_catalogue(catalogue_path),
+    )
+    return run_stages(state, LOCALIZE_CSV)

@@ -25,7 +25,7 @@ from distributed import Client
 from pipeline_fixtures import Run
 
 import geosigns.cluster as cluster
-import geosigns.pipeline as pipeline
+import geosigns.stages as stages
 from geosigns.cli import cli
 from geosigns.pipeline import process
 
@@ -139,7 +139,7 @@ def test_a_scheduler_s_workers_give_the_same_outputs_byte_for_byte(
     tmp_path: Path,
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    monkeypatch.setattr(pipeline, "DETECT_CHUNK_FRAMES", 1)  # many tasks, so both workers get some
+    monkeypatch.setattr(stages, "DETECT_CHUNK_FRAMES", 1)  # many tasks, so both workers get some
     out = tmp_path / "out"
     result = process([first_run.tour], out, model_path=model_path, scheduler=dask_processes.address)
     _same_outputs(out, first_run.out)
@@ -158,7 +158,7 @@ def test_a_worker_killed_mid_run_loses_and_duplicates_nothing(
     tmp_path: Path,
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    monkeypatch.setattr(pipeline, "DETECT_CHUNK_FRAMES", 1)
+    monkeypatch.setattr(stages, "DETECT_CHUNK_FRAMES", 1)
     victim = dask_processes.workers[0]
     reads: list[list[str]] = []
     busy: list[int] = []

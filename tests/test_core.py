@@ -6,8 +6,8 @@ from click.testing import CliRunner
 from geosigns.catalogue import Catalogue, load_catalogue
 from geosigns.cli import cli
 from geosigns.config import Config
+from geosigns.dataset import TourDataset
 from geosigns.errors import GeosignsError, OutputExistsError
-from geosigns.store import TourStore
 
 
 def test_builtin_catalogue_has_the_cyclist_classes() -> None:
@@ -31,16 +31,47 @@ def test_config_overlay_rejects_typos() -> None:
         Config().overlay({"filter": {"bump_kk": 3.0}})
 
 
-def test_store_never_overwrites_silently(tmp_path: Path) -> None:
-    store = TourStore(tmp_path, tmp_path / "out")
-    store.write_text("a.txt", "1")
+def test_dataset_never_overwrites_silently(tmp_path: Path) -> None:
+    dataset = TourDataset(tmp_path, tmp_path / "out")
+    dataset.write_text("a.txt", "1")
     with pytest.raises(OutputExistsError, match="--force"):
-        store.check_writable("a.txt")
-    assert TourStore(tmp_path, tmp_path / "out", force=True).check_writable("a.txt").exists()
+        dataset.check_writable("a.txt")
+    assert TourDataset(tmp_path, tmp_path / "out", force=True).check_writable("a.txt").exists()
 
 
-def test_store_atomic_write_leaves_nothing_on_failure(tmp_path: Path) -> None:
-    store = TourStore(tmp_path, tmp_path / "out")
+def test_dataset_plan_reuses_redoes_or_refuses(tmp_path: Path) -> None:
+    dataset = TourDataset(tmp_path, tmp_path / "out")
+    assert dataset.plan("filter", "fp1", ("filter.csv",)).run  # nothing there yet
+    dataset.write_text("filter.csv", "file,keep\n")
+    assert dataset.plan("filter", "fp1", ("filter.csv",)).run  # leftovers of an unfinished run: redo
+    dataset.write_report("filter", {"inputs": "fp1", "finished": True, "kept": 3})
+    plan = dataset.plan("filter", "fp1", ("filter.csv",))
+    assert not plan.run and plan.previous is not None and plan.previous["kept"] == 3
+    with pytest.raises(OutputExistsError, match="other inputs.*--force"):
+        dataset.plan("filter", "fp2", ("filter.csv",))
+    assert TourDataset(tmp_path, tmp_path / "out", force=True).plan("filter", "fp2", ("filter.csv",)).run
+
+
+def test_fingerprints_change_with_the_geosigns_version(monkeypatch: pytest.MonkeyPatch) -> None:
+    import geosigns
+    from geosigns.dataset import fingerprint
+
+    before = fingerprint("detect", {"t_min": 0.2})
+    assert fingerprint("detect", {"t_min": 0.2}) == before
+    monkeypatch.setattr(geosigns, "__version__", "99.0")
+    assert fingerprint("detect", {"t_min": 0.2}) != before
+
+
+def test_dataset_without_output_folder_writes_nothing(tmp_path: Path) -> None:
+    dataset = TourDataset(tmp_path, None)
+    assert dataset.plan("filter", "fp", ("filter.csv",)).run
+    dataset.save_filter(__import__("pandas").DataFrame({"file": ["a.jpg"], "keep": [True]}))
+    assert dataset.write_report("filter", {"kept": 1}) == {"stage": "filter", "kept": 1}
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_dataset_atomic_write_leaves_nothing_on_failure(tmp_path: Path) -> None:
+    store = TourDataset(tmp_path, tmp_path / "out")
     with pytest.raises(RuntimeError), store.atomic_path("b.txt") as tmp:
         tmp.write_text("half")
         raise RuntimeError("boom")

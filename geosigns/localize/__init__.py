@@ -20,7 +20,7 @@ from geosigns.localize.project import (
 )
 from geosigns.records import Tour
 
-__all__ = ["fuse", "localize", "localize_tour_dir", "project_tour"]
+__all__ = ["fuse", "localize", "project_tour"]
 
 
 def project_tour(
@@ -46,38 +46,3 @@ def localize(
     :func:`fuse`.
     """
     return fuse(project_tour(tour, detections, catalogue, cfg), catalogue, cfg)
-
-
-def localize_tour_dir(
-    tour_dir: Path,
-    detections_csv: Path,
-    out_dir: Path,
-    force: bool = False,
-    catalogue_path: Path | None = None,
-) -> dict[str, Any]:
-    """``geosigns localize``: a tour folder + a detections CSV → OUT/observations.geojson + signs.geojson."""
-    from geosigns.catalogue import load_catalogue
-    from geosigns.export.geojson import write_geojson
-    from geosigns.ingest import load_tour, load_tour_config
-    from geosigns.localize.project import read_detections
-    from geosigns.store import TourStore
-
-    started = time.perf_counter()
-    store = TourStore(tour_dir, out_dir, force=force)
-    paths = [store.check_writable(name) for name in ("observations.geojson", "signs.geojson")]
-    catalogue = load_catalogue(catalogue_path)
-    detections = read_detections(detections_csv, catalogue)
-    tour = load_tour(tour_dir)
-    observations, signs = localize(tour, detections, catalogue, load_tour_config(tour_dir).localize)
-    for gdf, path in zip((observations, signs), paths, strict=True):
-        write_geojson(gdf, path)
-    unknown = sorted(set(detections["file"]) - set(tour.frames["file"]))
-    return store.write_report(
-        "localize",
-        started,
-        detections=len(detections),
-        skipped_detections=int(detections["file"].isin(unknown).sum()),
-        skipped_files=unknown[:20],
-        observations=len(observations),
-        signs=len(signs),
-    )

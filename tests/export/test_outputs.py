@@ -23,8 +23,11 @@ def test_several_tours_share_one_package_without_recording(tables: Tables, tmp_p
         "a": TourRun(tables.tour, tables.decisions, tables.detections),
         "b": TourRun(other.tour, other.decisions, other.detections),
     }
-    written = write_outputs(tmp_path / "out", runs, tables.signs, tables.observations, recording=True)
+    written = write_outputs(tmp_path / "out", runs, tables.signs, tables.observations)
     assert "rrd" not in written  # a recording is per tour
+    assert "rrd" not in write_outputs(
+        tmp_path / "one", {"a": runs["a"]}, tables.signs, tables.observations, fused=True
+    )
     track = gpd.read_file(written["gpkg"], layer="track")
     frames = gpd.read_file(written["gpkg"], layer="frames")
     assert list(track["tour"]) == ["a", "b"]

@@ -44,21 +44,18 @@ def test_localize_writes_rfc7946_signs_and_observations(tour_dir: Path, tmp_path
         obs["features"][0]["properties"]
     )
     assert f"{len(signs['features'])} signs" in stdout
-    # refuses to overwrite, then overwrites with --force
-    code, _, stderr = _run(
+    assert {"frames.csv", "detections.csv", "reports"} <= {p.name for p in out.iterdir()}
+    # the same inputs again: reused; other detections: refused, then redone with --force
+    code, stdout, _ = _run(
         "localize", str(tour_dir), "--detections", str(tour_dir / "truth_detections.csv"), "-o", str(out)
     )
-    assert code == 1 and "--force" in stderr
-    code, _, _ = _run(
-        "localize",
-        str(tour_dir),
-        "--detections",
-        str(tour_dir / "truth_detections.csv"),
-        "-o",
-        str(out),
-        "--force",
-    )
-    assert code == 0
+    assert code == 0 and "(reused)" in stdout
+    fewer = tmp_path / "fewer.csv"
+    pd.read_csv(tour_dir / "truth_detections.csv").iloc[:-3].to_csv(fewer, index=False)
+    code, _, stderr = _run("localize", str(tour_dir), "--detections", str(fewer), "-o", str(out))
+    assert code == 1 and "--force" in stderr and "Traceback" not in stderr
+    code, stdout, _ = _run("localize", str(tour_dir), "--detections", str(fewer), "-o", str(out), "--force")
+    assert code == 0 and "(reused)" not in stdout
 
 
 @pytest.mark.parametrize(
@@ -74,7 +71,7 @@ def test_bad_detections_fail_cleanly_and_write_nothing(tour_dir: Path, tmp_path:
     edit(pd.read_csv(tour_dir / "truth_detections.csv")).to_csv(bad, index=False)
     code, _, stderr = _run("localize", str(tour_dir), "--detections", str(bad), "-o", str(tmp_path / "out"))
     assert code == 1 and message in stderr and "Traceback" not in stderr
-    assert not (tmp_path / "out" / "signs.geojson").exists()
+    assert not (tmp_path / "out").exists()  # checked before anything is written
 
 
 def test_detections_of_files_not_in_the_tour_are_reported_and_skipped(tour_dir: Path, tmp_path: Path) -> None:

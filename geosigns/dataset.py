@@ -1,0 +1,271 @@
+"""TourDataset: a tour folder (the inputs) and its output folder (the artifacts), artifact by artifact.
+
+Modelled on OpenSfM's DataSet: every stage reads and writes its artifacts through this object, which is
+the one place that knows their names and formats (typed ``load_*``/``save_*``), fingerprints a stage's
+inputs and decides, from the stage's previous report, whether to reuse, redo or refuse (:meth:`plan`).
+Writes are atomic (temp file + rename): an interrupted run never leaves a half-written artifact.
+
+Output layout (``OUT``)::
+
+    OUT/frames.csv            ingest: every frame with time, position, speed, heading, accuracy
+    OUT/filter.csv            filter: frames with keep + reasons
+    OUT/detections.csv        detect: file,class,score,x1,y1,x2,y2 (cache/ while running)
+    OUT/observations.geojson  localize: one point per single-view estimate
+    OUT/signs.geojson         localize: fused signs
+    OUT/signs.gpkg, OUT/signs.osm, OUT/tour.rrd   export (geosigns.export.FORMATS)
+    OUT/reports/<stage>.json  counts, wall time, the input fingerprint, finished
+
+A dataset without an output folder (``out_dir=None``) keeps everything in memory: ``geosigns filter``
+without ``-o`` runs the same stages and writes nothing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import logging
+import os
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import geosigns
+from geosigns.atomic import atomic_path
+from geosigns.errors import OutputExistsError, TourFormatError
+
+if TYPE_CHECKING:
+    import geopandas as gpd
+    import pandas as pd
+
+log = logging.getLogger(__name__)
+
+IMAGES_DIR = "images"
+TOUR_TOML = "tour.toml"
+FRAMES = "frames.csv"
+FILTER = "filter.csv"
+DETECTIONS = "detections.csv"
+OBSERVATIONS = "observations.geojson"
+SIGNS = "signs.geojson"
+REPORTS_DIR = "reports"
+CACHE_DIR = "cache"
+
+
+def fingerprint(*parts: Any) -> str:
+    """A short hash of a stage's inputs; the geosigns version is always one of them, so an upgrade
+    redoes the stages instead of reusing what older code made."""
+    text = json.dumps([geosigns.__version__, *parts], sort_keys=True, default=str)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+def file_hash(path: Path) -> str:
+    """SHA-256 of a file's content (a model file: renaming or touching it does not change it)."""
+    digest = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def folder_files(root: Path, skip: Iterable[Path] = ()) -> list[list[Any]]:
+    """(name, size, mtime) of every file under ``root``: enough to notice an added, removed or edited
+    file. Hidden files, ``skip`` folders and the tour's tour.toml (whose stage tables belong to the
+    later stages' fingerprints) are left out."""
+    skipped = {p.resolve() for p in skip}
+    entries = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        here = Path(dirpath)
+        dirnames[:] = sorted(
+            d for d in dirnames if not d.startswith(".") and (here / d).resolve() not in skipped
+        )
+        for name in sorted(filenames):
+            if not name.startswith(".") and (here / name) != root / TOUR_TOML:
+                st = (here / name).stat()
+                entries.append([(here / name).relative_to(root).as_posix(), st.st_size, st.st_mtime_ns])
+    return entries
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What to do with a stage: ``run`` it (its artifacts are missing, stale leftovers or forced), or
+    reuse ``previous``, its report from the run that made the artifacts."""
+
+    stage: str
+    fingerprint: str
+    run: bool
+    previous: dict[str, Any] | None = None
+
+
+class TourDataset:
+    def __init__(self, tour_dir: Path, out_dir: Path | None, force: bool = False) -> None:
+        self.tour_dir = Path(tour_dir)
+        if not self.tour_dir.is_dir():
+            raise TourFormatError(
+                f"tour folder {self.tour_dir} does not exist; pass the folder that holds images/ and gps.csv"
+            )
+        self.out_dir = None if out_dir is None else Path(out_dir)
+        self.force = force
+
+    @property
+    def persistent(self) -> bool:
+        return self.out_dir is not None
+
+    # --- inputs -----------------------------------------------------------------------------------
+    @property
+    def images_dir(self) -> Path:
+        return self.tour_dir / IMAGES_DIR
+
+    def input_files(self) -> list[list[Any]]:
+        """The tour's files by name, size and mtime (the output folder left out when it is inside)."""
+        return folder_files(self.tour_dir, [self.out_dir] if self.out_dir is not None else [])
+
+    # --- outputs ----------------------------------------------------------------------------------
+    def path(self, name: str) -> Path:
+        if self.out_dir is None:
+            raise RuntimeError("this dataset has no output folder")  # a bug, not a user error
+        return self.out_dir / name
+
+    def exists(self, name: str) -> bool:
+        return self.out_dir is not None and self.path(name).exists()
+
+    def check_writable(self, name: str) -> Path:
+        """Refuse to overwrite silently: an existing output needs ``force``."""
+        path = self.path(name)
+        if path.exists() and not self.force:
+            raise OutputExistsError(f"{path} exists; pass --force to overwrite it")
+        return path
+
+    def atomic_path(self, name: str) -> contextlib.AbstractContextManager[Path]:
+        """A temporary path next to the artifact; it replaces the artifact only on success."""
+        return atomic_path(self.path(name))
+
+    def write_text(self, name: str, text: str) -> Path:
+        with self.atomic_path(name) as tmp:
+            tmp.write_text(text, encoding="utf-8")
+        return self.path(name)
+
+    def write_json(self, name: str, obj: Any) -> Path:
+        return self.write_text(name, json.dumps(obj, indent=2, default=str) + "\n")
+
+    def read_json(self, name: str) -> Any:
+        return json.loads(self.path(name).read_text(encoding="utf-8"))
+
+    # --- typed artifacts --------------------------------------------------------------------------
+    def save_frames(self, frames: pd.DataFrame) -> None:
+        self._save_csv(FRAMES, frames)
+
+    def save_filter(self, decisions: pd.DataFrame) -> None:
+        self._save_csv(FILTER, decisions)
+
+    def load_filter(self) -> pd.DataFrame:
+        import pandas as pd
+
+        table = pd.read_csv(self.path(FILTER), dtype={"file": str, "reasons": str}, keep_default_na=False)
+        return table.assign(keep=table["keep"].astype(str).str.lower().eq("true"))
+
+    def save_detections(self, detections: pd.DataFrame) -> None:
+        self._save_csv(DETECTIONS, detections)
+
+    def load_detections(self) -> pd.DataFrame:
+        import pandas as pd
+
+        return pd.read_csv(self.path(DETECTIONS), dtype={"file": str, "class": str})
+
+    def detection_cache(self, stage_fingerprint: str) -> Path:
+        """Per-frame JSON lines of an unfinished detection run with these inputs."""
+        return self.path(f"{CACHE_DIR}/detections-{stage_fingerprint}.jsonl")
+
+    def save_observations(self, observations: gpd.GeoDataFrame) -> None:
+        self._save_geojson(OBSERVATIONS, observations)
+
+    def load_observations(self) -> gpd.GeoDataFrame:
+        return self._load_geojson(OBSERVATIONS)
+
+    def save_signs(self, signs: gpd.GeoDataFrame) -> None:
+        self._save_geojson(SIGNS, signs)
+
+    def load_signs(self) -> gpd.GeoDataFrame:
+        return self._load_geojson(SIGNS)
+
+    def _save_csv(self, name: str, table: pd.DataFrame) -> None:
+        if self.persistent:
+            with self.atomic_path(name) as tmp:
+                table.to_csv(tmp, index=False)
+
+    def _save_geojson(self, name: str, gdf: gpd.GeoDataFrame) -> None:
+        from geosigns.export.geojson import write_geojson
+
+        if self.persistent:
+            write_geojson(gdf, self.path(name))
+
+    def _load_geojson(self, name: str) -> gpd.GeoDataFrame:
+        from geosigns.export.geojson import read_geojson
+
+        return read_geojson(self.path(name))
+
+    # --- reports and the skip / resume / refuse plan ----------------------------------------------
+    def report(self, stage: str) -> dict[str, Any] | None:
+        """The stage's last report, or None (never run, unreadable, or no output folder)."""
+        if not self.exists(f"{REPORTS_DIR}/{stage}.json"):
+            return None
+        try:
+            report = self.read_json(f"{REPORTS_DIR}/{stage}.json")
+        except (OSError, ValueError):
+            return None
+        return report if isinstance(report, dict) else None
+
+    def write_report(self, stage: str, report: dict[str, Any]) -> dict[str, Any]:
+        """Write the stage's report; returns it as JSON reads it back (plain types, as on a rerun)."""
+        report = {"stage": stage, **report}
+        if not self.persistent:
+            return json.loads(json.dumps(report, default=str))
+        self.write_json(f"{REPORTS_DIR}/{stage}.json", report)
+        return self.read_json(f"{REPORTS_DIR}/{stage}.json")
+
+    def plan(self, stage: str, stage_fingerprint: str, artifacts: tuple[str, ...]) -> Plan:
+        """Reuse the artifacts when they were made from the same inputs by a finished run; redo them
+        when they are leftovers of an interrupted run on the same inputs (or ``force``); otherwise
+        raise rather than overwrite another run's results.
+
+        Before a stage runs, its report is written with ``finished: false``, which is how a later run
+        knows the artifacts are its own leftovers. A fusion that left out failed tours
+        (``failed_tours``) is meant to be replaced once they are fixed, so it is too.
+        """
+        if not self.persistent:
+            return Plan(stage, stage_fingerprint, run=True)
+        present = [n for n in artifacts if self.path(n).exists()]
+        previous = self.report(stage)
+        same_inputs = previous is not None and previous.get("inputs") == stage_fingerprint
+        if previous is not None and previous.get("failed_tours") and not same_inputs:
+            present = []  # our own partial fusion: replace it
+        if present and not self.force:
+            if (
+                same_inputs
+                and previous is not None
+                and previous.get("finished")
+                and len(present) == len(artifacts)
+            ):
+                log.info("%s: reusing %s (inputs unchanged)", stage, ", ".join(artifacts))
+                return Plan(stage, stage_fingerprint, run=False, previous=previous)
+            if not same_inputs:
+                raise OutputExistsError(
+                    f"{self.path(present[0])} was made from other inputs (stage {stage}); "
+                    "pass --force to redo every stage, or choose another output folder"
+                )
+        self.write_json(
+            f"{REPORTS_DIR}/{stage}.json", {"stage": stage, "inputs": stage_fingerprint, "finished": False}
+        )
+        return Plan(stage, stage_fingerprint, run=True)
+
+
+@contextlib.contextmanager
+def timed() -> Iterator[list[float]]:
+    """``with timed() as t:`` … ``t[0]`` is the elapsed wall time in seconds once the block ends."""
+    started = time.perf_counter()
+    elapsed = [0.0]
+    try:
+        yield elapsed
+    finally:
+        elapsed[0] = time.perf_counter() - started
