@@ -47,7 +47,7 @@ def test_dataset_plan_reuses_redoes_or_refuses(tmp_path: Path) -> None:
     dataset.write_report("filter", {"inputs": "fp1", "finished": True, "kept": 3})
     plan = dataset.plan("filter", "fp1", ("filter.csv",))
     assert not plan.run and plan.previous is not None and plan.previous["kept"] == 3
-    with pytest.raises(OutputExistsError, match="other inputs.*--force"):
+    with pytest.raises(OutputExistsError, match=r"other inputs.*--force"):
         dataset.plan("filter", "fp2", ("filter.csv",))
     assert TourDataset(tmp_path, tmp_path / "out", force=True).plan("filter", "fp2", ("filter.csv",)).run
 
