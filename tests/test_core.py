@@ -81,3 +81,41 @@ def test_dataset_atomic_write_leaves_nothing_on_failure(tmp_path: Path) -> None:
 def test_cli_version() -> None:
     result = CliRunner().invoke(cli, ["--version"])
     assert result.exit_code == 0 and "geosigns" in result.output
+
+
+@pytest.mark.parametrize(
+    ("codes", "value"),
+    [
+        (("DE:239", "DE:1022-10"), "DE:239,1022-10"),
+        (("DE:240",), "DE:240"),
+        (("17", "DE:1022-10"), "17,DE:1022-10"),  # bare codes keep what they have
+        (("DE:239", "AT:1"), "DE:239,AT:1"),
+        ((), ""),
+    ],
+)
+def test_post_codes_join_with_one_country_prefix(codes: tuple[str, ...], value: str) -> None:
+    from geosigns.catalogue import join_codes, sign_codes
+
+    assert join_codes(codes) == value
+    if codes and all(":" in c for c in codes):
+        assert sign_codes(value) == codes
+
+
+def test_atomic_folder_replaces_only_what_it_writes(tmp_path: Path) -> None:
+    from geosigns.atomic import atomic_folder
+
+    out = tmp_path / "tour"
+    (out / "images").mkdir(parents=True)
+    (out / "images" / "old.jpg").write_text("old")
+    (out / "mine.txt").write_text("keep")
+    with pytest.raises(RuntimeError), atomic_folder(out) as stage:
+        (stage / "gps.csv").write_text("half")
+        raise RuntimeError("boom")
+    assert sorted(p.name for p in out.iterdir()) == ["images", "mine.txt"]
+    with atomic_folder(out) as stage:
+        (stage / "images").mkdir()
+        (stage / "images" / "new.jpg").write_text("new")
+        (stage / "gps.csv").write_text("gps")
+    assert sorted(p.name for p in out.iterdir()) == ["gps.csv", "images", "mine.txt"]
+    assert [p.name for p in (out / "images").iterdir()] == ["new.jpg"]
+    assert [p.name for p in tmp_path.iterdir()] == ["tour"]  # no scratch folder left behind
