@@ -11,6 +11,7 @@ Besides the classes, a catalogue file may say which tags a sign implies for the 
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -65,6 +66,19 @@ class WayImplication:
     @property
     def tag(self) -> str:
         return f"{self.key}={self.value}"
+
+
+def join_codes(codes: Sequence[str]) -> str:
+    """One post's codes as one traffic_sign value, the country prefix written once, on the first.
+
+    ``("DE:239", "DE:1022-10")`` gives ``DE:239,1022-10``; a code with another prefix (or a catalogue
+    of bare codes) keeps what it has. :func:`sign_codes` reads such a value back.
+    """
+    if not codes:
+        return ""
+    first, *rest = codes
+    prefix = first.split(":", 1)[0] + ":" if ":" in first else ""
+    return ",".join([first, *(c.removeprefix(prefix) for c in rest)])
 
 
 def sign_codes(value: str) -> tuple[str, ...]:

@@ -39,13 +39,14 @@ import matplotlib.pyplot as plt
 
 from geosigns.catalogue import Catalogue, load_catalogue
 from geosigns.config import LocalizeConfig
+from geosigns.geometry import LocalFrame
 from geosigns.ingest import load_tour
 from geosigns.localize import fuse, project_tour
 from geosigns.localize.project import geodesic_distance_m, project_detections
 from geosigns.provenance import git_revision
 from geosigns.records import Tour
 from geosigns.simulate.tour import SimulationConfig, simulate_gps, simulate_tour
-from geosigns.simulate.trajectory import LocalFrame, Trajectory
+from geosigns.simulate.trajectory import Trajectory
 
 HERE = Path(__file__).resolve().parent
 KEY = ["file", "class", "x1", "y1"]  # identifies a true box through projection

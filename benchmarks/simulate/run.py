@@ -28,9 +28,10 @@ import cv2
 import numpy as np
 
 from geosigns.catalogue import load_catalogue
+from geosigns.geometry import LocalFrame
 from geosigns.simulate.drawings import draw_sign
 from geosigns.simulate.tour import SimulationConfig, simulate_gps, simulate_tour
-from geosigns.simulate.trajectory import LocalFrame, synthetic_trajectory
+from geosigns.simulate.trajectory import synthetic_trajectory
 
 HERE = Path(__file__).resolve().parent
 REPO = Path(__file__).resolve().parents[2]

@@ -27,6 +27,7 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 from torch import nn
 
+from geosigns.atomic import atomic_path
 from geosigns.errors import ModelFileError
 
 log = logging.getLogger(__name__)
@@ -132,10 +133,8 @@ def save_feature_net(net: FeatureNet, info: FeatureNetInfo, path: Path) -> None:
         "info": json.dumps(asdict(info), sort_keys=True),
     }
     tensors = {name: t.detach().cpu().contiguous() for name, t in net.state_dict().items()}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
-    save_file(tensors, str(tmp), metadata=header)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        save_file(tensors, str(tmp), metadata=header)
 
 
 def default_model_path() -> Path:

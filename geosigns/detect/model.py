@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from safetensors.torch import save_file
 
+from geosigns.atomic import atomic_path
 from geosigns.catalogue import Catalogue
 from geosigns.detect.fcn import COMBINE_MODES, DetectorNet, LinearHead, feature_dim
 from geosigns.detect.features import FeatureNet, FeatureNetInfo, read_safetensors
@@ -131,10 +132,8 @@ def save_model(model: DetectorModel, path: Path) -> Path:
     }
     text = json.dumps(document, sort_keys=True, default=_json_default)
     header = {"format": FORMAT_NAME, "format_version": str(FORMAT_VERSION), "model": text}
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.with_name(target.name + ".part")
-    save_file(tensors, str(tmp), metadata=header)
-    tmp.replace(target)
+    with atomic_path(target) as tmp:
+        save_file(tensors, str(tmp), metadata=header)
     if folder_form:
         readme = json.loads(text)
         readme["tensors"] = {name: list(t.shape) for name, t in sorted(tensors.items())}

@@ -11,18 +11,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
+from geosigns.geometry import iso_utc_ms_series
 from geosigns.records import CRS
 
 if TYPE_CHECKING:
     import geopandas as gpd
 
     from geosigns.records import Tour
-
-
-def iso_times(time_s: pd.Series) -> pd.Series:
-    """Epoch seconds → ISO 8601 UTC strings (millisecond precision)."""
-    stamps = pd.to_datetime(time_s.astype(float), unit="s", utc=True)
-    return stamps.dt.strftime("%Y-%m-%dT%H:%M:%S.%f").str[:-3] + "Z"
 
 
 def track_layer(tours: dict[str, Tour]) -> gpd.GeoDataFrame:
@@ -41,8 +36,8 @@ def track_layer(tours: dict[str, Tour]) -> gpd.GeoDataFrame:
         rows.append(
             {
                 "tour": name,
-                "start_time": iso_times(points["time_s"].iloc[[0]]).iloc[0],
-                "end_time": iso_times(points["time_s"].iloc[[-1]]).iloc[0],
+                "start_time": iso_utc_ms_series(points["time_s"].iloc[[0]]).iloc[0],
+                "end_time": iso_utc_ms_series(points["time_s"].iloc[[-1]]).iloc[0],
                 "duration_s": float(points["time_s"].iloc[-1] - points["time_s"].iloc[0]),
                 "length_m": float(geod.geometry_length(line)),
                 "n_fixes": len(points),
@@ -78,7 +73,7 @@ def frames_layer(
         parts.append(frames)
     table = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=["tour", "file", "time_s"])
     table = table[table["lat"].notna() & table["lon"].notna()] if len(table) else table
-    table = table.assign(time=iso_times(table["time_s"]) if len(table) else pd.Series(dtype=str))
+    table = table.assign(time=iso_utc_ms_series(table["time_s"]) if len(table) else pd.Series(dtype=str))
     geometry = gpd.points_from_xy(table.get("lon", []), table.get("lat", []))
     return gpd.GeoDataFrame(table.reset_index(drop=True), geometry=geometry, crs=CRS)
 

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 
 from geosigns import __version__
 from geosigns.atomic import atomic_path
+from geosigns.catalogue import join_codes, sign_codes
 from geosigns.records import CRS
 
 if TYPE_CHECKING:
@@ -35,23 +36,15 @@ UPLOAD_POLICY = "never"
 
 def osm_traffic_sign(value: str) -> str:
     """``DE:239,DE:1022-10`` → ``DE:239,1022-10``: the country prefix is written once, on the first code."""
-    codes = [c.strip() for c in str(value).split(",") if c.strip()]
-    if not codes:
-        return ""
-    prefix = codes[0].split(":", 1)[0] + ":" if ":" in codes[0] else ""
-    rest = [c[len(prefix) :] if prefix and c.startswith(prefix) else c for c in codes[1:]]
-    return ",".join([codes[0], *rest])
+    return join_codes([c.strip() for c in str(value).split(",") if c.strip()])
 
 
 def suggested_way_tags(value: str, catalogue: Catalogue | None) -> list[str]:
     """The catalogue's suggested tags for every code of a (possibly combined) sign value, in order."""
     if catalogue is None:
         return []
-    codes = [c.strip() for c in str(value).split(",") if c.strip()]
-    prefix = codes[0].split(":", 1)[0] + ":" if codes and ":" in codes[0] else ""
     tags: list[str] = []
-    for i, code in enumerate(codes):
-        full = code if i == 0 or ":" in code else prefix + code
+    for full in sign_codes(value):
         if full in catalogue:
             tags += [t for t in catalogue[full].tags if t not in tags]
     return tags

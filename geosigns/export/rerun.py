@@ -19,7 +19,6 @@ Class ids come from one AnnotationContext at the root, so boxes and signs share 
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -30,6 +29,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from geosigns.atomic import atomic_path
+from geosigns.geometry import focal_length_px
 
 if TYPE_CHECKING:
     import geopandas as gpd
@@ -54,7 +54,7 @@ def log_class_labels(rec: rr.RecordingStream, ids: Mapping[str, int]) -> None:
 
 def log_camera(rec: rr.RecordingStream, camera: Camera, width_px: int, height_px: int) -> None:
     """Static pinhole from the horizontal angle of view: f = (w/2) / tan(hfov/2)."""
-    focal_px = (width_px / 2.0) / math.tan(math.radians(camera.hfov_deg) / 2.0)
+    focal_px = focal_length_px(camera.hfov_deg, width_px)
     rec.log(
         "camera/image",
         rr.Pinhole(focal_length=focal_px, width=width_px, height=height_px),

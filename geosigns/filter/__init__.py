@@ -16,6 +16,7 @@ import pandas as pd
 from geosigns.config import FilterConfig
 from geosigns.filter.dedup import dedup_mask
 from geosigns.filter.motion import bump_ratio, speed_change_mps2
+from geosigns.geometry import iso_utc
 from geosigns.records import Tour
 
 log = logging.getLogger(__name__)
@@ -83,4 +84,4 @@ def format_filter_report(report: dict[str, Any]) -> str:
 
 
 def _utc(time_s: float) -> str:
-    return pd.Timestamp(time_s, unit="s", tz="UTC").isoformat()
+    return iso_utc(time_s, timespec="auto")

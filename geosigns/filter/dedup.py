@@ -10,12 +10,12 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from geosigns.ingest.track import local_xy_m
+from geosigns.geometry import angle_diff_deg, local_xy_m
 
 
 def turn_deg(a_deg: float, b_deg: float) -> float:
     """Absolute smallest angle between two headings (NaN when either is unknown)."""
-    return abs((b_deg - a_deg + 180.0) % 360.0 - 180.0)
+    return float(angle_diff_deg(b_deg, a_deg))
 
 
 def dedup_mask(

@@ -7,17 +7,17 @@ with the sensor width of a known camera model; else DEFAULT_HFOV_DEG. ``Camera.s
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 from geosigns.errors import TourFormatError
+from geosigns.geometry import angle_of_view_deg
 from geosigns.ingest.exif import JpegInfo
 from geosigns.records import Camera
 
 FULL_FRAME_WIDTH_MM = 36.0
 # A typical phone main camera (26 mm full-frame equivalent) when nothing else is known.
 DEFAULT_FOCAL_LENGTH_35MM = 26.0
-DEFAULT_HFOV_DEG = math.degrees(2 * math.atan(FULL_FRAME_WIDTH_MM / (2 * DEFAULT_FOCAL_LENGTH_35MM)))
+DEFAULT_HFOV_DEG = angle_of_view_deg(DEFAULT_FOCAL_LENGTH_35MM, FULL_FRAME_WIDTH_MM)
 # Sensor widths (mm) of cameras that write FocalLength but not FocalLengthIn35mmFilm; keys: EXIF Model.
 SENSOR_WIDTH_MM = {
     "coolpix p6000": 7.44,  # 1/1.7"
@@ -33,7 +33,7 @@ CAMERA_KEYS = frozenset(
 
 
 def hfov_from_focal_deg(focal_length_mm: float, sensor_width_mm: float) -> float:
-    return math.degrees(2 * math.atan(sensor_width_mm / (2 * focal_length_mm)))
+    return angle_of_view_deg(focal_length_mm, sensor_width_mm)
 
 
 def resolve_camera(

@@ -8,6 +8,7 @@ from pathlib import Path
 import pandas as pd
 
 from geosigns.errors import TourFormatError
+from geosigns.geometry import iso_utc
 from geosigns.ingest.exif import JpegInfo, read_jpeg
 from geosigns.ingest.heading import HOLD_BELOW_SPEED_MPS
 from geosigns.ingest.tables import read_csv_table
@@ -163,4 +164,4 @@ def _listing(head: str, names: pd.Series | list[str]) -> str:
 
 
 def _utc(time_s: float) -> str:
-    return pd.Timestamp(time_s, unit="s", tz="UTC").isoformat(timespec="seconds")
+    return iso_utc(time_s)

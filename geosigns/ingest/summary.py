@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from geosigns.geometry import iso_utc
 from geosigns.records import Tour
 
 
@@ -20,7 +21,7 @@ def _rate_hz(series: pd.DataFrame | None) -> float | None:
 
 
 def _utc(time_s: float) -> str:
-    return pd.Timestamp(time_s, unit="s", tz="UTC").isoformat(timespec="seconds")
+    return iso_utc(time_s)
 
 
 def summarize_tour(tour: Tour) -> dict[str, Any]:

@@ -12,9 +12,9 @@ import pandas as pd
 from scipy.ndimage import gaussian_filter1d
 
 from geosigns.errors import TourFormatError
+from geosigns.geometry import local_xy_m
 from geosigns.ingest.heading import heading_series, interp_circular_deg
 
-EARTH_RADIUS_M = 6_371_008.8
 VELOCITY_SMOOTH_S = 3.0  # σ of the Gaussian over the velocity from which speed and course come
 GPS_COLUMNS = ("time_s", "lat", "lon", "altitude_m", "speed_mps", "bearing_deg", "accuracy_m")
 SENSOR_COLUMNS = ("time_s", "x", "y", "z")
@@ -74,13 +74,6 @@ def _sorted_unique(table: pd.DataFrame, source: str, what: str) -> tuple[pd.Data
         problems.append(f"{source}: dropped {int(repeated.sum())} {what} rows with a repeated timestamp")
         table = table[~repeated]
     return table.reset_index(drop=True), problems
-
-
-def local_xy_m(lat: np.ndarray, lon: np.ndarray, lat0: float, lon0: float) -> tuple[np.ndarray, np.ndarray]:
-    """East and north metres from (lat0, lon0), equirectangular."""
-    x = np.radians(lon - lon0) * EARTH_RADIUS_M * np.cos(np.radians(lat0))
-    y = np.radians(lat - lat0) * EARTH_RADIUS_M
-    return x, y
 
 
 def _with_motion(gps: pd.DataFrame) -> pd.DataFrame:

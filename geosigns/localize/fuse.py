@@ -32,8 +32,6 @@ from dataclasses import dataclass
 import geopandas as gpd
 import numpy as np
 import pandas as pd
-from numpy.typing import ArrayLike
-from pyproj import CRS as ProjCRS
 from pyproj import Transformer
 from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.optimize import least_squares
@@ -42,8 +40,9 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 from shapely.geometry import Point
 
-from geosigns.catalogue import Catalogue
+from geosigns.catalogue import Catalogue, join_codes
 from geosigns.config import LocalizeConfig
+from geosigns.geometry import angle_diff_deg, iso_utc_ms, local_transformer
 from geosigns.records import CRS
 
 log = logging.getLogger(__name__)
@@ -105,20 +104,9 @@ class _Sightings:
     classes: tuple[str, ...]
 
 
-def angle_diff_deg(a: ArrayLike, b: ArrayLike) -> np.ndarray:
-    """Absolute difference of two compass angles, 0–180°."""
-    return np.abs((np.asarray(a) - np.asarray(b) + 180.0) % 360.0 - 180.0)
-
-
 def circular_mean_deg(angles_deg: np.ndarray) -> float:
     rad = np.radians(angles_deg)
     return float(np.degrees(np.arctan2(np.sin(rad).mean(), np.cos(rad).mean())) % 360.0)
-
-
-def local_transformer(lat_deg: float, lon_deg: float) -> Transformer:
-    """WGS84 → a metric plane centred on the data (scale and azimuth errors < 1e-4 within 10 km)."""
-    aeqd = ProjCRS.from_proj4(f"+proj=aeqd +lat_0={lat_deg} +lon_0={lon_deg} +datum=WGS84 +units=m")
-    return Transformer.from_crs(CRS, aeqd, always_xy=True)
 
 
 def compatible_classes(catalogue: Catalogue, classes: tuple[str, ...], symmetric: bool = True) -> np.ndarray:
@@ -490,14 +478,14 @@ def fuse(
         rows.append(
             {
                 "sign_id": len(rows),
-                "traffic_sign": ",".join([main.code, *(_short_code(p.code, main.code) for p in plates)]),
+                "traffic_sign": join_codes([main.code, *(p.code for p in plates)]),
                 "direction": round(main.direction_deg, 1),
                 "accuracy_m": round(main.accuracy_m, 2),
                 "score": round(main.score, 4),
                 "n_observations": len(np.unique(s.file[np.isin(labels, member_labels)])),
                 "n_passes": main.n_passes,
-                "first_seen": _iso_time(float(seen["time_s"].iloc[0])),
-                "last_seen": _iso_time(float(seen["time_s"].iloc[-1])),
+                "first_seen": iso_utc_ms(float(seen["time_s"].iloc[0])),
+                "last_seen": iso_utc_ms(float(seen["time_s"].iloc[-1])),
                 "frames": _frame_names(seen, several_tours),
                 "geometry": Point(lon, lat),
             }
@@ -524,20 +512,9 @@ def _attach_plates(groups: list[_Group], cfg: LocalizeConfig) -> list[int]:
     return owner
 
 
-def _iso_time(time_s: float) -> str:
-    """Epoch seconds → ISO 8601 UTC with milliseconds, as the track and frames layers write times."""
-    return pd.Timestamp(time_s, unit="s", tz="UTC").strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
-
-
 def _frame_names(seen: pd.DataFrame, several_tours: bool) -> list[str]:
     """The distinct image files of a sign's sightings in time order (``<tour>/<file>`` across tours)."""
     names = seen["file"].astype(str)
     if several_tours:
         names = seen["tour"].astype(str) + "/" + names
     return list(dict.fromkeys(names))
-
-
-def _short_code(plate: str, main: str) -> str:
-    """``DE:1022-10`` under ``DE:239`` is written ``1022-10`` (OSM: one country prefix per value)."""
-    prefix, _, rest = plate.partition(":")
-    return rest if rest and main.startswith(prefix + ":") else plate

@@ -31,6 +31,7 @@ from pyproj import Geod
 
 from geosigns.catalogue import Catalogue
 from geosigns.errors import GeosignsError
+from geosigns.geometry import focal_length_px
 from geosigns.records import CRS, DETECTION_COLUMNS, Camera
 
 log = logging.getLogger(__name__)
@@ -78,7 +79,7 @@ def distance_from_size_m(
     Without ``relative_bearing`` this is the paper's t_d (the depth along the camera axis); with it,
     the ground range. Works for any sign dimension whose box extent is given (width or height).
     """
-    focal_px = image_width_px / (2.0 * np.tan(np.radians(hfov_deg) / 2.0))
+    focal_px = focal_length_px(hfov_deg, image_width_px)
     depth_m = focal_px * np.asarray(sign_size_m, dtype=float) / np.asarray(box_size_px, dtype=float)
     if relative_bearing is None:
         return depth_m

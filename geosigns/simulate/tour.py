@@ -27,9 +27,6 @@ import dataclasses
 import functools
 import json
 import logging
-import os
-import shutil
-import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta, timezone
@@ -44,17 +41,14 @@ from scipy.signal import lfilter
 from scipy.spatial import cKDTree
 
 from geosigns import __version__
-from geosigns.catalogue import Catalogue, SignClass, load_catalogue
+from geosigns.atomic import atomic_folder
+from geosigns.catalogue import Catalogue, SignClass, join_codes, load_catalogue
 from geosigns.errors import DatasetError, GeosignsError, OutputExistsError
 from geosigns.export.geojson import write_geojson
+from geosigns.geometry import LocalFrame, angle_diff_deg, focal_length_px
 from geosigns.records import CRS, DETECTION_COLUMNS
 from geosigns.simulate.drawings import draw_sign, draw_sign_back, drawable_codes
-from geosigns.simulate.trajectory import (
-    LocalFrame,
-    Trajectory,
-    ride_trajectory,
-    synthetic_trajectory,
-)
+from geosigns.simulate.trajectory import Trajectory, ride_trajectory, synthetic_trajectory
 
 log = logging.getLogger(__name__)
 
@@ -164,7 +158,7 @@ class PinholeCamera:
 
     @property
     def focal_px(self) -> float:
-        return self.width_px / (2.0 * np.tan(np.radians(self.hfov_deg) / 2.0))
+        return focal_length_px(self.hfov_deg, self.width_px)
 
     def project(
         self, points_enu_m: np.ndarray, east_m: float, north_m: float, heading_deg: float
@@ -191,9 +185,7 @@ class SignPost:
     @property
     def traffic_sign(self) -> str:
         """The OSM value of the post: ``DE:239,1022-10``."""
-        first, *rest = self.codes
-        prefix = first.split(":")[0] + ":" if ":" in first else ""
-        return ",".join([first, *(c.removeprefix(prefix) for c in rest)])
+        return join_codes(self.codes)
 
 
 @dataclass(frozen=True, eq=False)
@@ -353,7 +345,7 @@ def _facades(traj: Trajectory, rng: np.random.Generator) -> list[Facade]:
             length = rng.uniform(10.0, 22.0)
             t0, t1 = traj.time_at_distance(np.array([d, d + length]))
             h = np.radians(traj.heading_deg(np.array([t0, t1])))
-            straight = abs((np.degrees(h[1] - h[0]) + 180.0) % 360.0 - 180.0) < 15.0  # none across a turn
+            straight = angle_diff_deg(np.degrees(h[1] - h[0]), 0.0) < 15.0  # none across a turn
             if straight and rng.random() < 0.75:
                 e, n = traj.position(np.array([t0, t1]))
                 offset = rng.uniform(9.0, 16.0)
@@ -646,18 +638,8 @@ def _staging(out_dir: Path, force: bool) -> Iterator[Path]:
         raise OutputExistsError(
             f"{out_dir} exists and is not empty; pass --force to overwrite the tour in it"
         )
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-    try:
+    with atomic_folder(out_dir) as stage:
         yield stage
-        out_dir.mkdir(exist_ok=True)
-        for item in stage.iterdir():
-            target = out_dir / item.name
-            if target.is_dir():
-                shutil.rmtree(target)
-            os.replace(item, target)
-    finally:
-        shutil.rmtree(stage, ignore_errors=True)
 
 
 def _config_json(cfg: SimulationConfig) -> dict[str, Any]:

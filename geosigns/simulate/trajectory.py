@@ -1,6 +1,6 @@
 """Ground-truth rider trajectories for simulated tours: synthetic, or smoothed from a real SimRa ride.
 
-A trajectory lives in a local metric frame (east/north metres, azimuthal equidistant around an origin)
+A trajectory lives in a local metric frame (``geosigns.geometry.LocalFrame``: east/north metres)
 sampled densely (10 Hz); everything the simulator needs — position, compass heading, speed, yaw rate,
 forward acceleration — is read from those samples by linear interpolation.
 """
@@ -12,36 +12,15 @@ from functools import cached_property
 from pathlib import Path
 
 import numpy as np
-from pyproj import Transformer
 from scipy.interpolate import make_smoothing_spline
 from scipy.ndimage import gaussian_filter1d
 from scipy.signal import lfilter
 
 from geosigns.errors import TourFormatError
+from geosigns.geometry import LocalFrame
 
 SAMPLE_DT_S = 0.1
 HOLD_HEADING_BELOW_MPS = 0.5  # at a standstill the bike keeps pointing where it went
-
-
-@dataclass(frozen=True)
-class LocalFrame:
-    """East/north metres around (origin_lat, origin_lon); exact enough over a few km."""
-
-    origin_lat: float
-    origin_lon: float
-
-    @cached_property
-    def _to_local(self) -> Transformer:
-        proj = f"+proj=aeqd +lat_0={self.origin_lat} +lon_0={self.origin_lon} +datum=WGS84 +units=m"
-        return Transformer.from_crs("EPSG:4326", proj, always_xy=True)
-
-    def to_lonlat(self, east_m: np.ndarray, north_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        lon, lat = self._to_local.transform(east_m, north_m, direction="INVERSE")
-        return np.asarray(lon), np.asarray(lat)
-
-    def to_local(self, lon: np.ndarray, lat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        east, north = self._to_local.transform(lon, lat)
-        return np.asarray(east), np.asarray(north)
 
 
 @dataclass(frozen=True, eq=False)

@@ -24,6 +24,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from geosigns.atomic import atomic_path
 from geosigns.errors import DatasetError
 from geosigns.images import read_image
 
@@ -573,11 +574,9 @@ def write_box_dataset(
             if p.labelled or unlabelled_as is not None:
                 rows.append((name, *p.box_xyxy, p.code if p.labelled else unlabelled_as))
     csv_path = out_dir / "boxes.csv"
-    tmp = csv_path.with_suffix(".csv.tmp")
-    with tmp.open("w", newline="", encoding="utf-8") as fh:
+    with atomic_path(csv_path) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
         writer = csv.writer(fh)
         writer.writerow(BOX_COLUMNS)
         writer.writerows(rows)
-    tmp.replace(csv_path)
     log.info("wrote %d boxes in %s", len(rows), csv_path)
     return csv_path

@@ -16,6 +16,7 @@ from geosigns.catalogue import load_catalogue
 from geosigns.cli import cli
 from geosigns.errors import GeosignsError, OutputExistsError
 from geosigns.export.geojson import read_geojson
+from geosigns.geometry import LocalFrame
 from geosigns.simulate.tour import (
     Scene,
     SignPost,
@@ -29,7 +30,7 @@ from geosigns.simulate.tour import (
     simulate_tour,
     truth_boxes,
 )
-from geosigns.simulate.trajectory import LocalFrame, Trajectory, ride_trajectory, synthetic_trajectory
+from geosigns.simulate.trajectory import Trajectory, ride_trajectory, synthetic_trajectory
 
 CATALOGUE = load_catalogue()
 CFG = SimulationConfig(hfov_deg=60.0, image_width_px=960, image_height_px=540, camera_height_m=1.1)
