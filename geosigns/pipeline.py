@@ -26,6 +26,7 @@ import dataclasses
 import logging
 import time
 from collections.abc import Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -182,21 +183,27 @@ def _process(
     results: dict[str, dict[str, dict[str, Any]]] = {}
     states: dict[str, TourState] = {}
     failed: dict[str, str] = {}
-    for name, tour_dir in names.items():
-        try:
-            dataset = TourDataset(tour_dir, outs[name], force=force)
-            state = TourState(
-                name, dataset, _tour_config(tour_dir, base), model=model, runner=runner, progress=progress
-            )
-            results[name] = run_stages(state, PROCESS)
-            states[name] = state
-        except GeosignsError as exc:
-            if isinstance(exc, ClusterError) or exc is model.error:
-                raise  # the whole run's problem: every other tour would fail the same way
-            if len(names) == 1:
-                raise _naming_tour(exc, name) from exc
-            failed[name] = str(exc)
-            log.warning("tour %s skipped: %s", name, exc)
+    detect_rows, map_rows = PROCESS[:3], PROCESS[3:]
+    # A tour's localize + export overlap the next tour's detection: one thread, so tours map in order.
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="geosigns-map") as mapper:
+        mapping: dict[str, Future[dict[str, dict[str, Any]]]] = {}
+        for name, tour_dir in names.items():
+            try:
+                dataset = TourDataset(tour_dir, outs[name], force=force)
+                state = TourState(
+                    name, dataset, _tour_config(tour_dir, base), model=model, runner=runner, progress=progress
+                )
+                results[name] = run_stages(state, detect_rows)
+                states[name] = state
+                mapping[name] = mapper.submit(run_stages, state, map_rows, detect_rows[-1].name)
+            except GeosignsError as exc:
+                _tour_failed(exc, name, len(names), model, failed)
+        for name, future in mapping.items():
+            try:
+                results[name].update(future.result())
+            except GeosignsError as exc:
+                del states[name], results[name]
+                _tour_failed(exc, name, len(names), model, failed)
     if not states:
         raise ToursFailedError(failed)
     if len(names) == 1:
@@ -205,6 +212,18 @@ def _process(
     fused = _fuse_tours(fuse_dataset, states, base, model, sorted(failed))
     outputs = {n: out_dir / n for n in FUSED_OUTPUTS}
     return ProcessResult(out_dir, results, fused, outputs, failed)
+
+
+def _tour_failed(
+    exc: GeosignsError, name: str, n_tours: int, model: ModelSource, failed: dict[str, str]
+) -> None:
+    """Record a tour's failure, or raise when it is the whole run's (or the only tour's) problem."""
+    if isinstance(exc, ClusterError) or exc is model.error:
+        raise exc  # every other tour would fail the same way
+    if n_tours == 1:
+        raise _naming_tour(exc, name) from exc
+    failed[name] = str(exc)
+    log.warning("tour %s skipped: %s", name, exc)
 
 
 def _naming_tour(exc: GeosignsError, name: str) -> GeosignsError:

@@ -170,12 +170,17 @@ class Stage:
     prepare: Callable[[TourState], None] = lambda state: None
 
 
-def run_stages(state: TourState, stages: Sequence[Stage]) -> dict[str, dict[str, Any]]:
-    """Run or reuse each stage in order; returns each stage's report (``reused`` says which)."""
+def run_stages(
+    state: TourState, stages: Sequence[Stage], after: str | None = None
+) -> dict[str, dict[str, Any]]:
+    """Run or reuse each stage in order; returns each stage's report (``reused`` says which).
+
+    ``after``: the stage these continue from (already run on ``state``), whose fingerprint theirs chain to.
+    """
     for stage in stages:
         stage.prepare(state)
     reports: dict[str, dict[str, Any]] = {}
-    upstream: str | None = None
+    upstream = None if after is None else state.fingerprints[after]
     for stage in stages:
         started = time.perf_counter()
         stage_fp = fingerprint(stage.name, upstream, stage.inputs(state))
@@ -511,7 +516,8 @@ def _export_artifacts() -> tuple[str, ...]:
 EXPORT = Stage("export", _export_artifacts(), inputs=lambda s: None, run=_run_export, load=lambda s: None)
 
 PROCESS = (INGEST, FILTER_STAGE, DETECT, LOCALIZE, EXPORT)
-"""``geosigns process``: the whole table."""
+"""``geosigns process``: the whole table; in a batch, a tour's mapping rows (``PROCESS[3:]``) run in a
+thread while the next tour detects."""
 FILTER_ONLY = (INGEST, FILTER_STAGE)
 """``geosigns filter``."""
 LOCALIZE_CSV = (INGEST, DETECTIONS_CSV, LOCALIZE)

@@ -9,6 +9,7 @@ import threading
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import geopandas as gpd
 import pandas as pd
@@ -148,6 +149,38 @@ def test_several_tours_get_own_folders_and_fused_signs(
     assert fused["n_observations"].sum() == 2 * per_tour["n_observations"].sum()
     assert {"signs.gpkg", "signs.osm", "observations.geojson"} <= {p.name for p in out.iterdir()}
     assert not (out / "tour.rrd").exists()  # recordings are per tour
+
+
+def test_a_tour_exports_while_the_next_one_detects(
+    tour: Path, tmp_path: Path, model_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import geosigns.export as export
+
+    export_begun, detecting_meanwhile = threading.Event(), threading.Event()
+    overlapped: list[bool] = []
+    real_run, real_write = cluster.DetectRunner.run, export.write_outputs
+
+    def run(self: cluster.DetectRunner, images_dir: Path, *args: Any, **kwargs: Any) -> Any:
+        if "again" in images_dir.parts:  # the second tour: starts while the first one exports
+            export_begun.wait(timeout=20)
+            detecting_meanwhile.set()
+        yield from real_run(self, images_dir, *args, **kwargs)
+
+    def write(out_dir: Path, runs: dict[str, Any], *args: Any, **kwargs: Any) -> dict[str, Path]:
+        if list(runs) == ["ride"]:  # serially, nothing would detect while this waits
+            export_begun.set()
+            overlapped.append(detecting_meanwhile.wait(timeout=20))
+        return real_write(out_dir, runs, *args, **kwargs)
+
+    monkeypatch.setattr(cluster.DetectRunner, "run", run)
+    monkeypatch.setattr(export, "write_outputs", write)
+    second = Path(shutil.copytree(tour, tmp_path / "again" / "ride"))
+    result = process([tour, second], tmp_path / "all", model_path=model_path)
+    assert sorted(result.tours) == ["ride", "ride-2"] and not result.failed
+    assert overlapped == [True]
+    assert (tmp_path / "all" / "ride" / "tour.rrd").exists() and (
+        tmp_path / "all" / "ride-2" / "tour.rrd"
+    ).exists()
 
 
 def _cli(*args: str) -> tuple[int, str, str]:
