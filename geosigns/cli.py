@@ -279,12 +279,55 @@ def evaluate_features(gtsrb_dir: Path, model_path: Path | None, fmt: str) -> Non
 )
 @click.option(
     "--combine",
-    type=click.Choice(COMBINE_CHOICES),
-    default="forest",
+    type=click.Choice(["auto", *COMBINE_CHOICES]),
+    default="auto",
     show_default=True,
     help="forest: the paper's; head: a linear head alone; mean/geomean: head and forest averaged "
-    "arithmetically / geometrically.",
+    "arithmetically / geometrically; auto: the one with the best validation mAP.",
 )
+@click.option(
+    "--validation",
+    "validation_csv",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Validation frames, a CSV like --boxes (a row with only 'image' is a frame without signs): "
+    "t_c per class by best F1 and the --combine auto choice on them. Without it, on held-out examples.",
+)
+@click.option(
+    "--validation-images",
+    "validation_root",
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    help="Folder the --validation image paths are relative to (default: the CSV's folder).",
+)
+@click.option(
+    "--holdout",
+    type=click.FloatRange(0, 1, min_open=True, max_open=True),
+    default=0.2,
+    show_default=True,
+    help="Without --validation: the fraction of each class's examples held out to tune t_c.",
+)
+@click.option(
+    "--mine-frames",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Hard negatives: run the detector on this many of the --boxes and --backgrounds images and "
+    "retrain with its false boxes (away from every listed box) as background.",
+)
+@click.option("--mine-rounds", type=click.IntRange(min=1), default=1, show_default=True)
+@click.option(
+    "--mine-max",
+    type=click.IntRange(min=1),
+    default=1000,
+    show_default=True,
+    help="At most this many mined windows per round (the highest-scoring).",
+)
+@click.option(
+    "--gate/--no-gate",
+    default=False,
+    show_default=True,
+    help="Train a window gate (faster detection) on the --boxes images and their boxes.",
+)
+@click.option("--gate-epochs", type=click.IntRange(min=1), default=10, show_default=True)
 @click.option(
     "--augment",
     type=click.IntRange(min=0),
@@ -325,6 +368,14 @@ def train_forest_command(
     balanced: bool,
     combine: str,
     augment: int,
+    validation_csv: Path | None,
+    validation_root: Path | None,
+    holdout: float,
+    mine_frames: int,
+    mine_rounds: int,
+    mine_max: int,
+    gate: bool,
+    gate_epochs: int,
     colour_cells: bool,
     first_scale: float,
     n_scales: int,
@@ -333,33 +384,57 @@ def train_forest_command(
     out_path: Path,
     force: bool,
 ) -> None:
-    """Train the few-shot detector: forest on CNN features from ~15 examples per class."""
+    """Train the few-shot detector from ~15 examples per class: forest (+ linear head) on CNN features,
+    hard negatives, per-class thresholds t_c by best F1, the head chosen on validation, optional gate."""
     from geosigns.detect import save_model
     from geosigns.detect.forest import ForestConfig
     from geosigns.detect.model import ScaleConfig
-    from geosigns.train.detector import TrainConfig, TrainingData, train_from_files
+    from geosigns.train.detector import TrainConfig, TrainingData
+    from geosigns.train.gate import GateTrainConfig
+    from geosigns.train.recipe import RecipeConfig, train_from_files
 
     if out_path.exists() and not force:
         raise OutputExistsError(f"{out_path} exists; pass --force to overwrite it")
-    config = TrainConfig(
-        forest=ForestConfig(
-            n_trees=trees, class_weight="balanced_subsample" if balanced else None, seed=seed
+    config = RecipeConfig(
+        train=TrainConfig(
+            forest=ForestConfig(
+                n_trees=trees, class_weight="balanced_subsample" if balanced else None, seed=seed
+            ),
+            augment_copies=augment,
+            colour_cells=colour_cells,
+            seed=seed,
+            scales=ScaleConfig(first_scale=first_scale, n_scales=n_scales, factor=scale_factor),
         ),
         combine=combine,
-        augment_copies=augment,
-        colour_cells=colour_cells,
-        seed=seed,
-        scales=ScaleConfig(first_scale=first_scale, n_scales=n_scales, factor=scale_factor),
+        mine_rounds=mine_rounds,
+        mine_per_round=mine_max,
+        holdout_fraction=holdout,
+        gate=GateTrainConfig(epochs=gate_epochs, seed=seed) if gate else None,
     )
-    data = TrainingData(crop_dir, box_csv, image_root, background_dir, n_background)
-    model = train_from_files(
-        data, config, catalogue_path, features_path, {"command": "geosigns " + " ".join(sys.argv[1:])}
+    data = TrainingData(
+        crop_dir,
+        box_csv,
+        image_root,
+        background_dir,
+        n_background,
+        validation_csv=validation_csv,
+        validation_root=validation_root,
+        mine_frames=mine_frames,
     )
+    command = "geosigns " + shlex.join(sys.argv[1:])
+    model = train_from_files(data, config, catalogue_path, features_path, {"command": command})
     target = save_model(model, out_path)
     counts = model.provenance["train_counts"]
+    recipe = model.provenance["recipe"]
     click.echo(
         f"wrote {target}: {len(model.sign_columns)} sign classes, "
         + ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
+    )
+    click.echo(
+        f"head {model.combine} (mAP on {recipe['tuned_on']}: "
+        + ", ".join(f"{k} {v:.3f}" if v is not None else f"{k} -" for k, v in recipe["combine_map"].items())
+        + "); t_c "
+        + ", ".join(f"{c} {t:.3f}" for c, t in model.thresholds.items())
     )
 
 

@@ -5,8 +5,9 @@ Shared by training (per-class thresholds t_c) and every benchmark, so that both 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -83,3 +84,87 @@ def best_f1_threshold(ranked: Ranked) -> tuple[float, float]:
     f1 = np.where(last_of_tie, f1, -1.0)
     best = int(np.argmax(f1))
     return float(ranked.scores[best]), float(f1[best])
+
+
+def truth_boxes(items: Sequence[tuple[Sequence[float], str]]) -> Boxes:
+    """True boxes (score 1) from ``(xyxy, code)`` pairs."""
+    if not items:
+        return Boxes.empty()
+    return Boxes(
+        np.array([b for b, _ in items], dtype=np.float64).reshape(-1, 4),
+        np.ones(len(items)),
+        np.array([c for _, c in items], dtype=object),
+    )
+
+
+def score_detections(
+    detections: Sequence[Boxes],
+    truths: Sequence[Boxes],
+    codes: Sequence[str],
+    thresholds: Mapping[str, float],
+) -> dict[str, Any]:
+    """AP per class (IoU > 0.5) and their mean over the classes with truth, with precision, recall and
+    false positives per image at the thresholds t_c (a class without a threshold keeps no box)."""
+    per_class: dict[str, Any] = {}
+    for code in codes:
+        ranked = rank_class(detections, truths, code)
+        if ranked.n_truth == 0:
+            continue
+        kept = ranked.scores >= thresholds.get(code, np.inf)
+        tp = int(ranked.true_positive[kept].sum())
+        n_det = int(kept.sum())
+        per_class[code] = {
+            "ap": round(average_precision(ranked), 4),
+            "n_truth": ranked.n_truth,
+            "precision": round(tp / n_det, 4) if n_det else float("nan"),
+            "recall": round(tp / ranked.n_truth, 4),
+            "false_positives": n_det - tp,
+        }
+    aps = [v["ap"] for v in per_class.values()]
+    tp_all = sum(v["recall"] * v["n_truth"] for v in per_class.values())
+    n_truth = sum(v["n_truth"] for v in per_class.values())
+    fp_all = sum(v["false_positives"] for v in per_class.values())
+    return {
+        "map": round(float(np.mean(aps)), 4) if aps else float("nan"),
+        "recall": round(tp_all / n_truth, 4) if n_truth else float("nan"),
+        "precision": round(tp_all / (tp_all + fp_all), 4) if tp_all + fp_all else float("nan"),
+        "false_positives_per_image": round(fp_all / len(truths), 3) if len(truths) else float("nan"),
+        "n_images": len(truths),
+        "per_class": per_class,
+    }
+
+
+def all_false_positives(
+    detections: Sequence[Boxes], truths: Sequence[Boxes], thresholds: Mapping[str, float]
+) -> int:
+    """Boxes of any class at or above its t_c that match no true box of that class (IoU > 0.5)."""
+    n = 0
+    for det, truth in zip(detections, truths, strict=True):
+        t_c = np.array([thresholds.get(c, np.inf) for c in det.labels])
+        kept = det.take(np.flatnonzero(det.scores >= t_c))
+        for code in np.unique(kept.labels):
+            n += int((~rank_class([kept], [truth], str(code)).true_positive).sum())
+    return n
+
+
+def finite(value: Any) -> Any:
+    """A report with NaN / inf (no detection, a class never found) as None, so it stays strict JSON."""
+    if isinstance(value, dict):
+        return {k: finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
+def boxes_to_json(boxes: Boxes) -> dict[str, list[Any]]:
+    return {"xyxy": boxes.xyxy.tolist(), "scores": boxes.scores.tolist(), "labels": boxes.labels.tolist()}
+
+
+def boxes_from_json(data: Mapping[str, list[Any]]) -> Boxes:
+    return Boxes(
+        np.array(data["xyxy"], dtype=np.float64).reshape(-1, 4),
+        np.array(data["scores"], dtype=np.float64),
+        np.array(data["labels"], dtype=object),
+    )

@@ -1,6 +1,7 @@
 """Training a detector from few examples: relu3 features → random forest (+ optional linear head).
 
-This is the API behind ``geosigns train forest``; the synthetic-data and benchmark scripts call it too.
+The fitting step of :mod:`geosigns.train.recipe` (the recipe behind ``geosigns train forest``: mining,
+thresholds, the choice of head and the gate) and of the benchmarks that fit from cached features.
 """
 
 from __future__ import annotations
@@ -83,6 +84,16 @@ def train_detector(
 ) -> DetectorModel:
     """Fit a detector on sign examples (labels = catalogue codes, or ``other`` for non-catalogue signs)
     and negatives (``background``). Returns the model with thresholds = ``config.default_threshold``."""
+    train = training_set(examples, negatives, catalogue, config)
+    x = patch_features(feature_net, train.patches, config.colour_cells)
+    return fit_detector(x, train.labels.astype(str), catalogue, feature_net, feature_info, config, provenance)
+
+
+def training_set(
+    examples: ExampleSet, negatives: ExampleSet, catalogue: Catalogue, config: TrainConfig
+) -> ExampleSet:
+    """Examples and negatives checked and joined, with ``config.augment_copies`` jittered views of every
+    sign example (seeded by ``config.seed``)."""
     bad = sorted({str(c) for c in examples.labels} - set(catalogue.codes) - {OTHER})
     if bad:
         raise DatasetError(f"examples labelled {', '.join(bad)} are not in the catalogue")
@@ -98,8 +109,7 @@ def train_detector(
         labels = np.repeat(examples.labels[signs], config.augment_copies)
         sources = np.repeat(examples.sources[signs], config.augment_copies)
         train = ExampleSet.concat([train, ExampleSet(extra, labels, sources)])
-    x = patch_features(feature_net, train.patches, config.colour_cells)
-    return fit_detector(x, train.labels.astype(str), catalogue, feature_net, feature_info, config, provenance)
+    return train
 
 
 def fit_detector(
@@ -180,6 +190,11 @@ class TrainingData:
     image_root: Path | None = None
     background_dir: Path | None = None
     n_background: int = 2000
+    validation_csv: Path | None = None
+    """Validation frames: a box CSV like the training one (its images never trained on)."""
+    validation_root: Path | None = None
+    mine_frames: int = 0
+    """How many of the box CSV's and background folder's images to mine hard negatives on."""
 
 
 def load_training_data(data: TrainingData, codes: Sequence[str], seed: int) -> tuple[ExampleSet, ExampleSet]:
@@ -208,26 +223,3 @@ def load_training_data(data: TrainingData, codes: Sequence[str], seed: int) -> t
         sampled = sample_background(images, data.n_background, np.random.default_rng(seed), avoid)
         negatives = ExampleSet.concat([negatives, sampled])
     return examples, negatives
-
-
-def train_from_files(
-    data: TrainingData,
-    config: TrainConfig,
-    catalogue_path: Path | None = None,
-    features_path: Path | None = None,
-    provenance: dict[str, Any] | None = None,
-) -> DetectorModel:
-    """``geosigns train forest``: read the catalogue, feature network and examples, then train."""
-    from geosigns.catalogue import load_catalogue
-    from geosigns.detect.features import load_feature_net
-
-    catalogue = load_catalogue(catalogue_path)
-    feature_net, feature_info = load_feature_net(features_path)
-    examples, negatives = load_training_data(data, catalogue.codes, config.seed)
-    record = {
-        "data": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(data).items()},
-        "catalogue": str(catalogue_path) if catalogue_path else "built-in",
-        "features": str(features_path) if features_path else "built-in",
-        **(provenance or {}),
-    }
-    return train_detector(examples, negatives, catalogue, feature_net, feature_info, config, record)

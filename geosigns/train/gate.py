@@ -95,13 +95,14 @@ def train_gate(
     optimiser = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=config.epochs * len(train))
     pos_weight = torch.tensor(config.positive_weight)
-    inputs = [preprocess(s.image_rgb[None]) for s in train]
+    # inputs are normalised per step, not all at once: float32 copies of every scale of a few hundred
+    # frames would take several GB
     targets = [torch.from_numpy(s.positive.astype(np.float32)) for s in train]
     net.train()
     for epoch in range(config.epochs):
         total = 0.0
         for index in rng.permutation(len(train)):
-            logits = net(inputs[index])[0, 0]
+            logits = net(preprocess(train[index].image_rgb[None]))[0, 0]
             loss = F.binary_cross_entropy_with_logits(logits, targets[index], pos_weight=pos_weight)
             optimiser.zero_grad()
             loss.backward()

@@ -176,6 +176,16 @@ def read_gtsdb_boxes(gt_path: Path) -> dict[int, list[tuple[BoxXyxy, int]]]:
     return boxes
 
 
+def gtsdb_boxes(
+    gt: dict[int, list[tuple[BoxXyxy, int]]], number: int, classes: Sequence[int] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """One GTSDB frame's boxes (N, 4; exclusive x2/y2) and class ids (N,) from :func:`read_gtsdb_boxes`,
+    only those of ``classes`` when given (the benchmarks' shared reader of the annotations)."""
+    found = [(b, c) for b, c in gt.get(number, []) if classes is None or c in classes]
+    xyxy = np.array([b for b, _ in found], dtype=np.float64).reshape(-1, 4)
+    return xyxy, np.array([c for _, c in found], dtype=np.int64)
+
+
 def gtsdb_backgrounds(
     gtsdb_dir: Path, numbers: Sequence[int], exclude_classes: Sequence[int] = ()
 ) -> list[Background]:

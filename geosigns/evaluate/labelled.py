@@ -1,0 +1,181 @@
+"""Images with known sign boxes, and a detector's boxes on them for every way of combining forest and head.
+
+Validation (t_c, the choice of head), hard-negative mining and the window gate's training read the same
+records: :class:`LabelledImage` holds its pixels or reads them from a file when asked, so that a long list
+of user frames is never all in memory.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from geosigns.config import DetectConfig
+from geosigns.detect import boxes as bx
+from geosigns.detect.detector import model_scales
+from geosigns.detect.fcn import COMBINE_MODES, ScaleMap, combine_probabilities, resize_image
+from geosigns.detect.features import PATCH_PX, preprocess
+from geosigns.detect.gate import pass_mask
+from geosigns.detect.model import BACKGROUND, DetectorModel
+from geosigns.errors import DatasetError
+from geosigns.evaluate.detection import truth_boxes
+from geosigns.images import read_image
+
+BOX_COLUMNS = ("image", "x1", "y1", "x2", "y2", "class")
+
+
+@dataclass(frozen=True)
+class LabelledImage:
+    """One image and its true boxes (every sign in it, for mining and the gate; the scored classes for
+    validation). Either ``pixels`` (H, W, 3) uint8 RGB or ``path`` is given."""
+
+    name: str
+    truth: bx.Boxes
+    pixels: np.ndarray | None = field(default=None, repr=False)
+    path: Path | None = None
+
+    def rgb(self) -> np.ndarray:
+        if self.pixels is not None:
+            return self.pixels
+        if self.path is None:
+            raise ValueError(f"labelled image {self.name} has neither pixels nor a path")
+        return read_image(self.path)
+
+
+def read_labelled_csv(
+    csv_path: Path, codes: Sequence[str] | None = None, image_root: Path | None = None
+) -> list[LabelledImage]:
+    """Images of a box CSV ``image,x1,y1,x2,y2,class`` (the training format; paths relative to
+    ``image_root``, default the CSV's folder), one record per image in first-seen order. A row with only
+    ``image`` filled in lists an image without signs. With ``codes``, boxes of other classes are
+    dropped (a validation split scores the catalogue's classes). Images are read when used."""
+    root = csv_path.parent if image_root is None else image_root
+    try:
+        with csv_path.open(newline="", encoding="utf-8") as handle:
+            reader = csv.DictReader(handle)
+            missing = [c for c in BOX_COLUMNS if c not in (reader.fieldnames or [])]
+            if missing:
+                raise DatasetError(
+                    f"{csv_path} lacks column(s) {', '.join(missing)}; the header must be "
+                    f"{','.join(BOX_COLUMNS)}"
+                )
+            rows = list(reader)
+    except OSError as exc:
+        raise DatasetError(f"cannot read box file {csv_path}: {exc.strerror}") from exc
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise DatasetError(f"{csv_path} is not a UTF-8 CSV file ({exc})") from exc
+    if not rows:
+        raise DatasetError(f"{csv_path} lists no images")
+    per_image: dict[str, list[tuple[list[float], str]]] = {}
+    for line, row in enumerate(rows, start=2):
+        name = str(row["image"] or "").strip()
+        if not name:
+            raise DatasetError(f"{csv_path} line {line}: the image column is empty")
+        items = per_image.setdefault(name, [])
+        fields = [str(row[c] or "").strip() for c in ("x1", "y1", "x2", "y2", "class")]
+        if not any(fields):
+            continue  # an image without signs
+        try:
+            box = [float(v) for v in fields[:4]]
+        except ValueError:
+            raise DatasetError(f"{csv_path} line {line}: box coordinates must be numbers") from None
+        if not (box[2] > box[0] and box[3] > box[1]):
+            raise DatasetError(f"{csv_path} line {line}: need x2 > x1 and y2 > y1, got {box}")
+        code = fields[4].replace("_", ":", 1) if fields[4].startswith("DE_") else fields[4]
+        if codes is None or code in codes:
+            items.append((box, code))
+    out = []
+    for name, items in per_image.items():
+        path = root / name
+        if not path.is_file():
+            raise DatasetError(f"{csv_path}: image {path} does not exist")
+        out.append(LabelledImage(name, truth_boxes(items), path=path))
+    return out
+
+
+@torch.no_grad()
+def detect_variants(
+    model: DetectorModel,
+    images: Sequence[LabelledImage],
+    cfg: DetectConfig | None = None,
+    variants: Sequence[str] | None = None,
+) -> dict[str, list[bx.Boxes]]:
+    """Every box down to t_min (no t_c) of each combine variant on each image, the CNN run once per image
+    and scale. A model with both a forest and a head gives all four variants; otherwise its own. With the
+    model's gate (and ``cfg.gate``), windows the gate rejects are background, as in the tiled path."""
+    cfg = DetectConfig() if cfg is None else cfg
+    net = model.net
+    available = [
+        v
+        for v in COMBINE_MODES
+        if (v == "head" or net.forest is not None) and (v == "forest" or net.head is not None)
+    ]
+    wanted = list(available if variants is None else variants)
+    unknown = [v for v in wanted if v not in available]
+    if unknown:
+        raise ValueError(f"the model cannot combine as {unknown}; it offers {available}")
+    scales = model_scales(model, cfg)
+    parts = {s.code: s.parts for s in model.catalogue.signs}
+    background = model.classes.index(BACKGROUND) if BACKGROUND in model.classes else 0
+    out: dict[str, list[bx.Boxes]] = {v: [] for v in wanted}
+    for image in images:
+        rgb = image.rgb()
+        maps: dict[str, list[ScaleMap]] = {v: [] for v in wanted}
+        for scale in scales:
+            scaled = resize_image(rgb, scale)
+            if min(scaled.shape[:2]) < PATCH_PX:
+                continue
+            tensor = preprocess(scaled[None])
+            sx, sy = scaled.shape[1] / rgb.shape[1], scaled.shape[0] / rgb.shape[0]
+            features = net.features(tensor)[0]
+            dim, height, width = features.shape
+            forest = head = None
+            if net.forest is not None:
+                rows = features.reshape(dim, -1).T.numpy()
+                forest = torch.from_numpy(net.forest.predict_rows(rows)).T.reshape(-1, height, width)
+            if net.head is not None:
+                head = torch.softmax(net.head(features[None])[0], dim=0)
+            keep = None
+            if net.gate is not None and cfg.gate:
+                keep = pass_mask(net.gate(tensor)[0, 0], net.gate_threshold)
+            for v in wanted:
+                if v == "forest":
+                    assert forest is not None
+                    probs = forest
+                elif v == "head":
+                    assert head is not None
+                    probs = head
+                else:
+                    assert forest is not None and head is not None
+                    probs = combine_probabilities(forest, head, v)
+                values = probs.numpy().astype(np.float32, copy=True)
+                if keep is not None:
+                    values[:, ~keep] = 0.0
+                    values[background, ~keep] = 1.0
+                maps[v].append(ScaleMap(values, sx, sy))
+        for v in wanted:
+            out[v].append(
+                bx.select_boxes(
+                    bx.candidates(maps[v], model.sign_columns, cfg.t_min),
+                    parts,
+                    class_nms_iou=model.class_nms_iou if cfg.class_nms_iou is None else cfg.class_nms_iou,
+                    nms_iou=cfg.nms_iou,
+                )
+            )
+    return out
+
+
+def detect_labelled(
+    model: DetectorModel, images: Sequence[LabelledImage], cfg: DetectConfig | None = None
+) -> list[bx.Boxes]:
+    """Every box down to t_min (no t_c) on each image, by the detector's own path (gated when the model
+    has a gate and ``cfg.gate``): what ``geosigns detect --all-candidates`` prints."""
+    from geosigns.detect.detector import detect_image
+
+    cfg = DetectConfig() if cfg is None else cfg
+    return [detect_image(model, image.rgb(), cfg, apply_thresholds=False) for image in images]

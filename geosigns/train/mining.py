@@ -1,0 +1,71 @@
+"""Hard negatives: the current detector's false boxes on frames whose signs are known, as background.
+
+Each mining frame is a :class:`~geosigns.evaluate.labelled.LabelledImage` whose ``truth`` lists *every*
+sign in it (of any class, or labelled anything), or none for a sign-free frame. The detector runs over
+every window (all candidates down to t_min, no t_c); a box whose detection window (the box is its central
+``SIGN_FRACTION``, the crop convention) touches no true box is a false positive, and its window becomes a
+``background`` example. Windows touching a sign are left alone: a confusion between two sign classes is
+not background. The highest-scoring ``limit`` windows over all frames are kept (the detector's worst
+mistakes first).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+
+import numpy as np
+
+from geosigns.config import DetectConfig
+from geosigns.detect.boxes import iou_matrix
+from geosigns.detect.features import SIGN_FRACTION
+from geosigns.detect.model import BACKGROUND, DetectorModel
+from geosigns.evaluate.labelled import LabelledImage, detect_variants
+from geosigns.train.examples import ExampleSet, crop_window
+
+log = logging.getLogger(__name__)
+
+
+def sign_window(box_xyxy: Sequence[float]) -> tuple[float, float, float, float]:
+    """The detection window around a box: the box is its central SIGN_FRACTION (crop convention)."""
+    x1, y1, x2, y2 = (float(v) for v in box_xyxy)
+    cx, cy, half = (x1 + x2) / 2, (y1 + y2) / 2, max(x2 - x1, y2 - y1) / SIGN_FRACTION / 2
+    return cx - half, cy - half, cx + half, cy + half
+
+
+def mine_hard_negatives(
+    model: DetectorModel,
+    frames: Sequence[LabelledImage],
+    limit: int,
+    cfg: DetectConfig | None = None,
+) -> ExampleSet:
+    """Up to ``limit`` false-positive windows of ``model`` on ``frames`` as background examples."""
+    cfg = DetectConfig() if cfg is None else cfg
+    candidates: list[tuple[float, str, tuple[float, float, float, float]]] = []
+    found = detect_variants(model, frames, cfg, [model.combine])[model.combine]
+    for frame, boxes in zip(frames, found, strict=True):
+        clear = np.asarray(frame.truth.xyxy, dtype=np.float64).reshape(-1, 4)
+        for xyxy, score in zip(boxes.xyxy, boxes.scores, strict=True):
+            window = sign_window(xyxy)
+            if len(clear) and (iou_matrix(np.array([window]), clear) > 0).any():
+                continue
+            candidates.append((float(score), frame.name, window))
+    candidates.sort(key=lambda item: -item[0])
+    chosen = candidates[: max(limit, 0)]
+    if not chosen:
+        log.info("mining: no false positives on %d frames", len(frames))
+        return ExampleSet.empty()
+    by_frame = {f.name: f for f in frames}
+    patches: list[np.ndarray] = [np.zeros(0)] * len(chosen)
+    for name in dict.fromkeys(n for _, n, _ in chosen):  # each frame read once; patches in score order
+        rgb = by_frame[name].rgb()
+        for k, (_, n, window) in enumerate(chosen):
+            if n == name:
+                patches[k] = crop_window(rgb, window)
+    sources = [f"mined:{n}:{w[0]:.0f},{w[1]:.0f},{w[2] - w[0]:.0f}" for _, n, w in chosen]
+    log.info(
+        "mining: %d hard negatives of %d false boxes on %d frames", len(chosen), len(candidates), len(frames)
+    )
+    return ExampleSet(
+        np.stack(patches), np.array([BACKGROUND] * len(patches), object), np.array(sources, object)
+    )

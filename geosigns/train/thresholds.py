@@ -1,0 +1,141 @@
+"""Per-class thresholds t_c by the best F1 (paper §VI-C): on a validation split, or on held-out examples.
+
+With validation images (frames with true boxes, never trained on), t_c is the score cut with the best F1
+of the class's boxes there (:func:`geosigns.evaluate.detection.best_f1_threshold`). Without a separate
+split, a fraction of the training examples and negatives is held out, a detector is fitted on the rest,
+and t_c is the best-F1 cut of the held-out patches' class probabilities (a patch of class c is a true
+positive, every other held-out patch a false one).
+
+Fallback, the same in both cases: a class with no truth in the split, or never scored correctly there,
+would get t_c = inf and never be reported; it gets the median of the other classes' tuned thresholds, or
+``default`` when no class could be tuned. Its ``source`` says so.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from geosigns.detect.boxes import Boxes
+from geosigns.evaluate.detection import Ranked, average_precision, best_f1_threshold, rank_class
+
+log = logging.getLogger(__name__)
+
+FALLBACK_MEDIAN = "fallback: median of the tuned classes"
+FALLBACK_DEFAULT = "fallback: default (no class could be tuned)"
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """t_c per class, the F1 it reached on the split (NaN for a fallback) and where it came from."""
+
+    values: dict[str, float]
+    f1: dict[str, float]
+    source: dict[str, str]
+    ap: dict[str, float]
+    """AP per class on the split (NaN without truth there)."""
+
+    @property
+    def mean_ap(self) -> float:
+        """Mean AP over the classes with truth in the split (NaN when none has)."""
+        aps = [a for a in self.ap.values() if np.isfinite(a)]
+        return float(np.mean(aps)) if aps else float("nan")
+
+    def record(self) -> dict[str, Any]:
+        """For a model's provenance: per class t_c, F1 and source."""
+        return {
+            code: {
+                "t_c": round(self.values[code], 4),
+                "f1": None if not np.isfinite(self.f1[code]) else round(self.f1[code], 4),
+                "ap": None if not np.isfinite(self.ap[code]) else round(self.ap[code], 4),
+                "source": self.source[code],
+            }
+            for code in self.values
+        }
+
+
+def thresholds_from_ranked(ranked: Mapping[str, Ranked], tuned_on: str, default: float) -> Thresholds:
+    """Best-F1 t_c per class from each class's ranked detections; the fallback for the rest."""
+    values: dict[str, float] = {}
+    f1: dict[str, float] = {}
+    source: dict[str, str] = {}
+    ap: dict[str, float] = {}
+    missing: dict[str, str] = {}
+    for code, r in ranked.items():
+        ap[code] = average_precision(r)
+        if r.n_truth == 0:
+            missing[code] = "no truth"
+            continue
+        t, best = best_f1_threshold(r)
+        if not np.isfinite(t):
+            missing[code] = "never scored correctly"
+            continue
+        values[code], f1[code], source[code] = t, best, tuned_on
+    fallback = float(np.median(list(values.values()))) if values else default
+    rule = FALLBACK_MEDIAN if values else FALLBACK_DEFAULT
+    for code, why in missing.items():
+        values[code], f1[code] = fallback, float("nan")
+        source[code] = f"{rule} ({why})"
+        log.info("%s: %s on the %s; t_c = %.3f (%s)", code, why, tuned_on, fallback, source[code])
+    order = list(ranked)
+    return Thresholds(
+        {c: values[c] for c in order}, {c: f1[c] for c in order}, {c: source[c] for c in order}, ap
+    )
+
+
+def tune_on_detections(
+    detections: Sequence[Boxes], truths: Sequence[Boxes], codes: Sequence[str], default: float = 0.5
+) -> Thresholds:
+    """t_c per class by the best F1 of its boxes on validation images (VOC matching, IoU > 0.5)."""
+    ranked = {code: rank_class(detections, truths, code) for code in codes}
+    return thresholds_from_ranked(ranked, "validation", default)
+
+
+def rank_patches(probabilities: np.ndarray, labels: np.ndarray, column: int, code: str) -> Ranked:
+    """Held-out patches ranked by one class's probability; a patch labelled ``code`` is a true positive."""
+    scores = probabilities[:, column].astype(np.float64)
+    order = np.argsort(-scores, kind="stable")
+    hits = np.asarray(labels, dtype=object)[order] == code
+    return Ranked(scores[order], hits.astype(bool), int(hits.sum()))
+
+
+def tune_on_patches(
+    probabilities: np.ndarray,
+    labels: np.ndarray,
+    classes: Sequence[str],
+    codes: Sequence[str],
+    default: float = 0.5,
+) -> Thresholds:
+    """t_c per class by the best F1 on held-out example patches: ``probabilities`` (N, C) over the
+    model's ``classes``, ``labels`` (N,) the patches' true labels."""
+    column = {c: i for i, c in enumerate(classes)}
+    ranked = {
+        code: (
+            rank_patches(probabilities, labels, column[code], code)
+            if code in column
+            else Ranked(np.zeros(0), np.zeros(0, bool), 0)
+        )
+        for code in codes
+    }
+    return thresholds_from_ranked(ranked, "held-out examples", default)
+
+
+def holdout_split(labels: np.ndarray, fraction: float, seed: int) -> np.ndarray:
+    """A boolean mask of rows to hold out: ``fraction`` of every label's rows (at least one when the
+    label has two or more rows, none when it has one: a single example must stay in training)."""
+    if not 0 < fraction < 1:
+        raise ValueError(f"the held-out fraction must lie in (0, 1), not {fraction}")
+    rng = np.random.default_rng(seed)
+    held = np.zeros(len(labels), dtype=bool)
+    labels = np.asarray(labels, dtype=object)
+    for label in sorted({str(v) for v in labels}):
+        rows = np.flatnonzero(labels == label)
+        if len(rows) < 2:
+            continue
+        n = min(len(rows) - 1, max(1, round(fraction * len(rows))))
+        held[rng.choice(rows, n, replace=False)] = True
+    return held

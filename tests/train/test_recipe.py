@@ -1,0 +1,232 @@
+"""The training recipe: mining adds false-positive windows as background, combine 'auto' keeps the head
+with the best validation mAP, t_c and the recipe land in the model, and `geosigns train forest` runs it."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from recipe_fixtures import BLUE, RED, discs, feature_net, street, training_files, with_sign
+
+from geosigns.catalogue import load_catalogue
+from geosigns.cli import cli
+from geosigns.config import DetectConfig
+from geosigns.detect.boxes import Boxes, iou_matrix
+from geosigns.detect.forest import ForestConfig
+from geosigns.detect.model import ScaleConfig, load_model
+from geosigns.errors import DatasetError
+from geosigns.evaluate.detection import truth_boxes
+from geosigns.evaluate.labelled import LabelledImage, read_labelled_csv
+from geosigns.train import recipe
+from geosigns.train.detector import TrainConfig, train_detector
+from geosigns.train.examples import ExampleSet
+from geosigns.train.mining import mine_hard_negatives, sign_window
+from geosigns.train.recipe import RecipeConfig, RecipeData, train_recipe
+
+SMALL = TrainConfig(
+    forest=ForestConfig(n_trees=8, class_weight="balanced_subsample"),
+    scales=ScaleConfig(first_scale=1.0, n_scales=1),
+)
+
+
+def _sets(rng: np.random.Generator) -> tuple[ExampleSet, ExampleSet]:
+    signs = np.concatenate([discs(15, RED, rng), discs(15, BLUE, rng)])
+    labels = np.array(["DE:237"] * 15 + ["DE:240"] * 15, object)
+    examples = ExampleSet(signs, labels, np.array(["toy"] * 30, object))
+    bg = rng.integers(60, 120, (80, 32, 32, 3)).astype(np.uint8)
+    negatives = ExampleSet(bg, np.array(["background"] * 80, object), np.array(["noise"] * 80, object))
+    return examples, negatives
+
+
+def test_mining_adds_false_positive_windows_as_background() -> None:
+    rng = np.random.default_rng(1)
+    examples, negatives = _sets(rng)
+    catalogue = load_catalogue()
+    net, info = feature_net()
+    model = train_detector(examples, negatives, catalogue, net, info, SMALL)
+    # a red disc nobody labelled is a false positive; one listed in the truth is kept clear
+    unlabelled, labelled = street(rng), street(rng)
+    with_sign(unlabelled, RED, 60, 40, rng)
+    box = with_sign(labelled, RED, 60, 40, rng)
+    frames = [
+        LabelledImage("unlabelled", truth_boxes([]), pixels=unlabelled),
+        LabelledImage("labelled", truth_boxes([(box, "DE:237")]), pixels=labelled),
+    ]
+    mined = mine_hard_negatives(model, frames, limit=50, cfg=DetectConfig(t_min=0.3))
+    assert len(mined) > 0 and set(mined.labels) == {"background"}
+    assert mined.patches.shape[1:] == (32, 32, 3)
+    from_unlabelled = [s for s in mined.sources if s.startswith("mined:unlabelled:")]
+    assert from_unlabelled, mined.sources
+    for source in mined.sources:  # nothing mined on the labelled sign
+        if source.startswith("mined:labelled:"):
+            x, y, side = (float(v) for v in source.rsplit(":", 1)[1].split(","))
+            assert iou_matrix(np.array([[x, y, x + side, y + side]]), np.array([box])).max() == 0
+    assert len(mine_hard_negatives(model, frames, limit=2, cfg=DetectConfig(t_min=0.3))) == 2
+    assert sign_window((10, 10, 34, 34)) == pytest.approx((6, 6, 38, 38))
+
+
+def test_recipe_mines_retrains_and_records_it() -> None:
+    rng = np.random.default_rng(2)
+    examples, negatives = _sets(rng)
+    frame = street(rng)
+    with_sign(frame, RED, 60, 40, rng)
+    data = RecipeData(examples, negatives, mining=[LabelledImage("f", truth_boxes([]), pixels=frame)])
+    config = RecipeConfig(train=SMALL, combine="forest", detect=DetectConfig(t_min=0.3), mine_per_round=20)
+    net, info = feature_net()
+    model = train_recipe(data, load_catalogue(), net, info, config, {"command": "test"})
+    rec = model.provenance["recipe"]
+    assert rec["mining"][0]["added"] > 0
+    assert model.provenance["train_counts"]["background"] == 80 + rec["mining"][0]["added"]
+    assert rec["tuned_on"] == "held-out examples" and model.combine == "forest" and model.head is None
+    assert set(model.thresholds) == {"DE:237", "DE:240"}
+    assert model.provenance["command"] == "test" and "git_revision" in model.provenance
+
+
+@pytest.mark.parametrize("better", ["forest", "geomean"])
+def test_combine_auto_keeps_the_head_with_the_best_validation_map(
+    monkeypatch: pytest.MonkeyPatch, better: str
+) -> None:
+    """Validation boxes are constructed: the ``better`` variant finds the sign, every other one fires
+    beside it first. Auto must keep ``better`` and its thresholds."""
+    rng = np.random.default_rng(3)
+    examples, negatives = _sets(rng)
+    truth = truth_boxes([((10, 10, 34, 34), "DE:237")])
+    good = Boxes(np.array([[10, 10, 34, 34.0]]), np.array([0.8]), np.array(["DE:237"], object))
+    bad = Boxes(np.array([[80, 80, 104, 104.0]]), np.array([0.9]), np.array(["DE:237"], object))
+
+    def fake(model: object, images: list, cfg: object, variants: list[str]) -> dict[str, list[Boxes]]:
+        return {v: [good if v == better else bad] for v in variants}
+
+    monkeypatch.setattr(recipe, "detect_variants", fake)
+    validation = [LabelledImage("v", truth, pixels=street(rng))]
+    net, info = feature_net()
+    model = train_recipe(
+        RecipeData(examples, negatives, validation=validation),
+        load_catalogue(),
+        net,
+        info,
+        RecipeConfig(train=SMALL),
+    )
+    rec = model.provenance["recipe"]
+    assert model.combine == better and rec["combine"] == better
+    assert rec["combine_map"][better] == 1.0 and all(
+        v == 0.0 for k, v in rec["combine_map"].items() if k != better
+    )
+    assert model.thresholds["DE:237"] == pytest.approx(0.8)
+    assert rec["thresholds"]["DE:237"]["source"] == "validation"
+    assert rec["thresholds"]["DE:240"]["source"].startswith("fallback: median")  # no DE:240 truth
+    assert (model.forest is not None) == (better != "head") and (model.head is not None) == (
+        better != "forest"
+    )
+
+
+def test_recipe_input_errors() -> None:
+    rng = np.random.default_rng(4)
+    examples, negatives = _sets(rng)
+    net, info = feature_net()
+    catalogue = load_catalogue()
+    empty_truth = [LabelledImage("v", truth_boxes([]), pixels=street(rng))]
+    with pytest.raises(DatasetError, match="hold no box"):
+        train_recipe(RecipeData(examples, negatives, validation=empty_truth), catalogue, net, info)
+    with pytest.raises(DatasetError, match="gate needs frames"):
+        train_recipe(
+            RecipeData(examples, negatives), catalogue, net, info, RecipeConfig(gate=recipe.GateTrainConfig())
+        )
+    with pytest.raises(ValueError, match="combine"):
+        RecipeConfig(combine="best")
+
+
+def test_validation_csv_reader(tmp_path: Path) -> None:
+    (tmp_path / "a.png").write_bytes(b"")
+    (tmp_path / "v.csv").write_text(
+        "image,x1,y1,x2,y2,class\na.png,1,2,30,40,DE_237\na.png,5,5,9,9,DE:205\nb.png,,,,,\n"
+    )
+    with pytest.raises(DatasetError, match=r"b\.png does not exist"):
+        read_labelled_csv(tmp_path / "v.csv", ["DE:237"])
+    (tmp_path / "b.png").write_bytes(b"")
+    images = read_labelled_csv(tmp_path / "v.csv", ["DE:237"])
+    assert [im.name for im in images] == ["a.png", "b.png"]
+    assert images[0].truth.labels.tolist() == ["DE:237"] and len(images[1].truth) == 0
+    (tmp_path / "e.csv").write_text("image,x1,y1,x2,y2,class\n")
+    with pytest.raises(DatasetError, match="lists no images"):
+        read_labelled_csv(tmp_path / "e.csv")
+    (tmp_path / "x.csv").write_text("image,x1,y1,x2,y2,class\na.png,1,2,x,4,DE:237\n")
+    with pytest.raises(DatasetError, match="line 2"):
+        read_labelled_csv(tmp_path / "x.csv")
+
+
+def _train_args(files: dict[str, Path], out: Path) -> list[str]:
+    return [
+        "train",
+        "forest",
+        "--examples",
+        str(files["crops"]),
+        "--backgrounds",
+        str(files["streets"]),
+        "--n-background",
+        "60",
+        "--features",
+        str(files["features"]),
+        "--trees",
+        "8",
+        "--n-scales",
+        "1",
+        "-o",
+        str(out),
+    ]
+
+
+def test_cli_train_forest_with_validation_records_t_c_and_the_recipe(tmp_path: Path) -> None:
+    files = training_files(tmp_path, {"DE:237": RED, "DE:240": BLUE})
+    out = tmp_path / "model"
+    args = [*_train_args(files, out), "--validation", str(files["validation.csv"]), "--mine-frames", "2"]
+    args += ["--boxes", str(files["boxes.csv"]), "--gate", "--gate-epochs", "1"]
+    result = CliRunner().invoke(cli, args)
+    assert result.exit_code == 0, result.output
+    assert "head " in result.output and "t_c DE:237" in result.output
+    model = load_model(out)
+    rec = model.provenance["recipe"]
+    assert rec["tuned_on"] == "validation" and rec["split"] == {"images": 2, "boxes": 4}
+    assert rec["combine"] == model.combine and set(rec["combine_map"]) == {
+        "forest",
+        "head",
+        "mean",
+        "geomean",
+    }
+    assert set(rec["thresholds"]) == set(model.thresholds) == {"DE:237", "DE:240"}
+    for code, t in rec["thresholds"].items():
+        assert t["t_c"] == pytest.approx(model.thresholds[code], abs=1e-4) and t["source"]
+    assert rec["mining"] and rec["mining"][0]["frames"] == 2
+    assert model.gate is not None and rec["gate"]["frames"] == 2
+    assert model.provenance["command"].startswith("geosigns ") and model.provenance["git_revision"]
+    assert rec["data"]["validation_csv"] == str(files["validation.csv"])
+    readable = json.loads((out / "detector.json").read_text())
+    assert readable["provenance"]["recipe"]["thresholds"].keys() == rec["thresholds"].keys()
+
+
+def test_cli_train_forest_bad_validation_inputs(tmp_path: Path) -> None:
+    files = training_files(tmp_path, {"DE:237": RED})
+    runner = CliRunner()
+    empty = tmp_path / "empty.csv"
+    empty.write_text("image,x1,y1,x2,y2,class\n")
+    result = runner.invoke(cli, [*_train_args(files, tmp_path / "m1"), "--validation", str(empty)])
+    assert result.exit_code == 1 and len(result.output.strip().splitlines()) == 1
+    assert "lists no images" in result.output
+    other = tmp_path / "other.csv"
+    other.write_text("image,x1,y1,x2,y2,class\nscene2.png,10,10,30,30,DE:205\n")
+    result = runner.invoke(cli, [*_train_args(files, tmp_path / "m2"), "--validation", str(other)])
+    assert result.exit_code == 1 and "hold no box" in result.output
+    result = runner.invoke(cli, [*_train_args(files, tmp_path / "m3"), "--gate"])
+    assert result.exit_code == 1 and "gate needs frames" in result.output
+    # a class without validation truth: the documented fallback, the median of the tuned classes
+    two = training_files(tmp_path / "two", {"DE:237": RED, "DE:240": BLUE})
+    only_237 = two["validation.csv"].with_name("only237.csv")
+    lines = two["validation.csv"].read_text().splitlines()
+    only_237.write_text("\n".join([lines[0], *[ln for ln in lines[1:] if ln.endswith("DE:237")]]) + "\n")
+    result = runner.invoke(cli, [*_train_args(two, tmp_path / "m4"), "--validation", str(only_237)])
+    assert result.exit_code == 0, result.output
+    rec = load_model(tmp_path / "m4").provenance["recipe"]
+    assert "no truth" in rec["thresholds"]["DE:240"]["source"]

@@ -1,0 +1,92 @@
+"""Per-class t_c by the best F1: on validation boxes, on held-out patches, and the documented fallback."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from geosigns.detect.boxes import Boxes
+from geosigns.train.thresholds import (
+    FALLBACK_DEFAULT,
+    FALLBACK_MEDIAN,
+    holdout_split,
+    tune_on_detections,
+    tune_on_patches,
+)
+
+
+def _boxes(rows: list[tuple[float, float, float, float, float, str]]) -> Boxes:
+    if not rows:
+        return Boxes.empty()
+    return Boxes(
+        np.array([r[:4] for r in rows], float),
+        np.array([r[4] for r in rows], float),
+        np.array([r[5] for r in rows], object),
+    )
+
+
+def _truth(rows: list[tuple[float, float, float, float, str]]) -> Boxes:
+    return _boxes([(*r[:4], 1.0, r[4]) for r in rows])
+
+
+def test_best_f1_on_validation_gives_the_expected_cuts_and_the_fallback() -> None:
+    # A: scores 0.9 (hit), 0.8 (miss), 0.7 (hit), 0.3 (miss) for 2 true boxes:
+    #    cut 0.9 -> F1 2/3, cut 0.7 -> P 2/3 R 1 F1 0.8 (best), cut 0.3 -> F1 2/3
+    # B: 0.6 (hit), 0.95 (miss), 1 true box: cut 0.6 -> F1 2/3 beats 0.95 -> F1 0
+    # C: one true box, only a far-away detection: never correct -> the median of A and B
+    # D: no validation truth at all -> the median too
+    truths = [
+        _truth([(0, 0, 10, 10, "A"), (50, 50, 60, 60, "B"), (0, 50, 10, 60, "C")]),
+        _truth([(20, 20, 30, 30, "A")]),
+    ]
+    detections = [
+        _boxes([(0, 0, 10, 10, 0.9, "A"), (70, 0, 80, 10, 0.8, "A"), (50, 50, 60, 60, 0.6, "B")]),
+        _boxes(
+            [
+                (20, 20, 30, 30, 0.7, "A"),
+                (90, 90, 99, 99, 0.3, "A"),
+                (0, 0, 9, 9, 0.95, "B"),
+                (80, 80, 90, 90, 0.5, "C"),
+                (5, 5, 15, 15, 0.4, "D"),
+            ]
+        ),
+    ]
+    t = tune_on_detections(detections, truths, ["A", "B", "C", "D"])
+    assert t.values["A"] == pytest.approx(0.7) and t.f1["A"] == pytest.approx(0.8)
+    assert t.values["B"] == pytest.approx(0.6) and t.f1["B"] == pytest.approx(2 / 3)
+    assert t.values["C"] == pytest.approx(0.65) and t.values["D"] == pytest.approx(0.65)
+    assert t.source["A"] == t.source["B"] == "validation"
+    assert t.source["C"].startswith(FALLBACK_MEDIAN) and "never scored correctly" in t.source["C"]
+    assert t.source["D"].startswith(FALLBACK_MEDIAN) and "no truth" in t.source["D"]
+    assert np.isnan(t.ap["D"]) and t.mean_ap == pytest.approx(np.mean([t.ap[c] for c in "ABC"]))
+    record = t.record()
+    assert record["A"] == {"t_c": 0.7, "f1": 0.8, "ap": round(t.ap["A"], 4), "source": "validation"}
+    assert record["D"]["f1"] is None
+
+
+def test_no_class_tunable_falls_back_to_the_default() -> None:
+    t = tune_on_detections([Boxes.empty()], [_truth([(0, 0, 10, 10, "A")])], ["A"], default=0.42)
+    assert t.values == {"A": 0.42} and t.source["A"].startswith(FALLBACK_DEFAULT)
+
+
+def test_held_out_patches_rank_by_class_probability() -> None:
+    classes = ("A", "B", "background")
+    probs = np.array(
+        [[0.9, 0.1, 0.0], [0.6, 0.3, 0.1], [0.7, 0.2, 0.1], [0.2, 0.8, 0.0], [0.1, 0.1, 0.8]], float
+    )
+    labels = np.array(["A", "A", "background", "B", "background"], object)
+    t = tune_on_patches(probs, labels, classes, ["A", "B", "C"])
+    # A: 0.9 hit, 0.7 miss, 0.6 hit -> cut 0.6 (P 2/3, R 1, F1 0.8) beats 0.9 (F1 2/3)
+    assert t.values["A"] == pytest.approx(0.6) and t.source["A"] == "held-out examples"
+    assert t.values["B"] == pytest.approx(0.8) and t.f1["B"] == pytest.approx(1.0)
+    assert t.source["C"].startswith(FALLBACK_MEDIAN)  # no column, no held-out patch
+
+
+def test_holdout_split_takes_a_share_of_every_label_and_keeps_single_examples() -> None:
+    labels = np.array(["A"] * 10 + ["B"] * 2 + ["C"] + ["background"] * 50, object)
+    held = holdout_split(labels, 0.2, seed=0)
+    counts = {c: int(held[labels == c].sum()) for c in ("A", "B", "C", "background")}
+    assert counts == {"A": 2, "B": 1, "C": 0, "background": 10}
+    assert (holdout_split(labels, 0.2, seed=0) == held).all()
+    with pytest.raises(ValueError, match="fraction"):
+        holdout_split(labels, 1.0, seed=0)
