@@ -16,10 +16,11 @@ from typing import Any
 
 import numpy as np
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
+from geosigns.evaluate.detection import boxes_from_json, truth_boxes
+from geosigns.train.synth import gtsdb_boxes, read_gtsdb_boxes
 
-import run  # noqa: E402  (the benchmark's split and data helpers)
+HERE = Path(__file__).resolve().parent
+GTSDB = HERE.parents[1] / ".." / "shared" / "data" / "gtsdb"
 
 
 def main() -> int:
@@ -29,20 +30,24 @@ def main() -> int:
     results = json.loads((HERE / "results.json").read_text())
     val, test = results["split"]["validation_images"], results["split"]["test_images"]
     boxes_file = args.cache / f"boxes-{len(test)}.json"
-    if not (run.GTSDB / "gt.txt").exists() or not boxes_file.exists():
+    if not (GTSDB / "gt.txt").exists() or not boxes_file.exists():
         print(f"skip: needs ../shared and {boxes_file} (run benchmarks/gtsdb10/run.py first)")
         return 0
     from geosigns.detect.boxes import iou_matrix
     from geosigns.evaluate.detection import rank_class
 
-    gt = run.read_gtsdb()
-    truth = [run.truth_boxes(gt, n) for n in test]
+    targets = [str(c) for c in sorted(int(c) for c in next(iter(results["variants"].values()))["test_AP"])]
+    gt = read_gtsdb_boxes(GTSDB / "gt.txt")
+    truth = []
+    for n in test:
+        xyxy, ids = gtsdb_boxes(gt, n, [int(c) for c in targets])
+        truth.append(truth_boxes([(b, str(c)) for b, c in zip(xyxy.tolist(), ids, strict=True)]))
     scored = json.loads(boxes_file.read_text())
     out: dict[str, Any] = {"test_images": len(test), "boxes_file": str(boxes_file), "variants": {}}
     for name, per_image in scored.items():
-        boxes = [run.boxes_from_json(b) for b in per_image][len(val) :]
+        boxes = [boxes_from_json(b) for b in per_image][len(val) :]
         rows = {}
-        for code in (str(c) for c in run.TARGETS):
+        for code in targets:
             best = []
             for found, true in zip(boxes, truth, strict=True):
                 wanted = true.labels == code

@@ -19,14 +19,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
+from geosigns.train.synth import gtsdb_boxes, read_gtsdb_boxes
 
-import run  # noqa: E402  (the benchmark's split and data helpers)
+HERE = Path(__file__).resolve().parent
+GTSDB = HERE.parents[1] / ".." / "shared" / "data" / "gtsdb"
+SEED = 0
+
+
+def image_path(n: int) -> Path:
+    return GTSDB / f"{n:05d}.jpg"
 
 
 def main() -> int:
-    if not (run.GTSDB / "gt.txt").exists() or not (HERE / "model").exists():
+    if not (GTSDB / "gt.txt").exists() or not (HERE / "model").exists():
         print("skip: needs ../shared and the models of benchmarks/gtsdb10/run.py")
         return 0
     torch.set_num_threads(2)
@@ -39,20 +44,23 @@ def main() -> int:
 
     results = json.loads((HERE / "results.json").read_text())
     images = results["split"]["validation_images"] + results["split"]["test_images"]
-    gt = run.read_gtsdb()
-    rows = gt[gt["image"].isin(images) & gt["c"].isin(run.TARGETS)]
-    signs = np.stack(
-        [
-            crop_sign(read_image(run.image_path(r.image)), (r.x1, r.y1, r.x2, r.y2), PATCH_PX, SIGN_FRACTION)
-            for r in rows.itertuples()
-        ]
-    )
+    targets = sorted(int(c) for c in next(iter(results["variants"].values()))["test_AP"])
+    gt = read_gtsdb_boxes(GTSDB / "gt.txt")
+    crops, classes = [], []
+    for n in images:
+        xyxy, ids = gtsdb_boxes(gt, n, targets)
+        if len(ids):
+            image = read_image(image_path(n))
+        for (x1, y1, x2, y2), c in zip(xyxy, ids, strict=True):  # crop_sign takes inclusive ROIs
+            crops.append(crop_sign(image, (x1, y1, x2 - 1, y2 - 1), PATCH_PX, SIGN_FRACTION))
+            classes.append(str(c))
+    signs = np.stack(crops)
     test = results["split"]["test_images"]
-    rng = np.random.default_rng(run.SEED)
+    rng = np.random.default_rng(SEED)
     background = sample_background(
-        [run.image_path(n) for n in test], 2000, rng, {run.image_path(n): run.all_boxes(gt, n) for n in test}
+        [image_path(n) for n in test], 2000, rng, {image_path(n): gtsdb_boxes(gt, n)[0] for n in test}
     )
-    truth = np.concatenate([rows["c"].astype(str).to_numpy(), ["background"] * len(background)])
+    truth = np.concatenate([np.array(classes, object), ["background"] * len(background)])
     out: dict = {"n_sign_patches": len(signs), "n_background_patches": len(background), "models": {}}
     for name in ("model-paper", "model"):
         model = load_model(HERE / name)

@@ -11,10 +11,12 @@ Images 0–599 are split once (seed 0): pool (target-free; negatives and mining)
 t_c and the choice of the default variant) and test (AP). Nothing of the pool or validation is scored.
 
     python benchmarks/gtsdb10/run.py [--max-test N] [--jobs 2]
+    python benchmarks/gtsdb10/run.py --tune [--only N,...]
 
 writes results.json / results.md / pr.png and the default model to benchmarks/gtsdb10/model/.
 Feature maps (float32) of pool and validation images are cached under --cache, which is tied to one feature
-network, so variants can be re-run; ``tune.py`` compares training recipes on the validation images alone.
+network, so variants can be re-run. ``--tune`` compares the training recipes of ``RECIPES`` on the
+validation images alone (the test images stay unseen) and writes tune.json / tune.md.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import json
 import logging
 import sys
 import time
+from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -33,6 +36,7 @@ import numpy as np
 import pandas as pd
 import torch
 
+from geosigns.evaluate.detection import boxes_from_json, boxes_to_json
 from geosigns.provenance import git_revision
 
 HERE = Path(__file__).resolve().parent
@@ -411,18 +415,6 @@ def score_images(
     return out
 
 
-def boxes_to_json(boxes: Any) -> dict[str, list]:
-    return {"xyxy": boxes.xyxy.tolist(), "scores": boxes.scores.tolist(), "labels": boxes.labels.tolist()}
-
-
-def boxes_from_json(data: dict[str, list]) -> Any:
-    from geosigns.detect.boxes import Boxes
-
-    return Boxes(
-        np.array(data["xyxy"]).reshape(-1, 4), np.array(data["scores"]), np.array(data["labels"], object)
-    )
-
-
 # ---- main ---------------------------------------------------------------------------------------------
 
 
@@ -442,7 +434,7 @@ class Setup:
 
 
 def add_options(parser: argparse.ArgumentParser) -> None:
-    """The options run.py and tune.py share."""
+    """The data options (also of --tune)."""
     parser.add_argument("--features", type=Path, default=FEATURES)
     parser.add_argument(
         "--cache", type=Path, default=Path("/tmp/gtsdb10-cache"), help="feature maps of pool/val images"
@@ -599,26 +591,19 @@ def tune_thresholds(
 ) -> dict[str, Any]:
     """Per-class t_c by best F1 on validation images; returns {variant: {val_mAP, val_AP, thresholds}}
     and stores the thresholds in ``models``."""
-    from geosigns.evaluate.detection import average_precision, best_f1_threshold, rank_class
+    from geosigns.train.thresholds import tune_on_detections
 
     out: dict[str, Any] = {}
     for v in wanted:
-        thresholds, val_ap = {}, {}
-        for code in (str(c) for c in TARGETS):
-            ranked = rank_class(val_boxes[v.name], val_truth, code)
-            thresholds[code] = best_f1_threshold(ranked)[0]
-            val_ap[code] = average_precision(ranked)
-        # a class never found on the validation images (or absent there) would get t_c = inf and never be
-        # reported: it falls back to the median of the tuned thresholds
-        tuned = [t for t in thresholds.values() if np.isfinite(t)]
-        fallback = float(np.median(tuned)) if tuned else 0.5
-        thresholds = {c: (t if np.isfinite(t) else fallback) for c, t in thresholds.items()}
-        models[v.name] = replace(models[v.name], thresholds=thresholds)
+        # the library's rule: a class never found on the validation images (or absent there) would get
+        # t_c = inf and never be reported; it falls back to the median of the tuned thresholds
+        tuned = tune_on_detections(val_boxes[v.name], val_truth, [str(c) for c in TARGETS])
+        models[v.name] = replace(models[v.name], thresholds=dict(tuned.values))
         out[v.name] = {
             "description": v.description,
-            "val_mAP": float(np.nanmean(list(val_ap.values()))),
-            "val_AP": val_ap,
-            "thresholds": thresholds,
+            "val_mAP": tuned.mean_ap,
+            "val_AP": tuned.ap,
+            "thresholds": dict(tuned.values),
         }
     return out
 
@@ -642,6 +627,10 @@ def main() -> int:
         default=True,
         help="write model/, model-paper/",
     )
+    parser.add_argument(
+        "--tune", action="store_true", help="compare RECIPES on the validation images (tune.json / tune.md)"
+    )
+    parser.add_argument("--only", default=None, help="with --tune: comma-separated indices into RECIPES")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     skip = missing_data(args.features)
@@ -649,6 +638,8 @@ def main() -> int:
         print(skip)
         return 0
     torch.set_num_threads(2)
+    if args.tune:
+        return tune(args)
     from geosigns.detect.model import save_model
     from geosigns.evaluate.detection import average_precision, precision_recall, rank_class
 
@@ -748,6 +739,86 @@ def main() -> int:
     write_markdown(results, args.out / "results.md", codes)
     log.info("done in %.0f s", time.time() - started)
     return 0
+
+
+# ---- --tune: training recipes on the validation images only ---------------------------------------------
+
+SESSION3 = replace(Recipe(), colour=False)  # every pool image mined, local maxima only
+BASE = replace(SESSION3, n_mine=40, local_max=False)  # session 2's recipe
+RECIPES = (
+    BASE,
+    SESSION3,
+    replace(SESSION3, mine_rounds=3),
+    replace(SESSION3, n_trees=150),
+    replace(SESSION3, head_c=0.1),
+    Recipe(),  # session 4 = session 3 + colour-layout features
+)
+TUNE_VARIANTS = ("forest+", "head+", "mean+", "geomean+")
+MIN_BOXES = 5
+"""Classes with fewer validation boxes (11: 2, 14: 1, 18: 3) make the plain validation mAP jump by up to 0.1
+on one box; recipes are compared on the mean AP of the classes with at least this many boxes."""
+
+
+def tune(args: argparse.Namespace) -> int:
+    """Each recipe trains forest+ and head+ as the benchmark does, derives mean+ and geomean+, and scores
+    all four on the validation images from cached feature maps; tune.json / tune.md after every recipe."""
+    from geosigns.detect.model import save_model
+
+    wanted = [v for v in VARIANTS if v.name in TUNE_VARIANTS]
+    chosen = [int(i) for i in args.only.split(",")] if args.only else range(len(RECIPES))
+    out_json = HERE / "tune.json"
+    for index in chosen:
+        recipe = RECIPES[index]
+        started = time.time()
+        setup = prepare(args.features, args.cache, recipe, args.jobs, ["val", "pool"])
+        models = train_variants(setup, recipe, wanted, args.cache)
+        staging = args.cache / "tune-models"
+        for name, model in models.items():
+            save_model(model, staging / name)
+        boxes = score_images(setup.split["val"], staging, wanted, args.jobs, started, None, args.cache)
+        truth = [truth_boxes(setup.gt, n) for n in setup.split["val"]]
+        scores = tune_thresholds(models, wanted, boxes, truth)
+        counts = Counter(str(c) for t in truth for c in t.labels)
+        stable = [c for c, k in counts.items() if k >= MIN_BOXES]
+        row = {
+            "recipe": asdict(recipe),
+            "val_mAP": {k: round(v["val_mAP"], 4) for k, v in scores.items()},
+            "val_mAP_stable": {
+                k: round(sum(v["val_AP"][c] for c in stable) / len(stable), 4) for k, v in scores.items()
+            },
+            "stable_classes": sorted(stable, key=int),
+            "val_AP": {k: {c: round(a, 3) for c, a in v["val_AP"].items()} for k, v in scores.items()},
+            "features": setup.provenance["feature_net"],
+            "git_revision": setup.provenance["git_revision"],
+            "runtime_s": round(time.time() - started),
+        }
+        log.info("recipe %d %s: %s", index, asdict(recipe), row["val_mAP"])
+        rows: list[dict[str, Any]] = json.loads(out_json.read_text())["runs"] if out_json.exists() else []
+        rows = [r for r in rows if not (r["recipe"] == row["recipe"] and r["features"] == row["features"])]
+        rows.append(row)
+        out_json.write_text(json.dumps({"runs": rows}, indent=2) + "\n")
+        write_tune_markdown(rows, HERE / "tune.md")
+    return 0
+
+
+def write_tune_markdown(rows: list[dict[str, Any]], path: Path) -> None:
+    keys = list(asdict(BASE))
+    lines = [
+        "# GTSDB-10 recipe tuning on the 100 validation images (run.py --tune)",
+        "",
+        "Validation only; test images are not scored here. Each cell: mAP over the ten classes / mean AP",
+        f"over the classes with at least {MIN_BOXES} validation boxes (the recipe is chosen on the second).",
+        "",
+        "| " + " | ".join(keys) + " | " + " | ".join(TUNE_VARIANTS) + " | features | time (s) |",
+        "|" + "---|" * (len(keys) + len(TUNE_VARIANTS) + 2),
+    ]
+    for r in rows:
+        values = " | ".join(str(r["recipe"][k]) for k in keys)
+        stable = r.get("val_mAP_stable", {})
+        nan = float("nan")
+        maps = " | ".join(f"{r['val_mAP'].get(n, nan):.3f} / {stable.get(n, nan):.3f}" for n in TUNE_VARIANTS)
+        lines.append(f"| {values} | {maps} | {Path(r['features']).name} | {r['runtime_s']} |")
+    path.write_text("\n".join(lines) + "\n")
 
 
 def plot(curves: dict, results: dict, path: Path, codes: list[str]) -> None:
