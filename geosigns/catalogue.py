@@ -21,6 +21,32 @@ from geosigns.errors import GeosignsError
 
 _SHAPES = {"round", "square", "rectangle", "plate", "triangle", "octagon"}
 _KINDS = {"main", "plate"}
+_SIMULATOR_FIELDS = {"under", "colour", "border"}  # left out of model files where unset
+# sign colours as they look on sign foil (RGB); a catalogue may also write "#rrggbb"
+COLOURS: dict[str, tuple[int, int, int]] = {
+    "white": (245, 245, 245),
+    "black": (25, 25, 25),
+    "red": (190, 20, 30),
+    "blue": (20, 75, 140),
+    "yellow": (245, 190, 0),
+    "orange": (230, 110, 20),
+    "green": (0, 125, 75),
+    "brown": (115, 70, 40),
+    "grey": (150, 150, 150),
+}
+
+
+def colour_rgb(value: str) -> tuple[int, int, int]:
+    """A catalogue colour (a name of :data:`COLOURS` or ``#rrggbb``) as RGB; GeosignsError if neither."""
+    text = value.strip().lower()
+    if text in COLOURS:
+        return COLOURS[text]
+    if len(text) == 7 and text.startswith("#"):
+        try:
+            return int(text[1:3], 16), int(text[3:5], 16), int(text[5:7], 16)
+        except ValueError:
+            pass
+    raise GeosignsError(f"colour {value!r}: use #rrggbb or one of {', '.join(COLOURS)}")
 
 
 @dataclass(frozen=True)
@@ -35,6 +61,9 @@ class SignClass:
     parts: tuple[str, ...] = ()
     template: str | None = None
     gtsrb_id: int | None = None
+    under: tuple[str, ...] = ()  # plates: the main signs it is mounted under (empty: any)
+    colour: str | None = None  # face and rim colour of a generic face (the simulator's fallback)
+    border: str | None = None
 
     @property
     def width_m(self) -> float:
@@ -119,6 +148,12 @@ class Catalogue:
                     f"sign catalogue: {s.code} names unknown part(s) {', '.join(missing)}; "
                     "add them or remove the parts"
                 )
+            wrong = [c for c in s.under if c not in known or self[c].kind != "main"]
+            if wrong:
+                raise GeosignsError(
+                    f"sign catalogue: {s.code} is to hang under {', '.join(wrong)}, which is not a main sign "
+                    "of the catalogue"
+                )
 
     def implied_way_tags(self, value: str) -> tuple[WayImplication, ...]:
         """The way tags a sign value implies; for each code, the rows of the most specific entry.
@@ -156,9 +191,14 @@ class Catalogue:
         return self.codes.index(self[code].code)
 
     def to_records(self) -> list[dict[str, Any]]:
-        """Plain JSON-able rows, as embedded in model files."""
+        """Plain JSON-able rows, as embedded in model files (the simulator's fields only where set)."""
         return [
-            {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(s).items()} for s in self.signs
+            {
+                k: (list(v) if isinstance(v, tuple) else v)
+                for k, v in asdict(s).items()
+                if v or k not in _SIMULATOR_FIELDS
+            }
+            for s in self.signs
         ]
 
     @classmethod
@@ -178,6 +218,9 @@ class Catalogue:
                     parts=tuple(str(p) for p in row.get("parts", ())),
                     template=row.get("template"),
                     gtsrb_id=None if row.get("gtsrb_id") is None else int(row["gtsrb_id"]),
+                    under=tuple(str(c) for c in row.get("under", ())),
+                    colour=None if row.get("colour") is None else str(row["colour"]),
+                    border=None if row.get("border") is None else str(row["border"]),
                 )
             except (KeyError, TypeError, ValueError) as exc:
                 raise GeosignsError(
@@ -191,6 +234,14 @@ class Catalogue:
                 )
             if sign.kind not in _KINDS:
                 raise GeosignsError(f"{source}: {code} has kind {sign.kind!r}; use one of {sorted(_KINDS)}")
+            if sign.under and sign.kind != "plate":
+                raise GeosignsError(f"{source}: {code} is a main sign; only plates are mounted under others")
+            for colour in (sign.colour, sign.border):
+                if colour is not None:
+                    try:
+                        colour_rgb(colour)
+                    except GeosignsError as exc:
+                        raise GeosignsError(f"{source}: {code}: {exc}") from None
             signs.append(sign)
         return cls(tuple(signs))
 

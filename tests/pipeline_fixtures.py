@@ -16,7 +16,7 @@ import torch
 
 import geosigns.cluster as cluster
 from geosigns.pipeline import ProcessResult
-from geosigns.simulate.tour import SimulationConfig, simulate_tour
+from geosigns.simulate import SimulationConfig, simulate_tour
 
 STAGES = ["ingest", "filter", "detect", "localize", "export"]
 # keep about a third of this short ride's frames (the defaults are tuned for long real rides), and only

@@ -119,3 +119,26 @@ def test_atomic_folder_replaces_only_what_it_writes(tmp_path: Path) -> None:
     assert sorted(p.name for p in out.iterdir()) == ["gps.csv", "images", "mine.txt"]
     assert [p.name for p in (out / "images").iterdir()] == ["new.jpg"]
     assert [p.name for p in tmp_path.iterdir()] == ["tour"]  # no scratch folder left behind
+
+
+def test_catalogue_simulator_fields_are_checked() -> None:
+    rows = [
+        {"code": "X:1", "width_mm": 600, "colour": "blue", "border": "#FFFFFF"},
+        {"code": "X:2", "width_mm": 600, "kind": "plate", "under": ["X:1"]},
+    ]
+    cat = Catalogue.from_records(rows)
+    assert cat["X:2"].under == ("X:1",) and cat["X:1"].colour == "blue"
+    assert Catalogue.from_records(cat.to_records()) == cat
+    assert "under" not in cat.to_records()[0]  # unset simulator fields stay out of model files
+    with pytest.raises(GeosignsError, match="X:1: colour 'teal'"):
+        Catalogue.from_records([{**rows[0], "colour": "teal"}])
+    with pytest.raises(GeosignsError, match="not a main sign"):
+        Catalogue.from_records([rows[0], {**rows[1], "under": ["X:9"]}])
+    with pytest.raises(GeosignsError, match="only plates"):
+        Catalogue.from_records([{**rows[0], "under": ["X:1"]}])
+
+
+def test_builtin_plates_say_where_they_hang() -> None:
+    cat = load_catalogue()
+    assert cat["DE:1022-10"].under == ("DE:239", "DE:242.1", "DE:267")
+    assert "DE:240" in cat["DE:1000-32"].under

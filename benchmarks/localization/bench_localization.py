@@ -1,6 +1,6 @@
 """Localization accuracy on simulated tours (issue 5, part 7; paper VI-E and Fig. 10).
 
-Simulated tours (``geosigns.simulate.tour``, no rendering) with Gauss–Markov GPS error (3 m RMS,
+Simulated tours (``geosigns.simulate``, no rendering) with Gauss–Markov GPS error (3 m RMS,
 τ = 30 s, 1.5 % outlier fixes) are read back through ``geosigns.ingest.load_tour`` — so positions and
 headings are what the pipeline would see — and localized from their *true* boxes
 (``truth_detections.csv``), which measures localization alone. Each true box is tied to the sign panel
@@ -45,7 +45,8 @@ from geosigns.localize import fuse, project_tour
 from geosigns.localize.project import geodesic_distance_m, project_detections
 from geosigns.provenance import git_revision
 from geosigns.records import Tour
-from geosigns.simulate.tour import SimulationConfig, simulate_gps, simulate_tour
+from geosigns.simulate import SimulationConfig, simulate_tour
+from geosigns.simulate.sensors import simulate_gps
 from geosigns.simulate.trajectory import Trajectory
 
 HERE = Path(__file__).resolve().parent
@@ -379,7 +380,7 @@ def main() -> int:
         "seeds": args.seeds,
         "first_seed": args.first_seed,
         "frames_per_tour": args.frames,
-        "simulation": "geosigns.simulate.tour defaults (synthetic route, GPS 3 m RMS, τ 30 s, no images)",
+        "simulation": "geosigns.simulate defaults (synthetic route, GPS 3 m RMS, τ 30 s, no images)",
         "detections": "truth_detections.csv (true boxes)",
         "localize_config": dataclasses.asdict(cfg),
         "wall_s": round(time.perf_counter() - started, 1),

@@ -29,8 +29,9 @@ import numpy as np
 
 from geosigns.catalogue import load_catalogue
 from geosigns.geometry import LocalFrame
+from geosigns.simulate import SimulationConfig, simulate_tour
 from geosigns.simulate.drawings import draw_sign
-from geosigns.simulate.tour import SimulationConfig, simulate_gps, simulate_tour
+from geosigns.simulate.sensors import simulate_gps
 from geosigns.simulate.trajectory import synthetic_trajectory
 
 HERE = Path(__file__).resolve().parent

@@ -180,7 +180,7 @@ def main() -> int:
     if not REF.exists():
         print(f"skip: reference workload {REF} not found (../shared beside the repository)")
         return 0
-    from geosigns.simulate.tour import SimulationConfig, simulate_tour
+    from geosigns.simulate import SimulationConfig, simulate_tour
 
     tour = args.work / "tour-1080p"
     if not (tour / "frames.csv").exists():

@@ -8,18 +8,27 @@ close enough in colour and layout for a detector trained on the official templat
 A face is drawn at 1 px per mm of the real sign (600 mm wide = 600 px) as BGRA: alpha is 255 on the
 face and 0 outside its outline (the corners of round signs). Pictograms are laid out in a 512-unit
 frame (the sign's diameter = 512 units, origin at the centre), scaled to where they appear.
+
+:func:`sign_face` is what the simulator paints for any catalogue entry, so that another country's
+catalogue simulates without code changes: the drawing here where there is one for the code, else the
+template image the entry names (PNG/JPEG, relative to the catalogue file), else a generic face from
+the entry's shape, ``colour`` and ``border`` with the code written on it.
 """
 
 from __future__ import annotations
 
 import functools
+import logging
 from collections.abc import Callable
+from pathlib import Path
 
 import cv2
 import numpy as np
 
-from geosigns.catalogue import SignClass
+from geosigns.catalogue import SignClass, colour_rgb
 from geosigns.errors import GeosignsError
+
+log = logging.getLogger(__name__)
 
 Colour = tuple[int, int, int]
 Point = tuple[float, float]
@@ -285,12 +294,33 @@ def drawable_codes() -> tuple[str, ...]:
     return tuple(_PAINTERS)
 
 
+_CUT = 1.0 / (2.0 + np.sqrt(2.0))  # where a regular octagon cuts the sides of its square
+# outlines of the polygonal shapes in the face's unit square (x right, y down), clockwise from the top
+POLYGONS: dict[str, tuple[Point, ...]] = {
+    "triangle": ((0.5, 0.0), (1.0, 1.0), (0.0, 1.0)),
+    "octagon": (
+        (_CUT, 0.0),
+        (1 - _CUT, 0.0),
+        (1.0, _CUT),
+        (1.0, 1 - _CUT),
+        (1 - _CUT, 1.0),
+        (_CUT, 1.0),
+        (0.0, 1 - _CUT),
+        (0.0, _CUT),
+    ),
+}
+
+
 def outline_mask(sign: SignClass) -> np.ndarray:
-    """255 on the sign's face, 0 outside (round signs are discs, the others rectangles)."""
+    """255 on the sign's face, 0 outside (round signs are discs, triangles and octagons polygons, the
+    others rectangles)."""
     w, h = round(sign.width_mm), round(sign.height_mm)
     mask = np.zeros((h, w), np.uint8)
     if sign.shape == "round":
         cv2.circle(mask, (w // 2, h // 2), min(w, h) // 2, 255, -1, _AA)
+    elif sign.shape in POLYGONS:
+        pts = (np.array(POLYGONS[sign.shape]) * [w, h] - 0.5) * 16  # 4 fractional bits
+        cv2.fillPoly(mask, [np.round(pts).astype(np.int32)], 255, _AA, shift=4)
     else:
         mask[:] = 255
     return mask
@@ -308,6 +338,75 @@ def draw_sign(sign: SignClass) -> np.ndarray:
     bgr = np.zeros((h, w, 3), np.uint8)
     painter(bgr)
     face = np.dstack([bgr, outline_mask(sign)])
+    face.flags.writeable = False
+    return face
+
+
+@functools.lru_cache(maxsize=64)
+def sign_face(sign: SignClass, template_dir: Path | None = None) -> np.ndarray:
+    """The face the simulator paints for ``sign``, read-only BGRA at 1 px per mm (see the module doc).
+
+    ``template_dir``: the folder a relative ``template`` path starts from (the catalogue file's).
+    """
+    if sign.code in _PAINTERS:
+        return draw_sign(sign)
+    if sign.template:
+        path = Path(sign.template)
+        if not path.is_absolute() and template_dir is not None:
+            path = template_dir / path
+        face = _template_face(sign, path)
+        if face is not None:
+            return face
+    return draw_generic(sign)
+
+
+def _template_face(sign: SignClass, path: Path) -> np.ndarray | None:
+    """The template image scaled to the sign's size; its alpha where it has one, else the outline."""
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.is_file() else None
+    if image is None:
+        log.warning("%s: template %s is not a PNG/JPEG file here; painting a generic face", sign.code, path)
+        return None
+    if image.dtype == np.uint16:  # 16-bit PNG
+        image = (image // 257).astype(np.uint8)
+    if image.ndim == 2:
+        image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGRA)
+    elif image.shape[2] == 3:
+        image = np.dstack([image, np.full(image.shape[:2], 255, np.uint8)])
+    w, h = round(sign.width_mm), round(sign.height_mm)
+    has_alpha = bool((image[..., 3] < 255).any())
+    face = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
+    if not has_alpha:
+        face[..., 3] = outline_mask(sign)
+    face.flags.writeable = False
+    return face
+
+
+def _bgr(colour: str | None, default: Colour) -> Colour:
+    if colour is None:
+        return default
+    r, g, b = colour_rgb(colour)
+    return b, g, r
+
+
+@functools.lru_cache(maxsize=64)
+def draw_generic(sign: SignClass) -> np.ndarray:
+    """A face from catalogue data alone: the outline in ``border`` (default black) around ``colour``
+    (default white), the code without its country prefix written across it in the border colour."""
+    fill, border = _bgr(sign.colour, WHITE), _bgr(sign.border, BLACK)
+    mask = outline_mask(sign)
+    h, w = mask.shape
+    rim = max(1, round(0.07 * min(w, h)))
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * rim + 1, 2 * rim + 1))
+    inner = cv2.erode(mask, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)  # the rim runs inside
+    share = inner[..., None].astype(np.float32) / 255.0
+    bgr = (np.array(border, np.float32) * (1 - share) + np.array(fill, np.float32) * share).astype(np.uint8)
+    text = sign.code.split(":", 1)[-1]
+    ink = border if border != fill else (BLACK if sum(fill) > 3 * 128 else WHITE)
+    if sign.shape == "triangle":  # its room is low and narrow
+        draw_text(bgr, text, (w / 2, 0.68 * h), 0.16 * min(w, h), ink, max_width_px=0.36 * w)
+    else:
+        draw_text(bgr, text, (w / 2, 0.5 * h), 0.22 * min(w, h), ink, max_width_px=0.55 * w)
+    face = np.dstack([bgr, mask])
     face.flags.writeable = False
     return face
 

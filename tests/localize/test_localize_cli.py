@@ -13,7 +13,7 @@ from geosigns.config import LocalizeConfig
 from geosigns.ingest import load_tour
 from geosigns.localize import localize
 from geosigns.localize.project import geodesic_distance_m
-from geosigns.simulate.tour import SimulationConfig, simulate_tour
+from geosigns.simulate import SimulationConfig, simulate_tour
 
 
 @pytest.fixture(scope="module")

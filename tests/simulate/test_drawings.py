@@ -1,13 +1,27 @@
-"""The simulator's own sign drawings: one per catalogue class, the right size, shape and colours."""
+"""The simulator's own sign drawings: one per catalogue class, the right size, shape and colours; faces
+of other catalogues from their templates or a generic shape and colour."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import cv2
 import numpy as np
 import pytest
 
 from geosigns.catalogue import SignClass, load_catalogue
 from geosigns.errors import GeosignsError
-from geosigns.simulate.drawings import BLUE, RED, WHITE, draw_sign, draw_sign_back, drawable_codes
+from geosigns.simulate.drawings import (
+    BLUE,
+    RED,
+    WHITE,
+    draw_generic,
+    draw_sign,
+    draw_sign_back,
+    drawable_codes,
+    outline_mask,
+    sign_face,
+)
 
 CATALOGUE = load_catalogue()
 
@@ -82,3 +96,56 @@ def test_back_is_plain_grey_with_the_same_outline() -> None:
 def test_unknown_sign_is_a_clear_error() -> None:
     with pytest.raises(GeosignsError, match="no drawing for sign DE:999"):
         draw_sign(SignClass(code="DE:999", name="x", width_mm=600, height_mm=600))
+
+
+# --- faces of any catalogue ------------------------------------------------------------------------
+
+
+def test_a_code_with_a_drawing_gets_the_drawing() -> None:
+    sign = CATALOGUE["DE:267"]
+    assert sign_face(sign) is draw_sign(sign)
+
+
+def test_a_template_png_is_scaled_to_the_sign(tmp_path: Path) -> None:
+    png = np.zeros((90, 120, 4), np.uint8)  # BGRA: a green face, transparent on the left third
+    png[..., 1] = 200
+    png[:, 40:, 3] = 255
+    assert cv2.imwrite(str(tmp_path / "x.png"), png)
+    sign = SignClass("FR:X1", "", 800.0, 600.0, shape="rectangle", template="x.png")
+    face = sign_face(sign, tmp_path)
+    assert face.shape == (600, 800, 4) and not face.flags.writeable
+    assert face[300, 600].tolist() == [0, 200, 0, 255]
+    assert face[300, 100, 3] == 0  # the template's own alpha, not the outline's
+
+
+def test_a_template_without_alpha_takes_the_outline(tmp_path: Path) -> None:
+    assert cv2.imwrite(str(tmp_path / "r.jpg"), np.full((64, 64, 3), (0, 0, 220), np.uint8))
+    sign = SignClass("NL:C1", "", 600.0, 600.0, shape="round", template=str(tmp_path / "r.jpg"))
+    face = sign_face(sign)
+    assert face[300, 300, 3] == 255 and face[5, 5, 3] == 0
+    assert face[300, 300, 2] > 180
+
+
+def test_a_missing_template_falls_back_to_the_generic_face(caplog: pytest.LogCaptureFixture) -> None:
+    sign = SignClass("NL:X9", "", 600.0, 600.0, template="NL_X9.svg", colour="yellow")
+    with caplog.at_level("WARNING"):
+        face = sign_face(sign, Path("/nonexistent"))
+    assert "NL_X9.svg" in caplog.text
+    assert np.array_equal(face, draw_generic(sign))
+
+
+@pytest.mark.parametrize("shape", ["round", "triangle", "octagon", "square", "plate"])
+def test_generic_face_has_the_shape_and_colours(shape: str) -> None:
+    sign = SignClass("NL:G11", "", 600.0, 600.0, shape=shape, colour="blue", border="#ffffff")
+    face = draw_generic(sign)
+    assert face.shape == (600, 600, 4)
+    assert np.array_equal(face[..., 3], outline_mask(sign))
+    assert _share(face, BLUE) > 0.5 and _share(face, (255, 255, 255)) > 0.08  # face and rim (+ code)
+    opaque = (face[..., 3] > 0).mean()
+    expected = {"round": np.pi / 4, "triangle": 0.5, "octagon": 1 - 2 * (1 - 1 / np.sqrt(2)) ** 2 / 1}
+    assert opaque == pytest.approx(expected.get(shape, 1.0), abs=0.02)
+
+
+def test_generic_face_defaults_to_black_on_white() -> None:
+    face = draw_generic(SignClass("17", "", 600.0, 450.0, shape="plate"))
+    assert _share(face, WHITE) > 0.6 and face[2, 300, :3].max() < 60  # black rim at the top edge

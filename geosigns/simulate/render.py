@@ -1,0 +1,198 @@
+"""The pinhole camera: frames rendered from a pose, and the exact boxes a detector should find."""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+
+from geosigns.geometry import focal_length_px
+from geosigns.simulate.scene import Facade, Panel, Scene
+
+if TYPE_CHECKING:
+    from geosigns.simulate.writer import SimulationConfig
+
+NEAR_M = 0.5
+ROAD_NEAR_M = 2.0  # the ground under the first ~3 m is below the image anyway
+
+
+@dataclass(frozen=True)
+class PinholeCamera:
+    """A level rectilinear camera; pixel coordinates are continuous (pixel i spans [i, i+1))."""
+
+    hfov_deg: float
+    width_px: int
+    height_px: int
+    height_m: float = 1.1
+
+    @property
+    def focal_px(self) -> float:
+        return focal_length_px(self.hfov_deg, self.width_px)
+
+    def project(
+        self, points_enu_m: np.ndarray, east_m: float, north_m: float, heading_deg: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (N, 2) and depths along the optical axis (N,) of world points (N, 3)."""
+        h = np.radians(heading_deg)
+        d = np.asarray(points_enu_m, float) - np.array([east_m, north_m, self.height_m])
+        x = d[:, 0] * np.cos(h) - d[:, 1] * np.sin(h)
+        z = d[:, 0] * np.sin(h) + d[:, 1] * np.cos(h)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = self.width_px / 2 + self.focal_px * x / z
+            v = self.height_px / 2 - self.focal_px * d[:, 2] / z
+        return np.column_stack([u, v]), z
+
+
+def _paste(canvas: np.ndarray, texture: np.ndarray, corners_px: np.ndarray) -> None:
+    """Warp a BGRA texture onto the quad ``corners_px`` (TL, TR, BR, BL) and alpha-blend it."""
+    hh, ww = canvas.shape[:2]
+    x0, y0 = np.floor(corners_px.min(axis=0)).astype(int)
+    x1, y1 = np.ceil(corners_px.max(axis=0)).astype(int)
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, ww), min(y1, hh)
+    if x1 <= x0 or y1 <= y0:
+        return
+    th, tw = texture.shape[:2]
+    on_screen = max(
+        np.linalg.norm(corners_px[1] - corners_px[0]), np.linalg.norm(corners_px[3] - corners_px[0])
+    )
+    k = on_screen / max(tw, th)
+    if k < 1.0:  # shrink first: a plain warp of a much larger texture aliases
+        tw, th = max(2, round(tw * k)), max(2, round(th * k))
+        texture = cv2.resize(texture, (tw, th), interpolation=cv2.INTER_AREA)
+    src = np.array([[0, 0], [tw, 0], [tw, th], [0, th]], np.float32) - 0.5
+    dst = (corners_px - [x0, y0] - 0.5).astype(np.float32)
+    warped = cv2.warpPerspective(
+        texture,
+        cv2.getPerspectiveTransform(src, dst),
+        (x1 - x0, y1 - y0),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=(0, 0, 0, 0),
+    )
+    alpha = warped[..., 3:4].astype(np.float32) / 255.0
+    roi = canvas[y0:y1, x0:x1]
+    roi[:] = (roi * (1.0 - alpha) + warped[..., :3] * alpha).astype(np.uint8)
+
+
+@functools.lru_cache(maxsize=4)
+def _sky_and_ground(camera: PinholeCamera) -> np.ndarray:
+    w, h = camera.width_px, camera.height_px
+    horizon = h // 2
+    img = np.empty((h, w, 3), np.uint8)
+    top, low = np.array([215, 170, 120.0]), np.array([240, 228, 215.0])
+    mix = np.linspace(0.0, 1.0, horizon)[:, None]
+    img[:horizon] = (top * (1 - mix) + low * mix)[:, None, :].astype(np.uint8)
+    img[horizon:] = (105, 125, 118)
+    return img
+
+
+def _draw_road(
+    img: np.ndarray, camera: PinholeCamera, pose: tuple[float, float, float], road: np.ndarray
+) -> None:
+    """The ridden path as a strip of ground quads (road: (N, 2, 2) left/right edge points)."""
+    e, n, h = pose
+    for i in range(len(road) - 1, 0, -1):
+        quad = np.array([*road[i], *road[i - 1][::-1]])
+        pts = np.column_stack([quad, np.zeros(4)])
+        px, z = camera.project(pts, e, n, h)
+        if (z < ROAD_NEAR_M).any() or z.min() > 90.0:
+            continue
+        shade = 90 + 3 * (i % 2)
+        cv2.fillPoly(img, [np.round(px).astype(np.int32)], (shade, shade, shade + 4), cv2.LINE_AA)
+
+
+def _draw_facade(
+    img: np.ndarray, camera: PinholeCamera, pose: tuple[float, float, float], facade: Facade
+) -> None:
+    e, n, h = pose
+    ground = np.array([[*facade.start_enu_m, 0.0], [*facade.end_enu_m, 0.0]])
+    _, z = camera.project(ground, e, n, h)
+    if (z < NEAR_M).all() or z.min() > 120.0:
+        return
+    s0, s1 = 0.0, 1.0
+    if z[0] < NEAR_M:  # camera level: depth changes along the wall only, so clipping keeps a rectangle
+        s0 = (NEAR_M - z[0]) / (z[1] - z[0])
+    elif z[1] < NEAR_M:
+        s1 = (NEAR_M - z[0]) / (z[1] - z[0])
+    a = ground[0] + s0 * (ground[1] - ground[0])
+    b = ground[0] + s1 * (ground[1] - ground[0])
+    up = np.array([0.0, 0.0, facade.height_m])
+    px, _ = camera.project(np.array([a + up, b + up, b, a]), e, n, h)
+    tw = facade.texture.shape[1]
+    _paste(img, facade.texture[:, round(s0 * tw) : max(round(s1 * tw), round(s0 * tw) + 1)], px)
+
+
+def render_frame(
+    camera: PinholeCamera, pose: tuple[float, float, float], scene: Scene, rng: np.random.Generator
+) -> np.ndarray:
+    """One BGR frame seen from ``pose`` (east_m, north_m, heading_deg), with sensor-like blur and noise."""
+    e, n, h = pose
+    img = _sky_and_ground(camera).copy()
+    _draw_road(img, camera, pose, scene.road)
+    depth = [
+        float(camera.project(np.array([[*f.start_enu_m, 0.0], [*f.end_enu_m, 0.0]]), e, n, h)[1].mean())
+        for f in scene.facades
+    ]
+    for i in np.argsort(depth)[::-1]:
+        _draw_facade(img, camera, pose, scene.facades[i])
+    pz = [float(camera.project(p.centre_enu_m[None], e, n, h)[1][0]) for p in scene.panels]
+    for i in np.argsort(pz)[::-1]:
+        panel = scene.panels[i]
+        if not NEAR_M < pz[i] < 120.0:
+            continue
+        post = panel.post
+        foot = np.array(
+            [[post.east_m, post.north_m, 0.0], [post.east_m, post.north_m, panel.centre_enu_m[2]]]
+        )
+        px, z = camera.project(foot, e, n, h)
+        thick = max(1, round(camera.focal_px * 0.06 / z.mean()))
+        cv2.line(
+            img,
+            tuple(np.round(px[0]).astype(int)),
+            tuple(np.round(px[1]).astype(int)),
+            (115, 115, 115),
+            thick,
+            cv2.LINE_AA,
+        )
+        corners, _ = camera.project(panel.corners_enu_m, e, n, h)
+        _paste(img, panel.texture if _faces_camera(panel, e, n) else panel.back, corners)
+    img = cv2.GaussianBlur(img, (3, 3), 0.7).astype(np.float32)
+    img += 3.0 * rng.standard_normal(img.shape, dtype=np.float32)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _view_angle_deg(panel: Panel, east_m: float, north_m: float) -> float:
+    """Angle between the face's normal and the ray from the sign to the camera."""
+    f = np.radians(panel.post.facing_deg)
+    to_cam = np.array([east_m - panel.post.east_m, north_m - panel.post.north_m])
+    cos = (to_cam @ [np.sin(f), np.cos(f)]) / max(float(np.linalg.norm(to_cam)), 1e-9)
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
+def _faces_camera(panel: Panel, east_m: float, north_m: float) -> bool:
+    return _view_angle_deg(panel, east_m, north_m) < 90.0
+
+
+def truth_boxes(
+    camera: PinholeCamera, pose: tuple[float, float, float], panels: list[Panel], cfg: SimulationConfig
+) -> list[tuple[Panel, tuple[float, float, float, float]]]:
+    """The panels a detector should find in this frame, with their exact boxes (x1, y1, x2, y2)."""
+    e, n, h = pose
+    found = []
+    for panel in panels:
+        if np.hypot(panel.centre_enu_m[0] - e, panel.centre_enu_m[1] - n) > cfg.max_distance_m:
+            continue
+        if _view_angle_deg(panel, e, n) > cfg.max_view_angle_deg:
+            continue
+        px, z = camera.project(panel.outline_enu_m, e, n, h)
+        if (z < NEAR_M).any():
+            continue
+        x1, y1 = px.min(axis=0)
+        x2, y2 = px.max(axis=0)
+        if x1 < 0 or y1 < 0 or x2 > camera.width_px or y2 > camera.height_px or x2 - x1 < cfg.min_box_px:
+            continue
+        found.append((panel, (float(x1), float(y1), float(x2), float(y2))))
+    return found

@@ -1,0 +1,42 @@
+"""Rider trajectories from real rides."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from geosigns.simulate.trajectory import ride_trajectory
+
+
+def _simra_file(path: Path, n_fixes: int = 40) -> Path:
+    """A tiny SimRa ride riding east at ~5 m/s, GPS every 3 s, sensor rows between."""
+    t0 = 1_612_636_748_000
+    rows = []
+    for i in range(n_fixes * 3):
+        ms = t0 + i * 1000
+        if i % 3 == 0:
+            lon = 13.4 + (i * 5.0) / (111_320 * np.cos(np.radians(52.5)))
+            rows.append(f"52.5,{lon:.8f},0.1,0.2,9.8,{ms},5.0,0,0,0,,,,")
+        else:
+            rows.append(f",,0.1,0.2,9.8,{ms},,0,0,0,,,,")
+    header = (
+        "lat,lon,X,Y,Z,timeStamp,acc,a,b,c,"
+        "obsDistanceLeft1,obsDistanceLeft2,obsDistanceRight1,obsDistanceRight2,obsClosePassEvent"
+    )
+    incidents = (
+        "key,lat,lon,ts,bike,childCheckBox,trailerCheckBox,pLoc,incident,i1,i2,i3,i4,i5,i6,i7,i8,i9,scary"
+    )
+    path.write_text(
+        f"72#1\n{incidents},desc,i10\n=========================\n72#1\n{header}\n" + "\n".join(rows) + "\n"
+    )
+    return path
+
+
+def test_ride_trajectory_follows_the_fixes(tmp_path: Path) -> None:
+    pytest.importorskip("geosigns.ingest.simra", reason="reads SimRa files with the ingest adapter")
+    traj = ride_trajectory(_simra_file(tmp_path / "ride"))
+    t = np.arange(10.0, 100.0, 1.0)
+    assert np.median(traj.speed_mps(t)) == pytest.approx(5.0, rel=0.05)
+    assert np.median(traj.heading_deg(t)) == pytest.approx(90.0, abs=2.0)
