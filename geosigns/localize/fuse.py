@@ -435,9 +435,12 @@ def fuse(
     labels = group_sightings(s, compatible, cfg)
     fits = {k: fit_sign(s, np.flatnonzero(labels == k), cfg) for k in range(int(labels.max()) + 1)}
     part_of = compatible_classes(catalogue, s.classes, symmetric=False)
+    scores = obs["score"].to_numpy(dtype=float)
+    plate = np.array([c in catalogue and catalogue[c].kind == "plate" for c in s.classes], dtype=bool)
     for step in (
         lambda lab, f: absorb_strays(s, lab, {k: fit.xy for k, fit in f.items()}, part_of, cfg),
         lambda lab, f: merge_tours(s, lab, f, compatible, cfg),
+        lambda lab, f: merge_class_flips(s, lab, f, scores, plate, cfg),
     ):
         moved = step(labels, fits)
         fits, labels = _refit(s, labels, moved, fits, cfg), moved
@@ -448,8 +451,7 @@ def fuse(
     for label in range(len(kept)):
         idx = np.flatnonzero(labels == label)
         fit = fits[label]
-        scores = obs["score"].to_numpy(dtype=float)[idx]
-        code = _main_class([s.classes[c] for c in s.class_code[idx]], scores, catalogue)
+        code = _main_class([s.classes[c] for c in s.class_code[idx]], scores[idx], catalogue)
         groups.append(
             _Group(
                 label=label,
@@ -457,7 +459,7 @@ def fuse(
                 xy=fit.xy,
                 accuracy_m=cfg.accuracy_scale * RADIUS_68_PER_SIGMA * float(np.sqrt(np.trace(fit.cov) / 2.0)),
                 direction_deg=(circular_mean_deg(s.heading_deg[idx]) + 180.0) % 360.0,
-                score=float(scores.mean()),
+                score=float(scores[idx].mean()),
                 n_passes=fit.n_passes,
                 is_plate=code in catalogue and catalogue[code].kind == "plate",
                 top_y_px=float(s.box_xyxy[idx, 1].mean()),
@@ -467,11 +469,16 @@ def fuse(
 
     several_tours = "tour" in obs and obs["tour"].nunique() > 1
     rows: list[dict[str, object]] = []
-    sign_of_group = np.zeros(len(groups), dtype=int)
+    sign_of_group = np.full(len(groups), -1, dtype=int)
+    n_unconfirmed = 0
     for main in (g for g in groups if owner[g.label] == g.label):
         members = [g for g in groups if owner[g.label] == main.label]
         plates = sorted((g for g in members if g is not main), key=lambda g: g.top_y_px)
         member_labels = [g.label for g in members]
+        n_frames = len(np.unique(s.file[np.isin(labels, member_labels)]))
+        if n_frames == 1 and main.score < cfg.min_single_view_score:
+            n_unconfirmed += 1  # one frame, a weak box: not mapped; its observations keep sign_id -1
+            continue
         sign_of_group[member_labels] = len(rows)
         seen = obs.loc[np.isin(labels, member_labels)].sort_values("time_s", kind="stable")
         lon, lat = transformer.transform(main.xy[0], main.xy[1], direction="INVERSE")
@@ -482,7 +489,7 @@ def fuse(
                 "direction": round(main.direction_deg, 1),
                 "accuracy_m": round(main.accuracy_m, 2),
                 "score": round(main.score, 4),
-                "n_observations": len(np.unique(s.file[np.isin(labels, member_labels)])),
+                "n_observations": n_frames,
                 "n_passes": main.n_passes,
                 "first_seen": iso_utc_ms(float(seen["time_s"].iloc[0])),
                 "last_seen": iso_utc_ms(float(seen["time_s"].iloc[-1])),
@@ -492,8 +499,62 @@ def fuse(
         )
     signs = gpd.GeoDataFrame(rows, columns=[*SIGN_COLUMNS, "geometry"], geometry="geometry", crs=CRS)
     obs["sign_id"] = sign_of_group[labels]
-    log.info("fused %d observations into %d signs", len(obs), len(signs))
+    log.info(
+        "fused %d observations into %d signs (%d seen once below min_single_view_score %.2f: not mapped)",
+        len(obs),
+        len(signs),
+        n_unconfirmed,
+        cfg.min_single_view_score,
+    )
     return obs, signs
+
+
+def merge_class_flips(
+    s: _Sightings,
+    labels: np.ndarray,
+    fits: dict[int, _Fit],
+    scores: np.ndarray,
+    plate: np.ndarray,
+    cfg: LocalizeConfig,
+) -> np.ndarray:
+    """One sign the detector named by two classes (DE:240 in some frames, DE:241-30 in others)
+    becomes one sign; returns new labels.
+
+    Two main-sign groups of different classes join when their fitted positions are within
+    ``same_post_radius_m``, they face the same way and no frame shows both (two panels on one post
+    are seen together). The sign then takes the class with the highest summed score (``_main_class``).
+    """
+    keys = [k for k in sorted(fits) if not plate[s.class_code[labels == k]].all()]
+    if cfg.same_post_radius_m <= 0 or len(keys) < 2:
+        return labels
+    members = {k: np.flatnonzero(labels == k) for k in keys}
+    code = {k: int(np.bincount(s.class_code[m], weights=scores[m]).argmax()) for k, m in members.items()}
+    heading = {k: circular_mean_deg(s.heading_deg[m]) for k, m in members.items()}
+    files = {k: set(s.file[m]) for k, m in members.items()}  # file codes are tour-qualified
+    parent = {k: k for k in keys}
+
+    def root(k: int) -> int:
+        while parent[k] != k:
+            k = parent[k]
+        return k
+
+    tree = cKDTree(np.array([fits[k].xy for k in keys]))
+    for a, b in sorted(tree.query_pairs(cfg.same_post_radius_m)):
+        i, j = keys[a], keys[b]
+        ri, rj = root(i), root(j)
+        if ri == rj or code[i] == code[j]:
+            continue
+        group_i = [k for k in keys if root(k) == ri]
+        group_j = [k for k in keys if root(k) == rj]
+        seen_i = set().union(*(files[k] for k in group_i))
+        seen_j = set().union(*(files[k] for k in group_j))
+        if seen_i & seen_j or angle_diff_deg(heading[i], heading[j]) > cfg.max_facing_diff_deg:
+            continue
+        parent[rj] = ri
+    lookup = np.arange(int(labels.max()) + 1)
+    for k in keys:
+        lookup[k] = root(k)
+    return lookup[labels]
 
 
 def _attach_plates(groups: list[_Group], cfg: LocalizeConfig) -> list[int]:

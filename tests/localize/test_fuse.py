@@ -154,3 +154,37 @@ def test_signs_say_when_they_were_seen_and_in_which_frames() -> None:
     both = pd.concat([obs.assign(tour="a"), obs.assign(tour="b")], ignore_index=True)
     _, fused = fuse(gpd.GeoDataFrame(both, crs=obs.crs), CAT, CFG)
     assert all(f.split("/")[0] in {"a", "b"} for f in fused["frames"].iloc[0])
+
+
+def test_one_sign_named_by_two_classes_becomes_one_sign_of_the_stronger_class() -> None:
+    frames, detections, _ = ride([TrueSign("DE:240", 80.0, 4.0), TrueSign("DE:237", 160.0, 4.0)])
+    flip = detections.index[(detections["class"] == "DE:240")][::3]  # every third box says 241-30
+    detections.loc[flip, "class"] = "DE:241-30"
+    detections.loc[flip, "score"] = 0.6
+    obs = project_detections(frames, detections, CAT, CAMERA)
+    _, signs = fuse(obs, CAT, CFG)
+    assert sorted(signs["traffic_sign"]) == ["DE:237", "DE:240"]
+    assert signs.loc[signs["traffic_sign"] == "DE:240", "n_observations"].item() == len(
+        detections.loc[detections["class"].isin(["DE:240", "DE:241-30"]), "file"].unique()
+    )
+    _, apart = fuse(obs, CAT, LocalizeConfig(same_post_radius_m=0.0))
+    assert sorted(apart["traffic_sign"]) == ["DE:237", "DE:240", "DE:241-30"]
+
+
+def test_two_classes_seen_together_on_one_post_stay_two_signs() -> None:
+    obs, _ = _observe([TrueSign("DE:240", 80.0, 4.0), TrueSign("DE:244.1", 80.0, 4.0, top_m=-0.7)])
+    _, signs = fuse(obs, CAT, CFG)
+    assert sorted(signs["traffic_sign"]) == ["DE:240", "DE:244.1"]
+
+
+def test_a_weak_sign_seen_in_one_frame_only_is_not_mapped() -> None:
+    frames, detections, _ = ride([TrueSign("DE:240", 80.0, 4.0)])
+    lone = detections.iloc[[0]].assign(file=frames["file"].iloc[-1], score=0.3)  # a false box at the end
+    lone["class"] = "DE:267"
+    obs = project_detections(frames, pd.concat([detections, lone], ignore_index=True), CAT, CAMERA)
+    obs_out, every = fuse(obs, CAT, CFG)
+    assert sorted(every["traffic_sign"]) == ["DE:240", "DE:267"]  # default 0: every sign is mapped
+    obs_out, confirmed = fuse(obs, CAT, LocalizeConfig(min_single_view_score=0.5))
+    assert list(confirmed["traffic_sign"]) == ["DE:240"]
+    assert (obs_out.loc[obs_out["traffic_sign"] == "DE:267", "sign_id"] == -1).all()
+    assert set(obs_out["sign_id"]) == {-1, *confirmed["sign_id"]}
