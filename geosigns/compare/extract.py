@@ -26,6 +26,7 @@ log = logging.getLogger(__name__)
 
 SIGN_KEYS = ("traffic_sign", "traffic_sign:forward", "traffic_sign:backward")
 METRES_PER_DEG_LAT = 111_320.0
+DATA_EXTENT_SLACK_M = 100.0  # without a header box: a sign this far beyond the last road still counts
 _CARDINAL = {
     name: i * 22.5
     for i, name in enumerate(
@@ -106,7 +107,7 @@ class OsmExtract:
 
     path: Path
     area: BoundingBox
-    coverage: BoundingBox | None  # the file's header box, else the extent of the objects read
+    coverage: BoundingBox | None  # the header box, else the objects' extent + DATA_EXTENT_SLACK_M
     sign_nodes: tuple[OsmSignNode, ...]
     ways: tuple[OsmWay, ...]  # highway ways and ways carrying traffic_sign
 
@@ -220,8 +221,8 @@ def _read(path: Path, area: BoundingBox) -> OsmExtract:
                         tuple((c[1], c[2]) for c in located),
                     )
                 )
-    if coverage is None and seen_lon:
-        coverage = BoundingBox.around(seen_lon, seen_lat)
+    if coverage is None and seen_lon:  # no <bounds>: the roads and signs show what the file covers
+        coverage = BoundingBox.around(seen_lon, seen_lat).expanded(DATA_EXTENT_SLACK_M)
     return OsmExtract(path, area, coverage, tuple(nodes), tuple(ways))
 
 

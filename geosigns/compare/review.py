@@ -8,12 +8,14 @@ the collection becomes one task, named by its ``id``). Its properties:
     status          SAME | CHANGED | NEW | WAY_TAGS
     traffic_sign    the seen value (WAY_TAGS: the governing signs' values, ';'-joined)
     sign_ids        the fused signs' ``sign_id`` in signs.geojson
-    osm_id          ``node/123`` / ``way/45`` (null for NEW); osm_tags: its current tags (an object)
-    suggestion      what to change, in words; suggested_tags: the tags to set (an object)
+    osm_id          ``node/123`` / ``way/45`` (null for NEW); osm_tags: its current tags (JSON text)
+    suggestion      what to change, in words; suggested_tags: the tags to set (JSON text)
     accuracy_m, distance_m (sign → OSM object), direction (the compass direction the sign faces)
     first_seen, last_seen (ISO 8601 UTC), frames (the image files that show the sign)
 
-In ``review.gpkg`` the objects are JSON text and ``frames`` is ';'-joined, as in ``signs.gpkg``.
+The tags are JSON *text*, not objects: QGIS 3.22 (GDAL 3.6) opens object properties but cannot save
+the layer again ("Unsupported type for field osm_tags"); lists (``frames``, ``sign_ids``) are fine. In
+``review.gpkg`` the lists are ';'-joined, as in ``signs.gpkg``.
 """
 
 from __future__ import annotations
@@ -43,15 +45,20 @@ def finding_id(finding: Finding) -> str:
     return f"{finding.status.lower()}-sign-{'-'.join(map(str, finding.sign_ids))}"
 
 
+def tags_text(tags: Mapping[str, str]) -> str:
+    """Tags as JSON text: QGIS 3.22 reads object properties but cannot save them again."""
+    return json.dumps(dict(tags), ensure_ascii=False, sort_keys=True)
+
+
 def properties(finding: Finding) -> dict[str, Any]:
     return {
         "status": finding.status,
         "traffic_sign": finding.traffic_sign,
         "sign_ids": list(finding.sign_ids),
         "osm_id": finding.osm_ref,
-        "osm_tags": dict(finding.osm_tags),
+        "osm_tags": tags_text(finding.osm_tags),
         "suggestion": finding.suggestion,
-        "suggested_tags": dict(finding.suggested_tags),
+        "suggested_tags": tags_text(finding.suggested_tags),
         "accuracy_m": finding.accuracy_m,
         "distance_m": finding.distance_m,
         "direction": finding.direction_deg,
@@ -87,8 +94,6 @@ def review_layer(findings: Sequence[Finding]) -> gpd.GeoDataFrame:
         row["id"] = finding_id(f)
         row["sign_ids"] = ";".join(map(str, f.sign_ids))
         row["frames"] = ";".join(f.frames)
-        row["osm_tags"] = json.dumps(dict(f.osm_tags), ensure_ascii=False, sort_keys=True)
-        row["suggested_tags"] = json.dumps(dict(f.suggested_tags), ensure_ascii=False, sort_keys=True)
         rows.append(row)
     columns = ["id", *properties_columns()]
     table = pd.DataFrame(rows, columns=columns)

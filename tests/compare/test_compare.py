@@ -192,7 +192,7 @@ def test_the_review_files_for_qgis_josm_and_maproulette(processed: Path, tmp_pat
     changed = next(f for f in features if f["properties"]["status"] == "CHANGED")
     assert changed["id"] == "changed-node-2"
     assert changed["properties"]["osm_id"] == "node/2"
-    assert changed["properties"]["osm_tags"] == {"traffic_sign": "DE:240"}
+    assert json.loads(changed["properties"]["osm_tags"]) == {"traffic_sign": "DE:240"}
     assert changed["properties"]["frames"] == ["frame_00001.jpg", "frame_00002.jpg"]
     assert {"accuracy_m", "suggestion", "suggested_tags", "first_seen", "last_seen"} <= set(
         changed["properties"]
