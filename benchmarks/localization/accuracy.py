@@ -1,0 +1,302 @@
+"""Does ``accuracy_m`` hold 68 % of fused signs on GPS errors that are not the simulator's own?
+
+Tours are simulated (true boxes, no images) on a synthetic route and along the real SimRa rides in
+../shared/data/rides/simra (read-only shared data; without it only synthetic routes are used) and
+their ``gps.csv`` is then re-noised from the true track with error models the simulator does not
+make: correlation times of 5–300 s, a slow random-walk drift, phones that under- or over-report
+their accuracy (reported = ratio × the true 68 % radius), outlier bursts of several seconds, and
+heavier-tailed (Student-t) errors. Every condition's tours are projected and fused with the default
+LocalizeConfig at ``accuracy_scale = 1``; per true main sign the nearest fused sign of its class
+within 15 m gives the error and the raw radius. The scale that makes the pooled mix hold 68 % is the
+calibration; the table shows what each condition holds at the shipped scale.
+
+    python benchmarks/localization/accuracy.py [--seeds 3] [--frames 400] [--out benchmarks/localization]
+
+Writes accuracy.md and accuracy.json. A few minutes on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shutil
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import geopandas as gpd
+import numpy as np
+import pandas as pd
+
+from geosigns.catalogue import load_catalogue
+from geosigns.config import LocalizeConfig
+from geosigns.errors import GeosignsError
+from geosigns.geometry import LocalFrame
+from geosigns.ingest import load_tour
+from geosigns.localize import fuse, project_tour
+from geosigns.localize.project import geodesic_distance_m
+from geosigns.provenance import git_revision
+from geosigns.simulate import SimulationConfig, simulate_tour
+
+HERE = Path(__file__).resolve().parent
+SHARED = HERE.parents[1] / ".." / "shared" / "data"
+RIDES = SHARED / "rides" / "simra"
+MAPILLARY = SHARED / "mapillary" / "berlin-signs-237-240-241.geojson"
+MATCH_M = 15.0
+
+
+@dataclass(frozen=True)
+class Noise:
+    """A GPS error model: Gauss–Markov per axis (``sigma_m`` horizontal RMS, correlation ``tau_s``),
+    plus a random-walk drift, Student-t innovations, outlier bursts, and the reported accuracy as
+    ``report_ratio`` × the true 68 % radius (jittered ±20 %)."""
+
+    name: str
+    sigma_m: float = 3.0
+    tau_s: float = 30.0
+    drift_mps: float = 0.0  # random-walk step per √s (m/√s)
+    t_dof: float | None = None  # Student-t innovations (heavier tails) when set
+    burst_rate: float = 0.0  # bursts per fix
+    burst_s: float = 5.0
+    burst_m: float = 15.0
+    report_ratio: float = 1.0
+
+
+CONDITIONS = (
+    Noise("simulator-like (τ 30 s)"),
+    Noise("short correlation (τ 5 s)", tau_s=5.0),
+    Noise("long correlation (τ 120 s)", tau_s=120.0),
+    Noise("very long correlation (τ 300 s)", tau_s=300.0),
+    Noise("drift 0.05 m/√s", drift_mps=0.05),
+    Noise("heavy tails (t, 3 dof)", t_dof=3.0),
+    Noise("outlier bursts", burst_rate=0.01, burst_s=8.0, burst_m=15.0),
+    Noise("phone under-reports ×0.7", report_ratio=0.7),
+    Noise("phone under-reports ×0.85", report_ratio=0.85),
+    Noise("phone over-reports ×1.4", report_ratio=1.4),
+    Noise("poor GPS (5 m, τ 60 s)", sigma_m=5.0, tau_s=60.0),
+    Noise("good GPS (1.5 m, τ 60 s)", sigma_m=1.5, tau_s=60.0),
+    Noise("urban mix", sigma_m=4.0, tau_s=90.0, drift_mps=0.1, burst_rate=0.005, report_ratio=0.8),
+)
+
+
+def gps_error(noise: Noise, t_s: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2) east/north error in metres and the reported accuracy (68 % radius) per fix."""
+    n = len(t_s)
+    sigma_axis = noise.sigma_m / np.sqrt(2.0)
+    err = np.zeros((n, 2))
+    dt = np.diff(t_s, prepend=t_s[0])
+    for axis in range(2):
+        shocks = (
+            rng.standard_t(noise.t_dof, n) / np.sqrt(noise.t_dof / (noise.t_dof - 2))
+            if noise.t_dof
+            else rng.normal(size=n)
+        )
+        x = sigma_axis * shocks[0]
+        walk = 0.0
+        for i in range(n):
+            phi = np.exp(-dt[i] / noise.tau_s) if i else 0.0
+            x = phi * x + sigma_axis * np.sqrt(1 - phi**2) * shocks[i] if i else x
+            walk += noise.drift_mps * np.sqrt(dt[i]) * rng.normal() if i else 0.0
+            err[i, axis] = x + walk
+    if noise.burst_rate:
+        starts = np.flatnonzero(rng.random(n) < noise.burst_rate)
+        for s in starts:
+            angle = rng.uniform(0, 2 * np.pi)
+            span = (t_s >= t_s[s]) & (t_s < t_s[s] + noise.burst_s)
+            err[span] += noise.burst_m * np.array([np.sin(angle), np.cos(angle)])
+    radius_68 = 1.51 * sigma_axis  # what an honest phone would report for this model
+    accuracy = np.maximum(1.0, noise.report_ratio * radius_68 * np.exp(rng.normal(0.0, 0.2, n)))
+    return err, accuracy
+
+
+def _epoch_s(times: pd.Series) -> np.ndarray:
+    stamps = pd.to_datetime(times, format="ISO8601", utc=True)
+    return ((stamps - pd.Timestamp(0, tz="UTC")) / pd.Timedelta(seconds=1)).to_numpy(dtype=float)
+
+
+def renoise(src: Path, dest: Path, noise: Noise, seed: int) -> None:
+    """A copy of the tour whose gps.csv is the true track plus ``noise``."""
+    shutil.copytree(src, dest)
+    track = pd.read_csv(src / "truth_track.csv")
+    gps = pd.read_csv(src / "gps.csv")
+    t_track, t_gps = _epoch_s(track["time"]), _epoch_s(gps["time"])
+    frame = LocalFrame(float(track["lat"].median()), float(track["lon"].median()))
+    east, north = frame.to_local(track["lon"].to_numpy(), track["lat"].to_numpy())
+    e, n = np.interp(t_gps, t_track, east), np.interp(t_gps, t_track, north)
+    err, accuracy = gps_error(noise, t_gps, np.random.default_rng(seed))
+    lon, lat = frame.to_lonlat(e + err[:, 0], n + err[:, 1])
+    gps["lat"], gps["lon"], gps["accuracy_m"] = np.round(lat, 8), np.round(lon, 8), np.round(accuracy, 1)
+    gps.to_csv(dest / "gps.csv", index=False)
+
+
+def score_tour(tour_dir: Path, cfg: LocalizeConfig) -> pd.DataFrame:
+    """Per true main sign seen in a frame: error of the nearest fused sign of its class, its radius."""
+    catalogue = load_catalogue()
+    detections = pd.read_csv(tour_dir / "truth_detections.csv", dtype={"file": str, "class": str})
+    obs = project_tour(load_tour(tour_dir), detections.drop(columns=["sign_id"]), catalogue, cfg)
+    _, signs = fuse(obs, catalogue, cfg)
+    truth = gpd.read_file(tour_dir / "ground_truth.geojson")
+    rows: list[dict[str, float]] = []
+    if truth.empty:
+        return pd.DataFrame(rows, columns=["error_m", "accuracy_m"])
+    seen = set(detections["sign_id"])
+    for t in truth.loc[(truth["kind"] == "main") & truth["sign_id"].isin(seen)].itertuples():
+        same = signs.loc[signs["traffic_sign"].str.split(",").str[0] == t.traffic_sign]
+        if same.empty:
+            continue
+        d = geodesic_distance_m(t.geometry.y, t.geometry.x, same.geometry.y, same.geometry.x)
+        k = int(np.argmin(d))
+        if d[k] <= MATCH_M:
+            rows.append({"error_m": float(d[k]), "accuracy_m": float(same.iloc[k]["accuracy_m"])})
+    return pd.DataFrame(rows, columns=["error_m", "accuracy_m"])
+
+
+def routes(seeds: int, frames: int) -> list[SimulationConfig]:
+    base = [SimulationConfig(seed=s, n_frames=frames, render=False) for s in range(seeds)]
+    if RIDES.is_dir() and MAPILLARY.is_file():
+        for ride in sorted(p for p in RIDES.iterdir() if p.is_file() and not p.suffix):
+            base.append(
+                SimulationConfig(seed=50, n_frames=frames, render=False, ride=ride, mapillary=MAPILLARY)
+            )
+    else:
+        print(f"note: {RIDES} or {MAPILLARY} missing: synthetic routes only", file=sys.stderr)
+    return base
+
+
+def choose_scale(pooled: pd.DataFrame, high: float = 0.75) -> float:
+    """The largest scale at which the pooled mix holds at most ``high`` (the top of the 60–75 % goal):
+    the radius can only be as honest as the phone's reported accuracy, so leaning to the top of the
+    band costs the phones that under-report least."""
+    scales = np.round(np.arange(0.70, 1.801, 0.01), 2)
+    fits = [float(x) for x in scales if coverage(pooled, float(x)) <= high]
+    return max(fits) if fits else float(scales[0])
+
+
+def coverage(per_sign: pd.DataFrame, scale: float) -> float:
+    return (
+        float((per_sign["error_m"] <= scale * per_sign["accuracy_m"]).mean())
+        if len(per_sign)
+        else float("nan")
+    )
+
+
+def simulate_and_score(
+    seeds: int, frames: int, raw_cfg: LocalizeConfig
+) -> tuple[dict[str, pd.DataFrame], int]:
+    """Per condition, the scored signs of every route re-noised that way; and the number of routes."""
+    per_condition: dict[str, pd.DataFrame] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        bases = []
+        for k, sim in enumerate(routes(seeds, frames)):
+            out = Path(tmp) / f"route{k}"
+            try:
+                simulate_tour(out, sim)
+            except GeosignsError as exc:  # a short real ride: as many frames as it lasts
+                print(f"note: {exc}; using 290 frames", file=sys.stderr)
+                simulate_tour(out, dataclasses.replace(sim, n_frames=290), force=True)
+            bases.append(out)
+        for c, noise in enumerate(CONDITIONS):
+            parts = []
+            for k, base in enumerate(bases):
+                dest = Path(tmp) / f"c{c}-r{k}"
+                renoise(base, dest, noise, seed=1000 * c + k)
+                parts.append(score_tour(dest, raw_cfg))
+            per_condition[noise.name] = pd.concat(parts, ignore_index=True)
+            print(f"{noise.name}: {len(per_condition[noise.name])} signs", file=sys.stderr)
+    return per_condition, len(bases)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--seeds", type=int, default=3, help="synthetic routes (plus each real ride)")
+    parser.add_argument("--frames", type=int, default=400)
+    parser.add_argument("--out", type=Path, default=HERE)
+    parser.add_argument(
+        "--per-sign", type=Path, help="re-score a saved accuracy_per_sign.csv (no simulation)"
+    )
+    args = parser.parse_args()
+    shipped = LocalizeConfig()
+    raw_cfg = dataclasses.replace(shipped, accuracy_scale=1.0)
+    if args.per_sign is not None:
+        saved = pd.read_csv(args.per_sign)
+        names = list(dict.fromkeys(saved["condition"]))
+        per_condition = {n: saved.loc[saved["condition"] == n, ["error_m", "accuracy_m"]] for n in names}
+        n_routes: int | str = "saved"
+    else:
+        per_condition, n_routes = simulate_and_score(args.seeds, args.frames, raw_cfg)
+    pooled = pd.concat(per_condition.values(), ignore_index=True)
+    calibrated = choose_scale(pooled)
+    rows = []
+    for name, per_sign in per_condition.items():
+        rows.append(
+            {
+                "condition": name,
+                "signs": len(per_sign),
+                "median_error_m": round(float(per_sign["error_m"].median()), 2),
+                "median_accuracy_m_raw": round(float(per_sign["accuracy_m"].median()), 2),
+                "held_at_scale_1": round(coverage(per_sign, 1.0), 3),
+                "held_at_shipped_scale": round(coverage(per_sign, shipped.accuracy_scale), 3),
+                "held_at_calibrated_scale": round(coverage(per_sign, calibrated), 3),
+            }
+        )
+    result = {
+        "command": "python benchmarks/localization/accuracy.py " + " ".join(sys.argv[1:]),
+        "git_revision": git_revision(),
+        "routes": n_routes,
+        "frames_per_route": args.frames,
+        "shipped_accuracy_scale": shipped.accuracy_scale,
+        "calibrated_accuracy_scale": round(calibrated, 3),
+        "pooled_held_at_shipped_scale": round(coverage(pooled, shipped.accuracy_scale), 3),
+        "pooled_held_at_calibrated_scale": round(coverage(pooled, calibrated), 3),
+        "conditions_inside_60_75_at_shipped_scale": sum(
+            0.60 <= coverage(p, shipped.accuracy_scale) <= 0.75 for p in per_condition.values()
+        ),
+        "conditions_inside_60_75_at_calibrated_scale": sum(
+            0.60 <= coverage(p, calibrated) <= 0.75 for p in per_condition.values()
+        ),
+        "conditions": rows,
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    per_sign_all = pd.concat([p.assign(condition=n) for n, p in per_condition.items()], ignore_index=True)
+    per_sign_all.round(3).to_csv(args.out / "accuracy_per_sign.csv", index=False)
+    (args.out / "accuracy.json").write_text(json.dumps(result, indent=2) + "\n")
+    (args.out / "accuracy.md").write_text(markdown(result))
+    print(markdown(result))
+    return 0
+
+
+def markdown(r: dict[str, Any]) -> str:
+    lines = [
+        "# accuracy_m on GPS errors that are not the simulator's",
+        "",
+        f"`{r['command']}` at git {r['git_revision']}: {r['routes']} routes × {r['frames_per_route']} frames"
+        " (synthetic + the real SimRa rides with Mapillary sign positions), true boxes, each route re-noised"
+        " per condition; default LocalizeConfig.",
+        "",
+        f"Calibrated `accuracy_scale` (the largest with the pooled mix at most 75 %): "
+        f"**{r['calibrated_accuracy_scale']}** — {r['conditions_inside_60_75_at_calibrated_scale']} of "
+        f"{len(r['conditions'])} conditions inside, pooled {r['pooled_held_at_calibrated_scale']:.0%}. "
+        f"Shipped scale {r['shipped_accuracy_scale']}: "
+        f"{r['conditions_inside_60_75_at_shipped_scale']} inside, "
+        f"pooled {r['pooled_held_at_shipped_scale']:.0%}. Per-sign data: accuracy_per_sign.csv.",
+        "",
+        "| condition | signs | median error [m] | median raw radius [m] | held, scale 1 | held, shipped "
+        "| held, calibrated |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for c in r["conditions"]:
+        lines.append(
+            f"| {c['condition']} | {c['signs']} | {c['median_error_m']} | {c['median_accuracy_m_raw']} | "
+            f"{c['held_at_scale_1']:.0%} | {c['held_at_shipped_scale']:.0%} | "
+            f"{c['held_at_calibrated_scale']:.0%} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
