@@ -92,17 +92,28 @@ def evaluate() -> None:
 @format_opt
 @fail_cleanly
 def inspect(tour_dir: Path, fmt: str) -> None:
-    """What a tour holds: frames, duration, sensor rates, GPS accuracy, camera, problems found."""
-    from geosigns.ingest import load_tour
+    """What a tour holds: frames, duration, sensor rates, GPS accuracy, camera, filter plan, problems."""
+    from geosigns.filter import filter_frames, filter_report
+    from geosigns.ingest import load_tour, load_tour_config
     from geosigns.ingest.summary import format_summary, summarize_tour
 
-    summary = summarize_tour(load_tour(tour_dir))
+    tour = load_tour(tour_dir)
+    summary = summarize_tour(tour)
+    report = filter_report(filter_frames(tour, load_tour_config(tour_dir).filter))
+    summary["filter"] = {k: report[k] for k in ("mode", "cues", "frames", "kept", "reduction_factor")}
     click.echo(json.dumps(summary, indent=2) if fmt == "json" else format_summary(summary))
+
+
+FRAMES_HELP = (
+    "Frame selection, over tour.toml [filter] mode: adaptive (the cues per tour, to the target "
+    "reduction, with a floor), motion (the paper's fixed thresholds), all (every frame)."
+)
 
 
 @cli.command("filter")
 @tour_dir_arg
 @format_opt
+@click.option("--frames", "mode", type=option_type(FilterConfig, "mode"), default=None, help=FRAMES_HELP)
 @click.option(
     "--min-distance-m",
     type=option_type(FilterConfig, "dedup_min_distance_m"),
@@ -128,16 +139,17 @@ def inspect(tour_dir: Path, fmt: str) -> None:
 def filter_command(
     tour_dir: Path,
     fmt: str,
+    mode: str | None,
     min_distance_m: float | None,
     min_turn_deg: float | None,
     out_dir: Path | None,
     force: bool,
 ) -> None:
-    """Which frames the motion filter keeps, and why (speed_drop, bump)."""
+    """Which frames the filter keeps, and why (speed_drop, bump, floor, time)."""
     from geosigns.filter import filter_report, format_filter_report
     from geosigns.pipeline import filter_tour
 
-    given = {"dedup_min_distance_m": min_distance_m, "dedup_min_turn_deg": min_turn_deg}
+    given = {"mode": mode, "dedup_min_distance_m": min_distance_m, "dedup_min_turn_deg": min_turn_deg}
     overrides = {k: v for k, v in given.items() if v is not None}
     report = filter_report(filter_tour(tour_dir, out_dir, overrides=overrides, force=force))
     click.echo(json.dumps(report, indent=2) if fmt == "json" else format_filter_report(report))
@@ -669,6 +681,7 @@ EXIT_SOME_TOURS_FAILED = 3
     help="Detect on the workers of this running dask scheduler, e.g. tcp://host:8786 (they need geosigns "
     "installed, not the tours or the model file).",
 )
+@click.option("--frames", "mode", type=option_type(FilterConfig, "mode"), default=None, help=FRAMES_HELP)
 @device_opt
 @format_opt
 @fail_cleanly
@@ -679,6 +692,7 @@ def process_command(
     force: bool,
     workers: int,
     scheduler: str | None,
+    mode: str | None,
     device: str,
     fmt: str,
 ) -> None:
@@ -702,6 +716,7 @@ def process_command(
             scheduler=scheduler,
             device=device,
             progress=log.isEnabledFor(logging.WARNING),
+            overrides={"filter": {"mode": mode}} if mode else None,
         )
     except ToursFailedError as exc:
         for name, message in exc.failed.items():

@@ -126,18 +126,36 @@ class _Validated:
             check_value(type(self), name, getattr(self, name))
 
 
+FILTER_MODES = ("adaptive", "motion", "all")  # geosigns.filter.MODES
+
+
 @dataclass(frozen=True)
 class FilterConfig(_Validated):
-    """Motion filter (paper V-B). Owned by geosigns/filter.
+    """Frame selection (paper V-B). Owned by geosigns/filter.
 
     The paper's bandwidths "2 km/h²", "1.5 g" and "10 g" are read as Gaussian σ in seconds; the bump
     ratio is taken over the power of the acceleration norm minus its long-term mean (see
     geosigns/filter/motion.py). The speed-drop threshold is calibrated on the real SimRa rides so that
-    the frames shrink about 5x, as in the paper (benchmarks/filter/reduction.md).
+    ``motion`` shrinks the frames about 5x, as in the paper (benchmarks/filter/reduction.md). The default
+    mode, target and floor were chosen by sign recall and frames kept (benchmarks/filter/modes.md):
+    ``adaptive`` at 3.5x with a frame every 15 m keeps 97.7 % of the simulated signs in a frame and
+    90.3 % in two; ``motion`` 52.3 % and 38.9 %.
     """
 
     table: ClassVar[str] = "filter"
 
+    # "adaptive": the cues, thresholded per tour to keep 1/target_reduction of the frames, plus a floor;
+    # "motion": the cues at the fixed thresholds below (paper V-B as is); "all": every frame
+    mode: str = field(default="adaptive", metadata=allowed(choices=FILTER_MODES))
+    # adaptive: keep about frames / target_reduction per tour, floor included; >= 1
+    target_reduction: float = field(default=3.5, metadata=allowed(ge=1))
+    # adaptive floor: at most this many metres travelled between kept frames (a sign, visible over
+    # ~30 m, lands in >= 2 frames); > 0 (inf or None: no floor)
+    min_frames_every_m: float | None = field(default=15.0, metadata=allowed(gt=0))
+    # ... and at most this many seconds between kept frames (unset: no time floor); > 0
+    min_frames_every_s: float | None = field(default=None, metadata=allowed(gt=0))
+    # tours of at most this many frames keep them all (every mode); >= 0
+    keep_all_max_frames: int = field(default=5, metadata=allowed(ge=0))
     # σ of the derivative-of-Gaussian over GPS speed ("2 km/h²"); > 0
     speed_sigma_s: float = field(default=2.0, metadata=allowed(gt=0))
     # keep where dv/dt < -threshold; >= 0 (0: every slowing down)

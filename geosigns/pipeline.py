@@ -94,6 +94,10 @@ class ProcessResult:
             lines.append(f"{name}:")
             for stage, report in stages.items():
                 counts = ", ".join(f"{k} {_plain(report[k])}" for k in _SUMMARY_KEYS[stage] if k in report)
+                if stage == "filter" and "mode" in report:  # adaptive (speed_drop+bump), kept 72 of 359
+                    counts = (
+                        f"{report['mode']} ({report['cues']}), kept {report['kept']} of {report['frames']}"
+                    )
                 how = "reused" if report.get("reused") else f"{report.get('wall_s', 0):.1f} s"
                 if not report.get("reused") and report.get("frames_per_s") is not None:
                     how += f", {report['frames_per_s']:g} frames/s"
@@ -132,10 +136,12 @@ def process(
     scheduler: str | None = None,
     device: str = "auto",
     progress: bool = False,
+    overrides: dict[str, dict[str, Any]] | None = None,
 ) -> ProcessResult:
     """Run every stage on each tour. Detection runs in this process, or with ``workers`` > 0 on a local
     dask cluster of that many processes, or on the dask scheduler at ``scheduler`` (``tcp://host:port``);
-    ``device`` (auto, cpu, cuda) is where the network runs, on the workers too.
+    ``device`` (auto, cpu, cuda) is where the network runs, on the workers too. ``overrides``: stage
+    settings (``{"filter": {"mode": "all"}}``, the command line's) over each tour's tour.toml.
 
     Returns the per-stage reports. A tour that fails is skipped and named in ``failed`` when other tours
     succeed; a single tour's error, or every tour failing (ToursFailedError), raises. Raises
@@ -157,7 +163,7 @@ def process(
     )
     try:
         with runner:
-            return _process(names, out_dir, base, model, force, runner, progress)
+            return _process(names, out_dir, base, model, force, runner, progress, overrides or {})
     except OSError as exc:  # a full disk, a read-only or vanished folder: not a bug, say what failed
         where = exc.filename or out_dir
         raise GeosignsError(f"cannot read or write {where}: {exc.strerror or exc}") from exc
@@ -171,6 +177,7 @@ def _process(
     force: bool,
     runner: DetectRunner,
     progress: bool,
+    overrides: dict[str, dict[str, Any]],
 ) -> ProcessResult:
     outs = {name: out_dir if len(names) == 1 else out_dir / name for name in names}
     tours = {tour_dir.resolve() for tour_dir in names.values()}
@@ -190,9 +197,8 @@ def _process(
         for name, tour_dir in names.items():
             try:
                 dataset = TourDataset(tour_dir, outs[name], force=force)
-                state = TourState(
-                    name, dataset, _tour_config(tour_dir, base), model=model, runner=runner, progress=progress
-                )
+                config = _tour_config(tour_dir, base).overlay(overrides, source="command line")
+                state = TourState(name, dataset, config, model=model, runner=runner, progress=progress)
                 results[name] = run_stages(state, detect_rows)
                 states[name] = state
                 mapping[name] = mapper.submit(run_stages, state, map_rows, detect_rows[-1].name)

@@ -255,7 +255,11 @@ def _run_filter(state: TourState, stage_fp: str) -> Counts:
     decisions = filter_stage.filter_frames(state.need(state.tour, "the tour"), state.config.filter)
     state.dataset.save_filter(decisions)
     state.decisions = decisions
-    return Counts(len(decisions), {"frames": len(decisions), "kept": int(decisions["keep"].sum())})
+    report = filter_stage.filter_report(decisions)
+    if not report["kept"]:
+        log.warning("%s: the filter kept no frame: %s", state.name, filter_stage.describe(report))
+    counts = ("mode", "cues", "frames", "kept", "reduction_factor", "threshold_score", "reasons")
+    return Counts(len(decisions), {k: report[k] for k in counts})
 
 
 def _load_filter(state: TourState) -> None:

@@ -271,7 +271,8 @@ def test_a_tour_where_nothing_is_kept_still_gets_every_output(
         toml.replace("speed_drop_threshold_mps2 = 0.1", "speed_drop_threshold_mps2 = 1e6")
     )
     out = tmp_path / "out"
-    result = process([tour], out, model_path=model_path)
+    # only the paper's fixed thresholds can keep nothing (adaptive keeps a share of every tour)
+    result = process([tour], out, model_path=model_path, overrides={"filter": {"mode": "motion"}})
     reports = result.tours["ride"]
     assert reports["filter"]["kept"] == 0 and reports["detect"]["detections"] == 0 and detect_calls == []
     assert reports["localize"]["signs"] == 0

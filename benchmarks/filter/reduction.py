@@ -2,8 +2,10 @@
 
 Each ride in ../shared/data/rides/simra becomes a tour folder (the ride file + 1 fps frames as tiny
 generated JPEGs + frames.csv), which is then run through the real commands ``geosigns inspect`` and
-``geosigns filter --format json``. The threshold is chosen so that the frames of both rides together
-shrink about 5x (paper V-B); writes reduction.json and reduction.md next to this script.
+``geosigns filter --frames motion --format json`` (the paper's fixed thresholds), and ``geosigns filter``
+with the default mode (adaptive, benchmarks/filter/modes.md) beside it. The speed-drop threshold is chosen
+so that the frames of both rides together shrink about 5x under ``motion`` (paper V-B); the adaptive
+mode scales it per tour. Writes reduction.json and reduction.md next to this script.
 
     python benchmarks/filter/reduction.py [--tours-dir DIR]   # DIR keeps the built tours
 """
@@ -68,7 +70,7 @@ def main() -> int:
         print(f"skipped: no SimRa rides in {RIDES.resolve()} (the shared data folder is absent)")
         return 0
     work = args.tours_dir or Path(tempfile.mkdtemp(prefix="geosigns-simra-"))
-    defaults = FilterConfig()
+    defaults = FilterConfig(mode="motion")
     per_ride, sweep_kept = [], np.zeros(len(THRESHOLDS_MPS2), dtype=int)
     for ride in rides:
         tour_dir = work / ride.name
@@ -76,7 +78,8 @@ def main() -> int:
             shutil.rmtree(tour_dir)
         build_tour(ride, tour_dir)
         inspect = json.loads(geosigns("inspect", str(tour_dir), "--format", "json"))
-        report = json.loads(geosigns("filter", str(tour_dir), "--format", "json"))
+        report = json.loads(geosigns("filter", str(tour_dir), "--frames", "motion", "--format", "json"))
+        default = json.loads(geosigns("filter", str(tour_dir), "--format", "json"))
         tour = load_tour(tour_dir)
         for i, threshold in enumerate(THRESHOLDS_MPS2):
             cfg = dataclasses.replace(defaults, speed_drop_threshold_mps2=float(threshold))
@@ -91,6 +94,10 @@ def main() -> int:
                 "kept": report["kept"],
                 "reduction_factor": report["reduction_factor"],
                 "reasons": report["reasons"],
+                "default_mode": default["mode"],
+                "default_cues": default["cues"],
+                "default_kept": default["kept"],
+                "default_reduction_factor": default["reduction_factor"],
             }
         )
     total = sum(r["frames"] for r in per_ride)
@@ -101,6 +108,7 @@ def main() -> int:
         "config": dataclasses.asdict(defaults),
         "rides": per_ride,
         "pooled_reduction_factor": round(total / sum(r["kept"] for r in per_ride), 2),
+        "default_pooled_reduction_factor": round(total / sum(r["default_kept"] for r in per_ride), 2),
         "calibration": {
             "target_reduction_factor": TARGET_REDUCTION,
             "best_speed_drop_threshold_mps2": best,
@@ -127,25 +135,30 @@ def markdown(result: dict[str, Any]) -> str:
     lines = [
         "# Motion-filter reduction on the real SimRa rides",
         "",
-        f"`{result['command']}` — frames at 1 fps over each ride; defaults: "
+        f"`{result['command']}` — frames at 1 fps over each ride; mode `motion` (the paper's fixed "
+        "thresholds), beside it the default mode (last two columns; benchmarks/filter/modes.md); "
+        "thresholds: "
         f"speed σ {cfg['speed_sigma_s']} s, speed-drop threshold {cfg['speed_drop_threshold_mps2']} m/s², "
         f"bump σ {cfg['bump_short_sigma_s']} s / {cfg['bump_long_sigma_s']} s, k = {cfg['bump_k']}, "
         "de-duplication off.",
         "",
-        "| ride | duration (s) | GPS fixes | frames | kept | reduction | speed_drop | bump |",
-        "|---|---|---|---|---|---|---|---|",
+        "| ride | duration (s) | GPS fixes | frames | kept | reduction | speed_drop | bump "
+        "| default mode: kept | reduction |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in result["rides"]:
         lines.append(
             f"| {r['ride']} | {r['duration_s']:g} | {r['gps_fixes']} | {r['frames']} | {r['kept']} | "
             f"{r['reduction_factor']}x | {r['reasons'].get('speed_drop', 0)} | "
-            f"{r['reasons'].get('bump', 0)} |"
+            f"{r['reasons'].get('bump', 0)} | {r['default_kept']} ({r['default_mode']}, "
+            f"{r['default_cues']}) | {r['default_reduction_factor']}x |"
         )
     cal = result["calibration"]
     lines += [
         "",
         f"Pooled over both rides: **{result['pooled_reduction_factor']}x** "
-        f"(target ≈ {cal['target_reduction_factor']:g}x, paper V-B). A frame can have both reasons.",
+        f"(target ≈ {cal['target_reduction_factor']:g}x, paper V-B). A frame can have both reasons. "
+        f"The default mode: {result['default_pooled_reduction_factor']}x.",
         "",
         f"Calibration sweep (pooled reduction per threshold; nearest to target: "
         f"{cal['best_speed_drop_threshold_mps2']} m/s²):",

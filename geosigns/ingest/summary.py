@@ -81,7 +81,14 @@ def format_summary(summary: dict[str, Any]) -> str:
         f"rates:         {rates}",
         f"gps accuracy:  {accuracy}",
         f"camera:        hfov {camera['hfov_deg']:.1f} deg, {size} (from {camera['source']})",
+        *([f"filter:        {_filter_line(summary['filter'])}"] if summary.get("filter") else []),
         f"problems:      {len(summary['problems']) or 'none'}",
         *(f"  - {line}" for line in summary["problems"]),
     ]
     return "\n".join(lines)
+
+
+def _filter_line(f: dict[str, Any]) -> str:
+    """``adaptive (speed_drop+bump), kept 72 of 359 (5x)``: what the filter will do with the tour."""
+    factor = f"{f['reduction_factor']:g}x" if f.get("reduction_factor") else "nothing kept"
+    return f"{f['mode']} ({f['cues']}), kept {f['kept']} of {f['frames']} ({factor})"

@@ -31,20 +31,23 @@ def write_braking_tour(root: Path) -> Path:
 
 def test_filter_json_lists_kept_frames_with_reasons(tmp_path: Path) -> None:
     write_braking_tour(tmp_path)
-    result = CliRunner().invoke(cli, ["filter", str(tmp_path), "--format", "json"])
+    result = CliRunner().invoke(cli, ["filter", str(tmp_path), "--format", "json", "--frames", "motion"])
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)
+    assert report["mode"] == "motion" and report["cues"] == "speed_drop"
     assert report["frames"] == 60 and 0 < report["kept"] < 15
     assert {f["file"] for f in report["kept_frames"]} >= {"31.jpg", "32.jpg"}
     assert all(f["reasons"] == ["speed_drop"] for f in report["kept_frames"])
-    text = CliRunner().invoke(cli, ["filter", str(tmp_path)])
-    assert text.exit_code == 0 and text.stdout.startswith(f"kept {report['kept']} of 60 frames")
+    text = CliRunner().invoke(cli, ["filter", str(tmp_path), "--frames", "motion"])
+    assert text.exit_code == 0
+    assert text.stdout.startswith(f"motion (speed_drop), kept {report['kept']} of 60 frames")
 
 
 def test_filter_dedup_option_thins_the_kept_frames(tmp_path: Path) -> None:
     write_braking_tour(tmp_path)
-    full = json.loads(CliRunner().invoke(cli, ["filter", str(tmp_path), "--format", "json"]).stdout)
-    result = CliRunner().invoke(cli, ["filter", str(tmp_path), "--format", "json", "--min-distance-m", "6"])
+    motion = ["filter", str(tmp_path), "--format", "json", "--frames", "motion"]
+    full = json.loads(CliRunner().invoke(cli, motion).stdout)
+    result = CliRunner().invoke(cli, [*motion, "--min-distance-m", "6"])
     assert result.exit_code == 0
     assert 0 < json.loads(result.stdout)["kept"] < full["kept"]
 

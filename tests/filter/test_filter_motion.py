@@ -8,7 +8,7 @@ from geosigns.config import FilterConfig
 from geosigns.filter import filter_frames, filter_report
 from geosigns.filter.motion import bump_ratio, speed_change_mps2
 
-CFG = FilterConfig()
+CFG = FilterConfig(mode="motion")  # the paper's fixed thresholds; the modes: test_filter_modes.py
 
 
 def test_speed_change_is_the_smoothed_derivative() -> None:
