@@ -576,6 +576,7 @@ def _image_size(ctx: click.Context, param: click.Parameter, value: str) -> tuple
     default=None,
     help="Take the signs from this Mapillary GeoJSON layout near the route instead of placing them.",
 )
+@catalogue_opt
 @click.option("--seed", type=int, default=0, show_default=True, help="Route, signs and scenery (and noise).")
 @click.option(
     "--noise-seed",
@@ -601,6 +602,7 @@ def simulate(
     ride: Path | None,
     ride_start_s: float,
     mapillary: Path | None,
+    catalogue_path: Path | None,
     seed: int,
     noise_seed: int | None,
     n_frames: int,
@@ -611,8 +613,11 @@ def simulate(
     no_images: bool,
     force: bool,
 ) -> None:
-    """Write a simulated tour with its ground truth (sign positions, true boxes, true track)."""
-    from geosigns.simulate.tour import SimulationConfig, simulate_tour
+    """Write a simulated tour with its ground truth (sign positions, true boxes, true track).
+
+    The signs are those of the catalogue (--catalogue: another country's works as it is).
+    """
+    from geosigns.simulate import SimulationConfig, simulate_tour
 
     if synthetic and ride is not None:
         raise click.UsageError("--synthetic and --ride exclude each other")
@@ -623,6 +628,7 @@ def simulate(
         ride=ride,
         ride_start_s=ride_start_s,
         mapillary=mapillary,
+        catalogue=catalogue_path,
         hfov_deg=hfov_deg,
         image_width_px=image_size[0],
         image_height_px=image_size[1],

@@ -226,6 +226,15 @@ def test_another_countrys_catalogue_simulates_without_code_changes(tmp_path: Pat
         assert [b, g, r][channel] > 1.4 * max(v for i, v in enumerate([b, g, r]) if i != channel), code
 
 
+def test_cli_simulates_with_a_catalogue(tmp_path: Path) -> None:
+    catalogue = _nl_catalogue(tmp_path / "nl")
+    out = tmp_path / "tour"
+    args = ["simulate", "-o", str(out), "--frames", "30", "--no-images", "--catalogue", str(catalogue)]
+    result = CliRunner().invoke(cli, args)
+    assert result.exit_code == 0, result.output
+    assert set(read_geojson(out / "ground_truth.geojson")["traffic_sign"]) <= {"NL:G11", "NL:J24", "NL:OB54"}
+
+
 def test_the_built_in_catalogue_is_not_named_in_simulation_json(tmp_path: Path) -> None:
     root = simulate_tour(tmp_path / "t", SimulationConfig(n_frames=2, render=False)).out_dir
     assert "catalogue" not in json.loads((root / "simulation.json").read_text())
