@@ -21,11 +21,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from geosigns.errors import GeosignsError
+from geosigns.geometry import EARTH_RADIUS_M
 
 log = logging.getLogger(__name__)
 
 SIGN_KEYS = ("traffic_sign", "traffic_sign:forward", "traffic_sign:backward")
-METRES_PER_DEG_LAT = 111_320.0
 DATA_EXTENT_SLACK_M = 100.0  # without a header box: a sign this far beyond the last road still counts
 _CARDINAL = {
     name: i * 22.5
@@ -54,9 +54,9 @@ class BoundingBox:
         return cls(min(lons), min(lats), max(lons), max(lats))
 
     def expanded(self, margin_m: float) -> BoundingBox:
-        d_lat = margin_m / METRES_PER_DEG_LAT
+        d_lat = math.degrees(margin_m / EARTH_RADIUS_M)  # a margin, not a measurement: the sphere will do
         mid = math.radians((self.south + self.north) / 2.0)
-        d_lon = margin_m / (METRES_PER_DEG_LAT * max(math.cos(mid), 1e-6))
+        d_lon = d_lat / max(math.cos(mid), 1e-6)
         return BoundingBox(self.west - d_lon, self.south - d_lat, self.east + d_lon, self.north + d_lat)
 
     def contains(self, other: BoundingBox) -> bool:

@@ -37,7 +37,7 @@ from shapely.geometry import LineString, Point
 
 from geosigns.catalogue import Catalogue, WayImplication, sign_codes
 from geosigns.compare.extract import OsmExtract, OsmSignNode, OsmWay, facing_deg
-from geosigns.localize.fuse import angle_diff_deg, local_transformer
+from geosigns.geometry import angle_diff_deg, local_transformer
 
 STATUSES = ("SAME", "CHANGED", "NEW", "WAY_TAGS")
 
