@@ -235,9 +235,10 @@ class LocalizeConfig(_Validated):
     # main-sign groups of two classes this close, facing the same way and never in one frame: one sign
     # the detector named twice; >= 0 (0: off)
     same_post_radius_m: float = field(default=2.0, metadata=allowed(ge=0))
-    # a sign seen in one frame only with a lower score is not mapped (its observations keep sign_id -1);
-    # in [0, 1] (0: map every sign)
-    min_single_view_score: float = field(default=0.0, metadata=allowed(ge=0, le=1))
+    # a sign seen in one frame only with a lower score is not mapped (its observations keep sign_id -1):
+    # 0.7 lifted the precision of fused signs 0.23 -> 0.32 for one sign of 66 (benchmarks/tours); in [0, 1]
+    # (0: map every sign)
+    min_single_view_score: float = field(default=0.7, metadata=allowed(ge=0, le=1))
     # factor on the 68 % radius: 1.0 holds 77 % of simulated signs (seeds 0-3); 0.88 held 56 % (seeds 10-13)
     accuracy_scale: float = field(default=1.0, metadata=allowed(gt=0))  # (benchmarks/localization); > 0
 

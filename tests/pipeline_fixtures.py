@@ -15,13 +15,19 @@ import pandas as pd
 import torch
 
 import geosigns.cluster as cluster
+from geosigns.config import Config
 from geosigns.pipeline import ProcessResult
 from geosigns.simulate import SimulationConfig, simulate_tour
 
 STAGES = ["ingest", "filter", "detect", "localize", "export"]
 # keep about a third of this short ride's frames (the defaults are tuned for long real rides), and only
 # candidates the tiny test model is fairly sure of (its random features make many weak ones)
-TEST_TOML = "\n[filter]\nbump_k = 1.2\nspeed_drop_threshold_mps2 = 0.1\n\n[detect]\nt_min = 0.5\n"
+TEST_TOML = (
+    "\n[filter]\nbump_k = 1.2\nspeed_drop_threshold_mps2 = 0.1\n\n[detect]\nt_min = 0.5\n"
+    "\n[localize]\nmin_single_view_score = 0.0\n"  # the tiny model's scores are low: map every sign
+)
+# the same for the fusion of several tours, which follows the run's config, not one tour's tour.toml
+BATCH_CONFIG = Config().overlay({"localize": {"min_single_view_score": 0.0}})
 
 
 def make_sim_tour(root: Path) -> Path:

@@ -17,7 +17,7 @@ import pyogrio
 import pytest
 import torch
 from click.testing import CliRunner
-from pipeline_fixtures import STAGES, Run, recording
+from pipeline_fixtures import BATCH_CONFIG, STAGES, Run, recording
 
 import geosigns.cluster as cluster
 from geosigns.cli import cli
@@ -137,7 +137,7 @@ def test_several_tours_get_own_folders_and_fused_signs(
     out = tmp_path / "all"
     for name in ("ride", "ride-2"):  # both tours already processed: only the fusion runs
         shutil.copytree(first_run.out, out / name)
-    result = process([tour, second], out, model_path=model_path)
+    result = process([tour, second], out, BATCH_CONFIG, model_path=model_path)
     assert sorted(result.tours) == ["ride", "ride-2"] and detect_calls == []
     assert all(r["reused"] for stages in result.tours.values() for r in stages.values())
     assert result.fused is not None and result.fused["tours"] == 2
@@ -331,7 +331,7 @@ def test_a_failing_tour_is_skipped_and_the_others_fused(
     bad = _broken(tour, "bad")
     out = tmp_path / "all"
     shutil.copytree(first_run.out, out / "ride")  # the good tour is done: only the fusion runs
-    result = process([bad, tour], out, model_path=model_path)
+    result = process([bad, tour], out, BATCH_CONFIG, model_path=model_path)
     assert list(result.tours) == ["ride"] and list(result.failed) == ["bad"] and detect_calls == []
     assert "gps" in result.failed["bad"]
     assert result.fused is not None and result.fused["tours"] == 1 and result.fused["failed_tours"] == ["bad"]
@@ -341,7 +341,7 @@ def test_a_failing_tour_is_skipped_and_the_others_fused(
     shutil.rmtree(bad)  # fixed: the fusion of the good tours alone is replaced without --force
     shutil.copytree(tour, bad)
     shutil.copytree(first_run.out, out / "bad", dirs_exist_ok=True)
-    again = process([bad, tour], out, model_path=model_path)
+    again = process([bad, tour], out, BATCH_CONFIG, model_path=model_path)
     assert again.failed == {} and again.fused is not None and again.fused["tours"] == 2
     assert again.fused["failed_tours"] == [] and not again.fused["reused"]
 

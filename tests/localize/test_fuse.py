@@ -182,9 +182,9 @@ def test_a_weak_sign_seen_in_one_frame_only_is_not_mapped() -> None:
     lone = detections.iloc[[0]].assign(file=frames["file"].iloc[-1], score=0.3)  # a false box at the end
     lone["class"] = "DE:267"
     obs = project_detections(frames, pd.concat([detections, lone], ignore_index=True), CAT, CAMERA)
-    obs_out, every = fuse(obs, CAT, CFG)
-    assert sorted(every["traffic_sign"]) == ["DE:240", "DE:267"]  # default 0: every sign is mapped
-    obs_out, confirmed = fuse(obs, CAT, LocalizeConfig(min_single_view_score=0.5))
+    obs_out, every = fuse(obs, CAT, LocalizeConfig(min_single_view_score=0.0))
+    assert sorted(every["traffic_sign"]) == ["DE:240", "DE:267"]  # 0: every sign is mapped
+    obs_out, confirmed = fuse(obs, CAT, CFG)
     assert list(confirmed["traffic_sign"]) == ["DE:240"]
     assert (obs_out.loc[obs_out["traffic_sign"] == "DE:267", "sign_id"] == -1).all()
     assert set(obs_out["sign_id"]) == {-1, *confirmed["sign_id"]}

@@ -1,0 +1,277 @@
+"""End to end: `geosigns process` on simulated tours, scored as a mapper sees it — the fused signs.
+
+Tours are simulated along the real SimRa rides in ../shared/data/rides/simra with the real sign
+positions of ../shared/data/mapillary (read-only shared data; without it, synthetic routes only) and
+on synthetic routes, rendered at 1280×720. Each is processed with the shipped model and default
+settings, exactly as a user runs it (`geosigns process TOUR -o OUT`, a new process per tour). Per tour:
+
+- recall: true main signs (seen in at least one frame) with a fused sign of the same main class
+  within 15 m (one-to-one, nearest first); precision: fused signs that matched;
+- the error of the matched signs, and the GPS floor (the mean GPS error over the frames that show the
+  sign: what no fusion can remove from one pass); ``accuracy_m`` coverage;
+- the wall time of `process` and the kept frames;
+- what ``[localize] min_single_view_score`` would do, by re-scoring the same signs without those seen
+  in one frame below each threshold.
+
+    python benchmarks/tours/run.py [--frames 300] [--synthetic 2] [--out benchmarks/tours]
+
+Writes results.md and results.json. About 10 minutes on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import geopandas as gpd
+import numpy as np
+import pandas as pd
+
+from geosigns.errors import GeosignsError
+from geosigns.geometry import LocalFrame
+from geosigns.localize.project import geodesic_distance_m
+from geosigns.provenance import git_revision
+from geosigns.simulate import SimulationConfig, simulate_tour
+
+HERE = Path(__file__).resolve().parent
+SHARED = HERE.parents[1] / ".." / "shared" / "data"
+RIDES = SHARED / "rides" / "simra"
+MAPILLARY = SHARED / "mapillary" / "berlin-signs-237-240-241.geojson"
+MATCH_M = 15.0
+THRESHOLDS = (0.0, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0)  # 1.0: every sign seen once dropped
+
+
+def tour_configs(frames: int, synthetic: int) -> list[tuple[str, SimulationConfig]]:
+    size = {"image_width_px": 1280, "image_height_px": 720}
+    out = [
+        (f"synthetic-{s}", SimulationConfig(seed=100 + s, n_frames=frames, **size)) for s in range(synthetic)
+    ]
+    if RIDES.is_dir() and MAPILLARY.is_file():
+        for ride in sorted(p for p in RIDES.iterdir() if p.is_file() and not p.suffix):
+            cfg = SimulationConfig(seed=200, n_frames=frames, ride=ride, mapillary=MAPILLARY, **size)
+            out.append((f"ride-{ride.name}", cfg))
+    else:
+        print(f"note: {RIDES} or {MAPILLARY} missing: synthetic routes only", file=sys.stderr)
+    return out
+
+
+def _epoch_s(times: pd.Series) -> np.ndarray:
+    stamps = pd.to_datetime(times, format="ISO8601", utc=True)
+    return ((stamps - pd.Timestamp(0, tz="UTC")) / pd.Timedelta(seconds=1)).to_numpy(dtype=float)
+
+
+def gps_floor_m(tour: Path, out: Path, files: list[str]) -> float:
+    """Mean GPS error (the frames' positions vs the true track) over ``files``: one pass's floor."""
+    frames = pd.read_csv(out / "frames.csv").set_index("file")
+    track = pd.read_csv(tour / "truth_track.csv")
+    t_track = _epoch_s(track["time"])
+    origin = LocalFrame(float(track["lat"].median()), float(track["lon"].median()))
+    east, north = origin.to_local(track["lon"].to_numpy(), track["lat"].to_numpy())
+    seen = frames.loc[files]
+    e_obs, n_obs = origin.to_local(seen["lon"].to_numpy(), seen["lat"].to_numpy())
+    t = seen["time_s"].to_numpy(dtype=float)
+    err = np.column_stack([e_obs - np.interp(t, t_track, east), n_obs - np.interp(t, t_track, north)])
+    return float(np.hypot(*err.mean(axis=0)))
+
+
+def match(truth: gpd.GeoDataFrame, signs: gpd.GeoDataFrame) -> list[tuple[int, int, float]]:
+    """(truth row, sign row, distance) pairs of one main class within MATCH_M, nearest first, one-to-one."""
+    pairs = []
+    main = signs["traffic_sign"].astype(str).str.split(",").str[0].to_numpy() if len(signs) else np.array([])
+    for i, t in enumerate(truth.itertuples()):
+        same = np.flatnonzero(main == t.traffic_sign)
+        if len(same):
+            d = geodesic_distance_m(
+                t.geometry.y, t.geometry.x, signs.geometry.y.iloc[same], signs.geometry.x.iloc[same]
+            )
+            pairs += [
+                (i, int(j), float(dj)) for j, dj in zip(same, np.atleast_1d(d), strict=True) if dj <= MATCH_M
+            ]
+    used_t, used_s, out = set(), set(), []
+    for i, j, d in sorted(pairs, key=lambda p: p[2]):
+        if i not in used_t and j not in used_s:
+            used_t.add(i)
+            used_s.add(j)
+            out.append((i, j, d))
+    return out
+
+
+def score(tour: Path, out: Path, min_single_view_score: float = 0.0) -> dict[str, Any]:
+    truth_all = gpd.read_file(tour / "ground_truth.geojson")
+    boxes = pd.read_csv(tour / "truth_detections.csv")
+    visible = set(boxes["sign_id"])
+    if truth_all.empty:  # no sign near this stretch of the route
+        truth_all = gpd.GeoDataFrame(
+            {"kind": [], "sign_id": [], "traffic_sign": []}, geometry=[], crs="EPSG:4326"
+        )
+    truth = truth_all.loc[(truth_all["kind"] == "main") & truth_all["sign_id"].isin(visible)].reset_index(
+        drop=True
+    )
+    signs = gpd.read_file(out / "signs.geojson")
+    if len(signs):
+        weak = (signs["n_observations"] == 1) & (signs["score"] < min_single_view_score)
+        signs = signs.loc[~weak].reset_index(drop=True)
+    pairs = match(truth, signs)
+    kept = set(pd.read_csv(out / "filter.csv").query("keep")["file"])
+    seen_kept = set(boxes.loc[boxes["file"].isin(kept), "sign_id"])
+    rows = []
+    for i, j, d in pairs:
+        files = boxes.loc[boxes["sign_id"] == truth.loc[i, "sign_id"], "file"].tolist()
+        rows.append(
+            {
+                "error_m": d,
+                "floor_m": gps_floor_m(tour, out, files),
+                "accuracy_m": float(signs.loc[j, "accuracy_m"]),
+            }
+        )
+    matched = pd.DataFrame(rows, columns=["error_m", "floor_m", "accuracy_m"])
+    return {
+        "true_signs": len(truth),
+        "true_signs_in_kept_frames": int(sum(truth["sign_id"].isin(seen_kept))),
+        "fused_signs": len(signs),
+        "matched": len(pairs),
+        "recall": round(len(pairs) / len(truth), 3) if len(truth) else None,
+        "precision": round(len(pairs) / len(signs), 3) if len(signs) else None,
+        "median_error_m": round(float(matched["error_m"].median()), 2) if len(matched) else None,
+        "p90_error_m": round(float(matched["error_m"].quantile(0.9)), 2) if len(matched) else None,
+        "median_floor_m": round(float(matched["floor_m"].median()), 2) if len(matched) else None,
+        "in_accuracy_m": round(float((matched["error_m"] <= matched["accuracy_m"]).mean()), 3)
+        if len(matched)
+        else None,
+    }
+
+
+def process_tour(tour: Path, out: Path) -> tuple[dict[str, Any], float]:
+    """``geosigns process`` in a new process, as a user runs it: (the tour's reports, wall time)."""
+    started = time.perf_counter()
+    run = subprocess.run(
+        ["geosigns", "-q", "process", str(tour), "-o", str(out), "--format", "json"],
+        capture_output=True,
+        text=True,
+    )
+    wall_s = time.perf_counter() - started
+    if run.returncode != 0:
+        raise SystemExit(f"geosigns process {tour} failed:\n{run.stderr}")
+    (out / "process_wall_s.txt").write_text(f"{wall_s:.1f}\n")
+    return json.loads(run.stdout)["tours"][tour.name], wall_s
+
+
+def entry(name: str, tour: Path, out: Path) -> dict[str, Any]:
+    """One tour's row, from its folders (``process`` has run)."""
+    reports = {p.stem: json.loads(p.read_text()) for p in (out / "reports").glob("*.json")}
+    wall = out / "process_wall_s.txt"
+    return {
+        "tour": name,
+        "frames": reports["ingest"]["frames"],
+        "kept_frames": reports["filter"]["kept"],
+        "filter": {k: reports["filter"][k] for k in ("mode", "cues") if k in reports["filter"]},
+        "process_wall_s": float(wall.read_text()) if wall.exists() else None,
+        "stages_wall_s": round(sum(float(r.get("wall_s", 0.0)) for r in reports.values()), 1),
+        "detections": reports["detect"]["detections"],
+        **score(tour, out),
+        "by_min_single_view_score": {str(t): score(tour, out, t) for t in THRESHOLDS},
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument("--synthetic", type=int, default=2, help="synthetic routes besides the real rides")
+    parser.add_argument("--out", type=Path, default=HERE)
+    parser.add_argument("--keep", type=Path, help="keep the tours and their outputs in this folder")
+    parser.add_argument(
+        "--rescore", type=Path, help="score the tours a --keep run left in this folder again (no processing)"
+    )
+    args = parser.parse_args()
+    tours: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        work = args.rescore or args.keep or Path(tmp)
+        for name, cfg in tour_configs(args.frames, args.synthetic):
+            tour, out = work / name, work / f"{name}-out"
+            if args.rescore is None:
+                try:
+                    simulate_tour(tour, cfg)
+                except GeosignsError as exc:  # a short real ride: as many frames as it lasts
+                    print(f"note: {exc}; using 290 frames", file=sys.stderr)
+                    simulate_tour(tour, SimulationConfig(**{**cfg.__dict__, "n_frames": 290}), force=True)
+                process_tour(tour, out)
+            elif not (out / "signs.geojson").exists():
+                print(f"note: {out} has no signs.geojson: left out", file=sys.stderr)
+                continue
+            tours.append(entry(name, tour, out))
+            row = tours[-1]
+            print(f"{name}: recall {row['recall']}, precision {row['precision']}", file=sys.stderr)
+    result = {
+        "command": "python benchmarks/tours/run.py " + " ".join(sys.argv[1:]),
+        "git_revision": git_revision(),
+        "tours": tours,
+        "pooled": pooled(tours),
+        "pooled_by_min_single_view_score": {
+            str(t): pooled([t_["by_min_single_view_score"][str(t)] for t_ in tours]) for t in THRESHOLDS
+        },
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "results.json").write_text(json.dumps(result, indent=2) + "\n")
+    (args.out / "results.md").write_text(markdown(result))
+    print(markdown(result))
+    return 0
+
+
+def pooled(tours: list[dict[str, Any]]) -> dict[str, Any]:
+    truth = sum(t["true_signs"] for t in tours)
+    fused = sum(t["fused_signs"] for t in tours)
+    matched = sum(t["matched"] for t in tours)
+    return {
+        "true_signs": truth,
+        "fused_signs": fused,
+        "matched": matched,
+        "recall": round(matched / truth, 3) if truth else None,
+        "precision": round(matched / fused, 3) if fused else None,
+    }
+
+
+def markdown(r: dict[str, Any]) -> str:
+    p = r["pooled"]
+    lines = [
+        "# End to end: fused signs per tour (`geosigns process`, shipped model, defaults)",
+        "",
+        f"`{r['command']}` at git {r['git_revision']}. Simulated tours (rendered 1280×720, along the real"
+        " SimRa rides with Mapillary sign positions, and synthetic routes); a true sign counts when it is in"
+        " at least one frame; a fused sign matches a true main sign of the same class within 15 m.",
+        "",
+        f"Pooled: recall **{p['recall']}** ({p['matched']} of {p['true_signs']}), "
+        f"precision **{p['precision']}**"
+        f" ({p['matched']} of {p['fused_signs']} fused signs). Goals (issue #14): both ≥ 0.9.",
+        "",
+        "| tour | frames | kept | true signs | in kept frames | fused | recall | precision | median err [m] |"
+        " floor [m] | in accuracy_m | process [s] | stages [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for t in r["tours"]:
+        lines.append(
+            f"| {t['tour']} | {t['frames']} | {t['kept_frames']} | {t['true_signs']} |"
+            f" {t['true_signs_in_kept_frames']} | {t['fused_signs']} | {t['recall']} | {t['precision']} |"
+            f" {t['median_error_m']} | {t['median_floor_m']} |"
+            f" {t['in_accuracy_m']} | {t['process_wall_s']} | {t['stages_wall_s']} |"
+        )
+    lines += [
+        "",
+        "`[localize] min_single_view_score` (signs seen in one frame below it are not mapped), pooled:",
+        "",
+    ]
+    lines += ["| threshold | fused | recall | precision |", "|---|---|---|---|"]
+    for t, q in r["pooled_by_min_single_view_score"].items():
+        lines.append(f"| {t} | {q['fused_signs']} | {q['recall']} | {q['precision']} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
