@@ -27,6 +27,25 @@ from geosigns.evaluate.detection import truth_boxes
 from geosigns.images import read_image
 
 BOX_COLUMNS = ("image", "x1", "y1", "x2", "y2", "class")
+"""The box CSV that training, validation and the rendered scenes share (pixels, paths relative to a root)."""
+
+
+def read_box_rows(csv_path: Path) -> list[dict[str, str]]:
+    """The rows of a box CSV; DatasetError when it is unreadable or lacks a column."""
+    try:
+        with csv_path.open(newline="", encoding="utf-8") as handle:
+            reader = csv.DictReader(handle)
+            missing = [c for c in BOX_COLUMNS if c not in (reader.fieldnames or [])]
+            if missing:
+                raise DatasetError(
+                    f"{csv_path} lacks column(s) {', '.join(missing)}; the header must be "
+                    f"{','.join(BOX_COLUMNS)}"
+                )
+            return list(reader)
+    except OSError as exc:
+        raise DatasetError(f"cannot read box file {csv_path}: {exc.strerror}") from exc
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise DatasetError(f"{csv_path} is not a UTF-8 CSV file ({exc})") from exc
 
 
 @dataclass(frozen=True)
@@ -55,20 +74,7 @@ def read_labelled_csv(
     ``image`` filled in lists an image without signs. With ``codes``, boxes of other classes are
     dropped (a validation split scores the catalogue's classes). Images are read when used."""
     root = csv_path.parent if image_root is None else image_root
-    try:
-        with csv_path.open(newline="", encoding="utf-8") as handle:
-            reader = csv.DictReader(handle)
-            missing = [c for c in BOX_COLUMNS if c not in (reader.fieldnames or [])]
-            if missing:
-                raise DatasetError(
-                    f"{csv_path} lacks column(s) {', '.join(missing)}; the header must be "
-                    f"{','.join(BOX_COLUMNS)}"
-                )
-            rows = list(reader)
-    except OSError as exc:
-        raise DatasetError(f"cannot read box file {csv_path}: {exc.strerror}") from exc
-    except (UnicodeDecodeError, csv.Error) as exc:
-        raise DatasetError(f"{csv_path} is not a UTF-8 CSV file ({exc})") from exc
+    rows = read_box_rows(csv_path)
     if not rows:
         raise DatasetError(f"{csv_path} lists no images")
     per_image: dict[str, list[tuple[list[float], str]]] = {}

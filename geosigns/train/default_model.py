@@ -281,7 +281,7 @@ def tour_frames(tour: Path, step: int = 1) -> list[LabelledImage]:
 
 def simulated_frames(work: Path, n_frames: int, seeds: Sequence[int] = GATE_SIM_SEEDS) -> list[LabelledImage]:
     """Frames of simulated tours (made under ``work`` once) with their true boxes."""
-    from geosigns.simulate.tour import SimulationConfig, simulate_tour
+    from geosigns.simulate import SimulationConfig, simulate_tour
 
     out = []
     for seed in seeds:

@@ -8,7 +8,6 @@ a CSV are widened by the margin and cut from the full image with its real surrou
 
 from __future__ import annotations
 
-import csv
 import logging
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -19,13 +18,13 @@ import numpy as np
 
 from geosigns.detect.features import PATCH_PX, SIGN_FRACTION
 from geosigns.errors import DatasetError
+from geosigns.evaluate.labelled import read_box_rows
 from geosigns.images import read_image
 from geosigns.train.gtsrb import crop_sign
 
 log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".ppm")
-BOX_COLUMNS = ("image", "x1", "y1", "x2", "y2", "class")
 
 
 @dataclass(frozen=True)
@@ -117,24 +116,6 @@ def _interp(image: np.ndarray) -> int:
     return cv2.INTER_AREA if min(image.shape[:2]) > PATCH_PX else cv2.INTER_LINEAR
 
 
-def _read_box_rows(csv_path: Path) -> list[dict[str, str]]:
-    try:
-        with csv_path.open(newline="", encoding="utf-8") as handle:
-            reader = csv.DictReader(handle)
-            missing = [c for c in BOX_COLUMNS if c not in (reader.fieldnames or [])]
-            if missing:
-                raise DatasetError(
-                    f"{csv_path} lacks column(s) {', '.join(missing)}; the header must be "
-                    f"{','.join(BOX_COLUMNS)}"
-                )
-            rows = list(reader)
-    except OSError as exc:
-        raise DatasetError(f"cannot read box file {csv_path}: {exc.strerror}") from exc
-    except (UnicodeDecodeError, csv.Error) as exc:
-        raise DatasetError(f"{csv_path} is not a UTF-8 CSV file ({exc})") from exc
-    return rows
-
-
 def _parse_box(csv_path: Path, line: int, row: dict[str, str]) -> list[float]:
     try:
         box = [float(row[c]) for c in ("x1", "y1", "x2", "y2")]
@@ -149,7 +130,7 @@ def boxes_by_image(csv_path: Path, image_root: Path | None = None) -> dict[Path,
     """All boxes (N, 4) of a box CSV per image path, e.g. to keep background windows off them."""
     image_root = csv_path.parent if image_root is None else image_root
     out: dict[Path, list[list[float]]] = {}
-    for line, row in enumerate(_read_box_rows(csv_path), start=2):
+    for line, row in enumerate(read_box_rows(csv_path), start=2):
         out.setdefault(image_root / str(row["image"]), []).append(_parse_box(csv_path, line, row))
     return {path: np.array(boxes) for path, boxes in out.items()}
 
@@ -159,7 +140,7 @@ def read_box_csv(csv_path: Path, codes: Sequence[str], image_root: Path | None =
     to ``image_root``, default the CSV's folder)."""
     image_root = csv_path.parent if image_root is None else image_root
     known = {c: c for c in codes}
-    rows = _read_box_rows(csv_path)
+    rows = read_box_rows(csv_path)
     patches, labels, sources = [], [], []
     images: dict[str, np.ndarray] = {}
     for line, row in enumerate(rows, start=2):

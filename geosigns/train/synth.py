@@ -26,11 +26,11 @@ import numpy as np
 
 from geosigns.atomic import atomic_path
 from geosigns.errors import DatasetError
+from geosigns.evaluate.labelled import BOX_COLUMNS
 from geosigns.images import read_image
 
 log = logging.getLogger(__name__)
 
-BOX_COLUMNS = ("image", "x1", "y1", "x2", "y2", "class")
 """Columns of a box file; coordinates are pixels of the image, x2/y2 exclusive."""
 
 BoxXyxy = tuple[int, int, int, int]
