@@ -239,6 +239,9 @@ class LocalizeConfig(_Validated):
     # 0.7 lifted the precision of fused signs 0.23 -> 0.32 for one sign of 66 (benchmarks/tours); in [0, 1]
     # (0: map every sign)
     min_single_view_score: float = field(default=0.7, metadata=allowed(ge=0, le=1))
+    # a plate (catalogue kind "plate") with no main sign near it is mapped on its own; false: not mapped
+    # (a lone DE:1022-10 cannot be tagged, and most are false boxes)
+    map_lone_plates: bool = False
     # factor on the 68 % radius: 1.0 holds 77 % of simulated signs (seeds 0-3); 0.88 held 56 % (seeds 10-13)
     accuracy_scale: float = field(default=1.0, metadata=allowed(gt=0))  # (benchmarks/localization); > 0
 

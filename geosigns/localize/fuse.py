@@ -470,7 +470,7 @@ def fuse(
     several_tours = "tour" in obs and obs["tour"].nunique() > 1
     rows: list[dict[str, object]] = []
     sign_of_group = np.full(len(groups), -1, dtype=int)
-    n_unconfirmed = 0
+    n_unconfirmed = n_lone_plates = 0
     for main in (g for g in groups if owner[g.label] == g.label):
         members = [g for g in groups if owner[g.label] == main.label]
         plates = sorted((g for g in members if g is not main), key=lambda g: g.top_y_px)
@@ -478,6 +478,9 @@ def fuse(
         n_frames = len(np.unique(s.file[np.isin(labels, member_labels)]))
         if n_frames == 1 and main.score < cfg.min_single_view_score:
             n_unconfirmed += 1  # one frame, a weak box: not mapped; its observations keep sign_id -1
+            continue
+        if main.is_plate and not cfg.map_lone_plates:
+            n_lone_plates += 1  # a plate says nothing without its sign (and is mostly a false box)
             continue
         sign_of_group[member_labels] = len(rows)
         seen = obs.loc[np.isin(labels, member_labels)].sort_values("time_s", kind="stable")
@@ -500,11 +503,13 @@ def fuse(
     signs = gpd.GeoDataFrame(rows, columns=[*SIGN_COLUMNS, "geometry"], geometry="geometry", crs=CRS)
     obs["sign_id"] = sign_of_group[labels]
     log.info(
-        "fused %d observations into %d signs (%d seen once below min_single_view_score %.2f: not mapped)",
+        "fused %d observations into %d signs (not mapped: %d seen once below min_single_view_score %.2f, "
+        "%d plates without a main sign)",
         len(obs),
         len(signs),
         n_unconfirmed,
         cfg.min_single_view_score,
+        n_lone_plates,
     )
     return obs, signs
 

@@ -188,3 +188,12 @@ def test_a_weak_sign_seen_in_one_frame_only_is_not_mapped() -> None:
     assert list(confirmed["traffic_sign"]) == ["DE:240"]
     assert (obs_out.loc[obs_out["traffic_sign"] == "DE:267", "sign_id"] == -1).all()
     assert set(obs_out["sign_id"]) == {-1, *confirmed["sign_id"]}
+
+
+def test_a_plate_without_its_main_sign_is_not_mapped_unless_asked() -> None:
+    obs, _ = _observe([TrueSign("DE:240", 60.0, 4.0), TrueSign("DE:1022-10", 140.0, 4.0, height_m=0.45)])
+    obs_out, signs = fuse(obs, CAT, CFG)
+    assert list(signs["traffic_sign"]) == ["DE:240"]
+    assert (obs_out.loc[obs_out["traffic_sign"] == "DE:1022-10", "sign_id"] == -1).all()
+    _, every = fuse(obs, CAT, LocalizeConfig(map_lone_plates=True))
+    assert sorted(every["traffic_sign"]) == ["DE:1022-10", "DE:240"]
