@@ -320,8 +320,11 @@ def option_type(cls: type[_Validated], key: str) -> click.ParamType:
     if rule.kind not in (int, float):
         raise TypeError(f"{cls.__name__}.{key} is a {rule.kind.__name__}: make it a flag")
     r = rule.range
-    range_type = click.IntRange if rule.kind is int else click.FloatRange
-    return range_type(min=r.lo, max=r.hi, min_open=r.lo_open, max_open=r.hi_open)
+    if rule.kind is int:
+        lo = None if r.lo is None else int(r.lo)
+        hi = None if r.hi is None else int(r.hi)
+        return click.IntRange(min=lo, max=hi, min_open=r.lo_open, max_open=r.hi_open)
+    return click.FloatRange(min=r.lo, max=r.hi, min_open=r.lo_open, max_open=r.hi_open)
 
 
 def _num(x: float) -> str:
