@@ -26,8 +26,7 @@ import hashlib
 import json
 import logging
 import os
-import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -258,14 +257,3 @@ class TourDataset:
             f"{REPORTS_DIR}/{stage}.json", {"stage": stage, "inputs": stage_fingerprint, "finished": False}
         )
         return Plan(stage, stage_fingerprint, run=True)
-
-
-@contextlib.contextmanager
-def timed() -> Iterator[list[float]]:
-    """``with timed() as t:`` … ``t[0]`` is the elapsed wall time in seconds once the block ends."""
-    started = time.perf_counter()
-    elapsed = [0.0]
-    try:
-        yield elapsed
-    finally:
-        elapsed[0] = time.perf_counter() - started
