@@ -7,27 +7,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
+from detector_fixtures import random_feature_net
 
-from geosigns.detect.features import FeatureNet, FeatureNetInfo, save_feature_net
+from geosigns.detect.features import save_feature_net
 
 torch.set_num_threads(1)
 
 RED = (220, 30, 30)
 BLUE = (30, 60, 220)
-
-
-def feature_net(seed: int = 0) -> tuple[FeatureNet, FeatureNetInfo]:
-    """A FeatureNet with random weights and batch-norm statistics."""
-    torch.manual_seed(seed)
-    net = FeatureNet(n_classes=3)
-    with torch.no_grad():
-        for module in net.modules():
-            if isinstance(module, torch.nn.BatchNorm2d):
-                module.running_mean.uniform_(-0.2, 0.2)
-                module.running_var.uniform_(0.5, 2.0)
-                module.weight.uniform_(0.5, 1.5)
-                module.bias.uniform_(-0.1, 0.1)
-    return net.eval(), FeatureNetInfo(class_ids=(0, 1, 2), metadata={"command": "random test net"})
 
 
 def discs(n: int, colour: tuple[int, int, int], rng: np.random.Generator) -> np.ndarray:
@@ -79,7 +66,7 @@ def training_files(root: Path, classes: dict[str, tuple[int, int, int]]) -> dict
         text = "image,x1,y1,x2,y2,class\n" + "".join(",".join(map(str, r)) + "\n" for r in lines)
         (root / name).write_text(text)
         out[name] = root / name
-    net, info = feature_net()
+    net, info = random_feature_net()
     save_feature_net(net, info, root / "features.safetensors")
     out.update(crops=root / "crops", streets=root / "streets", features=root / "features.safetensors")
     return out

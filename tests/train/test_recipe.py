@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from recipe_fixtures import BLUE, RED, discs, feature_net, street, training_files, with_sign
+from detector_fixtures import random_feature_net
+from recipe_fixtures import BLUE, RED, discs, street, training_files, with_sign
 
 from geosigns.catalogue import load_catalogue
 from geosigns.cli import cli
@@ -45,7 +46,7 @@ def test_mining_adds_false_positive_windows_as_background() -> None:
     rng = np.random.default_rng(1)
     examples, negatives = _sets(rng)
     catalogue = load_catalogue()
-    net, info = feature_net()
+    net, info = random_feature_net()
     model = train_detector(examples, negatives, catalogue, net, info, SMALL)
     # a red disc nobody labelled is a false positive; one listed in the truth is kept clear
     unlabelled, labelled = street(rng), street(rng)
@@ -75,7 +76,7 @@ def test_recipe_mines_retrains_and_records_it() -> None:
     with_sign(frame, RED, 60, 40, rng)
     data = RecipeData(examples, negatives, mining=[LabelledImage("f", truth_boxes([]), pixels=frame)])
     config = RecipeConfig(train=SMALL, combine="forest", detect=DetectConfig(t_min=0.3), mine_per_round=20)
-    net, info = feature_net()
+    net, info = random_feature_net()
     model = train_recipe(data, load_catalogue(), net, info, config, {"command": "test"})
     rec = model.provenance["recipe"]
     assert rec["mining"][0]["added"] > 0
@@ -102,7 +103,7 @@ def test_combine_auto_keeps_the_head_with_the_best_validation_map(
 
     monkeypatch.setattr(recipe, "detect_variants", fake)
     validation = [LabelledImage("v", truth, pixels=street(rng))]
-    net, info = feature_net()
+    net, info = random_feature_net()
     model = train_recipe(
         RecipeData(examples, negatives, validation=validation),
         load_catalogue(),
@@ -126,7 +127,7 @@ def test_combine_auto_keeps_the_head_with_the_best_validation_map(
 def test_recipe_input_errors() -> None:
     rng = np.random.default_rng(4)
     examples, negatives = _sets(rng)
-    net, info = feature_net()
+    net, info = random_feature_net()
     catalogue = load_catalogue()
     empty_truth = [LabelledImage("v", truth_boxes([]), pixels=street(rng))]
     with pytest.raises(DatasetError, match="hold no box"):
