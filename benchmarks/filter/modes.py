@@ -21,24 +21,21 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import shutil
 import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-import cv2
-import numpy as np
 import pandas as pd
 
 from geosigns.config import FilterConfig
 from geosigns.filter import filter_frames, filter_report
 from geosigns.ingest import load_tour
-from geosigns.ingest.simra import read_simra
 from geosigns.records import Tour
 from geosigns.simulate import SimulationConfig, simulate_tour
 from geosigns.simulate.trajectory import ride_trajectory
+from geosigns.simulate.writer import ride_with_placeholder_frames
 
 HERE = Path(__file__).resolve().parent
 SHARED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
@@ -70,22 +67,6 @@ def default_name() -> str:
 # --- part 1: the real rides ------------------------------------------------------------------------
 
 
-def build_ride_tour(ride: Path, tour_dir: Path) -> None:
-    """A tour folder from one SimRa ride: the ride file plus one tiny frame per second of its GPS span."""
-    (tour_dir / "images").mkdir(parents=True)
-    shutil.copy(ride, tour_dir / ride.name)
-    gps_times_s = read_simra(ride).gps["time_s"]
-    start_s, end_s = float(gps_times_s.min()), float(gps_times_s.max())
-    ok, jpeg = cv2.imencode(".jpg", np.full((24, 32, 3), 128, np.uint8))
-    assert ok
-    rows = ["file,time"]
-    for i, time_s in enumerate(np.arange(np.ceil(start_s), end_s, 1.0)):
-        name = f"frame_{i:05d}.jpg"
-        (tour_dir / "images" / name).write_bytes(jpeg.tobytes())
-        rows.append(f"{name},{time_s:.3f}")
-    (tour_dir / "frames.csv").write_text("\n".join(rows) + "\n")
-
-
 def without_imu(tour: Tour) -> Tour:
     return dataclasses.replace(tour, accelerometer=None, gyroscope=None, magnetometer=None)
 
@@ -94,7 +75,7 @@ def real_rides(rides: list[Path], work: Path) -> list[dict[str, Any]]:
     rows = []
     for ride in rides:
         tour_dir = work / "real" / ride.name
-        build_ride_tour(ride, tour_dir)
+        ride_with_placeholder_frames(ride, tour_dir)
         tour = load_tour(tour_dir)
         for imu, variant in (("yes", tour), ("dropped", without_imu(tour))):
             for name, cfg in MODES.items():

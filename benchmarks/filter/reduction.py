@@ -22,36 +22,17 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from geosigns.config import FilterConfig
 from geosigns.filter import filter_frames
 from geosigns.ingest import load_tour
-from geosigns.ingest.simra import read_simra
+from geosigns.simulate.writer import ride_with_placeholder_frames
 
 HERE = Path(__file__).resolve().parent
 RIDES = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "rides" / "simra"
 TARGET_REDUCTION = 5.0
 THRESHOLDS_MPS2 = np.round(np.arange(0.04, 0.201, 0.01), 2)
-
-
-def build_tour(ride: Path, tour_dir: Path) -> None:
-    """A tour folder from one SimRa ride: the ride file plus one tiny frame per second of its GPS span."""
-    (tour_dir / "images").mkdir(parents=True)
-    shutil.copy(ride, tour_dir / ride.name)
-    gps_times_s = read_simra(ride).gps["time_s"]
-    start_s, end_s = float(gps_times_s.min()), float(gps_times_s.max())
-    if not 0 < end_s - start_s < 86_400:
-        raise SystemExit(f"{ride.name}: implausible ride span {start_s}..{end_s} s")
-    ok, jpeg = cv2.imencode(".jpg", np.full((24, 32, 3), 128, np.uint8))
-    assert ok
-    rows = ["file,time"]
-    for i, time_s in enumerate(np.arange(np.ceil(start_s), end_s, 1.0)):
-        name = f"frame_{i:05d}.jpg"
-        (tour_dir / "images" / name).write_bytes(jpeg.tobytes())
-        rows.append(f"{name},{time_s:.3f}")
-    (tour_dir / "frames.csv").write_text("\n".join(rows) + "\n")
 
 
 def geosigns(*args: str) -> str:
@@ -76,7 +57,7 @@ def main() -> int:
         tour_dir = work / ride.name
         if tour_dir.exists():
             shutil.rmtree(tour_dir)
-        build_tour(ride, tour_dir)
+        ride_with_placeholder_frames(ride, tour_dir)
         inspect = json.loads(geosigns("inspect", str(tour_dir), "--format", "json"))
         report = json.loads(geosigns("filter", str(tour_dir), "--frames", "motion", "--format", "json"))
         default = json.loads(geosigns("filter", str(tour_dir), "--format", "json"))

@@ -316,3 +316,28 @@ def _write_ground_truth(path: Path, panels: list[Panel], frame: LocalFrame) -> N
     with path.open("w", encoding="utf-8") as fh:
         json.dump({"type": "FeatureCollection", "features": features}, fh, ensure_ascii=False, indent=1)
         fh.write("\n")
+
+
+def ride_with_placeholder_frames(ride: Path, tour_dir: Path, interval_s: float = 1.0) -> int:
+    """A tour folder from one real SimRa ride: the ride file (its GPS and IMU as recorded) plus a tiny grey
+    frame every ``interval_s`` of its GPS span, for measuring frame selection on real sensors without
+    photos. Returns the number of frames; GeosignsError when the ride's span is implausible."""
+    import shutil
+
+    from geosigns.ingest.simra import read_simra
+
+    gps_times_s = read_simra(ride).gps["time_s"]
+    start_s, end_s = float(gps_times_s.min()), float(gps_times_s.max())
+    if not 0 < end_s - start_s < 86_400:
+        raise GeosignsError(f"{ride.name}: implausible ride span {start_s}..{end_s} s")
+    (tour_dir / "images").mkdir(parents=True)
+    shutil.copy(ride, tour_dir / ride.name)
+    ok, jpeg = cv2.imencode(".jpg", np.full((24, 32, 3), 128, np.uint8))
+    assert ok
+    rows = ["file,time"]
+    for i, time_s in enumerate(np.arange(np.ceil(start_s), end_s, interval_s)):
+        name = f"frame_{i:05d}.jpg"
+        (tour_dir / "images" / name).write_bytes(jpeg.tobytes())
+        rows.append(f"{name},{time_s:.3f}")
+    (tour_dir / "frames.csv").write_text("\n".join(rows) + "\n")
+    return len(rows) - 1

@@ -40,3 +40,14 @@ def test_ride_trajectory_follows_the_fixes(tmp_path: Path) -> None:
     t = np.arange(10.0, 100.0, 1.0)
     assert np.median(traj.speed_mps(t)) == pytest.approx(5.0, rel=0.05)
     assert np.median(traj.heading_deg(t)) == pytest.approx(90.0, abs=2.0)
+
+
+def test_a_real_ride_gets_a_grey_frame_every_second_of_its_gps_span(tmp_path: Path) -> None:
+    from geosigns.ingest import load_tour
+    from geosigns.simulate.writer import ride_with_placeholder_frames
+
+    ride = _simra_file(tmp_path / "ride")
+    n = ride_with_placeholder_frames(ride, tmp_path / "tour")
+    tour = load_tour(tmp_path / "tour")
+    assert n == len(tour.frames) == 117  # 40 fixes 3 s apart: 117 s of GPS
+    assert tour.source == "simra" and tour.accelerometer is not None
