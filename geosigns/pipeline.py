@@ -38,6 +38,7 @@ from geosigns.config import Config
 from geosigns.dataset import OBSERVATIONS, SIGNS, TourDataset, fingerprint
 from geosigns.errors import GeosignsError
 from geosigns.export import FORMATS, write_outputs
+from geosigns.ingest import load_tour_config
 from geosigns.records import CRS
 from geosigns.stages import (
     FILTER_ONLY,
@@ -197,7 +198,7 @@ def _process(
         for name, tour_dir in names.items():
             try:
                 dataset = TourDataset(tour_dir, outs[name], force=force)
-                config = _tour_config(tour_dir, base).overlay(overrides, source="command line")
+                config = load_tour_config(tour_dir, base).overlay(overrides, source="command line")
                 state = TourState(name, dataset, config, model=model, runner=runner, progress=progress)
                 results[name] = run_stages(state, detect_rows)
                 states[name] = state
@@ -269,7 +270,8 @@ def _fuse_tours(
         return {**(plan.previous or {}), "reused": True}
     every = gpd.GeoDataFrame(
         pd.concat(
-            [s.need(s.observations, "").assign(tour=name) for name, s in states.items()], ignore_index=True
+            [s.need(s.observations, "observations").assign(tour=name) for name, s in states.items()],
+            ignore_index=True,
         ),
         crs=CRS,
     )
@@ -279,7 +281,8 @@ def _fuse_tours(
     dataset.save_observations(observations)
     dataset.save_signs(signs)
     runs = {name: s.tour_run() for name, s in states.items()}
-    write_outputs(dataset.path(""), runs, signs, observations, model.catalogue, fused=True)
+    assert dataset.out_dir is not None  # a batch always writes
+    write_outputs(dataset.out_dir, runs, signs, observations, model.catalogue, fused=True)
     report = {
         "tours": len(states),
         "observations": len(observations),
@@ -306,16 +309,6 @@ def _tour_names(tour_dirs: list[Path]) -> dict[str, Path]:
     return names
 
 
-def _tour_config(tour_dir: Path, base: Config) -> Config:
-    """The tour's own ``tour.toml`` [filter]/[detect]/[localize] tables override ``base``."""
-    from geosigns.ingest.canonical import read_tour_toml
-
-    return base.overlay(read_tour_toml(tour_dir), source=str(tour_dir / "tour.toml"))
-
-
-# --- the single-stage commands, through the same table ----------------------------------------------
-
-
 def filter_tour(
     tour_dir: Path,
     out_dir: Path | None = None,
@@ -329,9 +322,7 @@ def filter_tour(
     written (and reused, or refused) exactly as ``process`` does, so a later ``process -o`` into the
     same folder reuses them; without it nothing is written.
     """
-    config = _tour_config(Path(tour_dir), Config()).overlay(
-        {"filter": overrides or {}}, source="command line"
-    )
+    config = load_tour_config(Path(tour_dir)).overlay({"filter": overrides or {}}, source="command line")
     state = TourState(Path(tour_dir).name, TourDataset(tour_dir, out_dir, force=force), config)
     run_stages(state, FILTER_ONLY)
     return state.need(state.decisions, "the filter's decisions")
@@ -352,7 +343,7 @@ def localize_tour(
     state = TourState(
         Path(tour_dir).name,
         TourDataset(tour_dir, out_dir, force=force),
-        _tour_config(Path(tour_dir), Config()),
+        load_tour_config(Path(tour_dir)),
         detections_csv=Path(detections_csv),
         catalogue_override=load_catalogue(catalogue_path),
     )

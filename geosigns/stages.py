@@ -333,7 +333,11 @@ def _detect(state: TourState, stage_fp: str, files: list[str]) -> _Detected:
     """
     from tqdm import tqdm
 
-    dataset, model, runner = state.dataset, state.need(state.model, "a model"), state.need(state.runner, "")
+    dataset, model, runner = (
+        state.dataset,
+        state.need(state.model, "a model"),
+        state.need(state.runner, "a detection runner"),
+    )
     cache = dataset.detection_cache(stage_fp) if dataset.persistent else None
     if cache is not None:
         for stale in cache.parent.glob("detections-*.jsonl") if cache.parent.is_dir() else ():
@@ -504,7 +508,11 @@ def _run_export(state: TourState, stage_fp: str) -> Counts:
     run = state.tour_run()
     signs = state.need(state.signs, "signs")
     written = write_outputs(
-        state.dataset.path(""), {state.name: run}, signs, state.need(state.observations, ""), state.catalogue
+        state.need(state.dataset.out_dir, "an output folder"),
+        {state.name: run},
+        signs,
+        state.need(state.observations, "observations"),
+        state.catalogue,
     )
     return Counts(
         len(run.tour.frames), {"signs": len(signs), "files": sorted(p.name for p in written.values())}

@@ -95,7 +95,6 @@ FORMATS = (
     Format("osm", "signs.osm", _write_osm),
     Format("rrd", "tour.rrd", _write_rrd, fused=False),
 )
-GPKG_NAME, OSM_NAME, RRD_NAME = (f.file for f in FORMATS)
 
 
 def write_outputs(

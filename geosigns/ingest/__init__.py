@@ -125,6 +125,8 @@ def _gps_from_exif(frameset: FrameSet) -> pd.DataFrame:
     return gps
 
 
-def load_tour_config(tour_dir: Path) -> Config:
-    """The defaults overlaid with the stage tables ([filter], [detect], ...) of the tour's tour.toml."""
-    return Config().overlay(read_tour_toml(Path(tour_dir)), source=str(Path(tour_dir) / "tour.toml"))
+def load_tour_config(tour_dir: Path, base: Config | None = None) -> Config:
+    """``base`` (default: the defaults) overlaid with the stage tables ([filter], [detect], ...) of the
+    tour's tour.toml."""
+    base = Config() if base is None else base
+    return base.overlay(read_tour_toml(Path(tour_dir)), source=str(Path(tour_dir) / "tour.toml"))

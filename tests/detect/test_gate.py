@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -104,6 +105,21 @@ def _head_of(net: DetectorNet) -> LinearHead:
     return LinearHead(weight.astype(np.float32), bias.astype(np.float32))
 
 
+def _model(net: DetectorNet, **fields: Any) -> DetectorModel:
+    """The detector ``net`` as a model file's record (two classes + background, mean of forest and head)."""
+    return DetectorModel(
+        feature_net=net.feature_net,
+        feature_info=random_feature_net()[1],
+        classes=("DE:237", "DE:240", "background"),
+        catalogue=tiny_catalogue(),
+        forest=net.forest.forest if net.forest else None,
+        head=_head_of(net),
+        combine="mean",
+        colour_cells=True,
+        **fields,
+    )
+
+
 def test_the_early_stopping_forest_leaves_every_candidate_unchanged() -> None:
     net, image = _detector()
     floor = Floor(0.2, (0, 1))
@@ -117,17 +133,7 @@ def test_the_early_stopping_forest_leaves_every_candidate_unchanged() -> None:
 
 def test_model_file_keeps_the_gate_and_detect_can_skip_it(tmp_path: Path) -> None:
     net, image = _detector()
-    model = DetectorModel(
-        feature_net=net.feature_net,
-        feature_info=random_feature_net()[1],
-        classes=("DE:237", "DE:240", "background"),
-        catalogue=tiny_catalogue(),
-        forest=net.forest.forest if net.forest else None,
-        head=_head_of(net),
-        combine="mean",
-        colour_cells=True,
-        thresholds={"DE:237": 0.3, "DE:240": 0.3},
-    )
+    model = _model(net, thresholds={"DE:237": 0.3, "DE:240": 0.3})
     gate = WindowGate(_gate(0.5).net, 0.5, {"command": "test"})
     save_model(replace(model, gate=gate), tmp_path / "gated")
     save_model(model, tmp_path / "plain")
@@ -181,17 +187,7 @@ def test_a_model_file_whose_gate_does_not_fit_its_weights_is_a_clear_error(tmp_p
     from geosigns.errors import ModelFileError
 
     net, _ = _detector()
-    model = DetectorModel(
-        feature_net=net.feature_net,
-        feature_info=random_feature_net()[1],
-        classes=("DE:237", "DE:240", "background"),
-        catalogue=tiny_catalogue(),
-        forest=net.forest.forest if net.forest else None,
-        head=_head_of(net),
-        combine="mean",
-        colour_cells=True,
-        gate=_gate(0.0),
-    )
+    model = _model(net, gate=_gate(0.0))
     path = save_model(model, tmp_path / "m.safetensors")
     with safe_open(str(path), framework="pt") as handle:
         header = dict(handle.metadata())
