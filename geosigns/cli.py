@@ -450,6 +450,141 @@ def train_forest_command(
     )
 
 
+@train.command("finetune")
+@click.option(
+    "--boxes",
+    "box_csv",
+    required=True,
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="CSV image,x1,y1,x2,y2,class of EVERY sign in the training frames (other signs under their "
+    "own code or 'other'; a row with only 'image' is a frame without signs).",
+)
+@click.option(
+    "--images",
+    "image_root",
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    help="Folder the --boxes image paths are relative to (default: the CSV's folder).",
+)
+@click.option(
+    "--validation",
+    "validation_csv",
+    required=True,
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Validation frames, a CSV like --boxes, never trained on: t_c per class by best F1.",
+)
+@click.option(
+    "--validation-images",
+    "validation_root",
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    help="Folder the --validation image paths are relative to (default: the CSV's folder).",
+)
+@click.option(
+    "--backgrounds",
+    "background_dir",
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    help="Street images without signs: more background windows and mining frames.",
+)
+@click.option(
+    "--gtsrb",
+    "gtsrb_root",
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    help="GTSRB folder (Train.csv ...): a quarter of each batch keeps CNN^F a GTSRB classifier.",
+)
+@click.option(
+    "--catalogue",
+    "catalogue_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Sign catalogue TOML (default: the built-in German one).",
+)
+@click.option(
+    "--features",
+    "features_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Feature network to start from (default: the shipped GTSRB one).",
+)
+@click.option(
+    "--base-model",
+    "base_path",
+    type=click.Path(exists=True, path_type=Path),
+    help="Model whose pyramid and window gate the new one keeps (default: the shipped one).",
+)
+@click.option("--epochs", type=click.IntRange(min=1), default=6, show_default=True)
+@click.option("--per-box", type=click.IntRange(min=1), default=3, show_default=True, help="Windows per sign.")
+@click.option(
+    "--mine-frames",
+    type=click.IntRange(min=0),
+    default=40,
+    show_default=True,
+    help="Frames (of --boxes and --backgrounds) whose false boxes become background for a second round.",
+)
+@click.option("--mine-max", type=click.IntRange(min=1), default=4000, show_default=True)
+@click.option("--mine-epochs", type=click.IntRange(min=1), default=2, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option(
+    "-o",
+    "--output",
+    "out_path",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Model folder (or a .safetensors file).",
+)
+@force_opt
+@fail_cleanly
+def train_finetune_command(
+    box_csv: Path,
+    image_root: Path | None,
+    validation_csv: Path,
+    validation_root: Path | None,
+    background_dir: Path | None,
+    gtsrb_root: Path | None,
+    catalogue_path: Path | None,
+    features_path: Path | None,
+    base_path: Path | None,
+    epochs: int,
+    per_box: int,
+    mine_frames: int,
+    mine_max: int,
+    mine_epochs: int,
+    seed: int,
+    out_path: Path,
+    force: bool,
+) -> None:
+    """Train CNN^F and a linear head together on windows of many boxed frames (rendered or real), mine
+    hard negatives, train further, tune t_c on validation frames: the recipe of the shipped model."""
+    from geosigns.detect import load_model, save_model
+    from geosigns.train.finetune import FinetuneConfig, FinetuneFiles, FinetuneRecipe, finetune_from_files
+
+    if out_path.exists() and not force:
+        raise OutputExistsError(f"{out_path} exists; pass --force to overwrite it")
+    files = FinetuneFiles(
+        box_csv,
+        validation_csv,
+        image_root,
+        validation_root,
+        background_dir,
+        gtsrb_root,
+        per_box=per_box,
+        mine_frames=mine_frames,
+    )
+    recipe = FinetuneRecipe(
+        finetune=FinetuneConfig(epochs=epochs, seed=seed), mine_limit=mine_max, mine_epochs=mine_epochs
+    )
+    command = "geosigns " + shlex.join(sys.argv[1:])
+    base = load_model(base_path)
+    model = finetune_from_files(files, recipe, base, catalogue_path, features_path, {"command": command})
+    target = save_model(model, out_path)
+    record = model.provenance["finetune"]
+    click.echo(
+        f"wrote {target}: {len(model.sign_columns)} sign classes, "
+        + ", ".join(f"{k} {v}" for k, v in sorted(model.provenance["train_counts"].items()))
+        + f"; {record['mined']} hard negatives"
+    )
+    click.echo(
+        f"validation mAP {model.provenance['metrics']['validation']['map']:.3f}; t_c "
+        + ", ".join(f"{c} {t:.3f}" for c, t in model.thresholds.items())
+    )
+
+
 @cli.command("detect")
 @click.argument("images", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
 @model_opt

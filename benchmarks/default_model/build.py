@@ -33,9 +33,9 @@ from geosigns.catalogue import load_catalogue
 from geosigns.config import DetectConfig
 from geosigns.detect.features import load_feature_net
 from geosigns.detect.forest import ForestConfig
-from geosigns.detect.model import DetectorModel, default_model_path, load_model, save_model
-from geosigns.evaluate.detection import all_false_positives, finite, score_detections
-from geosigns.evaluate.labelled import LabelledImage, detect_labelled
+from geosigns.detect.model import default_model_path, load_model, save_model
+from geosigns.evaluate.detection import finite
+from geosigns.evaluate.labelled import LabelledImage, score_sets
 from geosigns.provenance import git_revision
 from geosigns.train import default_model as dm
 from geosigns.train import synth
@@ -51,37 +51,6 @@ REPO = HERE.parents[1]
 SHARED = dm.SharedData(REPO / ".." / "shared")
 SHIP_DIR = REPO / "geosigns" / "data" / "models"
 SAMPLE_TOUR = REPO / "sample_tours" / "synthetic-ride"
-
-
-Sets = dict[str, tuple[list[LabelledImage], DetectConfig]]
-
-
-def evaluate(model: DetectorModel, sets: Sets) -> dict[str, Any]:
-    """Scores of one model on every evaluation set at its own t_c: mAP over all candidates, precision /
-    recall of its classes, false boxes of any class (also of classes without truth there), seconds."""
-    codes = list(model.sign_columns.values())
-    out: dict[str, Any] = {}
-    for name, (images, cfg) in sets.items():
-        started = time.perf_counter()
-        found = detect_labelled(model, images, cfg)
-        seconds = time.perf_counter() - started
-        truths = [im.truth for im in images]
-        present = [c for c in codes if c in _classes(truths)]
-        scored = score_detections(found, truths, present, model.thresholds)
-        false_boxes = all_false_positives(found, truths, model.thresholds)
-        hits = sum(round(v["recall"] * v["n_truth"]) for v in scored["per_class"].values())
-        scored["false_boxes_all_classes"] = false_boxes
-        scored["false_boxes_per_image"] = round(false_boxes / len(images), 3)
-        kept = hits + false_boxes
-        scored["precision_all_classes"] = round(hits / kept, 4) if kept else None
-        scored["seconds_per_image"] = round(seconds / len(images), 2)
-        out[name] = scored
-        log.info("%s: mAP %s, false boxes %d", name, scored["map"], false_boxes)
-    return out
-
-
-def _classes(truths: Sequence[Any]) -> set[str]:
-    return {str(c) for t in truths for c in t.labels}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -175,7 +144,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "real_gtsdb_267": (dm.real_267_images(SHARED)[: args.real_frames], dm.GTSDB_DETECT),
         "sample_tour": (dm.tour_frames(SAMPLE_TOUR, args.tour_step), DetectConfig()),
     }
-    results = {"new": evaluate(model, sets), "baseline": evaluate(baseline, sets)}
+    results = {"new": score_sets(model, sets), "baseline": score_sets(baseline, sets)}
     recipe = model.provenance["recipe"]
     report = finite(
         {

@@ -32,12 +32,14 @@ from typing import Any
 import geopandas as gpd
 import numpy as np
 import pandas as pd
+from scipy.spatial import cKDTree
 
 from geosigns.errors import GeosignsError
 from geosigns.geometry import LocalFrame
 from geosigns.localize.project import geodesic_distance_m
 from geosigns.provenance import git_revision
 from geosigns.simulate import SimulationConfig, simulate_tour
+from geosigns.simulate.trajectory import ride_trajectory
 
 HERE = Path(__file__).resolve().parent
 SHARED = HERE.parents[1] / ".." / "shared" / "data"
@@ -47,6 +49,29 @@ MATCH_M = 15.0
 THRESHOLDS = (0.0, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0)  # 1.0: every sign seen once dropped
 
 
+def busiest_start_s(ride: Path, frames: int, step_s: float = 20.0) -> float:
+    """The start time (s into the ride) of the ``frames``-second stretch that passes the most Mapillary
+    signs (within the simulator's reach): the first minutes of a ride often pass none, and a stretch
+    without signs measures false signs only."""
+    traj = ride_trajectory(ride)
+    layout = gpd.read_file(MAPILLARY, engine="pyogrio")
+    east, north = traj.frame.to_local(layout.geometry.x.to_numpy(), layout.geometry.y.to_numpy())
+    reach_m = SimulationConfig().max_mapillary_offset_m
+    pad_s = 10.0  # the simulator's padding at both ends, and some
+    best, best_n = 0.0, -1
+    for start in np.arange(0.0, max(0.0, traj.duration_s - frames - 2 * pad_s), step_s):
+        keep = (traj.time_s >= start + pad_s) & (traj.time_s <= start + pad_s + frames)
+        if keep.sum() < 2:
+            continue
+        dist, _ = cKDTree(np.column_stack([traj.east_m[keep], traj.north_m[keep]])).query(
+            np.column_stack([east, north])
+        )
+        n = int(((dist <= reach_m) & (dist >= 1.0)).sum())
+        if n > best_n:
+            best, best_n = float(start), n
+    return best
+
+
 def tour_configs(frames: int, synthetic: int) -> list[tuple[str, SimulationConfig]]:
     size = {"image_width_px": 1280, "image_height_px": 720}
     out = [
@@ -54,7 +79,10 @@ def tour_configs(frames: int, synthetic: int) -> list[tuple[str, SimulationConfi
     ]
     if RIDES.is_dir() and MAPILLARY.is_file():
         for ride in sorted(p for p in RIDES.iterdir() if p.is_file() and not p.suffix):
-            cfg = SimulationConfig(seed=200, n_frames=frames, ride=ride, mapillary=MAPILLARY, **size)
+            start = busiest_start_s(ride, frames)
+            cfg = SimulationConfig(
+                seed=200, n_frames=frames, ride=ride, mapillary=MAPILLARY, ride_start_s=start, **size
+            )
             out.append((f"ride-{ride.name}", cfg))
     else:
         print(f"note: {RIDES} or {MAPILLARY} missing: synthetic routes only", file=sys.stderr)

@@ -8,9 +8,12 @@ of user frames is never all in memory.
 from __future__ import annotations
 
 import csv
+import logging
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -23,8 +26,10 @@ from geosigns.detect.features import PATCH_PX, preprocess
 from geosigns.detect.gate import pass_mask
 from geosigns.detect.model import BACKGROUND, DetectorModel
 from geosigns.errors import DatasetError
-from geosigns.evaluate.detection import truth_boxes
+from geosigns.evaluate.detection import all_false_positives, score_detections, truth_boxes
 from geosigns.images import read_image
+
+log = logging.getLogger(__name__)
 
 BOX_COLUMNS = ("image", "x1", "y1", "x2", "y2", "class")
 """The box CSV that training, validation and the rendered scenes share (pixels, paths relative to a root)."""
@@ -185,3 +190,35 @@ def detect_labelled(
 
     cfg = DetectConfig() if cfg is None else cfg
     return [detect_image(model, image.rgb(), cfg, apply_thresholds=False) for image in images]
+
+
+Sets = dict[str, tuple[list[LabelledImage], DetectConfig]]
+"""Named evaluation sets: images and the detection settings to run them with."""
+
+
+def score_sets(model: DetectorModel, sets: Sets) -> dict[str, Any]:
+    """Scores of one model on every evaluation set at its own t_c: mAP over all candidates, precision /
+    recall of its classes, false boxes of any class (also of classes without truth there), seconds."""
+    codes = list(model.sign_columns.values())
+    out: dict[str, Any] = {}
+    for name, (images, cfg) in sets.items():
+        started = time.perf_counter()
+        found = detect_labelled(model, images, cfg)
+        seconds = time.perf_counter() - started
+        truths = [im.truth for im in images]
+        present = [c for c in codes if c in _classes(truths)]
+        scored = score_detections(found, truths, present, model.thresholds)
+        false_boxes = all_false_positives(found, truths, model.thresholds)
+        hits = sum(round(v["recall"] * v["n_truth"]) for v in scored["per_class"].values())
+        scored["false_boxes_all_classes"] = false_boxes
+        scored["false_boxes_per_image"] = round(false_boxes / len(images), 3)
+        kept = hits + false_boxes
+        scored["precision_all_classes"] = round(hits / kept, 4) if kept else None
+        scored["seconds_per_image"] = round(seconds / len(images), 2)
+        out[name] = scored
+        log.info("%s: mAP %s, false boxes %d", name, scored["map"], false_boxes)
+    return out
+
+
+def _classes(truths: Sequence[Any]) -> set[str]:
+    return {str(c) for t in truths for c in t.labels}

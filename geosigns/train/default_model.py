@@ -35,8 +35,10 @@ from geosigns.config import DetectConfig
 from geosigns.detect.model import BACKGROUND, OTHER, ScaleConfig
 from geosigns.evaluate.detection import truth_boxes
 from geosigns.evaluate.labelled import LabelledImage
+from geosigns.images import read_image
 from geosigns.train import synth
 from geosigns.train.examples import ExampleSet, read_box_csv, sample_background
+from geosigns.train.finetune import CANVAS_PX
 
 log = logging.getLogger(__name__)
 
@@ -320,3 +322,97 @@ def gate_frames(
         f"(seeds {list(GATE_SIM_SEEDS)}) + {len(with_signs)} real GTSDB training frames with all their signs"
     )
     return frames, line
+
+
+# ---- the trained model: CNN^F fine-tuned on many rendered windows (geosigns.train.finetune) ---------------
+
+
+def rendered_windows(
+    n_per_class: int,
+    catalogue: Catalogue,
+    backgrounds: Sequence[synth.Background],
+    shared: SharedData,
+    seed: int = SEED,
+    per_box: int = 3,
+    cfg: synth.SynthConfig = SYNTH,
+) -> ExampleSet:
+    """Windows of ``n_per_class`` rendered single-sign images per class (both drawings, companions and
+    distractors as ``other``), with their near misses and background (:func:`windows.image_windows`)."""
+    from geosigns.train import windows
+
+    signs = sign_templates(catalogue, shared)
+    others = distractor_templates(catalogue, shared)
+    parts = []
+    for i, image in enumerate(synth.synthesize(signs, backgrounds, n_per_class, seed, cfg, others)):
+        boxes = np.array([p.box_xyxy for p in image.placements], dtype=np.float64).reshape(-1, 4)
+        labels = [p.code if p.labelled else OTHER for p in image.placements]
+        rng = synth.example_rng(seed, 7, i)
+        parts.append(
+            windows.image_windows(
+                image.rgb, boxes, labels, rng, f"rendered-{i}", per_box, canvas_px=CANVAS_PX
+            )
+        )
+    return ExampleSet.concat(parts)
+
+
+def gtsrb_windows(shared: SharedData, n_267: int, n_other_per_class: int, seed: int = SEED) -> ExampleSet:
+    """Real GTSRB training crops as windows: class 17 as DE:267 (one per track while tracks last), every
+    other class as ``other`` (the real signs a rider passes most)."""
+    from geosigns.train import windows
+    from geosigns.train.examples import crop_canvas
+    from geosigns.train.gtsrb import read_index
+
+    index = read_index(shared.gtsrb, "train")
+    rows = [(*r[:5], "DE:267") for r in gtsrb17_rows(n_267, seed, shared)]
+    rng = np.random.default_rng(seed)
+    for _, group in index[index["class_id"] != GTSRB_267].groupby("class_id"):
+        picks = group.iloc[rng.permutation(len(group))[:n_other_per_class]]
+        rows += [
+            (str(path), int(x1), int(y1), int(x2) + 1, int(y2) + 1, OTHER)
+            for path, x1, y1, x2, y2 in picks[["path", "x1", "y1", "x2", "y2"]].itertuples(index=False)
+        ]
+    patches, labels, sources = [], [], []
+    for k, (path, x1, y1, x2, y2, label) in enumerate(rows):
+        image = read_image(Path(path))
+        for window in windows.box_windows((x1, y1, x2, y2), 1, synth.example_rng(seed, 17, k)):
+            patches.append(crop_canvas(image, window, CANVAS_PX))
+            labels.append(label)
+            sources.append(f"{path}:{x1},{y1},{x2},{y2}")
+    return ExampleSet(np.stack(patches), np.array(labels, object), np.array(sources, object))
+
+
+def frame_windows(backgrounds: Sequence[synth.Background], per_frame: int, seed: int = SEED) -> ExampleSet:
+    """Windows of whole street frames: their annotated (non-target) signs as ``other``, ``per_frame``
+    background windows touching no sign."""
+    from geosigns.train import windows
+
+    parts = []
+    for i, b in enumerate(backgrounds):
+        boxes = np.array(b.keep_clear, dtype=np.float64).reshape(-1, 4)
+        rng = synth.example_rng(seed, 11, i)
+        parts.append(
+            windows.image_windows(
+                b.rgb, boxes, [OTHER] * len(boxes), rng, b.source, 2, 1, per_frame, canvas_px=CANVAS_PX
+            )
+        )
+    return ExampleSet.concat(parts)
+
+
+def sign_free_frames(
+    shared: SharedData, numbers: range, size_px: tuple[int, int] | None = None
+) -> list[LabelledImage]:
+    """GTSDB frames with no annotated sign (truth empty), optionally resized to ``size_px`` (w, h), e.g.
+    full HD: every box on them is a false one, unless the frame shows a sign GTSDB does not annotate."""
+    gt = synth.read_gtsdb_boxes(shared.gtsdb / "gt.txt")
+    out = []
+    for n in numbers:
+        if gt.get(n):
+            continue
+        path = shared.gtsdb / f"{n:05d}.jpg"
+        if size_px is None:
+            out.append(LabelledImage(f"gtsdb/{n:05d}", truth_boxes([]), path=path))
+        else:
+            rgb = cv2.resize(read_image(path), size_px, interpolation=cv2.INTER_LINEAR)
+            name = f"gtsdb/{n:05d}@{size_px[0]}x{size_px[1]}"
+            out.append(LabelledImage(name, truth_boxes([]), pixels=rgb))
+    return out

@@ -78,6 +78,15 @@ def crop_window(image_rgb: np.ndarray, window_xyxy: Sequence[float], out_px: int
     return cv2.resize(region, (out_px, out_px), interpolation=_interp(region))
 
 
+def crop_canvas(image_rgb: np.ndarray, window_xyxy: Sequence[float], canvas_px: int = PATCH_PX) -> np.ndarray:
+    """The window with some context, resized so that the window spans the central PATCH_PX of a
+    ``canvas_px`` square (room for a trainer's shifts); ``canvas_px == PATCH_PX`` is :func:`crop_window`."""
+    x1, y1, x2, y2 = (float(v) for v in window_xyxy)
+    cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
+    half_w, half_h = (x2 - x1) * canvas_px / PATCH_PX / 2, (y2 - y1) * canvas_px / PATCH_PX / 2
+    return crop_window(image_rgb, (cx - half_w, cy - half_h, cx + half_w, cy + half_h), canvas_px)
+
+
 def _folder_code(name: str, known: Mapping[str, str]) -> str | None:
     return known.get(name) or known.get(name.replace("_", ":", 1))
 

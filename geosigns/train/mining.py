@@ -18,15 +18,15 @@ import numpy as np
 
 from geosigns.config import DetectConfig
 from geosigns.detect.boxes import iou_matrix
-from geosigns.detect.features import SIGN_FRACTION
+from geosigns.detect.features import PATCH_PX, SIGN_FRACTION
 from geosigns.detect.model import BACKGROUND, DetectorModel
 from geosigns.evaluate.labelled import LabelledImage, detect_variants
-from geosigns.train.examples import ExampleSet, crop_window
+from geosigns.train.examples import ExampleSet, crop_canvas
 
 log = logging.getLogger(__name__)
 
 
-def sign_window(box_xyxy: Sequence[float]) -> tuple[float, float, float, float]:
+def sign_window(box_xyxy: Sequence[float] | np.ndarray) -> tuple[float, float, float, float]:
     """The detection window around a box: the box is its central SIGN_FRACTION (crop convention)."""
     x1, y1, x2, y2 = (float(v) for v in box_xyxy)
     cx, cy, half = (x1 + x2) / 2, (y1 + y2) / 2, max(x2 - x1, y2 - y1) / SIGN_FRACTION / 2
@@ -38,8 +38,10 @@ def mine_hard_negatives(
     frames: Sequence[LabelledImage],
     limit: int,
     cfg: DetectConfig | None = None,
+    canvas_px: int = PATCH_PX,
 ) -> ExampleSet:
-    """Up to ``limit`` false-positive windows of ``model`` on ``frames`` as background examples."""
+    """Up to ``limit`` false-positive windows of ``model`` on ``frames`` as background examples (cut as
+    ``canvas_px`` canvases, :func:`~geosigns.train.examples.crop_canvas`)."""
     cfg = DetectConfig() if cfg is None else cfg
     candidates: list[tuple[float, str, tuple[float, float, float, float]]] = []
     found = detect_variants(model, frames, cfg, [model.combine])[model.combine]
@@ -61,7 +63,7 @@ def mine_hard_negatives(
         rgb = by_frame[name].rgb()
         for k, (_, n, window) in enumerate(chosen):
             if n == name:
-                patches[k] = crop_window(rgb, window)
+                patches[k] = crop_canvas(rgb, window, canvas_px)
     sources = [f"mined:{n}:{w[0]:.0f},{w[1]:.0f},{w[2] - w[0]:.0f}" for _, n, w in chosen]
     log.info(
         "mining: %d hard negatives of %d false boxes on %d frames", len(chosen), len(candidates), len(frames)

@@ -1,0 +1,273 @@
+"""Build the trained detector: CNN^F fine-tuned with a linear head on many rendered windows, and compare it.
+
+The few-shot path (15 examples per class, forest on the GTSRB features: ``build.py``, ``geosigns train
+forest``) stays the paper's experiment. This is the best model the project builds from what it has
+(:mod:`geosigns.train.finetune`): the feature network and a head over the catalogue's classes learn
+together from
+
+* windows of ``--per-class`` rendered single-sign images per class on GTSDB training frames (both drawings,
+  companions, distractor signs as ``other``), each sign seen as the pyramid sees it plus near misses;
+* real GTSRB training crops: class 17 as DE:267, the other 42 classes as ``other``;
+* windows of whole GTSDB training frames: their real signs as ``other`` and plain background;
+* a quarter of every batch GTSRB crops through CNN^F's own 43-class head (it stays a GTSRB classifier);
+
+then hard negatives are mined with the model on whole GTSDB training frames and the model trained further;
+t_c per class by best F1 on rendered validation scenes (GTSDB 400-499). The window gate is the baseline
+model's (it was trained on true sign windows, whatever scores them next).
+
+Evaluated beside the baseline (default: the shipped model) as ``geosigns detect`` runs: rendered test
+scenes on GTSDB 500-599, real GTSDB frames with DE:267, the sample tour, and the sign-free GTSDB frames
+500-599 resized to full HD (false boxes per frame).
+
+Reads ../shared (beside the repository; skips with a message when it is missing); writes the model under
+--work and, with --ship, to geosigns/data/models. Output: finetuned.json / finetuned.md next to this file.
+
+    python benchmarks/default_model/build_finetuned.py --ship
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from geosigns.catalogue import load_catalogue
+from geosigns.config import DetectConfig
+from geosigns.detect.features import SIGN_FRACTION, load_feature_net
+from geosigns.detect.model import default_model_path, load_model, save_model
+from geosigns.evaluate.detection import finite
+from geosigns.evaluate.labelled import Sets, score_sets
+from geosigns.provenance import git_revision
+from geosigns.train import default_model as dm
+from geosigns.train import synth
+from geosigns.train.examples import ExampleSet
+from geosigns.train.feature_net import evaluate_feature_net
+from geosigns.train.finetune import FinetuneConfig, FinetuneData, FinetuneRecipe, train_finetuned
+from geosigns.train.gtsrb import load_crops
+
+log = logging.getLogger("default_model.finetuned")
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parents[1]
+SHARED = dm.SharedData(REPO / ".." / "shared")
+SHIP_DIR = REPO / "geosigns" / "data" / "models"
+SAMPLE_TOUR = REPO / "sample_tours" / "synthetic-ride"
+FULL_HD = (1920, 1080)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "geosigns-finetuned")
+    parser.add_argument("--per-class", type=int, default=500, help="rendered training images per class")
+    parser.add_argument("--train-frames", type=int, default=None, help="limit the GTSDB training frames")
+    parser.add_argument("--frame-windows", type=int, default=60, help="background windows per frame")
+    parser.add_argument("--gtsrb-267", type=int, default=1500, help="real GTSRB-17 windows (DE:267)")
+    parser.add_argument("--gtsrb-other", type=int, default=60, help="real GTSRB windows per other class")
+    parser.add_argument("--gtsrb-joint", type=int, default=20000, help="GTSRB crops for the 43-class head")
+    parser.add_argument("--epochs", type=int, default=6)
+    parser.add_argument("--mine-frames", type=int, default=40, help="whole training frames to mine on")
+    parser.add_argument("--mine-limit", type=int, default=4000)
+    parser.add_argument("--mine-epochs", type=int, default=2)
+    parser.add_argument("--val-scenes", type=int, default=40)
+    parser.add_argument("--test-scenes", type=int, default=60)
+    parser.add_argument("--sign-free", type=int, default=25, help="sign-free full-HD frames to score")
+    parser.add_argument("--tour-step", type=int, default=1, help="score every n-th sample-tour frame")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument(
+        "--baseline", type=Path, default=None, help="model to compare with (default: shipped)"
+    )
+    parser.add_argument("--no-baseline", action="store_true", help="score the new model only")
+    parser.add_argument("--ship", action="store_true", help="also write the model to geosigns/data/models")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    missing = SHARED.missing()
+    if missing:
+        print(f"skip: shared data not found ({', '.join(map(str, missing))}); see ../shared/README.md")
+        return 0
+    torch.set_num_threads(args.threads)
+    started = time.time()
+    command = " ".join(
+        [
+            "python",
+            "benchmarks/default_model/build_finetuned.py",
+            *(argv if argv is not None else sys.argv[1:]),
+        ]
+    )
+    revision = git_revision()
+    work: Path = args.work
+    work.mkdir(parents=True, exist_ok=True)
+    catalogue = load_catalogue()
+    feature_net, feature_info = load_feature_net()
+    baseline = load_model(args.baseline or default_model_path())  # read before --ship replaces it
+
+    train_numbers = SHARED.split(dm.TRAIN_FRAMES, args.train_frames)
+    train_bg = synth.gtsdb_backgrounds(SHARED.gtsdb, train_numbers)
+    rendered = dm.rendered_windows(args.per_class, catalogue, train_bg, SHARED)
+    real = dm.gtsrb_windows(SHARED, args.gtsrb_267, args.gtsrb_other)
+    frames = dm.frame_windows(train_bg, args.frame_windows)
+    windows = ExampleSet.concat([rendered, real, frames])
+    log.info("windows: %s (%.0f s)", windows.counts(), time.time() - started)
+    joint = load_crops(
+        SHARED.gtsrb, "train", 44, SIGN_FRACTION * 32 / 44, classes=feature_info.class_ids, n_threads=2
+    )
+    pick = np.random.default_rng(dm.SEED).permutation(len(joint.class_ids))[: args.gtsrb_joint]
+    joint = replace(joint, images=joint.images[pick], class_ids=joint.class_ids[pick], paths=())
+    val_bg = synth.gtsdb_backgrounds(SHARED.gtsdb, SHARED.split(dm.VAL_FRAMES, args.val_scenes))
+    validation = dm.eval_scenes(val_bg, catalogue, dm.VALIDATION_SEED, work / "val", SHARED)
+    mining = dm.real_sign_frames(SHARED, train_numbers[:: max(1, len(train_numbers) // args.mine_frames)])
+    mining = mining[: args.mine_frames]
+    data_line = (
+        f"../shared: {args.per_class} rendered images per class on {len(train_bg)} GTSDB training frames "
+        f"(data/signs/DE-png and geosigns.simulate.drawings), {args.gtsrb_267} GTSRB-17 crops as DE:267, "
+        f"{args.gtsrb_other} GTSRB crops per other class as other, {args.frame_windows} windows per "
+        f"training frame, {len(joint.class_ids)} GTSRB crops for the 43-class head; hard negatives mined on "
+        f"{len(mining)} whole training frames; t_c on {len(validation)} rendered scenes on GTSDB "
+        f"{dm.VAL_FRAMES.start}-{dm.VAL_FRAMES.stop - 1}"
+    )
+    recipe = FinetuneRecipe(
+        finetune=FinetuneConfig(epochs=args.epochs, seed=dm.SEED, n_threads=args.threads),
+        mine_limit=args.mine_limit,
+        mine_epochs=args.mine_epochs,
+    )
+    record = {"summary": data_line, "counts": windows.counts()}
+    data = FinetuneData(windows, validation, mining, joint, record)
+    provenance = {"command": command, "data": data_line}
+    model = train_finetuned(
+        data, catalogue, feature_net, feature_info, dm.SCALES, baseline.gate, recipe, provenance
+    )
+    gtsrb_eval = evaluate_feature_net(model.feature_net, model.feature_info, SHARED.gtsrb)
+    model = replace(
+        model, provenance={**model.provenance, "gtsrb_test_accuracy": round(gtsrb_eval.accuracy, 4)}
+    )
+    build_s = round(time.time() - started)
+    finetune_record = model.provenance["finetune"]
+    validation_map = model.provenance["metrics"]["validation"]["map"]
+    save_model(model, work / "model")
+    log.info("built in %d s; validation mAP %.3f; GTSRB %.4f", build_s, validation_map, gtsrb_eval.accuracy)
+
+    test_bg = synth.gtsdb_backgrounds(SHARED.gtsdb, SHARED.split(dm.TEST_FRAMES, args.test_scenes))
+    sets: Sets = {
+        "test": (dm.eval_scenes(test_bg, catalogue, dm.TEST_SEED, work / "test", SHARED), DetectConfig()),
+        "real_gtsdb_267": (dm.real_267_images(SHARED), dm.GTSDB_DETECT),
+        "sample_tour": (dm.tour_frames(SAMPLE_TOUR, args.tour_step), DetectConfig()),
+        "sign_free_full_hd": (
+            dm.sign_free_frames(SHARED, dm.TEST_FRAMES, FULL_HD)[: args.sign_free],
+            DetectConfig(),
+        ),
+    }
+    results = {"new": score_sets(model, sets)}
+    if not args.no_baseline:
+        results["baseline"] = score_sets(baseline, sets)
+    report = finite(
+        {
+            "command": command,
+            "git_revision": revision,
+            "build_seconds": build_s,
+            "seconds": round(time.time() - started),
+            "data": data_line,
+            "sets": {
+                name: {"images": len(images), "boxes": int(sum(len(i.truth) for i in images))}
+                for name, (images, _) in sets.items()
+            },
+            "new": {
+                "validation_map": validation_map,
+                "thresholds": finetune_record["thresholds"],
+                "gtsrb_test_accuracy": round(gtsrb_eval.accuracy, 4),
+                "rounds": finetune_record["rounds"],
+                "mined": finetune_record["mined"],
+                "train_counts": model.provenance["train_counts"],
+                "path": str(work / "model"),
+                "recipe": finetune_record["recipe"],
+            },
+            "baseline": {
+                "path": str(args.baseline or "shipped (geosigns/data/models)"),
+                "command": baseline.provenance.get("command"),
+                "combine": baseline.combine,
+            },
+            "results": results,
+        }
+    )
+    if args.ship:
+        save_model(model, SHIP_DIR)
+        report["shipped"] = str(SHIP_DIR.relative_to(REPO))
+    (HERE / "finetuned.json").write_text(
+        json.dumps(report, indent=2, sort_keys=True) + "\n", encoding="utf-8"
+    )
+    (HERE / "finetuned.md").write_text(markdown(report), encoding="utf-8")
+    log.info("done in %.0f s", time.time() - started)
+    return 0
+
+
+def fmt(value: Any, digits: int = 3) -> str:
+    return "–" if value is None else f"{value:.{digits}f}"
+
+
+def markdown(report: dict[str, Any]) -> str:
+    new = report["new"]
+    lines = [
+        "# Trained detector: CNN^F fine-tuned on rendered windows, against the baseline",
+        "",
+        f"Command: `{report['command']}` (revision {report['git_revision'][:10]}; build "
+        f"{report['build_seconds']} s, {report['seconds']} s with the evaluation, on the team's shared "
+        "2-core CPU).",
+        "",
+        f"Data: {report['data']}.",
+        "",
+        f"Validation mAP {fmt(new['validation_map'])}; the fine-tuned CNN^F still classifies GTSRB test at "
+        f"{100 * new['gtsrb_test_accuracy']:.2f} %. Baseline: {report['baseline']['path']} (head "
+        f"{report['baseline']['combine']}).",
+        "",
+        "Both models run as `geosigns detect` does (gated); mAP over every candidate down to t_min "
+        "(IoU > 0.5); "
+        "P / R at each model's own t_c; false boxes = boxes at or above t_c matching no true box of their "
+        "class, any class. `sign_free_full_hd`: the GTSDB frames 500-599 without an annotated sign, resized "
+        "to 1920×1080.",
+        "",
+        "| set | images | boxes | model | mAP | P | R | false boxes | false/img | s/img |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, size in report["sets"].items():
+        for who in ("baseline", "new"):
+            if who not in report["results"]:
+                continue
+            r = report["results"][who][name]
+            lines.append(
+                f"| {name} | {size['images']} | {size['boxes']} | {who} | {fmt(r['map'])} | "
+                f"{fmt(r['precision_all_classes'])} | {fmt(r['recall'])} | {r['false_boxes_all_classes']} | "
+                f"{fmt(r['false_boxes_per_image'], 2)} | {r['seconds_per_image']} |"
+            )
+    for name in ("test", "real_gtsdb_267"):
+        r = report["results"]["new"][name]
+        lines += [
+            "",
+            f"## New model per class: {name}",
+            "",
+            "| class | AP | P | R | truth |",
+            "|---|---|---|---|---|",
+        ]
+        for code, c in r["per_class"].items():
+            lines.append(
+                f"| {code} | {fmt(c.get('ap'))} | {fmt(c.get('precision'))} | {fmt(c.get('recall'))} | "
+                f"{c.get('n_truth')} |"
+            )
+    lines += ["", "## New model: t_c per class (validation)", "", "| class | t_c | F1 | AP | source |"]
+    lines.append("|---|---|---|---|---|")
+    for code, t in new["thresholds"].items():
+        lines.append(f"| {code} | {fmt(t['t_c'])} | {fmt(t['f1'])} | {fmt(t['ap'])} | {t['source']} |")
+    if report.get("shipped"):
+        lines += ["", f"Shipped to `{report['shipped']}`."]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())

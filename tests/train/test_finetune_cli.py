@@ -1,0 +1,72 @@
+"""`geosigns train finetune`: windows of boxed frames, mining, t_c on validation, all in the model file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from click.testing import CliRunner
+from recipe_fixtures import BLUE, RED, training_files
+
+from geosigns.cli import cli
+from geosigns.detect.model import load_model
+
+
+def _args(files: dict[str, Path], out: Path) -> list[str]:
+    return [
+        "train",
+        "finetune",
+        "--boxes",
+        str(files["boxes.csv"]),
+        "--validation",
+        str(files["validation.csv"]),
+        "--backgrounds",
+        str(files["streets"]),
+        "--features",
+        str(files["features"]),
+        "--epochs",
+        "1",
+        "--mine-frames",
+        "2",
+        "--mine-epochs",
+        "1",
+        "-o",
+        str(out),
+    ]
+
+
+def test_cli_train_finetune_writes_a_head_model_with_its_recipe(tmp_path: Path) -> None:
+    files = training_files(tmp_path, {"DE:237": RED, "DE:240": BLUE})
+    out = tmp_path / "model"
+    result = CliRunner().invoke(cli, _args(files, out))
+    assert result.exit_code == 0, result.output
+    assert "validation mAP" in result.output and "t_c DE:237" in result.output
+    model = load_model(out)
+    assert model.combine == "head" and model.forest is None and model.head is not None
+    assert model.classes == ("DE:237", "DE:240", "background")
+    assert set(model.thresholds) >= {"DE:237", "DE:240"}
+    record = model.provenance["finetune"]
+    assert record["mining_frames"] == 2 and len(record["rounds"]) == 2
+    assert record["data"]["windows"]["DE:237"] == 2 * 3  # two training scenes, three windows each
+    assert record["validation_images"] == 2
+    assert model.provenance["command"].startswith("geosigns ")
+    assert model.gate is not None  # kept from the base model (the shipped one)
+    assert model.feature_info.metadata["fine_tuned"]["thresholds"].keys() == record["thresholds"].keys()
+    again = CliRunner().invoke(cli, _args(files, out))
+    assert again.exit_code == 1 and "--force" in again.output  # never overwrites silently
+
+
+def test_cli_train_finetune_bad_inputs_give_one_line(tmp_path: Path) -> None:
+    files = training_files(tmp_path, {"DE:237": RED})
+    other = tmp_path / "other.csv"
+    other.write_text("image,x1,y1,x2,y2,class\nscene2.png,10,10,30,30,DE:205\n")
+    args = _args(files, tmp_path / "m1")
+    args[args.index("--validation") + 1] = str(other)
+    result = CliRunner().invoke(cli, args)
+    assert result.exit_code == 1 and len(result.output.strip().splitlines()) == 1
+    assert "validation" in result.output
+    args = _args(files, tmp_path / "m2")
+    args[args.index("--boxes") + 1] = str(other)
+    result = CliRunner().invoke(cli, args)
+    assert result.exit_code == 1 and "no box of the catalogue" in result.output
+    result = CliRunner().invoke(cli, ["train", "finetune", "--boxes", str(files["boxes.csv"]), "-o", "x"])
+    assert result.exit_code == 2 and "--validation" in result.output
