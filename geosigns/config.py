@@ -173,8 +173,8 @@ class FilterConfig(_Validated):
 class DetectConfig(_Validated):
     """Detector at run time (paper III-E). Owned by geosigns/detect.
 
-    The pyramid (s_k = first_scale / scale_factor**k, k < n_scales; paper: 1, 1.3, 8) and the per-class
-    NMS overlap default to the values stored in the model (None); set them here to override. A
+    The pyramid (s_k = first_scale / scale_factor**k, k < n_scales; paper: 1, 1.3, 8) and the NMS
+    overlaps (per class, global) default to the values stored in the model (None); set them to override. A
     first_scale above 1 upsamples the image so that signs smaller than a 32 px patch are found.
     """
 
@@ -185,8 +185,8 @@ class DetectConfig(_Validated):
     first_scale: float | None = field(default=None, metadata=allowed(gt=0))  # > 0
     # lowest window score that becomes a candidate box; in [0, 1]
     t_min: float = field(default=0.2, metadata=allowed(ge=0, le=1))
-    # NMS across classes: drop boxes overlapping a better one by IoU > this; in (0, 1]
-    nms_iou: float = field(default=0.5, metadata=allowed(gt=0, le=1))
+    # NMS across classes: drop boxes overlapping a better one by IoU > this; in (0, 1]; default: the model's
+    nms_iou: float | None = field(default=None, metadata=allowed(gt=0, le=1))
     class_nms_iou: float | None = field(default=None, metadata=allowed(gt=0, le=1))  # per class; (0, 1]
     gate: bool = True  # score only the windows the model's gate passes (geosigns/detect/gate.py); false:
     # every window, the exact path (models without a gate always take it)

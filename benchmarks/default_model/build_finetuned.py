@@ -41,12 +41,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from geosigns.catalogue import load_catalogue
+from geosigns.catalogue import Catalogue, load_catalogue
 from geosigns.config import DetectConfig
 from geosigns.detect.features import SIGN_FRACTION, load_feature_net
-from geosigns.detect.model import default_model_path, load_model, save_model
+from geosigns.detect.model import DetectorModel, default_model_path, load_model, save_model
 from geosigns.evaluate.detection import finite
-from geosigns.evaluate.labelled import Sets, score_sets
+from geosigns.evaluate.labelled import LabelledImage, Sets, score_sets
 from geosigns.provenance import git_revision
 from geosigns.train import default_model as dm
 from geosigns.train import synth
@@ -54,6 +54,7 @@ from geosigns.train.examples import ExampleSet
 from geosigns.train.feature_net import evaluate_feature_net
 from geosigns.train.finetune import FinetuneConfig, FinetuneData, FinetuneRecipe, train_finetuned
 from geosigns.train.gtsrb import load_crops
+from geosigns.train.thresholds import tune_box_rules
 
 log = logging.getLogger("default_model.finetuned")
 
@@ -65,51 +66,16 @@ SAMPLE_TOUR = REPO / "sample_tours" / "synthetic-ride"
 FULL_HD = (1920, 1080)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "geosigns-finetuned")
-    parser.add_argument("--per-class", type=int, default=500, help="rendered training images per class")
-    parser.add_argument("--train-frames", type=int, default=None, help="limit the GTSDB training frames")
-    parser.add_argument("--frame-windows", type=int, default=60, help="background windows per frame")
-    parser.add_argument("--gtsrb-267", type=int, default=1500, help="real GTSRB-17 windows (DE:267)")
-    parser.add_argument("--gtsrb-other", type=int, default=60, help="real GTSRB windows per other class")
-    parser.add_argument("--gtsrb-joint", type=int, default=20000, help="GTSRB crops for the 43-class head")
-    parser.add_argument("--epochs", type=int, default=6)
-    parser.add_argument("--mine-frames", type=int, default=40, help="whole training frames to mine on")
-    parser.add_argument("--mine-limit", type=int, default=4000)
-    parser.add_argument("--mine-epochs", type=int, default=2)
-    parser.add_argument("--val-scenes", type=int, default=40)
-    parser.add_argument("--test-scenes", type=int, default=60)
-    parser.add_argument("--sign-free", type=int, default=25, help="sign-free full-HD frames to score")
-    parser.add_argument("--tour-step", type=int, default=1, help="score every n-th sample-tour frame")
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument(
-        "--baseline", type=Path, default=None, help="model to compare with (default: shipped)"
-    )
-    parser.add_argument("--no-baseline", action="store_true", help="score the new model only")
-    parser.add_argument("--ship", action="store_true", help="also write the model to geosigns/data/models")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    missing = SHARED.missing()
-    if missing:
-        print(f"skip: shared data not found ({', '.join(map(str, missing))}); see ../shared/README.md")
-        return 0
-    torch.set_num_threads(args.threads)
-    started = time.time()
-    command = " ".join(
-        [
-            "python",
-            "benchmarks/default_model/build_finetuned.py",
-            *(argv if argv is not None else sys.argv[1:]),
-        ]
-    )
-    revision = git_revision()
-    work: Path = args.work
-    work.mkdir(parents=True, exist_ok=True)
-    catalogue = load_catalogue()
+def build(
+    args: argparse.Namespace,
+    catalogue: Catalogue,
+    baseline: DetectorModel,
+    validation: list[LabelledImage],
+    command: str,
+    started: float,
+) -> DetectorModel:
+    """The data of the module docstring through :func:`train_finetuned`; GTSRB accuracy recorded."""
     feature_net, feature_info = load_feature_net()
-    baseline = load_model(args.baseline or default_model_path())  # read before --ship replaces it
-
     train_numbers = SHARED.split(dm.TRAIN_FRAMES, args.train_frames)
     train_bg = synth.gtsdb_backgrounds(SHARED.gtsdb, train_numbers)
     rendered = dm.rendered_windows(args.per_class, catalogue, train_bg, SHARED)
@@ -122,8 +88,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     pick = np.random.default_rng(dm.SEED).permutation(len(joint.class_ids))[: args.gtsrb_joint]
     joint = replace(joint, images=joint.images[pick], class_ids=joint.class_ids[pick], paths=())
-    val_bg = synth.gtsdb_backgrounds(SHARED.gtsdb, SHARED.split(dm.VAL_FRAMES, args.val_scenes))
-    validation = dm.eval_scenes(val_bg, catalogue, dm.VALIDATION_SEED, work / "val", SHARED)
     mining = dm.real_sign_frames(SHARED, train_numbers[:: max(1, len(train_numbers) // args.mine_frames)])
     mining = mining[: args.mine_frames]
     data_line = (
@@ -149,11 +113,95 @@ def main(argv: Sequence[str] | None = None) -> int:
     model = replace(
         model, provenance={**model.provenance, "gtsrb_test_accuracy": round(gtsrb_eval.accuracy, 4)}
     )
+    return model
+
+
+def retune(
+    model: DetectorModel, catalogue: Catalogue, validation: list[LabelledImage], command: str
+) -> DetectorModel:
+    """The network of an earlier build with the current catalogue (its parts) and box rules re-tuned."""
+    tuned, thresholds, rules = tune_box_rules(model.with_net(catalogue=catalogue), validation)
+    record = {**tuned.provenance.get("finetune", {}), "thresholds": thresholds.record(), "box_rules": rules}
+    return tuned.with_net(
+        provenance=finite(
+            {
+                **tuned.provenance,
+                "finetune": record,
+                "metrics": {"validation": {"map": round(thresholds.mean_ap, 4)}},
+                "retuned": {
+                    "command": command,
+                    "git_revision": git_revision(),
+                    "from": str(model.provenance.get("command")),
+                },
+            }
+        )
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "geosigns-finetuned")
+    parser.add_argument("--per-class", type=int, default=500, help="rendered training images per class")
+    parser.add_argument("--train-frames", type=int, default=None, help="limit the GTSDB training frames")
+    parser.add_argument("--frame-windows", type=int, default=60, help="background windows per frame")
+    parser.add_argument("--gtsrb-267", type=int, default=1500, help="real GTSRB-17 windows (DE:267)")
+    parser.add_argument("--gtsrb-other", type=int, default=60, help="real GTSRB windows per other class")
+    parser.add_argument("--gtsrb-joint", type=int, default=20000, help="GTSRB crops for the 43-class head")
+    parser.add_argument("--epochs", type=int, default=6)
+    parser.add_argument("--mine-frames", type=int, default=40, help="whole training frames to mine on")
+    parser.add_argument("--mine-limit", type=int, default=4000)
+    parser.add_argument("--mine-epochs", type=int, default=2)
+    parser.add_argument("--val-scenes", type=int, default=40)
+    parser.add_argument("--test-scenes", type=int, default=60)
+    parser.add_argument("--sign-free", type=int, default=25, help="sign-free full-HD frames to score")
+    parser.add_argument("--tour-step", type=int, default=1, help="score every n-th sample-tour frame")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument(
+        "--baseline", type=Path, default=None, help="model to compare with (default: shipped)"
+    )
+    parser.add_argument(
+        "--retune",
+        type=Path,
+        default=None,
+        help="a model built by this script: keep its network, take the current catalogue and re-tune "
+        "the box rules (NMS overlap, t_c) on the validation scenes, then evaluate (no training)",
+    )
+    parser.add_argument("--no-baseline", action="store_true", help="score the new model only")
+    parser.add_argument("--ship", action="store_true", help="also write the model to geosigns/data/models")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    missing = SHARED.missing()
+    if missing:
+        print(f"skip: shared data not found ({', '.join(map(str, missing))}); see ../shared/README.md")
+        return 0
+    torch.set_num_threads(args.threads)
+    started = time.time()
+    command = " ".join(
+        [
+            "python",
+            "benchmarks/default_model/build_finetuned.py",
+            *(argv if argv is not None else sys.argv[1:]),
+        ]
+    )
+    revision = git_revision()
+    work: Path = args.work
+    work.mkdir(parents=True, exist_ok=True)
+    catalogue = load_catalogue()
+    baseline = load_model(args.baseline or default_model_path())  # read before --ship replaces it
+
+    val_bg = synth.gtsdb_backgrounds(SHARED.gtsdb, SHARED.split(dm.VAL_FRAMES, args.val_scenes))
+    validation = dm.eval_scenes(val_bg, catalogue, dm.VALIDATION_SEED, work / "val", SHARED)
+    if args.retune is not None:
+        model = retune(load_model(args.retune), catalogue, validation, command)
+    else:
+        model = build(args, catalogue, baseline, validation, command, started)
     build_s = round(time.time() - started)
     finetune_record = model.provenance["finetune"]
     validation_map = model.provenance["metrics"]["validation"]["map"]
+    gtsrb_accuracy = model.provenance["gtsrb_test_accuracy"]
+    data_line = model.provenance["data"]
     save_model(model, work / "model")
-    log.info("built in %d s; validation mAP %.3f; GTSRB %.4f", build_s, validation_map, gtsrb_eval.accuracy)
+    log.info("built in %d s; validation mAP %.3f; GTSRB %.4f", build_s, validation_map, gtsrb_accuracy)
 
     test_bg = synth.gtsdb_backgrounds(SHARED.gtsdb, SHARED.split(dm.TEST_FRAMES, args.test_scenes))
     sets: Sets = {
@@ -182,12 +230,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             "new": {
                 "validation_map": validation_map,
                 "thresholds": finetune_record["thresholds"],
-                "gtsrb_test_accuracy": round(gtsrb_eval.accuracy, 4),
-                "rounds": finetune_record["rounds"],
-                "mined": finetune_record["mined"],
+                "gtsrb_test_accuracy": gtsrb_accuracy,
+                "rounds": finetune_record.get("rounds"),
+                "mined": finetune_record.get("mined"),
                 "train_counts": model.provenance["train_counts"],
                 "path": str(work / "model"),
-                "recipe": finetune_record["recipe"],
+                "recipe": finetune_record.get("recipe"),
             },
             "baseline": {
                 "path": str(args.baseline or "shipped (geosigns/data/models)"),

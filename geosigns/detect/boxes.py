@@ -3,8 +3,16 @@
 Each output position above t_min is a candidate box: the 32×32 window scaled back to the original image and
 shrunk to the sign inside it (``SIGN_FRACTION`` of the window, the crop convention of the feature network).
 Then: non-maximum suppression per class, the parts bonus (a sign whose pictogram contains another class's
-sign gains b'_s · 0.2 / P for every part found with IoU > 0.2), a global non-maximum suppression at IoU 0.5,
-and finally the per-class thresholds t_c (chosen by best F1 on validation images, stored in the model).
+sign gains b'_s · 0.2 / P for every part found with IoU > 0.2), the parts' own suppression (ours, below), a
+global non-maximum suppression (the paper's IoU 0.5; a model may store its own, tuned on validation), and
+finally the per-class thresholds t_c (chosen by best F1 on validation images, stored in the model).
+
+Parts suppression: the pictogram of a composite sign *is* a smaller sign of its part class (the pedestrians
+of 240 are 239, its bicycle is 237), and a detector that knows the part finds it there too, in a box of
+about 0.6× the sign's size whose IoU with the sign's box (≈ 0.35) is below any sensible global NMS overlap.
+So a box of a part class lying mostly (PART_INSIDE) inside a box of a class that lists it as a part, and
+scoring no higher, is dropped: it is that sign's pictogram, not a sign of its own. A part scoring higher
+than its container is kept (a real 237 beside a weak 240 false box).
 """
 
 from __future__ import annotations
@@ -20,6 +28,8 @@ from geosigns.detect.features import PATCH_PX, SIGN_FRACTION, STRIDE_PX
 
 PART_IOU = 0.2
 PART_BONUS = 0.2
+PART_INSIDE = 0.8
+"""A part box lies inside its sign's box when this fraction of its area does."""
 
 
 @dataclass(frozen=True)
@@ -103,6 +113,33 @@ def add_part_bonus(boxes: Boxes, parts: Mapping[str, Sequence[str]]) -> Boxes:
     return Boxes(boxes.xyxy, scores, boxes.labels)
 
 
+def inside_fraction(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, M): the fraction of the area of each box in a (N, 4) that lies inside each box in b (M, 4)."""
+    x1 = np.maximum(a[:, None, 0], b[None, :, 0])
+    y1 = np.maximum(a[:, None, 1], b[None, :, 1])
+    x2 = np.minimum(a[:, None, 2], b[None, :, 2])
+    y2 = np.minimum(a[:, None, 3], b[None, :, 3])
+    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
+    area = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
+    return np.where(area[:, None] > 0, inter / np.where(area > 0, area, 1)[:, None], 0.0)
+
+
+def suppress_parts(boxes: Boxes, parts: Mapping[str, Sequence[str]]) -> Boxes:
+    """Drop the boxes of part classes lying inside a box of their sign that scores at least as high."""
+    if len(boxes) < 2 or not any(parts.values()):
+        return boxes
+    inside = inside_fraction(boxes.xyxy, boxes.xyxy) > PART_INSIDE
+    np.fill_diagonal(inside, False)
+    drop = np.zeros(len(boxes), dtype=bool)
+    for j, code in enumerate(boxes.labels):
+        own_parts = parts.get(code, ())
+        if not own_parts:
+            continue
+        is_part = np.isin(boxes.labels, list(own_parts))
+        drop |= inside[:, j] & is_part & (boxes.scores <= boxes.scores[j])
+    return boxes.take(np.flatnonzero(~drop))
+
+
 def select_boxes(
     candidate_boxes: Boxes,
     parts: Mapping[str, Sequence[str]],
@@ -110,8 +147,9 @@ def select_boxes(
     nms_iou: float,
     thresholds: Mapping[str, float] | None = None,
 ) -> Boxes:
-    """Per-class NMS, parts bonus, global NMS, then (if given) the per-class thresholds t_c."""
-    boxes = nms(add_part_bonus(nms_per_class(candidate_boxes, class_nms_iou), parts), nms_iou)
+    """Per-class NMS, parts bonus, parts suppression, global NMS, then (if given) the thresholds t_c."""
+    with_bonus = add_part_bonus(nms_per_class(candidate_boxes, class_nms_iou), parts)
+    boxes = nms(suppress_parts(with_bonus, parts), nms_iou)
     if thresholds is not None and len(boxes):
         t_c = np.array([thresholds.get(code, np.inf) for code in boxes.labels])
         boxes = boxes.take(np.flatnonzero(boxes.scores >= t_c))

@@ -29,6 +29,26 @@ def model_scales(model: DetectorModel, cfg: DetectConfig) -> list[float]:
     return scale_factors(first, n, factor)
 
 
+def select(model: DetectorModel, cfg: DetectConfig, candidate_boxes: Boxes, apply_thresholds: bool) -> Boxes:
+    """The model's box rules (:func:`select_boxes`) with the config's NMS overlaps where set."""
+    return select_boxes(
+        candidate_boxes,
+        {s.code: s.parts for s in model.catalogue.signs},
+        class_nms_iou=model.class_nms_iou if cfg.class_nms_iou is None else cfg.class_nms_iou,
+        nms_iou=model.nms_iou if cfg.nms_iou is None else cfg.nms_iou,
+        thresholds=model.thresholds if apply_thresholds else None,
+    )
+
+
+def candidate_boxes(
+    model: DetectorModel, image_rgb: np.ndarray, cfg: DetectConfig, timings: Timings | None = None
+) -> Boxes:
+    """Every window of one uint8 RGB image scoring at least t_min for a sign class, before any NMS."""
+    floor = Floor(cfg.t_min, tuple(model.sign_columns))
+    maps = probability_maps(model.net, image_rgb, model_scales(model, cfg), timings, floor, cfg.gate)
+    return candidates(maps, model.sign_columns, cfg.t_min)
+
+
 def detect_image(
     model: DetectorModel,
     image_rgb: np.ndarray,
@@ -38,17 +58,9 @@ def detect_image(
 ) -> Boxes:
     """Boxes of one uint8 RGB image; without thresholds every box above t_min survives (for PR curves).
     ``timings`` collects the seconds of each step (resize, gate, cnn, colour, forest, head, boxes)."""
-    floor = Floor(cfg.t_min, tuple(model.sign_columns))
-    maps = probability_maps(model.net, image_rgb, model_scales(model, cfg), timings, floor, cfg.gate)
-    parts = {s.code: s.parts for s in model.catalogue.signs}
+    found = candidate_boxes(model, image_rgb, cfg, timings)
     started = time.perf_counter()
-    boxes = select_boxes(
-        candidates(maps, model.sign_columns, cfg.t_min),
-        parts,
-        class_nms_iou=model.class_nms_iou if cfg.class_nms_iou is None else cfg.class_nms_iou,
-        nms_iou=cfg.nms_iou,
-        thresholds=model.thresholds if apply_thresholds else None,
-    )
+    boxes = select(model, cfg, found, apply_thresholds)
     if timings is not None:
         timings["boxes"] = timings.get("boxes", 0.0) + time.perf_counter() - started
     return boxes

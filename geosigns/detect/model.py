@@ -64,6 +64,8 @@ class DetectorModel:
     scales: ScaleConfig = field(default_factory=ScaleConfig)
     thresholds: dict[str, float] = field(default_factory=dict)
     class_nms_iou: float = 0.5
+    nms_iou: float = 0.5
+    """The global NMS overlap (the paper's 0.5 unless tuned on validation); ``[detect] nms_iou`` overrides."""
     provenance: dict[str, Any] = field(default_factory=dict)
     colour_cells: bool = False
     """Whether the colour-layout features (:mod:`geosigns.detect.colour`) follow relu3 in the input."""
@@ -126,6 +128,7 @@ def save_model(model: DetectorModel, path: Path) -> Path:
         "scales": asdict(model.scales),
         "thresholds": model.thresholds,
         "class_nms_iou": model.class_nms_iou,
+        "nms_iou": model.nms_iou,
         "colour_cells": model.colour_cells,
         "gate": None if model.gate is None else model.gate.to_document(),
         "provenance": model.provenance,
@@ -242,6 +245,7 @@ def _from_parts(doc: dict[str, Any], tensors: dict[str, torch.Tensor]) -> Detect
         scales=ScaleConfig(**doc["scales"]),
         thresholds={str(k): float(v) for k, v in doc["thresholds"].items()},
         class_nms_iou=float(doc.get("class_nms_iou", 0.5)),
+        nms_iou=float(doc.get("nms_iou", 0.5)),  # files before it was stored: the paper's 0.5
         provenance=dict(doc["provenance"]),
         colour_cells=colour_cells,
     )

@@ -20,7 +20,7 @@ import torch
 
 from geosigns.config import DetectConfig
 from geosigns.detect import boxes as bx
-from geosigns.detect.detector import model_scales
+from geosigns.detect.detector import candidate_boxes, model_scales, select
 from geosigns.detect.fcn import COMBINE_MODES, ScaleMap, combine_probabilities, resize_image
 from geosigns.detect.features import PATCH_PX, preprocess
 from geosigns.detect.gate import pass_mask
@@ -131,7 +131,6 @@ def detect_variants(
     if unknown:
         raise ValueError(f"the model cannot combine as {unknown}; it offers {available}")
     scales = model_scales(model, cfg)
-    parts = {s.code: s.parts for s in model.catalogue.signs}
     background = model.classes.index(BACKGROUND) if BACKGROUND in model.classes else 0
     out: dict[str, list[bx.Boxes]] = {v: [] for v in wanted}
     for image in images:
@@ -170,15 +169,17 @@ def detect_variants(
                     values[background, ~keep] = 1.0
                 maps[v].append(ScaleMap(values, sx, sy))
         for v in wanted:
-            out[v].append(
-                bx.select_boxes(
-                    bx.candidates(maps[v], model.sign_columns, cfg.t_min),
-                    parts,
-                    class_nms_iou=model.class_nms_iou if cfg.class_nms_iou is None else cfg.class_nms_iou,
-                    nms_iou=cfg.nms_iou,
-                )
-            )
+            out[v].append(select(model, cfg, bx.candidates(maps[v], model.sign_columns, cfg.t_min), False))
     return out
+
+
+def detect_candidates(
+    model: DetectorModel, images: Sequence[LabelledImage], cfg: DetectConfig | None = None
+) -> list[bx.Boxes]:
+    """Every window down to t_min on each image, before any NMS, by the detector's own path: what box
+    rules (NMS overlaps, t_c) are tuned on without running the network again."""
+    cfg = DetectConfig() if cfg is None else cfg
+    return [candidate_boxes(model, image.rgb(), cfg) for image in images]
 
 
 def detect_labelled(

@@ -29,21 +29,20 @@ import torch
 from torch import nn
 
 from geosigns.catalogue import Catalogue
-from geosigns.config import DetectConfig
 from geosigns.detect.fcn import LinearHead
 from geosigns.detect.features import FEATURE_DIM, FeatureNet, FeatureNetInfo
 from geosigns.detect.gate import WindowGate
 from geosigns.detect.model import OTHER, DetectorModel, ScaleConfig
 from geosigns.errors import DatasetError
 from geosigns.evaluate.detection import finite, truth_boxes
-from geosigns.evaluate.labelled import LabelledImage, detect_variants, read_labelled_csv
+from geosigns.evaluate.labelled import LabelledImage, read_labelled_csv
 from geosigns.provenance import git_revision
 from geosigns.train import feature_net as fn
 from geosigns.train.detector import class_list
 from geosigns.train.examples import ExampleSet
 from geosigns.train.gtsrb import GtsrbCrops
 from geosigns.train.mining import mine_hard_negatives
-from geosigns.train.thresholds import tune_on_detections
+from geosigns.train.thresholds import tune_box_rules
 
 log = logging.getLogger(__name__)
 
@@ -276,9 +275,8 @@ def train_finetuned(
         windows = ExampleSet.concat([data.windows, mined])
         second = replace(config, epochs=recipe.mine_epochs, max_lr=config.max_lr * recipe.mine_lr_factor)
         tuned = finetune(feature_net, feature_info.class_ids, windows, classes, data.gtsrb, second, first)
-    found = detect_variants(as_model(tuned, default_t), data.validation, DetectConfig(), ["head"])["head"]
-    thresholds = tune_on_detections(
-        found, [im.truth for im in data.validation], list(catalogue.codes), recipe.default_threshold
+    model, thresholds, rules = tune_box_rules(
+        as_model(tuned, default_t), data.validation, recipe.default_threshold
     )
     record = {
         "recipe": asdict(recipe),
@@ -288,12 +286,12 @@ def train_finetuned(
         "mining_frames": len(data.mining),
         "validation_images": len(data.validation),
         "thresholds": thresholds.record(),
+        "box_rules": rules,
     }
     info = FeatureNetInfo(
         class_ids=feature_info.class_ids,
         metadata={**feature_info.metadata, "fine_tuned": {"git_revision": revision, **record}},
     )
-    model = as_model(tuned, dict(thresholds.values))
     return replace(
         model,
         feature_info=info,

@@ -15,13 +15,15 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from geosigns.detect.boxes import Boxes
+from geosigns.detect.model import DetectorModel
 from geosigns.evaluate.detection import Ranked, average_precision, best_f1_threshold, rank_class
+from geosigns.evaluate.labelled import LabelledImage
 
 log = logging.getLogger(__name__)
 
@@ -139,3 +141,42 @@ def holdout_split(labels: np.ndarray, fraction: float, seed: int) -> np.ndarray:
         n = min(len(rows) - 1, max(1, round(fraction * len(rows))))
         held[rng.choice(rows, n, replace=False)] = True
     return held
+
+
+NMS_CHOICES = (0.5, 0.4, 0.3, 0.2)
+"""Global NMS overlaps tried on validation (the paper's 0.5 first: it wins ties)."""
+
+
+def tune_box_rules(
+    model: DetectorModel,
+    validation: Sequence[LabelledImage],
+    default: float = 0.5,
+    nms_choices: Sequence[float] = NMS_CHOICES,
+) -> tuple[DetectorModel, Thresholds, dict[str, Any]]:
+    """The global NMS overlap with the best validation mAP, and t_c per class by best F1 under it.
+
+    The network runs once per image (:func:`~geosigns.evaluate.labelled.detect_candidates`); each
+    overlap only re-selects the boxes. A detector whose windows are sharper than the paper's forest
+    (one fine-tuned on detection windows) leaves fewer, better-placed boxes per sign, and its best
+    overlap need not be the paper's."""
+    from geosigns.config import DetectConfig
+    from geosigns.detect.detector import select
+    from geosigns.evaluate.labelled import detect_candidates
+
+    cfg = DetectConfig()
+    found = detect_candidates(model, validation, cfg)
+    truths = [im.truth for im in validation]
+    codes = list(model.sign_columns.values())
+    tried: dict[str, float] = {}
+    best: tuple[float, float, Thresholds] | None = None
+    for overlap in nms_choices:
+        boxes = [select(model, replace(cfg, nms_iou=overlap), c, False) for c in found]
+        thresholds = tune_on_detections(boxes, truths, codes, default)
+        tried[str(overlap)] = round(thresholds.mean_ap, 4)
+        if best is None or thresholds.mean_ap > best[0]:
+            best = (thresholds.mean_ap, overlap, thresholds)
+    assert best is not None
+    _, overlap, thresholds = best
+    log.info("global NMS overlap by validation mAP %s: %s", tried, overlap)
+    tuned = model.with_net(nms_iou=overlap, thresholds=dict(thresholds.values))
+    return tuned, thresholds, {"nms_iou": overlap, "map_per_nms_iou": tried}

@@ -1,4 +1,4 @@
-"""Candidate boxes, NMS, the parts bonus and the per-class thresholds."""
+"""Candidate boxes, NMS, the parts bonus, the parts suppression and the per-class thresholds."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from geosigns.detect.boxes import (
     candidates,
     nms,
     select_boxes,
+    suppress_parts,
 )
 from geosigns.detect.fcn import ScaleMap
 
@@ -54,3 +55,35 @@ def test_select_applies_class_thresholds_after_global_nms() -> None:
     out = select_boxes(boxes, {}, class_nms_iou=0.5, nms_iou=0.5, thresholds={"x": 0.3, "y": 0.8})
     # y wins the overlap globally but misses its threshold; the far x box passes
     assert out.labels.tolist() == ["x"] and out.scores.tolist() == [0.4]
+
+
+PARTS = {"DE:240": ("DE:237", "DE:239"), "DE:242.1": ("DE:239",)}
+
+
+def test_a_part_inside_its_sign_is_the_signs_pictogram_and_goes() -> None:
+    # the 239 pictogram in a 240 sign: 0.6× its size, IoU 0.36 (survives a global NMS at 0.5), inside it
+    sign = (0.0, 0.0, 50.0, 50.0, 0.9, "DE:240")
+    pictogram = (10.0, 5.0, 40.0, 35.0, 0.85, "DE:239")
+    elsewhere = (100.0, 0.0, 130.0, 30.0, 0.95, "DE:239")  # a real 239 on its own
+    out = suppress_parts(_boxes([sign, pictogram, elsewhere]), PARTS)
+    assert sorted(out.labels.tolist()) == ["DE:239", "DE:240"] and 0.85 not in out.scores.tolist()
+    # a part scoring higher than its would-be container stays (a real sign, a weak false container)
+    strong = (10.0, 5.0, 40.0, 35.0, 0.95, "DE:239")
+    assert len(suppress_parts(_boxes([sign, strong]), PARTS)) == 2
+    # only declared parts go: a 237 inside a 242.1 box is not its pictogram
+    other = (10.0, 5.0, 40.0, 35.0, 0.85, "DE:237")
+    assert len(suppress_parts(_boxes([(0.0, 0.0, 50.0, 50.0, 0.9, "DE:242.1"), other]), PARTS)) == 2
+    # half outside is not inside
+    beside = (30.0, 5.0, 60.0, 35.0, 0.85, "DE:239")
+    assert len(suppress_parts(_boxes([sign, beside]), PARTS)) == 2
+
+
+def test_select_boxes_drops_pictograms_after_the_bonus() -> None:
+    # the bonus lifts the container above its pictogram, which then goes; the global NMS alone keeps both
+    sign = (0.0, 0.0, 50.0, 50.0, 0.8, "DE:240")
+    pictogram = (10.0, 5.0, 40.0, 35.0, 0.82, "DE:239")
+    out = select_boxes(_boxes([sign, pictogram]), PARTS, class_nms_iou=0.5, nms_iou=0.5)
+    assert out.labels.tolist() == ["DE:240"]
+    assert out.scores[0] == pytest.approx(0.8 + 0.82 * 0.2 / 2)
+    both = select_boxes(_boxes([sign, pictogram]), {}, class_nms_iou=0.5, nms_iou=0.5)
+    assert len(both) == 2
