@@ -12,8 +12,9 @@ together from
 * a quarter of every batch GTSRB crops through CNN^F's own 43-class head (it stays a GTSRB classifier);
 
 then hard negatives are mined with the model on whole GTSDB training frames and the model trained further;
-t_c per class by best F1 on rendered validation scenes (GTSDB 400-499). The window gate is the baseline
-model's (it was trained on true sign windows, whatever scores them next).
+the box rules (global NMS overlap, parts suppression) by validation mAP and t_c per class by best F1 on
+validation frames from two renderers: scenes rendered on GTSDB 400-499 and a simulated tour (seed 404).
+The window gate is the baseline model's (it was trained on true sign windows, whatever scores them next).
 
 Evaluated beside the baseline (default: the shipped model) as ``geosigns detect`` runs: rendered test
 scenes on GTSDB 500-599, real GTSDB frames with DE:267, the sample tour, and the sign-free GTSDB frames
@@ -64,6 +65,9 @@ SHARED = dm.SharedData(REPO / ".." / "shared")
 SHIP_DIR = REPO / "geosigns" / "data" / "models"
 SAMPLE_TOUR = REPO / "sample_tours" / "synthetic-ride"
 FULL_HD = (1920, 1080)
+VALIDATION_TOUR_SEEDS = (404,)
+"""A simulated tour beside the rendered scenes in validation: box rules and t_c must suit both renderers
+(the sample tour, seed 9, and the tours benchmark's seeds are never used here)."""
 
 
 def build(
@@ -95,8 +99,9 @@ def build(
         f"(data/signs/DE-png and geosigns.simulate.drawings), {args.gtsrb_267} GTSRB-17 crops as DE:267, "
         f"{args.gtsrb_other} GTSRB crops per other class as other, {args.frame_windows} windows per "
         f"training frame, {len(joint.class_ids)} GTSRB crops for the 43-class head; hard negatives mined on "
-        f"{len(mining)} whole training frames; t_c on {len(validation)} rendered scenes on GTSDB "
-        f"{dm.VAL_FRAMES.start}-{dm.VAL_FRAMES.stop - 1}"
+        f"{len(mining)} whole training frames; box rules and t_c on {len(validation)} validation "
+        f"frames (rendered scenes on GTSDB {dm.VAL_FRAMES.start}-{dm.VAL_FRAMES.stop - 1} and a simulated "
+        "tour)"
     )
     recipe = FinetuneRecipe(
         finetune=FinetuneConfig(epochs=args.epochs, seed=dm.SEED, n_threads=args.threads),
@@ -152,6 +157,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--mine-limit", type=int, default=4000)
     parser.add_argument("--mine-epochs", type=int, default=2)
     parser.add_argument("--val-scenes", type=int, default=40)
+    parser.add_argument(
+        "--val-tour-frames", type=int, default=60, help="validation frames of a simulated tour"
+    )
     parser.add_argument("--test-scenes", type=int, default=60)
     parser.add_argument("--sign-free", type=int, default=25, help="sign-free full-HD frames to score")
     parser.add_argument("--tour-step", type=int, default=1, help="score every n-th sample-tour frame")
@@ -191,6 +199,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     val_bg = synth.gtsdb_backgrounds(SHARED.gtsdb, SHARED.split(dm.VAL_FRAMES, args.val_scenes))
     validation = dm.eval_scenes(val_bg, catalogue, dm.VALIDATION_SEED, work / "val", SHARED)
+    validation += dm.simulated_frames(work, args.val_tour_frames, VALIDATION_TOUR_SEEDS)
     if args.retune is not None:
         model = retune(load_model(args.retune), catalogue, validation, command)
     else:
@@ -207,6 +216,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     sets: Sets = {
         "test": (dm.eval_scenes(test_bg, catalogue, dm.TEST_SEED, work / "test", SHARED), DetectConfig()),
         "real_gtsdb_267": (dm.real_267_images(SHARED), dm.GTSDB_DETECT),
+        "real_gtsdb_267_model_pyramid": (dm.real_267_images(SHARED), DetectConfig()),
         "sample_tour": (dm.tour_frames(SAMPLE_TOUR, args.tour_step), DetectConfig()),
         "sign_free_full_hd": (
             dm.sign_free_frames(SHARED, dm.TEST_FRAMES, FULL_HD)[: args.sign_free],
@@ -278,8 +288,9 @@ def markdown(report: dict[str, Any]) -> str:
         "Both models run as `geosigns detect` does (gated); mAP over every candidate down to t_min "
         "(IoU > 0.5); "
         "P / R at each model's own t_c; false boxes = boxes at or above t_c matching no true box of their "
-        "class, any class. `sign_free_full_hd`: the GTSDB frames 500-599 without an annotated sign, resized "
-        "to 1920×1080.",
+        "class, any class. `real_gtsdb_267`: GTSDB frames with a DE:267 sign, the paper's pyramid from "
+        "scale 1 (as the earlier reports); `_model_pyramid`: the model's own, as `geosigns detect` runs it. "
+        "`sign_free_full_hd`: the GTSDB frames 500-599 without an annotated sign, resized to 1920×1080.",
         "",
         "| set | images | boxes | model | mAP | P | R | false boxes | false/img | s/img |",
         "|---|---|---|---|---|---|---|---|---|---|",

@@ -3,9 +3,10 @@
 Each output position above t_min is a candidate box: the 32×32 window scaled back to the original image and
 shrunk to the sign inside it (``SIGN_FRACTION`` of the window, the crop convention of the feature network).
 Then: non-maximum suppression per class, the parts bonus (a sign whose pictogram contains another class's
-sign gains b'_s · 0.2 / P for every part found with IoU > 0.2), the parts' own suppression (ours, below), a
-global non-maximum suppression (the paper's IoU 0.5; a model may store its own, tuned on validation), and
-finally the per-class thresholds t_c (chosen by best F1 on validation images, stored in the model).
+sign gains b'_s · 0.2 / P for every part found with IoU > 0.2), optionally the parts suppression (ours,
+below; a model stores whether its validation chose it), a global non-maximum suppression (the paper's IoU
+0.5; a model may store its own, tuned on validation), and finally the per-class thresholds t_c (chosen by
+best F1 on validation images, stored in the model).
 
 Parts suppression: the pictogram of a composite sign *is* a smaller sign of its part class (the pedestrians
 of 240 are 239, its bicycle is 237), and a detector that knows the part finds it there too, in a box of
@@ -146,10 +147,13 @@ def select_boxes(
     class_nms_iou: float,
     nms_iou: float,
     thresholds: Mapping[str, float] | None = None,
+    part_suppression: bool = False,
 ) -> Boxes:
-    """Per-class NMS, parts bonus, parts suppression, global NMS, then (if given) the thresholds t_c."""
-    with_bonus = add_part_bonus(nms_per_class(candidate_boxes, class_nms_iou), parts)
-    boxes = nms(suppress_parts(with_bonus, parts), nms_iou)
+    """Per-class NMS, parts bonus, [parts suppression,] global NMS, then (if given) the thresholds t_c."""
+    boxes = add_part_bonus(nms_per_class(candidate_boxes, class_nms_iou), parts)
+    if part_suppression:
+        boxes = suppress_parts(boxes, parts)
+    boxes = nms(boxes, nms_iou)
     if thresholds is not None and len(boxes):
         t_c = np.array([thresholds.get(code, np.inf) for code in boxes.labels])
         boxes = boxes.take(np.flatnonzero(boxes.scores >= t_c))

@@ -37,6 +37,7 @@ def select(model: DetectorModel, cfg: DetectConfig, candidate_boxes: Boxes, appl
         class_nms_iou=model.class_nms_iou if cfg.class_nms_iou is None else cfg.class_nms_iou,
         nms_iou=model.nms_iou if cfg.nms_iou is None else cfg.nms_iou,
         thresholds=model.thresholds if apply_thresholds else None,
+        part_suppression=model.part_suppression,
     )
 
 

@@ -147,18 +147,31 @@ NMS_CHOICES = (0.5, 0.4, 0.3, 0.2)
 """Global NMS overlaps tried on validation (the paper's 0.5 first: it wins ties)."""
 
 
+def validation_groups(validation: Sequence[LabelledImage]) -> dict[str, list[int]]:
+    """Validation frames grouped by source: the first part of their name (``val/000001``,
+    ``sim-404/frame_00003.jpg``), one group per folder of frames."""
+    groups: dict[str, list[int]] = {}
+    for i, image in enumerate(validation):
+        groups.setdefault(image.name.split("/")[0], []).append(i)
+    return groups
+
+
 def tune_box_rules(
     model: DetectorModel,
     validation: Sequence[LabelledImage],
     default: float = 0.5,
     nms_choices: Sequence[float] = NMS_CHOICES,
 ) -> tuple[DetectorModel, Thresholds, dict[str, Any]]:
-    """The global NMS overlap with the best validation mAP, and t_c per class by best F1 under it.
+    """The box rules — the global NMS overlap, with or without the parts suppression
+    (:func:`geosigns.detect.boxes.suppress_parts`) — with the best mean validation mAP over the validation
+    sources (:func:`validation_groups`), then t_c per class by best F1 on all of validation under them.
 
-    The network runs once per image (:func:`~geosigns.evaluate.labelled.detect_candidates`); each
-    overlap only re-selects the boxes. A detector whose windows are sharper than the paper's forest
-    (one fine-tuned on detection windows) leaves fewer, better-placed boxes per sign, and its best
-    overlap need not be the paper's."""
+    The network runs once per image (:func:`~geosigns.evaluate.labelled.detect_candidates`); each rule
+    only re-selects the boxes. A detector whose windows are sharper than the paper's forest (one
+    fine-tuned on detection windows) leaves fewer, better-placed boxes per sign, and its best overlap
+    need not be the paper's; but the best overlap differs between renderers (stacked plates and main
+    signs want a high one, composite pictograms a low one), so each source counts once, whatever its
+    size. The paper's rules (0.5, no suppression) come first and win ties."""
     from geosigns.config import DetectConfig
     from geosigns.detect.detector import select
     from geosigns.evaluate.labelled import detect_candidates
@@ -167,16 +180,30 @@ def tune_box_rules(
     found = detect_candidates(model, validation, cfg)
     truths = [im.truth for im in validation]
     codes = list(model.sign_columns.values())
-    tried: dict[str, float] = {}
-    best: tuple[float, float, Thresholds] | None = None
-    for overlap in nms_choices:
-        boxes = [select(model, replace(cfg, nms_iou=overlap), c, False) for c in found]
-        thresholds = tune_on_detections(boxes, truths, codes, default)
-        tried[str(overlap)] = round(thresholds.mean_ap, 4)
-        if best is None or thresholds.mean_ap > best[0]:
-            best = (thresholds.mean_ap, overlap, thresholds)
+    groups = validation_groups(validation)
+    tried: dict[str, dict[str, float]] = {}
+    best: tuple[float, float, bool] | None = None
+    for suppression in (False, True):
+        for overlap in nms_choices:
+            rules = model.with_net(part_suppression=suppression)
+            boxes = [select(rules, replace(cfg, nms_iou=overlap), c, False) for c in found]
+            per_group = {
+                name: tune_on_detections([boxes[i] for i in rows], [truths[i] for i in rows], codes).mean_ap
+                for name, rows in groups.items()
+            }
+            scored = [v for v in per_group.values() if np.isfinite(v)]
+            mean = float(np.mean(scored)) if scored else float("nan")
+            tried[f"nms_iou={overlap}, part_suppression={suppression}"] = {
+                **{k: round(v, 4) for k, v in per_group.items()},
+                "mean": round(mean, 4),
+            }
+            if best is None or mean > best[0]:
+                best = (mean, overlap, suppression)
     assert best is not None
-    _, overlap, thresholds = best
-    log.info("global NMS overlap by validation mAP %s: %s", tried, overlap)
-    tuned = model.with_net(nms_iou=overlap, thresholds=dict(thresholds.values))
-    return tuned, thresholds, {"nms_iou": overlap, "map_per_nms_iou": tried}
+    _, overlap, suppression = best
+    tuned = model.with_net(nms_iou=overlap, part_suppression=suppression)
+    boxes = [select(tuned, cfg, c, False) for c in found]
+    thresholds = tune_on_detections(boxes, truths, codes, default)
+    log.info("box rules by validation mAP %s: nms_iou %s, part suppression %s", tried, overlap, suppression)
+    record = {"nms_iou": overlap, "part_suppression": suppression, "map_per_rule": tried}
+    return tuned.with_net(thresholds=dict(thresholds.values)), thresholds, record

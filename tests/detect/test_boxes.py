@@ -82,8 +82,11 @@ def test_select_boxes_drops_pictograms_after_the_bonus() -> None:
     # the bonus lifts the container above its pictogram, which then goes; the global NMS alone keeps both
     sign = (0.0, 0.0, 50.0, 50.0, 0.8, "DE:240")
     pictogram = (10.0, 5.0, 40.0, 35.0, 0.82, "DE:239")
-    out = select_boxes(_boxes([sign, pictogram]), PARTS, class_nms_iou=0.5, nms_iou=0.5)
+    out = select_boxes(
+        _boxes([sign, pictogram]), PARTS, class_nms_iou=0.5, nms_iou=0.5, part_suppression=True
+    )
     assert out.labels.tolist() == ["DE:240"]
     assert out.scores[0] == pytest.approx(0.8 + 0.82 * 0.2 / 2)
-    both = select_boxes(_boxes([sign, pictogram]), {}, class_nms_iou=0.5, nms_iou=0.5)
+    assert len(select_boxes(_boxes([sign, pictogram]), PARTS, class_nms_iou=0.5, nms_iou=0.5)) == 2  # off
+    both = select_boxes(_boxes([sign, pictogram]), {}, class_nms_iou=0.5, nms_iou=0.5, part_suppression=True)
     assert len(both) == 2

@@ -48,14 +48,16 @@ def test_round_trip_keeps_predictions_thresholds_and_provenance(
     tmp_path: Path, name: str, colour: bool
 ) -> None:
     model = trained_model("mean", colour)
-    model = model.with_net(thresholds={"DE:237": 0.3, "DE:240": float("inf")}, nms_iou=0.3)
+    model = model.with_net(
+        thresholds={"DE:237": 0.3, "DE:240": float("inf")}, nms_iou=0.3, part_suppression=True
+    )
     target = save_model(model, tmp_path / name)
     assert target.name == (MODEL_FILE if name == "model" else name)
     assert (tmp_path / name / README_FILE).is_file() == (name == "model")
     loaded = load_model(tmp_path / name)
     assert loaded.classes == ("DE:237", "DE:240", "background")
     assert loaded.thresholds == {"DE:237": 0.3, "DE:240": float("inf")}
-    assert loaded.nms_iou == 0.3  # the model's global NMS overlap (tuned on validation) rides along
+    assert loaded.nms_iou == 0.3 and loaded.part_suppression  # box rules tuned on validation ride along
     assert loaded.provenance["command"] == "test"
     assert loaded.catalogue["DE:240"].parts == ("DE:237",)
     assert loaded.colour_cells is colour and loaded.feature_dim == model.feature_dim

@@ -6,12 +6,15 @@ import numpy as np
 import pytest
 
 from geosigns.detect.boxes import Boxes
+from geosigns.evaluate.detection import truth_boxes
+from geosigns.evaluate.labelled import LabelledImage
 from geosigns.train.thresholds import (
     FALLBACK_DEFAULT,
     FALLBACK_MEDIAN,
     holdout_split,
     tune_on_detections,
     tune_on_patches,
+    validation_groups,
 )
 
 
@@ -90,3 +93,11 @@ def test_holdout_split_takes_a_share_of_every_label_and_keeps_single_examples() 
     assert (holdout_split(labels, 0.2, seed=0) == held).all()
     with pytest.raises(ValueError, match="fraction"):
         holdout_split(labels, 1.0, seed=0)
+
+
+def test_validation_frames_group_by_their_source_folder() -> None:
+    frames = [
+        LabelledImage(name, truth_boxes([]), pixels=np.zeros((4, 4, 3), np.uint8))
+        for name in ("val/000000", "sim-404/frame_00001.jpg", "val/000001", "single.png")
+    ]
+    assert validation_groups(frames) == {"val": [0, 2], "sim-404": [1], "single.png": [3]}
