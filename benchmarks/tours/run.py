@@ -175,6 +175,49 @@ def score(tour: Path, out: Path, min_single_view_score: float = 0.0) -> dict[str
     }
 
 
+def false_signs(tour: Path, out: Path) -> dict[str, int]:
+    """The unmatched fused signs by what the nearest true sign (any kind, within 2 × MATCH_M) is: the
+    pictogram of a composite sign found as its part class (239 in 240), a composite sign on its part
+    (244.1 on a 237), the same class (a duplicate, or too far off), another class, or nothing near."""
+    from geosigns.catalogue import load_catalogue
+
+    parts = {s.code: set(s.parts) for s in load_catalogue().signs}
+    truth = gpd.read_file(tour / "ground_truth.geojson")
+    boxes = pd.read_csv(tour / "truth_detections.csv")
+    signs = gpd.read_file(out / "signs.geojson")
+    matched: set[int] = set()
+    if not truth.empty:
+        visible = truth.loc[(truth["kind"] == "main") & truth["sign_id"].isin(set(boxes["sign_id"]))]
+        matched = {j for _, j, _ in match(visible.reset_index(drop=True), signs)}
+    kinds = {"part of a nearby sign": 0, "composite on its part": 0, "same class": 0, "other class": 0}
+    kinds["nothing near"] = 0
+    kinds["seen in one frame"] = 0
+    for j, sign in signs.iterrows():
+        if j in matched:
+            continue
+        kinds["seen in one frame"] += int(sign["n_observations"] == 1)
+        code = str(sign["traffic_sign"]).split(",")[0]
+        if truth.empty:
+            kinds["nothing near"] += 1
+            continue
+        d = np.atleast_1d(
+            geodesic_distance_m(sign.geometry.y, sign.geometry.x, truth.geometry.y, truth.geometry.x)
+        )
+        k = int(np.argmin(d))
+        near = str(truth["traffic_sign"].iloc[k])
+        if d[k] > 2 * MATCH_M:
+            kinds["nothing near"] += 1
+        elif code in parts.get(near, set()):
+            kinds["part of a nearby sign"] += 1
+        elif near in parts.get(code, set()):
+            kinds["composite on its part"] += 1
+        elif near == code:
+            kinds["same class"] += 1
+        else:
+            kinds["other class"] += 1
+    return kinds
+
+
 def process_tour(tour: Path, out: Path) -> tuple[dict[str, Any], float]:
     """``geosigns process`` in a new process, as a user runs it: (the tour's reports, wall time)."""
     started = time.perf_counter()
@@ -203,6 +246,7 @@ def entry(name: str, tour: Path, out: Path) -> dict[str, Any]:
         "stages_wall_s": round(sum(float(r.get("wall_s", 0.0)) for r in reports.values()), 1),
         "detections": reports["detect"]["detections"],
         **score(tour, out),
+        "false_signs": false_signs(tour, out),
         "by_min_single_view_score": {str(t): score(tour, out, t) for t in THRESHOLDS},
     }
 
@@ -290,6 +334,16 @@ def markdown(r: dict[str, Any]) -> str:
             f" {t['median_error_m']} | {t['median_floor_m']} |"
             f" {t['in_accuracy_m']} | {t['process_wall_s']} | {t['stages_wall_s']} |"
         )
+    kinds = list(r["tours"][0]["false_signs"]) if r["tours"] else []
+    lines += [
+        "",
+        "Unmatched fused signs by the nearest true sign (any kind, within 30 m; `false_signs`):",
+        "",
+        "| tour | " + " | ".join(kinds) + " |",
+        "|---" * (1 + len(kinds)) + "|",
+    ]
+    for t in r["tours"]:
+        lines.append(f"| {t['tour']} | " + " | ".join(str(t["false_signs"][k]) for k in kinds) + " |")
     lines += [
         "",
         "`[localize] min_single_view_score` (signs seen in one frame below it are not mapped), pooled:",
