@@ -150,7 +150,9 @@ def read_safetensors(
     try:
         with safe_open(str(path), framework="pt") as handle:
             header = handle.metadata() or {}
-            tensors = {name: handle.get_tensor(name) for name in handle.keys()}  # noqa: SIM118
+            # copies, not views of the mapped file: a file replaced in place later must not change a
+            # model already loaded (the forest's arrays are read lazily, when the network is built)
+            tensors = {name: handle.get_tensor(name).clone() for name in handle.keys()}  # noqa: SIM118
     except (SafetensorError, OSError, ValueError) as exc:
         raise ModelFileError(message(exc)) from exc
     return header, tensors

@@ -147,3 +147,18 @@ def test_fit_refuses_feature_vectors_of_the_wrong_length() -> None:
     config = TrainConfig(forest=ForestConfig(n_trees=2), colour_cells=True)
     with pytest.raises(ValueError, match="length 176"):
         fit_detector(x, labels, tiny_catalogue(), net, info, config)
+
+
+def test_a_loaded_model_does_not_change_when_its_file_is_overwritten_in_place(tmp_path: Path) -> None:
+    model = trained_model("mean")
+    target = save_model(model, tmp_path / "model.safetensors")
+    loaded = load_model(target)
+    size = target.stat().st_size
+    with target.open("r+b") as handle:  # what `cp other.safetensors model.safetensors` does: same inode
+        handle.seek(size // 2)
+        handle.write(b"\xff" * (size // 2))
+    rows = _examples(np.random.default_rng(2))[0].patches
+    features = torch.from_numpy(patch_features(model.feature_net, rows, False))
+    columns = features.T.reshape(model.feature_dim, -1, 1)
+    with torch.no_grad():
+        assert torch.equal(model.net.classify_features(columns), loaded.net.classify_features(columns))
