@@ -24,7 +24,18 @@ import click
 from geosigns import __version__
 from geosigns.config import DetectConfig, FilterConfig, option_type
 from geosigns.errors import GeosignsError, OutputExistsError
-from geosigns.options import catalogue_opt, device_opt, force_opt, format_opt, model_opt, tour_dir_arg
+from geosigns.options import (
+    catalogue_opt,
+    device_opt,
+    features_opt,
+    force_opt,
+    format_opt,
+    images_opt,
+    model_opt,
+    model_output_opt,
+    tour_dir_arg,
+    validation_images_opt,
+)
 
 COMBINE_CHOICES = ["forest", "head", "mean", "geomean"]
 """geosigns.detect.fcn.COMBINE_MODES, spelled out: the CLI imports torch only once a command runs."""
@@ -257,12 +268,7 @@ def evaluate_features(gtsrb_dir: Path, model_path: Path | None, fmt: str) -> Non
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
     help="CSV image,x1,y1,x2,y2,class of boxes in full images (pixels).",
 )
-@click.option(
-    "--images",
-    "image_root",
-    type=click.Path(exists=True, file_okay=False, path_type=Path),
-    help="Folder the --boxes image paths are relative to (default: the CSV's folder).",
-)
+@images_opt
 @click.option(
     "--backgrounds",
     "background_dir",
@@ -270,18 +276,8 @@ def evaluate_features(gtsrb_dir: Path, model_path: Path | None, fmt: str) -> Non
     help="Street images without catalogue signs, for random background patches.",
 )
 @click.option("--n-background", type=click.IntRange(min=0), default=2000, show_default=True)
-@click.option(
-    "--catalogue",
-    "catalogue_path",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    help="Sign catalogue TOML (default: the built-in German one).",
-)
-@click.option(
-    "--features",
-    "features_path",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    help="Feature network (default: the shipped one).",
-)
+@catalogue_opt
+@features_opt
 @click.option("--trees", type=click.IntRange(min=1), default=100, show_default=True)
 @click.option(
     "--balanced/--no-balanced",
@@ -304,12 +300,7 @@ def evaluate_features(gtsrb_dir: Path, model_path: Path | None, fmt: str) -> Non
     help="Validation frames, a CSV like --boxes (a row with only 'image' is a frame without signs): "
     "t_c per class by best F1 and the --combine auto choice on them. Without it, on held-out examples.",
 )
-@click.option(
-    "--validation-images",
-    "validation_root",
-    type=click.Path(exists=True, file_okay=False, path_type=Path),
-    help="Folder the --validation image paths are relative to (default: the CSV's folder).",
-)
+@validation_images_opt
 @click.option(
     "--holdout",
     type=click.FloatRange(0, 1, min_open=True, max_open=True),
@@ -358,14 +349,7 @@ def evaluate_features(gtsrb_dir: Path, model_path: Path | None, fmt: str) -> Non
 @click.option("--n-scales", type=click.IntRange(min=1), default=8, show_default=True)
 @click.option("--scale-factor", type=click.FloatRange(min=1, min_open=True), default=1.3, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option(
-    "-o",
-    "--output",
-    "out_path",
-    required=True,
-    type=click.Path(path_type=Path),
-    help="Model folder (or a .safetensors file).",
-)
+@model_output_opt
 @force_opt
 @fail_cleanly
 def train_forest_command(
@@ -459,12 +443,7 @@ def train_forest_command(
     help="CSV image,x1,y1,x2,y2,class of EVERY sign in the training frames (other signs under their "
     "own code or 'other'; a row with only 'image' is a frame without signs).",
 )
-@click.option(
-    "--images",
-    "image_root",
-    type=click.Path(exists=True, file_okay=False, path_type=Path),
-    help="Folder the --boxes image paths are relative to (default: the CSV's folder).",
-)
+@images_opt
 @click.option(
     "--validation",
     "validation_csv",
@@ -472,12 +451,7 @@ def train_forest_command(
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
     help="Validation frames, a CSV like --boxes, never trained on: t_c per class by best F1.",
 )
-@click.option(
-    "--validation-images",
-    "validation_root",
-    type=click.Path(exists=True, file_okay=False, path_type=Path),
-    help="Folder the --validation image paths are relative to (default: the CSV's folder).",
-)
+@validation_images_opt
 @click.option(
     "--backgrounds",
     "background_dir",
@@ -490,18 +464,8 @@ def train_forest_command(
     type=click.Path(exists=True, file_okay=False, path_type=Path),
     help="GTSRB folder (Train.csv ...): a quarter of each batch keeps CNN^F a GTSRB classifier.",
 )
-@click.option(
-    "--catalogue",
-    "catalogue_path",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    help="Sign catalogue TOML (default: the built-in German one).",
-)
-@click.option(
-    "--features",
-    "features_path",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    help="Feature network to start from (default: the shipped GTSRB one).",
-)
+@catalogue_opt
+@features_opt
 @click.option(
     "--base-model",
     "base_path",
@@ -520,14 +484,7 @@ def train_forest_command(
 @click.option("--mine-max", type=click.IntRange(min=1), default=4000, show_default=True)
 @click.option("--mine-epochs", type=click.IntRange(min=1), default=2, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option(
-    "-o",
-    "--output",
-    "out_path",
-    required=True,
-    type=click.Path(path_type=Path),
-    help="Model folder (or a .safetensors file).",
-)
+@model_output_opt
 @force_opt
 @fail_cleanly
 def train_finetune_command(

@@ -39,3 +39,32 @@ catalogue_opt = click.option(
     default=None,
     help="Sign catalogue TOML (default: the built-in German one).",
 )
+features_opt = click.option(
+    "--features",
+    "features_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="Feature network CNN^F to start from (default: the shipped GTSRB one).",
+)
+images_opt = click.option(
+    "--images",
+    "image_root",
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    default=None,
+    help="Folder the --boxes image paths are relative to (default: the CSV's folder).",
+)
+validation_images_opt = click.option(
+    "--validation-images",
+    "validation_root",
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    default=None,
+    help="Folder the --validation image paths are relative to (default: the CSV's folder).",
+)
+model_output_opt = click.option(
+    "-o",
+    "--output",
+    "out_path",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Model folder (or a .safetensors file).",
+)

@@ -34,8 +34,8 @@ from geosigns.config import DetectConfig
 from geosigns.detect.features import load_feature_net
 from geosigns.detect.forest import ForestConfig
 from geosigns.detect.model import default_model_path, load_model, save_model
-from geosigns.evaluate.detection import finite
-from geosigns.evaluate.labelled import LabelledImage, score_sets
+from geosigns.evaluate.detection import finite, fmt
+from geosigns.evaluate.labelled import LabelledImage, score_sets, score_table
 from geosigns.provenance import git_revision
 from geosigns.train import default_model as dm
 from geosigns.train import synth
@@ -43,6 +43,7 @@ from geosigns.train.detector import TrainConfig
 from geosigns.train.examples import ExampleSet
 from geosigns.train.gate import GateTrainConfig
 from geosigns.train.recipe import RecipeConfig, RecipeData, train_recipe
+from geosigns.train.thresholds import Thresholds
 
 log = logging.getLogger("default_model")
 
@@ -186,10 +187,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def fmt(value: Any, digits: int = 3) -> str:
-    return "–" if value is None else f"{value:.{digits}f}"
-
-
 def markdown(report: dict[str, Any]) -> str:
     new, base = report["new"], report["baseline"]
     mining = new["mining"]
@@ -221,21 +218,9 @@ def markdown(report: dict[str, Any]) -> str:
         "down to t_min (IoU > 0.5); P / R at each model's own t_c; false boxes = boxes at or above t_c "
         "matching no true box of their class, any class.",
         "",
-        "| set | images | boxes | model | mAP | P | R | false boxes | false/img | s/img |",
-        "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for name, size in report["sets"].items():
-        for who in ("baseline", "new"):
-            r = report["results"][who][name]
-            lines.append(
-                f"| {name} | {size['images']} | {size['boxes']} | {who} | {fmt(r['map'])} | "
-                f"{fmt(r['precision_all_classes'])} | {fmt(r['recall'])} | {r['false_boxes_all_classes']} | "
-                f"{fmt(r['false_boxes_per_image'], 2)} | {r['seconds_per_image']} |"
-            )
-    lines += ["", "## New model: t_c per class (validation)", "", "| class | t_c | F1 | AP | source |"]
-    lines.append("|---|---|---|---|---|")
-    for code, t in new["thresholds"].items():
-        lines.append(f"| {code} | {fmt(t['t_c'])} | {fmt(t['f1'])} | {fmt(t['ap'])} | {t['source']} |")
+    lines += score_table(report["sets"], report["results"], ("baseline", "new"))
+    lines += ["", "## New model: t_c per class (validation)", "", *Thresholds.table(new["thresholds"])]
     if report.get("shipped"):
         lines += ["", f"Shipped to `{report['shipped']}`."]
     return "\n".join(lines) + "\n"

@@ -39,23 +39,27 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from geosigns.catalogue import Catalogue, load_catalogue
 from geosigns.config import DetectConfig
-from geosigns.detect.features import SIGN_FRACTION, load_feature_net
+from geosigns.detect.features import load_feature_net
 from geosigns.detect.model import DetectorModel, default_model_path, load_model, save_model
-from geosigns.evaluate.detection import finite
-from geosigns.evaluate.labelled import LabelledImage, Sets, score_sets
+from geosigns.evaluate.detection import finite, fmt
+from geosigns.evaluate.labelled import LabelledImage, Sets, score_sets, score_table
 from geosigns.provenance import git_revision
 from geosigns.train import default_model as dm
 from geosigns.train import synth
 from geosigns.train.examples import ExampleSet
 from geosigns.train.feature_net import evaluate_feature_net
-from geosigns.train.finetune import FinetuneConfig, FinetuneData, FinetuneRecipe, train_finetuned
-from geosigns.train.gtsrb import load_crops
-from geosigns.train.thresholds import tune_box_rules
+from geosigns.train.finetune import (
+    FinetuneConfig,
+    FinetuneData,
+    FinetuneRecipe,
+    gtsrb_canvases,
+    train_finetuned,
+)
+from geosigns.train.thresholds import Thresholds, tune_box_rules
 
 log = logging.getLogger("default_model.finetuned")
 
@@ -87,11 +91,7 @@ def build(
     frames = dm.frame_windows(train_bg, args.frame_windows)
     windows = ExampleSet.concat([rendered, real, frames])
     log.info("windows: %s (%.0f s)", windows.counts(), time.time() - started)
-    joint = load_crops(
-        SHARED.gtsrb, "train", 44, SIGN_FRACTION * 32 / 44, classes=feature_info.class_ids, n_threads=2
-    )
-    pick = np.random.default_rng(dm.SEED).permutation(len(joint.class_ids))[: args.gtsrb_joint]
-    joint = replace(joint, images=joint.images[pick], class_ids=joint.class_ids[pick], paths=())
+    joint = gtsrb_canvases(SHARED.gtsrb, args.gtsrb_joint, dm.SEED, feature_info.class_ids)
     mining = dm.real_sign_frames(SHARED, train_numbers[:: max(1, len(train_numbers) // args.mine_frames)])
     mining = mining[: args.mine_frames]
     data_line = (
@@ -266,10 +266,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def fmt(value: Any, digits: int = 3) -> str:
-    return "–" if value is None else f"{value:.{digits}f}"
-
-
 def markdown(report: dict[str, Any]) -> str:
     new = report["new"]
     lines = [
@@ -292,19 +288,8 @@ def markdown(report: dict[str, Any]) -> str:
         "scale 1 (as the earlier reports); `_model_pyramid`: the model's own, as `geosigns detect` runs it. "
         "`sign_free_full_hd`: the GTSDB frames 500-599 without an annotated sign, resized to 1920×1080.",
         "",
-        "| set | images | boxes | model | mAP | P | R | false boxes | false/img | s/img |",
-        "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for name, size in report["sets"].items():
-        for who in ("baseline", "new"):
-            if who not in report["results"]:
-                continue
-            r = report["results"][who][name]
-            lines.append(
-                f"| {name} | {size['images']} | {size['boxes']} | {who} | {fmt(r['map'])} | "
-                f"{fmt(r['precision_all_classes'])} | {fmt(r['recall'])} | {r['false_boxes_all_classes']} | "
-                f"{fmt(r['false_boxes_per_image'], 2)} | {r['seconds_per_image']} |"
-            )
+    lines += score_table(report["sets"], report["results"], ("baseline", "new"))
     for name in ("test", "real_gtsdb_267"):
         r = report["results"]["new"][name]
         lines += [
@@ -319,10 +304,7 @@ def markdown(report: dict[str, Any]) -> str:
                 f"| {code} | {fmt(c.get('ap'))} | {fmt(c.get('precision'))} | {fmt(c.get('recall'))} | "
                 f"{c.get('n_truth')} |"
             )
-    lines += ["", "## New model: t_c per class (validation)", "", "| class | t_c | F1 | AP | source |"]
-    lines.append("|---|---|---|---|---|")
-    for code, t in new["thresholds"].items():
-        lines.append(f"| {code} | {fmt(t['t_c'])} | {fmt(t['f1'])} | {fmt(t['ap'])} | {t['source']} |")
+    lines += ["", "## New model: t_c per class (validation)", "", *Thresholds.table(new["thresholds"])]
     if report.get("shipped"):
         lines += ["", f"Shipped to `{report['shipped']}`."]
     return "\n".join(lines) + "\n"

@@ -72,15 +72,23 @@ def candidates(maps: Sequence[ScaleMap], class_codes: Mapping[int, str], t_min: 
     return Boxes(np.concatenate(xyxy), np.concatenate(scores).astype(np.float64), np.concatenate(labels))
 
 
-def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Intersection over union of every box in a (N, 4) with every box in b (M, 4)."""
+def _intersection(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, M): the area shared by each box in a (N, 4) and each box in b (M, 4)."""
     x1 = np.maximum(a[:, None, 0], b[None, :, 0])
     y1 = np.maximum(a[:, None, 1], b[None, :, 1])
     x2 = np.minimum(a[:, None, 2], b[None, :, 2])
     y2 = np.minimum(a[:, None, 3], b[None, :, 3])
-    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
-    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
-    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    return np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
+
+
+def _area(boxes: np.ndarray) -> np.ndarray:
+    return (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
+
+
+def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Intersection over union of every box in a (N, 4) with every box in b (M, 4)."""
+    inter = _intersection(a, b)
+    area_a, area_b = _area(a), _area(b)
     union = area_a[:, None] + area_b[None, :] - inter
     return np.where(union > 0, inter / np.where(union > 0, union, 1), 0.0)
 
@@ -116,12 +124,7 @@ def add_part_bonus(boxes: Boxes, parts: Mapping[str, Sequence[str]]) -> Boxes:
 
 def inside_fraction(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(N, M): the fraction of the area of each box in a (N, 4) that lies inside each box in b (M, 4)."""
-    x1 = np.maximum(a[:, None, 0], b[None, :, 0])
-    y1 = np.maximum(a[:, None, 1], b[None, :, 1])
-    x2 = np.minimum(a[:, None, 2], b[None, :, 2])
-    y2 = np.minimum(a[:, None, 3], b[None, :, 3])
-    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
-    area = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
+    inter, area = _intersection(a, b), _area(a)
     return np.where(area[:, None] > 0, inter / np.where(area > 0, area, 1)[:, None], 0.0)
 
 

@@ -168,3 +168,8 @@ def boxes_from_json(data: Mapping[str, list[Any]]) -> Boxes:
         np.array(data["scores"], dtype=np.float64),
         np.array(data["labels"], dtype=object),
     )
+
+
+def fmt(value: float | None, digits: int = 3) -> str:
+    """A score for a markdown table: fixed digits, an en dash for a missing one."""
+    return "–" if value is None else f"{value:.{digits}f}"

@@ -26,7 +26,7 @@ from geosigns.detect.features import PATCH_PX, preprocess
 from geosigns.detect.gate import pass_mask
 from geosigns.detect.model import BACKGROUND, DetectorModel
 from geosigns.errors import DatasetError
-from geosigns.evaluate.detection import all_false_positives, score_detections, truth_boxes
+from geosigns.evaluate.detection import all_false_positives, fmt, score_detections, truth_boxes
 from geosigns.images import read_image
 
 log = logging.getLogger(__name__)
@@ -223,3 +223,28 @@ def score_sets(model: DetectorModel, sets: Sets) -> dict[str, Any]:
 
 def _classes(truths: Sequence[Any]) -> set[str]:
     return {str(c) for t in truths for c in t.labels}
+
+
+SCORE_TABLE_HEADER = (
+    "| set | images | boxes | model | mAP | P | R | false boxes | false/img | s/img |",
+    "|---|---|---|---|---|---|---|---|---|---|",
+)
+
+
+def score_table(
+    sizes: dict[str, dict[str, int]], results: dict[str, dict[str, Any]], models: Sequence[str]
+) -> list[str]:
+    """Markdown rows of :func:`score_sets` results per set and model (``results[model][set]``), the models
+    in the given order; a model without results is left out."""
+    lines = list(SCORE_TABLE_HEADER)
+    for name, size in sizes.items():
+        for who in models:
+            if who not in results:
+                continue
+            r = results[who][name]
+            lines.append(
+                f"| {name} | {size['images']} | {size['boxes']} | {who} | {fmt(r['map'])} | "
+                f"{fmt(r['precision_all_classes'])} | {fmt(r['recall'])} | {r['false_boxes_all_classes']} | "
+                f"{fmt(r['false_boxes_per_image'], 2)} | {r['seconds_per_image']} |"
+            )
+    return lines

@@ -333,12 +333,21 @@ class FinetuneFiles:
     gtsrb_crops: int = 20000
 
 
+def gtsrb_canvases(root: Path, n: int, seed: int, class_ids: Sequence[int] | None = None) -> GtsrbCrops:
+    """``n`` random GTSRB training crops as the feature-net trainer's canvases (CNN^F's own head)."""
+    from geosigns.detect.features import PATCH_PX, SIGN_FRACTION
+    from geosigns.train.gtsrb import load_crops
+
+    canvas = fn.CANVAS_PX
+    crops = load_crops(root, "train", canvas, SIGN_FRACTION * PATCH_PX / canvas, classes=class_ids)
+    keep = np.random.default_rng(seed).permutation(len(crops.class_ids))[:n]
+    return replace(crops, images=crops.images[keep], class_ids=crops.class_ids[keep], paths=())
+
+
 def finetune_data_from_files(files: FinetuneFiles, catalogue: Catalogue, seed: int) -> FinetuneData:
     """Windows of every training frame (:func:`geosigns.train.windows.image_windows`), background windows
     of the sign-free images, mining frames picked at random among both, the validation frames."""
-    from geosigns.images import read_image
     from geosigns.train.examples import IMAGE_SUFFIXES
-    from geosigns.train.gtsrb import load_crops
     from geosigns.train.windows import image_windows
 
     codes = set(catalogue.codes)
@@ -354,7 +363,7 @@ def finetune_data_from_files(files: FinetuneFiles, catalogue: Catalogue, seed: i
         labels = [c if c in codes else OTHER for c in frame.truth.labels.astype(str)]
         parts.append(
             image_windows(
-                read_image(frame.path) if frame.path is not None else frame.rgb(),
+                frame.rgb(),
                 frame.truth.xyxy,
                 labels,
                 np.random.default_rng([seed, i]),
@@ -373,13 +382,7 @@ def finetune_data_from_files(files: FinetuneFiles, catalogue: Catalogue, seed: i
     pick = np.random.default_rng(seed).permutation(len(frames))[: files.mine_frames]
     mining = [frames[i] for i in sorted(pick)]
     validation = read_labelled_csv(files.validation_csv, catalogue.codes, files.validation_root)
-    gtsrb = None
-    if files.gtsrb_root is not None:
-        from geosigns.detect.features import PATCH_PX, SIGN_FRACTION
-
-        crops = load_crops(files.gtsrb_root, "train", 44, SIGN_FRACTION * PATCH_PX / 44)
-        keep = np.random.default_rng(seed).permutation(len(crops.class_ids))[: files.gtsrb_crops]
-        gtsrb = replace(crops, images=crops.images[keep], class_ids=crops.class_ids[keep], paths=())
+    gtsrb = None if files.gtsrb_root is None else gtsrb_canvases(files.gtsrb_root, files.gtsrb_crops, seed)
     record = {
         **{k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(files).items()},
         "frames": len(frames),

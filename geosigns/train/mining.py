@@ -33,6 +33,13 @@ def sign_window(box_xyxy: Sequence[float] | np.ndarray) -> tuple[float, float, f
     return cx - half, cy - half, cx + half, cy + half
 
 
+def window_box(window_xyxy: Sequence[float]) -> np.ndarray:
+    """The box a detection window reports: its central SIGN_FRACTION (the inverse of :func:`sign_window`)."""
+    x1, y1, x2, y2 = (float(v) for v in window_xyxy)
+    cx, cy, half = (x1 + x2) / 2, (y1 + y2) / 2, (x2 - x1) * SIGN_FRACTION / 2
+    return np.array([cx - half, cy - half, cx + half, cy + half])
+
+
 def mine_hard_negatives(
     model: DetectorModel,
     frames: Sequence[LabelledImage],

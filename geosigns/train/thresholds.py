@@ -22,7 +22,7 @@ import numpy as np
 
 from geosigns.detect.boxes import Boxes
 from geosigns.detect.model import DetectorModel
-from geosigns.evaluate.detection import Ranked, average_precision, best_f1_threshold, rank_class
+from geosigns.evaluate.detection import Ranked, average_precision, best_f1_threshold, fmt, rank_class
 from geosigns.evaluate.labelled import LabelledImage
 
 log = logging.getLogger(__name__)
@@ -46,6 +46,14 @@ class Thresholds:
         """Mean AP over the classes with truth in the split (NaN when none has)."""
         aps = [a for a in self.ap.values() if np.isfinite(a)]
         return float(np.mean(aps)) if aps else float("nan")
+
+    @staticmethod
+    def table(record: Mapping[str, Mapping[str, Any]]) -> list[str]:
+        """Markdown rows of a :meth:`record` (as a model file or report stores it)."""
+        lines = ["| class | t_c | F1 | AP | source |", "|---|---|---|---|---|"]
+        for code, t in record.items():
+            lines.append(f"| {code} | {fmt(t['t_c'])} | {fmt(t['f1'])} | {fmt(t['ap'])} | {t['source']} |")
+        return lines
 
     def record(self) -> dict[str, Any]:
         """For a model's provenance: per class t_c, F1 and source."""

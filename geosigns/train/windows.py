@@ -16,10 +16,10 @@ from collections.abc import Sequence
 import numpy as np
 
 from geosigns.detect.boxes import iou_matrix
-from geosigns.detect.features import PATCH_PX, SIGN_FRACTION
+from geosigns.detect.features import PATCH_PX
 from geosigns.detect.model import BACKGROUND
 from geosigns.train.examples import ExampleSet, crop_canvas
-from geosigns.train.mining import sign_window
+from geosigns.train.mining import sign_window, window_box
 
 SIZE_JITTER = 1.3**0.5
 """Positive windows are up to half a pyramid step (factor 1.3) larger or smaller than the sign's window."""
@@ -49,14 +49,6 @@ def box_windows(box_xyxy: Sequence[float] | np.ndarray, n: int, rng: np.random.G
     return out
 
 
-def _box_of(window: Window) -> np.ndarray:
-    """The box a detection window reports: its central SIGN_FRACTION (inverse of :func:`sign_window`)."""
-    x1, y1, x2, y2 = window
-    half = (x2 - x1) * SIGN_FRACTION / 2
-    cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
-    return np.array([cx - half, cy - half, cx + half, cy + half])
-
-
 def near_miss_windows(
     box_xyxy: Sequence[float] | np.ndarray,
     all_boxes: np.ndarray,
@@ -80,7 +72,7 @@ def near_miss_windows(
         else:
             size, shift = float(rng.uniform(0.7, 1.4)), rng.uniform(0.4, 0.8, 2) * rng.choice([-1, 1], 2)
         window = _jittered(base, size, float(shift[0]), float(shift[1]))
-        if len(boxes) and iou_matrix(_box_of(window)[None], boxes).max() >= NEAR_MISS_IOU:
+        if len(boxes) and iou_matrix(window_box(window)[None], boxes).max() >= NEAR_MISS_IOU:
             continue
         out.append(window)
     return out

@@ -6,19 +6,11 @@ import numpy as np
 import pytest
 
 from geosigns.detect.boxes import iou_matrix
-from geosigns.detect.features import SIGN_FRACTION
 from geosigns.train import windows as win
 from geosigns.train.examples import crop_canvas, crop_window
-from geosigns.train.mining import sign_window
+from geosigns.train.mining import sign_window, window_box
 
 BOX = (100.0, 80.0, 130.0, 110.0)
-
-
-def reported_box(window: tuple[float, float, float, float]) -> np.ndarray:
-    x1, y1, x2, y2 = window
-    half = (x2 - x1) * SIGN_FRACTION / 2
-    cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
-    return np.array([cx - half, cy - half, cx + half, cy + half])
 
 
 def test_positive_windows_stay_within_half_a_pyramid_step_and_half_a_stride() -> None:
@@ -32,7 +24,7 @@ def test_positive_windows_stay_within_half_a_pyramid_step_and_half_a_stride() ->
     offset = np.abs(centres - np.array([115.0, 95.0])).max(axis=1) / np.array([w[2] - w[0] for w in found])
     assert offset.max() <= win.SHIFT_JITTER + 1e-9
     # every positive window's box would be a correct detection (VOC: IoU > 0.5)
-    ious = iou_matrix(np.stack([reported_box(w) for w in found]), np.array([BOX]))[:, 0]
+    ious = iou_matrix(np.stack([window_box(w) for w in found]), np.array([BOX]))[:, 0]
     assert ious.min() > 0.5
 
 
@@ -41,7 +33,7 @@ def test_near_misses_match_no_sign_and_lie_on_or_beside_it() -> None:
     other = np.array([BOX, (140.0, 80.0, 170.0, 110.0)])
     misses = win.near_miss_windows(BOX, other, 50, rng)
     assert len(misses) == 50
-    boxes = np.stack([reported_box(w) for w in misses])
+    boxes = np.stack([window_box(w) for w in misses])
     assert iou_matrix(boxes, other).max() < win.NEAR_MISS_IOU
     touching = iou_matrix(np.array(misses), np.array([BOX]))[:, 0] > 0
     assert touching.mean() > 0.8  # near misses, not random background
