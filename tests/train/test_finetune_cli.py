@@ -73,5 +73,10 @@ def test_cli_train_finetune_bad_inputs_give_one_line(tmp_path: Path) -> None:
     args[args.index("--boxes") + 1] = str(other)
     result = CliRunner().invoke(cli, args)
     assert result.exit_code == 1 and "no box of the catalogue" in result.output
+    not_gtsrb = tmp_path / "not-gtsrb"
+    not_gtsrb.mkdir()
+    result = CliRunner().invoke(cli, [*_args(files, tmp_path / "m3"), "--gtsrb", str(not_gtsrb)])
+    assert result.exit_code == 1 and "GTSRB root folder" in result.output
+    assert not (tmp_path / "m3").exists()  # nothing half-written
     result = CliRunner().invoke(cli, ["train", "finetune", "--boxes", str(files["boxes.csv"]), "-o", "x"])
     assert result.exit_code == 2 and "--validation" in result.output
