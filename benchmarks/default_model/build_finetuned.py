@@ -12,8 +12,9 @@ together from
 * a quarter of every batch GTSRB crops through CNN^F's own 43-class head (it stays a GTSRB classifier);
 
 then hard negatives are mined with the model on whole GTSDB training frames and the model trained further;
-the box rules (global NMS overlap, parts suppression) by validation mAP and t_c per class by best F1 on
-validation frames from two renderers: scenes rendered on GTSDB 400-499 and a simulated tour (seed 404).
+the box rules (global NMS overlap, parts bonus, parts suppression) by validation mAP and t_c per class
+by best F1 on validation frames from two renderers: scenes rendered on GTSDB 400-499 and a simulated
+tour (seed 404).
 The window gate is the baseline model's (it was trained on true sign windows, whatever scores them next).
 
 Evaluated beside the baseline (default: the shipped model) as ``geosigns detect`` runs: rendered test
@@ -246,6 +247,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "train_counts": model.provenance["train_counts"],
                 "path": str(work / "model"),
                 "recipe": finetune_record.get("recipe"),
+                "box_rules": {k: v for k, v in finetune_record["box_rules"].items() if k != "map_per_rule"},
             },
             "baseline": {
                 "path": str(args.baseline or "shipped (geosigns/data/models)"),
@@ -279,7 +281,9 @@ def markdown(report: dict[str, Any]) -> str:
         "",
         f"Validation mAP {fmt(new['validation_map'])}; the fine-tuned CNN^F still classifies GTSRB test at "
         f"{100 * new['gtsrb_test_accuracy']:.2f} %. Baseline: {report['baseline']['path']} (head "
-        f"{report['baseline']['combine']}).",
+        f"{report['baseline']['combine']}). Box rules chosen on validation: "
+        + ", ".join(f"{k} {v}" for k, v in new.get("box_rules", {}).items())
+        + ".",
         "",
         "Both models run as `geosigns detect` does (gated); mAP over every candidate down to t_min "
         "(IoU > 0.5); "

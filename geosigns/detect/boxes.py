@@ -151,9 +151,12 @@ def select_boxes(
     nms_iou: float,
     thresholds: Mapping[str, float] | None = None,
     part_suppression: bool = False,
+    part_bonus: bool = True,
 ) -> Boxes:
-    """Per-class NMS, parts bonus, [parts suppression,] global NMS, then (if given) the thresholds t_c."""
-    boxes = add_part_bonus(nms_per_class(candidate_boxes, class_nms_iou), parts)
+    """Per-class NMS, [parts bonus,] [parts suppression,] global NMS, then (if given) the thresholds t_c."""
+    boxes = nms_per_class(candidate_boxes, class_nms_iou)
+    if part_bonus:
+        boxes = add_part_bonus(boxes, parts)
     if part_suppression:
         boxes = suppress_parts(boxes, parts)
     boxes = nms(boxes, nms_iou)

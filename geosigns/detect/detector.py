@@ -38,6 +38,7 @@ def select(model: DetectorModel, cfg: DetectConfig, candidate_boxes: Boxes, appl
         nms_iou=model.nms_iou if cfg.nms_iou is None else cfg.nms_iou,
         thresholds=model.thresholds if apply_thresholds else None,
         part_suppression=model.part_suppression,
+        part_bonus=model.part_bonus,
     )
 
 

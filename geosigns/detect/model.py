@@ -66,6 +66,10 @@ class DetectorModel:
     class_nms_iou: float = 0.5
     nms_iou: float = 0.5
     """The global NMS overlap (the paper's 0.5 unless tuned on validation); ``[detect] nms_iou`` overrides."""
+    part_bonus: bool = True
+    """Whether a box gains the paper's parts bonus (:func:`geosigns.detect.boxes.add_part_bonus`); on as in
+    the paper unless validation chose otherwise (a softmax head's scores near 1 let the bonus lift a
+    composite sign's box over its part's)."""
     part_suppression: bool = False
     """Whether a part's box inside its sign's box goes (:func:`geosigns.detect.boxes.suppress_parts`); not
     in the paper, so off unless validation chose it."""
@@ -132,6 +136,7 @@ def save_model(model: DetectorModel, path: Path) -> Path:
         "thresholds": model.thresholds,
         "class_nms_iou": model.class_nms_iou,
         "nms_iou": model.nms_iou,
+        "part_bonus": model.part_bonus,
         "part_suppression": model.part_suppression,
         "colour_cells": model.colour_cells,
         "gate": None if model.gate is None else model.gate.to_document(),
@@ -250,6 +255,7 @@ def _from_parts(doc: dict[str, Any], tensors: dict[str, torch.Tensor]) -> Detect
         thresholds={str(k): float(v) for k, v in doc["thresholds"].items()},
         class_nms_iou=float(doc.get("class_nms_iou", 0.5)),
         nms_iou=float(doc.get("nms_iou", 0.5)),  # files before it was stored: the paper's 0.5
+        part_bonus=bool(doc.get("part_bonus", True)),
         part_suppression=bool(doc.get("part_suppression", False)),
         provenance=dict(doc["provenance"]),
         colour_cells=colour_cells,

@@ -335,6 +335,7 @@ def rendered_windows(
     seed: int = SEED,
     per_box: int = 3,
     cfg: synth.SynthConfig = SYNTH,
+    near_misses: int = 2,
 ) -> ExampleSet:
     """Windows of ``n_per_class`` rendered single-sign images per class (both drawings, companions and
     distractors as ``other``), with their near misses and background (:func:`windows.image_windows`)."""
@@ -349,7 +350,7 @@ def rendered_windows(
         rng = synth.example_rng(seed, 7, i)
         parts.append(
             windows.image_windows(
-                image.rgb, boxes, labels, rng, f"rendered-{i}", per_box, canvas_px=CANVAS_PX
+                image.rgb, boxes, labels, rng, f"rendered-{i}", per_box, near_misses, canvas_px=CANVAS_PX
             )
         )
     return ExampleSet.concat(parts)

@@ -170,16 +170,17 @@ def tune_box_rules(
     default: float = 0.5,
     nms_choices: Sequence[float] = NMS_CHOICES,
 ) -> tuple[DetectorModel, Thresholds, dict[str, Any]]:
-    """The box rules — the global NMS overlap, with or without the parts suppression
-    (:func:`geosigns.detect.boxes.suppress_parts`) — with the best mean validation mAP over the validation
-    sources (:func:`validation_groups`), then t_c per class by best F1 on all of validation under them.
+    """The box rules — the global NMS overlap, with or without the parts bonus and the parts suppression
+    (:func:`geosigns.detect.boxes.add_part_bonus`, :func:`~geosigns.detect.boxes.suppress_parts`) — with
+    the best mean validation mAP over the validation sources (:func:`validation_groups`), then t_c per
+    class by best F1 on all of validation under them.
 
     The network runs once per image (:func:`~geosigns.evaluate.labelled.detect_candidates`); each rule
     only re-selects the boxes. A detector whose windows are sharper than the paper's forest (one
     fine-tuned on detection windows) leaves fewer, better-placed boxes per sign, and its best overlap
     need not be the paper's; but the best overlap differs between renderers (stacked plates and main
     signs want a high one, composite pictograms a low one), so each source counts once, whatever its
-    size. The paper's rules (0.5, no suppression) come first and win ties."""
+    size. The paper's rules (0.5, bonus, no suppression) come first and win ties."""
     from geosigns.config import DetectConfig
     from geosigns.detect.detector import select
     from geosigns.evaluate.labelled import detect_candidates
@@ -190,28 +191,37 @@ def tune_box_rules(
     codes = list(model.sign_columns.values())
     groups = validation_groups(validation)
     tried: dict[str, dict[str, float]] = {}
-    best: tuple[float, float, bool] | None = None
-    for suppression in (False, True):
-        for overlap in nms_choices:
-            rules = model.with_net(part_suppression=suppression)
-            boxes = [select(rules, replace(cfg, nms_iou=overlap), c, False) for c in found]
-            per_group = {
-                name: tune_on_detections([boxes[i] for i in rows], [truths[i] for i in rows], codes).mean_ap
-                for name, rows in groups.items()
-            }
-            scored = [v for v in per_group.values() if np.isfinite(v)]
-            mean = float(np.mean(scored)) if scored else float("nan")
-            tried[f"nms_iou={overlap}, part_suppression={suppression}"] = {
-                **{k: round(v, 4) for k, v in per_group.items()},
-                "mean": round(mean, 4),
-            }
-            if best is None or mean > best[0]:
-                best = (mean, overlap, suppression)
+    best: tuple[float, float, bool, bool] | None = None
+    for bonus in (True, False):
+        for suppression in (False, True):
+            for overlap in nms_choices:
+                rules = model.with_net(part_suppression=suppression, part_bonus=bonus)
+                boxes = [select(rules, replace(cfg, nms_iou=overlap), c, False) for c in found]
+                per_group = {
+                    name: tune_on_detections(
+                        [boxes[i] for i in rows], [truths[i] for i in rows], codes
+                    ).mean_ap
+                    for name, rows in groups.items()
+                }
+                scored = [v for v in per_group.values() if np.isfinite(v)]
+                mean = float(np.mean(scored)) if scored else float("nan")
+                tried[f"nms_iou={overlap}, part_bonus={bonus}, part_suppression={suppression}"] = {
+                    **{k: round(v, 4) for k, v in per_group.items()},
+                    "mean": round(mean, 4),
+                }
+                if best is None or mean > best[0]:
+                    best = (mean, overlap, bonus, suppression)
     assert best is not None
-    _, overlap, suppression = best
-    tuned = model.with_net(nms_iou=overlap, part_suppression=suppression)
+    _, overlap, bonus, suppression = best
+    tuned = model.with_net(nms_iou=overlap, part_bonus=bonus, part_suppression=suppression)
     boxes = [select(tuned, cfg, c, False) for c in found]
     thresholds = tune_on_detections(boxes, truths, codes, default)
-    log.info("box rules by validation mAP %s: nms_iou %s, part suppression %s", tried, overlap, suppression)
-    record = {"nms_iou": overlap, "part_suppression": suppression, "map_per_rule": tried}
+    log.info(
+        "box rules by validation mAP %s: nms_iou %s, parts bonus %s, part suppression %s",
+        tried,
+        overlap,
+        bonus,
+        suppression,
+    )
+    record = {"nms_iou": overlap, "part_bonus": bonus, "part_suppression": suppression, "map_per_rule": tried}
     return tuned.with_net(thresholds=dict(thresholds.values)), thresholds, record

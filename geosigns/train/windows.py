@@ -6,7 +6,10 @@ sign is seen by windows up to half a pyramid step too large or too small (×1.3^
 stride off centre: those are its **positive** windows (:func:`box_windows`). A window much larger than the
 sign, or on a part of it, or half beside it would give a box that matches nothing: **near misses**, taught
 as background (:func:`near_miss_windows`), so that the best-scoring window of a sign is the one whose box
-fits. **Background** windows touch no box at all (:func:`background_windows`).
+fits. Two kinds of near miss sit just outside the match (IoU 0.3–0.5): the sign with a rim of its
+surroundings (×1.45–1.8) — what a composite sign around a pictogram looks like, so that a DE:237 does
+not fire DE:244.1 — and its pictogram (×0.5–0.7 inside) — so that a DE:244.1 does not fire DE:237.
+**Background** windows touch no box at all (:func:`background_windows`).
 """
 
 from __future__ import annotations
@@ -25,8 +28,17 @@ SIZE_JITTER = 1.3**0.5
 """Positive windows are up to half a pyramid step (factor 1.3) larger or smaller than the sign's window."""
 SHIFT_JITTER = 0.07
 """... and off centre by up to this fraction of their side (half the stride of 4 px is 6 % of 32 px)."""
-NEAR_MISS_IOU = 0.3
-"""A near-miss window's box overlaps the sign's by less than this (detections are matched at IoU > 0.5)."""
+NEAR_MISS_IOU = 0.5
+"""A near-miss window's box overlaps every sign's by less than this: detections are matched at IoU > 0.5,
+so a box from a near miss is a false box; positives (:func:`box_windows`) overlap by more than 0.6."""
+NEAR_MISS_KINDS = (
+    # (probability, size range, centre shift range as a fraction of the side, shift sign random)
+    (0.25, (1.8, 3.2), (-0.15, 0.15)),  # much larger: the sign small in its middle
+    (0.15, (0.35, 0.6), (-0.3, 0.3)),  # a part of the sign
+    (0.2, (0.7, 1.4), (0.4, 0.8)),  # half beside it
+    (0.2, (1.45, 1.8), (-0.08, 0.08)),  # the sign with a rim of surroundings (a composite around it)
+    (0.2, (0.5, 0.7), (-0.15, 0.15)),  # its pictogram, inside it
+)
 
 Window = tuple[float, float, float, float]
 
@@ -56,21 +68,20 @@ def near_miss_windows(
     rng: np.random.Generator,
     attempts: int = 20,
 ) -> list[Window]:
-    """``n`` windows on or around the sign whose box matches no sign (IoU < NEAR_MISS_IOU with every box):
-    much larger (the sign small in its middle), a part of the sign, or beside it."""
+    """``n`` windows on or around the sign whose box matches no sign (IoU < NEAR_MISS_IOU with every box),
+    of the kinds in :data:`NEAR_MISS_KINDS`."""
     base = sign_window(box_xyxy)
     boxes = np.asarray(all_boxes, dtype=np.float64).reshape(-1, 4)
+    odds = np.array([k[0] for k in NEAR_MISS_KINDS])
     out: list[Window] = []
     for _ in range(n * attempts):
         if len(out) == n:
             break
-        kind = rng.integers(3)
-        if kind == 0:
-            size, shift = float(rng.uniform(1.8, 3.2)), rng.uniform(-0.15, 0.15, 2)
-        elif kind == 1:
-            size, shift = float(rng.uniform(0.35, 0.6)), rng.uniform(-0.3, 0.3, 2)
-        else:
-            size, shift = float(rng.uniform(0.7, 1.4)), rng.uniform(0.4, 0.8, 2) * rng.choice([-1, 1], 2)
+        kind = int(rng.choice(len(NEAR_MISS_KINDS), p=odds / odds.sum()))
+        _, (lo, hi), (s_lo, s_hi) = NEAR_MISS_KINDS[kind]
+        size, shift = float(rng.uniform(lo, hi)), rng.uniform(s_lo, s_hi, 2)
+        if kind == 2:  # beside: off centre in both directions, either side
+            shift = shift * rng.choice([-1, 1], 2)
         window = _jittered(base, size, float(shift[0]), float(shift[1]))
         if len(boxes) and iou_matrix(window_box(window)[None], boxes).max() >= NEAR_MISS_IOU:
             continue

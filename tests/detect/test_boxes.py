@@ -90,3 +90,20 @@ def test_select_boxes_drops_pictograms_after_the_bonus() -> None:
     assert len(select_boxes(_boxes([sign, pictogram]), PARTS, class_nms_iou=0.5, nms_iou=0.5)) == 2  # off
     both = select_boxes(_boxes([sign, pictogram]), {}, class_nms_iou=0.5, nms_iou=0.5, part_suppression=True)
     assert len(both) == 2
+
+
+def test_select_boxes_without_the_parts_bonus_keeps_the_scores() -> None:
+    sign = (0.0, 0.0, 50.0, 50.0, 0.8, "DE:240")
+    pictogram = (10.0, 5.0, 40.0, 35.0, 0.82, "DE:239")
+    out = select_boxes(_boxes([sign, pictogram]), PARTS, class_nms_iou=0.5, nms_iou=0.5, part_bonus=False)
+    assert sorted(out.scores.tolist()) == [0.8, 0.82]
+    # without the bonus the pictogram outscores its sign, so the suppression keeps it
+    kept = select_boxes(
+        _boxes([sign, pictogram]),
+        PARTS,
+        class_nms_iou=0.5,
+        nms_iou=0.5,
+        part_suppression=True,
+        part_bonus=False,
+    )
+    assert len(kept) == 2

@@ -49,7 +49,10 @@ def test_round_trip_keeps_predictions_thresholds_and_provenance(
 ) -> None:
     model = trained_model("mean", colour)
     model = model.with_net(
-        thresholds={"DE:237": 0.3, "DE:240": float("inf")}, nms_iou=0.3, part_suppression=True
+        thresholds={"DE:237": 0.3, "DE:240": float("inf")},
+        nms_iou=0.3,
+        part_suppression=True,
+        part_bonus=False,
     )
     target = save_model(model, tmp_path / name)
     assert target.name == (MODEL_FILE if name == "model" else name)
@@ -57,7 +60,8 @@ def test_round_trip_keeps_predictions_thresholds_and_provenance(
     loaded = load_model(tmp_path / name)
     assert loaded.classes == ("DE:237", "DE:240", "background")
     assert loaded.thresholds == {"DE:237": 0.3, "DE:240": float("inf")}
-    assert loaded.nms_iou == 0.3 and loaded.part_suppression  # box rules tuned on validation ride along
+    # box rules tuned on validation ride along
+    assert loaded.nms_iou == 0.3 and loaded.part_suppression and not loaded.part_bonus
     assert loaded.provenance["command"] == "test"
     assert loaded.catalogue["DE:240"].parts == ("DE:237",)
     assert loaded.colour_cells is colour and loaded.feature_dim == model.feature_dim

@@ -50,9 +50,10 @@ def test_cli_train_finetune_writes_a_head_model_with_its_recipe(tmp_path: Path) 
     assert record["data"]["windows"]["DE:237"] == 2 * 3  # two training scenes, three windows each
     assert record["validation_images"] == 2
     rules = record["box_rules"]  # the global NMS overlap with the best validation mAP, stored in the model
-    assert len(rules["map_per_rule"]) == 2 * len(NMS_CHOICES)  # every overlap, with and without
+    assert len(rules["map_per_rule"]) == 4 * len(NMS_CHOICES)  # every overlap, bonus and suppression on/off
     assert model.nms_iou == rules["nms_iou"] in NMS_CHOICES
     assert model.part_suppression is rules["part_suppression"]
+    assert model.part_bonus is rules["part_bonus"]
     assert model.provenance["command"].startswith("geosigns ")
     assert model.gate is not None  # kept from the base model (the shipped one)
     assert model.feature_info.metadata["fine_tuned"]["thresholds"].keys() == record["thresholds"].keys()

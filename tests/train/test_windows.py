@@ -37,6 +37,11 @@ def test_near_misses_match_no_sign_and_lie_on_or_beside_it() -> None:
     assert iou_matrix(boxes, other).max() < win.NEAR_MISS_IOU
     touching = iou_matrix(np.array(misses), np.array([BOX]))[:, 0] > 0
     assert touching.mean() > 0.8  # near misses, not random background
+    # the sign with a rim (a composite around a pictogram) and its pictogram: just outside a match
+    ious = iou_matrix(boxes, np.array([BOX]))[:, 0]
+    sides = (boxes[:, 2] - boxes[:, 0]) / (BOX[2] - BOX[0])
+    assert ((ious > 0.3) & (sides > 1.4)).sum() >= 5
+    assert ((ious > 0.3) & (sides < 0.75)).sum() >= 5
 
 
 def test_background_windows_touch_no_box_and_fit_the_image() -> None:
