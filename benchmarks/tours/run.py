@@ -2,8 +2,9 @@
 
 Tours are simulated along the real SimRa rides in ../shared/data/rides/simra with the real sign
 positions of ../shared/data/mapillary (read-only shared data; without it, synthetic routes only) and
-on synthetic routes, rendered at 1280×720. Each is processed with the shipped model and default
-settings, exactly as a user runs it (`geosigns process TOUR -o OUT`, a new process per tour). Per tour:
+on synthetic routes, rendered at 1280×720. Each is processed with the shipped model (or ``--model``) and
+default settings, exactly as a user runs it (`geosigns process TOUR -o OUT`, a new process per tour).
+Per tour:
 
 - recall: true main signs (seen in at least one frame) with a fused sign of the same main class
   within 15 m (one-to-one, nearest first); precision: fused signs that matched;
@@ -218,11 +219,12 @@ def false_signs(tour: Path, out: Path) -> dict[str, int]:
     return kinds
 
 
-def process_tour(tour: Path, out: Path) -> tuple[dict[str, Any], float]:
+def process_tour(tour: Path, out: Path, model: Path | None = None) -> tuple[dict[str, Any], float]:
     """``geosigns process`` in a new process, as a user runs it: (the tour's reports, wall time)."""
     started = time.perf_counter()
+    chosen = ["--model", str(model)] if model is not None else []
     run = subprocess.run(
-        ["geosigns", "-q", "process", str(tour), "-o", str(out), "--format", "json"],
+        ["geosigns", "-q", "process", str(tour), "-o", str(out), "--format", "json", *chosen],
         capture_output=True,
         text=True,
     )
@@ -259,6 +261,7 @@ def main() -> int:
     parser.add_argument("--synthetic", type=int, default=2, help="synthetic routes besides the real rides")
     parser.add_argument("--out", type=Path, default=HERE)
     parser.add_argument("--keep", type=Path, help="keep the tours and their outputs in this folder")
+    parser.add_argument("--model", type=Path, help="detector model (default: the shipped one)")
     parser.add_argument(
         "--rescore", type=Path, help="score the tours a --keep run left in this folder again (no processing)"
     )
@@ -274,7 +277,7 @@ def main() -> int:
                 except GeosignsError as exc:  # a short real ride: as many frames as it lasts
                     print(f"note: {exc}; using 290 frames", file=sys.stderr)
                     simulate_tour(tour, SimulationConfig(**{**cfg.__dict__, "n_frames": 290}), force=True)
-                process_tour(tour, out)
+                process_tour(tour, out, args.model)
             elif not (out / "signs.geojson").exists():
                 print(f"note: {out} has no signs.geojson: left out", file=sys.stderr)
                 continue

@@ -61,6 +61,8 @@ SIGN_COLUMNS = (
     "frames",
 )
 _NO_LINK = 1e6  # "distance" of a pair that must not share a sign
+NESTED_INSIDE = 0.8
+"""A box with this fraction of its area inside another's lies inside it (as ``detect.boxes.PART_INSIDE``)."""
 
 
 @dataclass(frozen=True)
@@ -124,11 +126,29 @@ def compatible_classes(catalogue: Catalogue, classes: tuple[str, ...], symmetric
 
 
 def _box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    inter = _box_intersection(a, b)
+    return inter / (_box_area(a) + _box_area(b) - inter)
+
+
+def _box_intersection(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     w = np.clip(np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]), 0, None)
     h = np.clip(np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]), 0, None)
-    inter = w * h
-    area = lambda z: (z[:, 2] - z[:, 0]) * (z[:, 3] - z[:, 1])  # noqa: E731
-    return inter / (area(a) + area(b) - inter)
+    return w * h
+
+
+def _box_area(z: np.ndarray) -> np.ndarray:
+    return (z[:, 2] - z[:, 0]) * (z[:, 3] - z[:, 1])
+
+
+def _nested(s: _Sightings, i: np.ndarray, j: np.ndarray, compatible: np.ndarray) -> np.ndarray:
+    """Sightings i and j are one sign seen as a composite and its part in one frame: same file, classes
+    a part and its sign, one box inside the other (the pictogram inside DE:244.1, or a DE:244.1 box
+    around a DE:237 with a rim of background)."""
+    inter = _box_intersection(s.box_xyxy[i], s.box_xyxy[j])
+    smaller = np.minimum(_box_area(s.box_xyxy[i]), _box_area(s.box_xyxy[j]))
+    inside = inter > NESTED_INSIDE * np.where(smaller > 0, smaller, np.inf)
+    related = (s.class_code[i] != s.class_code[j]) & compatible[s.class_code[i], s.class_code[j]]
+    return (s.file[i] == s.file[j]) & related & inside
 
 
 def _measurement_var(s: _Sightings, cfg: LocalizeConfig) -> np.ndarray:
@@ -158,7 +178,11 @@ def _pair_distance(
         (s.tour[i] != s.tour[j])
         | ~compatible[s.class_code[i], s.class_code[j]]
         | (angle_diff_deg(s.heading_deg[i], s.heading_deg[j]) > cfg.max_facing_diff_deg)
-        | ((s.file[i] == s.file[j]) & (_box_iou(s.box_xyxy[i], s.box_xyxy[j]) < 0.5))
+        | (
+            (s.file[i] == s.file[j])
+            & (_box_iou(s.box_xyxy[i], s.box_xyxy[j]) < 0.5)
+            & ~_nested(s, i, j, compatible)
+        )
     )
     return np.where(forbidden, _NO_LINK, dist)
 
@@ -440,7 +464,7 @@ def fuse(
     for step in (
         lambda lab, f: absorb_strays(s, lab, {k: fit.xy for k, fit in f.items()}, part_of, cfg),
         lambda lab, f: merge_tours(s, lab, f, compatible, cfg),
-        lambda lab, f: merge_class_flips(s, lab, f, scores, plate, cfg),
+        lambda lab, f: merge_class_flips(s, lab, f, scores, plate, compatible, cfg),
     ):
         moved = step(labels, fits)
         fits, labels = _refit(s, labels, moved, fits, cfg), moved
@@ -520,22 +544,25 @@ def merge_class_flips(
     fits: dict[int, _Fit],
     scores: np.ndarray,
     plate: np.ndarray,
+    compatible: np.ndarray,
     cfg: LocalizeConfig,
 ) -> np.ndarray:
-    """One sign the detector named by two classes (DE:240 in some frames, DE:241-30 in others)
-    becomes one sign; returns new labels.
+    """One sign the detector named by two classes becomes one sign; returns new labels.
 
-    Two main-sign groups of different classes join when their fitted positions are within
-    ``same_post_radius_m``, they face the same way and no frame shows both (two panels on one post
-    are seen together). The sign then takes the class with the highest summed score (``_main_class``).
+    Two main-sign groups of different classes join when they face the same way and either
+    - their fitted positions are within ``same_post_radius_m`` and no frame shows both (DE:240 in some
+      frames, DE:241-30 in others; two panels on one post are seen together), or
+    - a frame shows them as a sign and its part, one box inside the other (:func:`_nested`), and no
+      frame shows them apart: a DE:244.1 box around a DE:237, or the pictogram of a DE:244.1. Their
+      fitted positions may differ (the composite's box gives another distance), their rays do not.
+    The sign then takes the class with the highest summed score (``_main_class``).
     """
     keys = [k for k in sorted(fits) if not plate[s.class_code[labels == k]].all()]
-    if cfg.same_post_radius_m <= 0 or len(keys) < 2:
+    if len(keys) < 2:
         return labels
     members = {k: np.flatnonzero(labels == k) for k in keys}
     code = {k: int(np.bincount(s.class_code[m], weights=scores[m]).argmax()) for k, m in members.items()}
     heading = {k: circular_mean_deg(s.heading_deg[m]) for k, m in members.items()}
-    files = {k: set(s.file[m]) for k, m in members.items()}  # file codes are tour-qualified
     parent = {k: k for k in keys}
 
     def root(k: int) -> int:
@@ -543,17 +570,38 @@ def merge_class_flips(
             k = parent[k]
         return k
 
-    tree = cKDTree(np.array([fits[k].xy for k in keys]))
-    for a, b in sorted(tree.query_pairs(cfg.same_post_radius_m)):
-        i, j = keys[a], keys[b]
-        ri, rj = root(i), root(j)
-        if ri == rj or code[i] == code[j]:
+    def shared_frames(a: list[int], b: list[int]) -> tuple[bool, bool]:
+        """(seen apart in some frame, seen nested in some frame) for two sets of groups."""
+        ia = np.concatenate([members[k] for k in a])
+        ib = np.concatenate([members[k] for k in b])
+        ii, jj = np.repeat(ia, len(ib)), np.tile(ib, len(ia))
+        same = s.file[ii] == s.file[jj]
+        if not same.any():
+            return False, False
+        nested = _nested(s, ii[same], jj[same], compatible)
+        return bool((~nested).any()), bool(nested.any())
+
+    candidates: set[tuple[int, int]] = set()
+    if cfg.same_post_radius_m > 0:
+        tree = cKDTree(np.array([fits[k].xy for k in keys]))
+        candidates |= {(keys[a], keys[b]) for a, b in tree.query_pairs(cfg.same_post_radius_m)}
+    key_set = set(keys)
+    for idx in pd.Series(np.arange(len(labels))).groupby(s.file).indices.values():
+        if len(idx) < 2:
             continue
-        group_i = [k for k in keys if root(k) == ri]
-        group_j = [k for k in keys if root(k) == rj]
-        seen_i = set().union(*(files[k] for k in group_i))
-        seen_j = set().union(*(files[k] for k in group_j))
-        if seen_i & seen_j or angle_diff_deg(heading[i], heading[j]) > cfg.max_facing_diff_deg:
+        ii, jj = (idx[t] for t in np.triu_indices(len(idx), k=1))
+        nested = _nested(s, ii, jj, compatible)
+        for a, b in zip(ii[nested], jj[nested], strict=True):
+            i, j = sorted((int(labels[a]), int(labels[b])))
+            if i != j and i in key_set and j in key_set:
+                candidates.add((i, j))
+    close = {(i, j) for i, j in candidates if np.hypot(*(fits[i].xy - fits[j].xy)) <= cfg.same_post_radius_m}
+    for i, j in sorted(candidates):
+        ri, rj = root(i), root(j)
+        if ri == rj or code[i] == code[j] or angle_diff_deg(heading[i], heading[j]) > cfg.max_facing_diff_deg:
+            continue
+        apart, nested = shared_frames([k for k in keys if root(k) == ri], [k for k in keys if root(k) == rj])
+        if apart or not (nested or (i, j) in close):
             continue
         parent[rj] = ri
     lookup = np.arange(int(labels.max()) + 1)

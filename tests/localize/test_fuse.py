@@ -197,3 +197,22 @@ def test_a_plate_without_its_main_sign_is_not_mapped_unless_asked() -> None:
     assert (obs_out.loc[obs_out["traffic_sign"] == "DE:1022-10", "sign_id"] == -1).all()
     _, every = fuse(obs, CAT, LocalizeConfig(map_lone_plates=True))
     assert sorted(every["traffic_sign"]) == ["DE:1022-10", "DE:240"]
+
+
+def test_a_composite_box_around_its_part_is_the_same_sign() -> None:
+    # every third frame also has a DE:244.1 box around the DE:237 (the sign with a rim of background):
+    # its box is 1.5x larger, so its distance and single-view point differ, but it is the same sign
+    frames, detections, _ = ride([TrueSign("DE:237", 80.0, 4.0)])
+    around = detections.iloc[::3].copy()
+    cx, cy = (around["x1"] + around["x2"]) / 2, (around["y1"] + around["y2"]) / 2
+    half = (around["x2"] - around["x1"]) * 0.75
+    around = around.assign(**{"class": "DE:244.1", "x1": cx - half, "x2": cx + half})
+    around = around.assign(y1=cy - half, y2=cy + half)
+    obs = project_detections(frames, pd.concat([detections, around], ignore_index=True), CAT, CAMERA)
+    _, signs = fuse(obs, CAT, CFG)
+    assert signs["traffic_sign"].tolist() == ["DE:237"]
+    assert signs["n_observations"].item() == detections["file"].nunique()
+    # the same boxes beside each other (not nested) are two signs on one post
+    beside = around.assign(x1=around["x1"] + 3 * half, x2=around["x2"] + 3 * half)
+    obs = project_detections(frames, pd.concat([detections, beside], ignore_index=True), CAT, CAMERA)
+    assert sorted(fuse(obs, CAT, CFG)[1]["traffic_sign"]) == ["DE:237", "DE:244.1"]
