@@ -586,12 +586,14 @@ def merge_class_flips(
         tree = cKDTree(np.array([fits[k].xy for k in keys]))
         candidates |= {(keys[a], keys[b]) for a, b in tree.query_pairs(cfg.same_post_radius_m)}
     key_set = set(keys)
-    for idx in pd.Series(np.arange(len(labels))).groupby(s.file).indices.values():
+    order = np.argsort(s.file, kind="stable")
+    for idx in np.split(order, np.flatnonzero(np.diff(s.file[order])) + 1):  # sightings per frame
         if len(idx) < 2:
             continue
-        ii, jj = (idx[t] for t in np.triu_indices(len(idx), k=1))
-        nested = _nested(s, ii, jj, compatible)
-        for a, b in zip(ii[nested], jj[nested], strict=True):
+        upper, lower = np.triu_indices(len(idx), k=1)
+        ii, jj = idx[upper], idx[lower]
+        in_frame = _nested(s, ii, jj, compatible)
+        for a, b in zip(ii[in_frame], jj[in_frame], strict=True):
             i, j = sorted((int(labels[a]), int(labels[b])))
             if i != j and i in key_set and j in key_set:
                 candidates.add((i, j))
@@ -600,8 +602,8 @@ def merge_class_flips(
         ri, rj = root(i), root(j)
         if ri == rj or code[i] == code[j] or angle_diff_deg(heading[i], heading[j]) > cfg.max_facing_diff_deg:
             continue
-        apart, nested = shared_frames([k for k in keys if root(k) == ri], [k for k in keys if root(k) == rj])
-        if apart or not (nested or (i, j) in close):
+        apart, together = shared_frames([k for k in keys if root(k) == ri], [k for k in keys if root(k) == rj])
+        if apart or not (together or (i, j) in close):
             continue
         parent[rj] = ri
     lookup = np.arange(int(labels.max()) + 1)
