@@ -163,6 +163,15 @@ def _gps_difference_var(s: _Sightings, i: np.ndarray, j: np.ndarray, cfg: Locali
     return (s.gps_sigma_m[i] ** 2 + s.gps_sigma_m[j] ** 2) * (1.0 - rho)
 
 
+def _nested_any(s: _Sightings, idx: np.ndarray, compatible: np.ndarray) -> np.ndarray:
+    """For each sighting in ``idx``: is it nested with another of ``idx`` in its frame (:func:`_nested`)?"""
+    upper, lower = np.triu_indices(len(idx), k=1)
+    pairs = _nested(s, idx[upper], idx[lower], compatible)
+    out = np.zeros(len(idx), dtype=bool)
+    out[upper[pairs]] = out[lower[pairs]] = True
+    return out
+
+
 def _pair_distance(
     s: _Sightings, i: np.ndarray, j: np.ndarray, compatible: np.ndarray, cfg: LocalizeConfig
 ) -> np.ndarray:
@@ -404,8 +413,15 @@ def _cauchy_then_linear(n_robust: int, scale: float) -> Callable[[np.ndarray], n
     return loss
 
 
-def _main_class(codes: list[str], scores: np.ndarray, catalogue: Catalogue) -> str:
-    """Score-weighted vote; a sign's parts count half for it (a DE:240 also fires DE:237 boxes)."""
+def _main_class(codes: list[str], scores: np.ndarray, catalogue: Catalogue, nested: np.ndarray) -> str:
+    """Score-weighted vote; a sign's parts count half for it (a DE:240 also fires DE:237 boxes).
+
+    Sightings ``nested`` with a sign or part of another class in their frame (:func:`_nested`) do not
+    vote while others do: a DE:244.1 box around a DE:237 box is what both a DE:237 (with a rim) and a
+    DE:244.1 (with its pictogram) look like, and the parts bonus lifts the composite's score there."""
+    if (~nested).any():
+        codes = [c for c, n in zip(codes, nested, strict=True) if not n]
+        scores = scores[~nested]
     own = pd.Series(scores).groupby(codes).sum()
     support = {
         c: own[c] + 0.5 * sum(own.get(p, 0.0) for p in (catalogue[c].parts if c in catalogue else ()))
@@ -475,7 +491,9 @@ def fuse(
     for label in range(len(kept)):
         idx = np.flatnonzero(labels == label)
         fit = fits[label]
-        code = _main_class([s.classes[c] for c in s.class_code[idx]], scores[idx], catalogue)
+        code = _main_class(
+            [s.classes[c] for c in s.class_code[idx]], scores[idx], catalogue, _nested_any(s, idx, compatible)
+        )
         groups.append(
             _Group(
                 label=label,

@@ -200,10 +200,11 @@ def test_a_plate_without_its_main_sign_is_not_mapped_unless_asked() -> None:
 
 
 def test_a_composite_box_around_its_part_is_the_same_sign() -> None:
-    # every third frame also has a DE:244.1 box around the DE:237 (the sign with a rim of background):
-    # its box is 1.5x larger, so its distance and single-view point differ, but it is the same sign
+    # every other frame also has a DE:244.1 box around the DE:237 (the sign with a rim of background),
+    # lifted by the parts bonus: its box is 1.5x larger, so its distance and single-view point differ,
+    # but it is the same sign, and the frames that show the DE:237 alone name it
     frames, detections, _ = ride([TrueSign("DE:237", 80.0, 4.0)])
-    around = detections.iloc[::3].copy()
+    around = detections.iloc[::2].copy().assign(score=1.05)
     cx, cy = (around["x1"] + around["x2"]) / 2, (around["y1"] + around["y2"]) / 2
     half = (around["x2"] - around["x1"]) * 0.75
     around = around.assign(**{"class": "DE:244.1", "x1": cx - half, "x2": cx + half})
