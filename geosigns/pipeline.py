@@ -257,7 +257,7 @@ def _fuse_tours(
     ``failed``: tours left out; the fusion is then replaced without ``--force`` once they are fixed."""
     import geopandas as gpd
 
-    from geosigns.localize.fuse import fuse
+    from geosigns.localize.fuse import fuse, fusion_counts
 
     started = time.perf_counter()
     stage_fp = fingerprint(
@@ -287,6 +287,7 @@ def _fuse_tours(
         "tours": len(states),
         "observations": len(observations),
         "signs": len(signs),
+        **fusion_counts(observations, signs),
         "failed_tours": failed,
         "wall_s": round(time.perf_counter() - started, 3),
         "inputs": stage_fp,

@@ -482,7 +482,12 @@ def _run_localize(state: TourState, stage_fp: str) -> Counts:
     state.observations, state.signs = observations, signs
     return Counts(
         len(tour.frames),
-        {"detections": len(detections), "observations": len(observations), "signs": len(signs)},
+        {
+            "detections": len(detections),
+            "observations": len(observations),
+            "signs": len(signs),
+            **localize_stage.fusion_counts(observations, signs),
+        },
     )
 
 

@@ -7,7 +7,7 @@ import pandas as pd
 
 from geosigns.catalogue import Catalogue
 from geosigns.config import LocalizeConfig
-from geosigns.localize.fuse import fuse
+from geosigns.localize.fuse import fuse, fusion_counts
 from geosigns.localize.project import (
     check_detections,
     filter_by_gps_accuracy,
@@ -16,7 +16,7 @@ from geosigns.localize.project import (
 )
 from geosigns.records import Tour
 
-__all__ = ["fuse", "localize", "project_tour"]
+__all__ = ["fuse", "fusion_counts", "localize", "project_tour"]
 
 
 def project_tour(

@@ -556,6 +556,19 @@ def fuse(
     return obs, signs
 
 
+def fusion_counts(observations: gpd.GeoDataFrame, signs: gpd.GeoDataFrame) -> dict[str, int]:
+    """What fusion did, for the stage report: signs seen in one frame, signs whose sightings carried
+    several classes (class flips and composite/part boxes merged into one sign), and observations left
+    unmapped (a weak sign seen once, a plate without its main sign)."""
+    mapped = observations.loc[observations["sign_id"] >= 0]
+    classes = mapped.groupby("sign_id")["traffic_sign"].nunique()
+    return {
+        "signs_seen_once": int((signs["n_observations"] == 1).sum()) if len(signs) else 0,
+        "signs_merged_from_several_classes": int((classes > 1).sum()),
+        "observations_not_mapped": int((observations["sign_id"] < 0).sum()),
+    }
+
+
 def merge_class_flips(
     s: _Sightings,
     labels: np.ndarray,
@@ -620,7 +633,8 @@ def merge_class_flips(
         ri, rj = root(i), root(j)
         if ri == rj or code[i] == code[j] or angle_diff_deg(heading[i], heading[j]) > cfg.max_facing_diff_deg:
             continue
-        apart, together = shared_frames([k for k in keys if root(k) == ri], [k for k in keys if root(k) == rj])
+        group_i, group_j = [k for k in keys if root(k) == ri], [k for k in keys if root(k) == rj]
+        apart, together = shared_frames(group_i, group_j)
         if apart or not (together or (i, j) in close):
             continue
         parent[rj] = ri

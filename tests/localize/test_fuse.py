@@ -6,7 +6,7 @@ from localize_ride import CAMERA, START_LAT, START_LON, TrueSign, ride
 
 from geosigns.catalogue import load_catalogue
 from geosigns.config import LocalizeConfig
-from geosigns.localize.fuse import angle_diff_deg, circular_mean_deg, fuse
+from geosigns.localize.fuse import angle_diff_deg, circular_mean_deg, fuse, fusion_counts
 from geosigns.localize.project import GEOD, geodesic_distance_m, project_detections
 
 CAT = load_catalogue()
@@ -187,6 +187,7 @@ def test_a_weak_sign_seen_in_one_frame_only_is_not_mapped() -> None:
     obs_out, confirmed = fuse(obs, CAT, CFG)
     assert list(confirmed["traffic_sign"]) == ["DE:240"]
     assert (obs_out.loc[obs_out["traffic_sign"] == "DE:267", "sign_id"] == -1).all()
+    assert fusion_counts(obs_out, confirmed)["observations_not_mapped"] == 1
     assert set(obs_out["sign_id"]) == {-1, *confirmed["sign_id"]}
 
 
@@ -210,9 +211,14 @@ def test_a_composite_box_around_its_part_is_the_same_sign() -> None:
     around = around.assign(**{"class": "DE:244.1", "x1": cx - half, "x2": cx + half})
     around = around.assign(y1=cy - half, y2=cy + half)
     obs = project_detections(frames, pd.concat([detections, around], ignore_index=True), CAT, CAMERA)
-    _, signs = fuse(obs, CAT, CFG)
+    obs_out, signs = fuse(obs, CAT, CFG)
     assert signs["traffic_sign"].tolist() == ["DE:237"]
     assert signs["n_observations"].item() == detections["file"].nunique()
+    assert fusion_counts(obs_out, signs) == {
+        "signs_seen_once": 0,
+        "signs_merged_from_several_classes": 1,
+        "observations_not_mapped": 0,
+    }
     # the same boxes beside each other (not nested) are two signs on one post
     beside = around.assign(x1=around["x1"] + 3 * half, x2=around["x2"] + 3 * half)
     obs = project_detections(frames, pd.concat([detections, beside], ignore_index=True), CAT, CAMERA)
