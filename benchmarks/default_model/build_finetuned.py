@@ -14,7 +14,8 @@ together from
 then hard negatives are mined with the model on whole GTSDB training frames and the model trained further;
 the box rules (global NMS overlap, parts bonus, parts suppression) by validation mAP and t_c per class
 by best F1 on validation frames from two renderers: scenes rendered on GTSDB 400-499 and a simulated
-tour (seed 404).
+tour (seed 404), plus the sign-free GTSDB frames 400-499 at full HD (their boxes are false positives
+for t_c; they have no mAP, so the box rules are chosen on the other two).
 The window gate is the baseline model's (it was trained on true sign windows, whatever scores them next).
 
 Evaluated beside the baseline (default: the shipped model) as ``geosigns detect`` runs: rendered test
@@ -60,7 +61,7 @@ from geosigns.train.finetune import (
     gtsrb_canvases,
     train_finetuned,
 )
-from geosigns.train.thresholds import Thresholds, tune_box_rules
+from geosigns.train.thresholds import Thresholds, tune_box_rules, validation_groups
 
 log = logging.getLogger("default_model.finetuned")
 
@@ -102,7 +103,7 @@ def build(
         f"training frame, {len(joint.class_ids)} GTSRB crops for the 43-class head; hard negatives mined on "
         f"{len(mining)} whole training frames; box rules and t_c on {len(validation)} validation "
         f"frames (rendered scenes on GTSDB {dm.VAL_FRAMES.start}-{dm.VAL_FRAMES.stop - 1} and a simulated "
-        "tour)"
+        "tour, and sign-free frames at full HD)"
     )
     recipe = FinetuneRecipe(
         finetune=FinetuneConfig(epochs=args.epochs, seed=dm.SEED, n_threads=args.threads),
@@ -122,6 +123,11 @@ def build(
     return model
 
 
+def validation_summary(validation: list[LabelledImage]) -> dict[str, int]:
+    """Validation frames per source (the groups the box rules are chosen on)."""
+    return {name: len(rows) for name, rows in validation_groups(validation).items()}
+
+
 def retune(
     model: DetectorModel, catalogue: Catalogue, validation: list[LabelledImage], command: str
 ) -> DetectorModel:
@@ -135,6 +141,7 @@ def retune(
                 "finetune": record,
                 "metrics": {"validation": {"map": round(thresholds.mean_ap, 4)}},
                 "retuned": {
+                    "validation": validation_summary(validation),
                     "command": command,
                     "git_revision": git_revision(),
                     "from": str(model.provenance.get("command")),
@@ -160,6 +167,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--val-scenes", type=int, default=40)
     parser.add_argument(
         "--val-tour-frames", type=int, default=60, help="validation frames of a simulated tour"
+    )
+    parser.add_argument(
+        "--val-sign-free",
+        type=int,
+        default=40,
+        help="sign-free GTSDB validation frames (400-499, full HD): their boxes are false positives for t_c",
     )
     parser.add_argument("--test-scenes", type=int, default=60)
     parser.add_argument("--sign-free", type=int, default=25, help="sign-free full-HD frames to score")
@@ -201,6 +214,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     val_bg = synth.gtsdb_backgrounds(SHARED.gtsdb, SHARED.split(dm.VAL_FRAMES, args.val_scenes))
     validation = dm.eval_scenes(val_bg, catalogue, dm.VALIDATION_SEED, work / "val", SHARED)
     validation += dm.simulated_frames(work, args.val_tour_frames, VALIDATION_TOUR_SEEDS)
+    # most frames of a ride show no sign: without such frames the best F1 ignores their false boxes
+    validation += dm.sign_free_frames(SHARED, dm.VAL_FRAMES, FULL_HD)[: args.val_sign_free]
     if args.retune is not None:
         model = retune(load_model(args.retune), catalogue, validation, command)
     else:
