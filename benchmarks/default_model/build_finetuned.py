@@ -131,8 +131,10 @@ def validation_summary(validation: list[LabelledImage]) -> dict[str, int]:
 def retune(
     model: DetectorModel, catalogue: Catalogue, validation: list[LabelledImage], command: str
 ) -> DetectorModel:
-    """The network of an earlier build with the current catalogue (its parts) and box rules re-tuned."""
-    tuned, thresholds, rules = tune_box_rules(model.with_net(catalogue=catalogue), validation)
+    """The network of an earlier build with the current catalogue (its parts) and pyramid (``dm.SCALES``),
+    and the box rules re-tuned."""
+    current = model.with_net(catalogue=catalogue, scales=dm.SCALES)
+    tuned, thresholds, rules = tune_box_rules(current, validation)
     record = {**tuned.provenance.get("finetune", {}), "thresholds": thresholds.record(), "box_rules": rules}
     return tuned.with_net(
         provenance=finite(
@@ -185,8 +187,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--retune",
         type=Path,
         default=None,
-        help="a model built by this script: keep its network, take the current catalogue and re-tune "
-        "the box rules (NMS overlap, t_c) on the validation scenes, then evaluate (no training)",
+        help="a model built by this script: keep its network, take the current catalogue and pyramid and "
+        "re-tune the box rules (NMS overlap, parts bonus/suppression, t_c) on validation, then evaluate "
+        "(no training)",
     )
     parser.add_argument("--no-baseline", action="store_true", help="score the new model only")
     parser.add_argument("--ship", action="store_true", help="also write the model to geosigns/data/models")

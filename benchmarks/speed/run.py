@@ -85,8 +85,8 @@ def step_times(model_path: Path | None, frames: list[Path], gate: bool = True) -
         timings["boxes_found"] = len(boxes)
         per_frame.append(timings)
     keys = [k for k in (*STEPS, "total") if any(k in t for t in per_frame)]
-    scales = model_scales(model, cfg)
     height, width = images[0].shape[:2]
+    scales = model_scales(model, cfg, width)
     windows = sum(output_size(round(height * s)) * output_size(round(width * s)) for s in scales)
     return {
         "model": "shipped" if model_path is None else str(model_path.relative_to(REPO)),

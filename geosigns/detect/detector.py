@@ -21,9 +21,13 @@ from geosigns.records import DETECTION_COLUMNS
 log = logging.getLogger(__name__)
 
 
-def model_scales(model: DetectorModel, cfg: DetectConfig) -> list[float]:
-    """The image pyramid: the config's values where set, else the model's."""
+def model_scales(model: DetectorModel, cfg: DetectConfig, width_px: int | None = None) -> list[float]:
+    """The image pyramid for an image ``width_px`` wide: the config's values where set, else the model's
+    (whose first scale drops for images wider than its ``max_width_px``)."""
     first = model.scales.first_scale if cfg.first_scale is None else cfg.first_scale
+    limit = model.scales.max_width_px
+    if cfg.first_scale is None and limit is not None and width_px is not None and width_px > limit:
+        first *= limit / width_px
     n = model.scales.n_scales if cfg.n_scales is None else cfg.n_scales
     factor = model.scales.factor if cfg.scale_factor is None else cfg.scale_factor
     return scale_factors(first, n, factor)
@@ -47,7 +51,8 @@ def candidate_boxes(
 ) -> Boxes:
     """Every window of one uint8 RGB image scoring at least t_min for a sign class, before any NMS."""
     floor = Floor(cfg.t_min, tuple(model.sign_columns))
-    maps = probability_maps(model.net, image_rgb, model_scales(model, cfg), timings, floor, cfg.gate)
+    scales = model_scales(model, cfg, image_rgb.shape[1])
+    maps = probability_maps(model.net, image_rgb, scales, timings, floor, cfg.gate)
     return candidates(maps, model.sign_columns, cfg.t_min)
 
 

@@ -48,6 +48,12 @@ class ScaleConfig:
     first_scale: float = 1.0
     n_scales: int = 8
     factor: float = 1.3
+    max_width_px: int | None = None
+    """Images wider than this start the pyramid lower, at first_scale × max_width_px / width: the
+    smallest box then covers the same share of the view, so a wide frame is not searched for signs
+    farther away than a narrow one (a 15 px box in a 60° full-HD frame is a sign 66 m off, beyond
+    ``[localize] max_distance_m``; upscaled 1.6×, such frames gave most false boxes). None: the same
+    pyramid for every size (model files before it)."""
 
 
 @dataclass(frozen=True)

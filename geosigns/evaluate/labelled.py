@@ -130,13 +130,12 @@ def detect_variants(
     unknown = [v for v in wanted if v not in available]
     if unknown:
         raise ValueError(f"the model cannot combine as {unknown}; it offers {available}")
-    scales = model_scales(model, cfg)
     background = model.classes.index(BACKGROUND) if BACKGROUND in model.classes else 0
     out: dict[str, list[bx.Boxes]] = {v: [] for v in wanted}
     for image in images:
         rgb = image.rgb()
         maps: dict[str, list[ScaleMap]] = {v: [] for v in wanted}
-        for scale in scales:
+        for scale in model_scales(model, cfg, rgb.shape[1]):
             scaled = resize_image(rgb, scale)
             if min(scaled.shape[:2]) < PATCH_PX:
                 continue

@@ -49,9 +49,11 @@ TEST_FRAMES = range(500, 600)
 EVAL_CROP_PX = (680, 400)
 """Validation/test scenes and mining frames are a random 680×400 part (a quarter) of a GTSDB frame."""
 SIGNS_PER_SCENE = (2, 4)
-SCALES = ScaleConfig(first_scale=1.6, n_scales=8, factor=1.3)
+SCALES = ScaleConfig(first_scale=1.6, n_scales=8, factor=1.3, max_width_px=1360)
 """The shipped pyramid: windows of 20–125 px, i.e. sign boxes of 15–94 px, so that the 11–30 px signs of
-phone frames (960×540 sample tours) are found, up to signs of about 130 px (matched at IoU > 0.5)."""
+phone frames (960×540 sample tours) are found, up to signs of about 130 px (matched at IoU > 0.5). For
+frames wider than GTSDB's 1,360 px (the frames it was validated on) it starts lower in proportion: in
+full HD, boxes from 21 px (a sign 47 m off at 60°), as far as a 1,280 px frame sees with 15 px."""
 GTSDB_DETECT = DetectConfig(first_scale=1.0)
 """Real GTSDB frames (1360×800, signs 16–128 px) are scanned with the paper's pyramid from scale 1."""
 SYNTH = synth.SynthConfig(sign_width_px=(11.0, 110.0))

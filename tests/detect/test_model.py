@@ -166,3 +166,24 @@ def test_a_loaded_model_does_not_change_when_its_file_is_overwritten_in_place(tm
     columns = features.T.reshape(model.feature_dim, -1, 1)
     with torch.no_grad():
         assert torch.equal(model.net.classify_features(columns), loaded.net.classify_features(columns))
+
+
+def test_a_wide_image_starts_the_pyramid_lower_so_the_smallest_box_covers_the_same_view(
+    tmp_path: Path,
+) -> None:
+    from dataclasses import replace
+
+    from geosigns.config import DetectConfig
+    from geosigns.detect.detector import model_scales
+    from geosigns.detect.model import ScaleConfig
+
+    model = trained_model().with_net(scales=ScaleConfig(first_scale=1.6, n_scales=3, max_width_px=1360))
+    assert model_scales(model, DetectConfig(), 1280) == pytest.approx([1.6, 1.6 / 1.3, 1.6 / 1.3**2])
+    wide = model_scales(model, DetectConfig(), 1920)
+    assert wide[0] == pytest.approx(1.6 * 1360 / 1920) and len(wide) == 3
+    # a pyramid set in the config is taken as it is; models without the limit use one for every size
+    assert model_scales(model, DetectConfig(first_scale=1.0), 1920)[0] == pytest.approx(1.0)
+    plain = model.with_net(scales=replace(model.scales, max_width_px=None))
+    assert model_scales(plain, DetectConfig(), 1920)[0] == pytest.approx(1.6)
+    loaded = load_model(save_model(model, tmp_path / "m"))
+    assert loaded.scales.max_width_px == 1360
