@@ -212,8 +212,11 @@ class LocalizeConfig(_Validated):
     # (benchmarks/localization)
     # None: the tour's mean accuracy, as in the paper; > 0
     max_gps_accuracy_m: float | None = field(default=None, metadata=allowed(gt=0))
-    # farther sightings (boxes of a few pixels) are dropped; > 0 (inf: none)
-    max_distance_m: float = field(default=60.0, metadata=allowed(gt=0))
+    # farther sightings are dropped: the shipped detector's smallest box (15 px in a 1280-px 60° frame, 21
+    # px in full HD) is a sign 44-47 m off, and a farther sign gets that box too, too large, so it is placed
+    # too near and makes a duplicate; 60 -> 40 m: precision of fused signs 0.814 -> 0.873, recall 0.986 ->
+    # 0.972 (benchmarks/tours, re-fused); > 0 (inf: none)
+    max_distance_m: float = field(default=40.0, metadata=allowed(gt=0))
     default_gps_accuracy_m: float = field(default=5.0, metadata=allowed(gt=0))  # where a fix has none; > 0
     # heading error of one sighting (GPS course: ~3° at 5 m/s); > 0
     bearing_sigma_deg: float = field(default=3.0, metadata=allowed(gt=0))

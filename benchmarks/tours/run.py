@@ -235,6 +235,14 @@ def process_tour(tour: Path, out: Path, model: Path | None = None) -> tuple[dict
     return json.loads(run.stdout)["tours"][tour.name], wall_s
 
 
+def relocalize(tour: Path, out: Path) -> None:
+    """``geosigns localize`` on a processed tour's detections, replacing its observations and signs."""
+    cmd = ["geosigns", "-q", "localize", str(tour), "--detections", str(out / "detections.csv")]
+    run = subprocess.run([*cmd, "-o", str(out), "--force"], capture_output=True, text=True)
+    if run.returncode != 0:
+        raise SystemExit(f"geosigns localize {tour} failed:\n{run.stderr}")
+
+
 def entry(name: str, tour: Path, out: Path) -> dict[str, Any]:
     """One tour's row, from its folders (``process`` has run)."""
     reports = {p.stem: json.loads(p.read_text()) for p in (out / "reports").glob("*.json")}
@@ -263,6 +271,12 @@ def main() -> int:
     parser.add_argument("--keep", type=Path, help="keep the tours and their outputs in this folder")
     parser.add_argument("--model", type=Path, help="detector model (default: the shipped one)")
     parser.add_argument(
+        "--relocalize",
+        action="store_true",
+        help="with --rescore: map the kept detections again first (`geosigns localize --force`, today's "
+        "defaults), e.g. after a localize change",
+    )
+    parser.add_argument(
         "--rescore", type=Path, help="score the tours a --keep run left in this folder again (no processing)"
     )
     args = parser.parse_args()
@@ -281,6 +295,8 @@ def main() -> int:
             elif not (out / "signs.geojson").exists():
                 print(f"note: {out} has no signs.geojson: left out", file=sys.stderr)
                 continue
+            elif args.relocalize:
+                relocalize(tour, out)
             tours.append(entry(name, tour, out))
             row = tours[-1]
             print(f"{name}: recall {row['recall']}, precision {row['precision']}", file=sys.stderr)
