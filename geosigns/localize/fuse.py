@@ -4,11 +4,12 @@
    centred on the data): two sightings may belong to one sign when their classes are equal or one is
    a part of the other (the bicycle of DE:237 inside DE:240), the cameras looked the same way, they are
    not two separate boxes of one frame (a part's box nested in its sign's is not separate), and their
-   single-view points are within ``cluster_gate`` standard deviations. The deviation combines the distance and bearing errors of both sightings with
-   the GPS error *difference* between them: near zero for frames a second apart (correlated
-   Gauss–Markov error). Complete-linkage clustering inside each connected group keeps every pair of
-   a sign's sightings mutually consistent; tiny groups then join the sign their rays point at or
-   whose track they interrupt; signs of different tours are matched afterwards on fitted positions.
+   single-view points are within ``cluster_gate`` standard deviations. The deviation combines the
+   distance and bearing errors of both sightings with the GPS error *difference* between them: near
+   zero for frames a second apart (correlated Gauss–Markov error). Complete-linkage clustering inside
+   each connected group keeps every pair of a sign's sightings mutually consistent; tiny groups then
+   join the sign their rays point at or whose track they interrupt; signs of different tours are
+   matched afterwards on fitted positions.
 2. **Position.** Each group is a small robust least-squares problem (Cauchy loss): the sign position
    plus one GPS offset per *pass* (a tour's sightings with no gap longer than the correlation time),
    with the offsets tied to zero by the reported accuracy. Residuals are each ray's perpendicular
