@@ -121,7 +121,7 @@ _SUMMARY_KEYS = {
     "ingest": ("frames", "gps_fixes"),
     "filter": ("frames", "kept"),
     "detect": ("frames", "detections", "frames_from_cache"),
-    "localize": ("observations", "signs"),
+    "localize": ("observations", "signs", "signs_seen_once", "signs_merged_from_several_classes"),
     "export": ("files",),
 }
 
