@@ -51,12 +51,7 @@ def sources(work: Path, codes: Sequence[str]) -> dict[str, list[LabelledImage]]:
 def select(
     c: bx.Boxes, parts: dict[str, tuple[str, ...]], overlap: float, suppress: bool, bonus: bool
 ) -> bx.Boxes:
-    boxes = bx.nms_per_class(c, 0.5)
-    if bonus:
-        boxes = bx.add_part_bonus(boxes, parts)
-    if suppress:
-        boxes = bx.suppress_parts(boxes, parts)
-    return bx.nms(boxes, overlap)
+    return bx.select_boxes(c, parts, 0.5, overlap, None, part_suppression=suppress, part_bonus=bonus)
 
 
 def false_box_kinds(
@@ -117,7 +112,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 rules.append(row)
     own = {
         name: false_box_kinds(
-            [select(c, parts, model.nms_iou, model.part_suppression, True) for c in cands[name]],
+            [select(c, parts, model.nms_iou, model.part_suppression, model.part_bonus) for c in cands[name]],
             [im.truth for im in sets[name]],
             model.thresholds,
             parts,
@@ -128,7 +123,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         "command": "python benchmarks/default_model/box_rules.py "
         + " ".join(argv if argv is not None else sys.argv[1:]),
         "git_revision": git_revision(),
-        "model": {"nms_iou": model.nms_iou, "part_suppression": model.part_suppression},
+        "model": {
+            "nms_iou": model.nms_iou,
+            "part_suppression": model.part_suppression,
+            "part_bonus": model.part_bonus,
+        },
         "sets": {
             name: {"images": len(v), "boxes": int(sum(len(i.truth) for i in v))} for name, v in sets.items()
         },
@@ -141,7 +140,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "# Box rules on every source (benchmarks/default_model/box_rules.py)",
         "",
         f"`{report['command']}` at {report['git_revision'][:10]}; the shipped model's rules: global NMS "
-        f"{model.nms_iou}, parts suppression {model.part_suppression}, parts bonus on (chosen on the two "
+        f"{model.nms_iou}, parts suppression {model.part_suppression}, parts bonus {model.part_bonus} "
+        "(chosen on the two "
         "validation sources by their mean mAP). mAP with t_c tuned on each set itself (compares rules; "
         "not a test figure).",
         "",
