@@ -17,6 +17,7 @@ Reads ../shared (skips with a message when missing) and the datasets build_finet
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 from collections.abc import Sequence
@@ -100,16 +101,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     sets = sources(args.work, codes)
     cands = {name: detect_candidates(model, images, DetectConfig()) for name, images in sets.items()}
     rules: list[dict[str, Any]] = []
-    for bonus in (True, False):
-        for suppress in (False, True):
-            for overlap in NMS_CHOICES:
-                row: dict[str, Any] = {"nms_iou": overlap, "part_suppression": suppress, "part_bonus": bonus}
-                for name, images in sets.items():
-                    truths = [im.truth for im in images]
-                    present = sorted({str(c) for t in truths for c in t.labels})
-                    found = [select(c, parts, overlap, suppress, bonus) for c in cands[name]]
-                    row[name] = round(tune_on_detections(found, truths, present).mean_ap, 4)
-                rules.append(row)
+    for bonus, suppress, overlap in itertools.product((True, False), (False, True), NMS_CHOICES):
+        row: dict[str, Any] = {"nms_iou": overlap, "part_suppression": suppress, "part_bonus": bonus}
+        for name, images in sets.items():
+            truths = [im.truth for im in images]
+            present = sorted({str(c) for t in truths for c in t.labels})
+            found = [select(c, parts, overlap, suppress, bonus) for c in cands[name]]
+            row[name] = round(tune_on_detections(found, truths, present).mean_ap, 4)
+        rules.append(row)
     own = {
         name: false_box_kinds(
             [select(c, parts, model.nms_iou, model.part_suppression, model.part_bonus) for c in cands[name]],

@@ -55,6 +55,11 @@ class ScaleConfig:
     ``[localize] max_distance_m``; upscaled 1.6×, such frames gave most false boxes). None: the same
     pyramid for every size (model files before it)."""
 
+    def __post_init__(self) -> None:
+        width = self.max_width_px
+        if width is not None and (isinstance(width, bool) or not isinstance(width, int) or width <= 0):
+            raise ValueError(f"scales.max_width_px must be a positive number of pixels, not {width!r}")
+
 
 @dataclass(frozen=True)
 class DetectorModel:

@@ -164,13 +164,15 @@ def _gps_difference_var(s: _Sightings, i: np.ndarray, j: np.ndarray, cfg: Locali
     return (s.gps_sigma_m[i] ** 2 + s.gps_sigma_m[j] ** 2) * (1.0 - rho)
 
 
-def _nested_any(s: _Sightings, idx: np.ndarray, compatible: np.ndarray) -> np.ndarray:
-    """For each sighting in ``idx``: is it nested with another of ``idx`` in its frame (:func:`_nested`)?"""
-    upper, lower = np.triu_indices(len(idx), k=1)
-    pairs = _nested(s, idx[upper], idx[lower], compatible)
-    out = np.zeros(len(idx), dtype=bool)
-    out[upper[pairs]] = out[lower[pairs]] = True
-    return out
+def _nested_pairs(s: _Sightings, compatible: np.ndarray) -> np.ndarray:
+    """(P, 2) indices of the sighting pairs nested in their frame (:func:`_nested`), found frame by frame."""
+    order = np.argsort(s.file, kind="stable")
+    found = []
+    for idx in np.split(order, np.flatnonzero(np.diff(s.file[order])) + 1):
+        upper, lower = np.triu_indices(len(idx), k=1)
+        ii, jj = idx[upper], idx[lower]
+        found.append(np.column_stack([ii, jj])[_nested(s, ii, jj, compatible)])
+    return np.concatenate(found) if found else np.zeros((0, 2), dtype=int)
 
 
 def _pair_distance(
@@ -478,10 +480,11 @@ def fuse(
     part_of = compatible_classes(catalogue, s.classes, symmetric=False)
     scores = obs["score"].to_numpy(dtype=float)
     plate = np.array([c in catalogue and catalogue[c].kind == "plate" for c in s.classes], dtype=bool)
+    nested_pairs = _nested_pairs(s, compatible)
     for step in (
         lambda lab, f: absorb_strays(s, lab, {k: fit.xy for k, fit in f.items()}, part_of, cfg),
         lambda lab, f: merge_tours(s, lab, f, compatible, cfg),
-        lambda lab, f: merge_class_flips(s, lab, f, scores, plate, compatible, cfg),
+        lambda lab, f: merge_class_flips(s, lab, f, scores, plate, compatible, nested_pairs, cfg),
     ):
         moved = step(labels, fits)
         fits, labels = _refit(s, labels, moved, fits, cfg), moved
@@ -492,9 +495,9 @@ def fuse(
     for label in range(len(kept)):
         idx = np.flatnonzero(labels == label)
         fit = fits[label]
-        code = _main_class(
-            [s.classes[c] for c in s.class_code[idx]], scores[idx], catalogue, _nested_any(s, idx, compatible)
-        )
+        inside = (labels[nested_pairs[:, 0]] == label) & (labels[nested_pairs[:, 1]] == label)
+        nested = np.isin(idx, nested_pairs[inside])
+        code = _main_class([s.classes[c] for c in s.class_code[idx]], scores[idx], catalogue, nested)
         groups.append(
             _Group(
                 label=label,
@@ -577,6 +580,7 @@ def merge_class_flips(
     scores: np.ndarray,
     plate: np.ndarray,
     compatible: np.ndarray,
+    nested_pairs: np.ndarray,
     cfg: LocalizeConfig,
 ) -> np.ndarray:
     """One sign the detector named by two classes becomes one sign; returns new labels.
@@ -613,23 +617,13 @@ def merge_class_flips(
         nested = _nested(s, ii[same], jj[same], compatible)
         return bool((~nested).any()), bool(nested.any())
 
-    candidates: set[tuple[int, int]] = set()
+    close: set[tuple[int, int]] = set()
     if cfg.same_post_radius_m > 0:
         tree = cKDTree(np.array([fits[k].xy for k in keys]))
-        candidates |= {(keys[a], keys[b]) for a, b in tree.query_pairs(cfg.same_post_radius_m)}
+        close = {(keys[a], keys[b]) for a, b in tree.query_pairs(cfg.same_post_radius_m)}
     key_set = set(keys)
-    order = np.argsort(s.file, kind="stable")
-    for idx in np.split(order, np.flatnonzero(np.diff(s.file[order])) + 1):  # sightings per frame
-        if len(idx) < 2:
-            continue
-        upper, lower = np.triu_indices(len(idx), k=1)
-        ii, jj = idx[upper], idx[lower]
-        in_frame = _nested(s, ii, jj, compatible)
-        for a, b in zip(ii[in_frame], jj[in_frame], strict=True):
-            i, j = sorted((int(labels[a]), int(labels[b])))
-            if i != j and i in key_set and j in key_set:
-                candidates.add((i, j))
-    close = {(i, j) for i, j in candidates if np.hypot(*(fits[i].xy - fits[j].xy)) <= cfg.same_post_radius_m}
+    nested_groups = {tuple(sorted(map(int, labels[pair]))) for pair in nested_pairs}
+    candidates = close | {(i, j) for i, j in nested_groups if i != j and i in key_set and j in key_set}
     for i, j in sorted(candidates):
         ri, rj = root(i), root(j)
         if ri == rj or code[i] == code[j] or angle_diff_deg(heading[i], heading[j]) > cfg.max_facing_diff_deg:

@@ -13,6 +13,7 @@ would get t_c = inf and never be reported; it gets the median of the other class
 
 from __future__ import annotations
 
+import itertools
 import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -192,25 +193,21 @@ def tune_box_rules(
     groups = validation_groups(validation)
     tried: dict[str, dict[str, float]] = {}
     best: tuple[float, float, bool, bool] | None = None
-    for bonus in (True, False):
-        for suppression in (False, True):
-            for overlap in nms_choices:
-                rules = model.with_net(part_suppression=suppression, part_bonus=bonus)
-                boxes = [select(rules, replace(cfg, nms_iou=overlap), c, False) for c in found]
-                per_group = {
-                    name: tune_on_detections(
-                        [boxes[i] for i in rows], [truths[i] for i in rows], codes
-                    ).mean_ap
-                    for name, rows in groups.items()
-                }
-                scored = [v for v in per_group.values() if np.isfinite(v)]
-                mean = float(np.mean(scored)) if scored else float("nan")
-                tried[f"nms_iou={overlap}, part_bonus={bonus}, part_suppression={suppression}"] = {
-                    **{k: round(v, 4) for k, v in per_group.items()},
-                    "mean": round(mean, 4),
-                }
-                if best is None or mean > best[0]:
-                    best = (mean, overlap, bonus, suppression)
+    for bonus, suppression, overlap in itertools.product((True, False), (False, True), nms_choices):
+        rules = model.with_net(part_suppression=suppression, part_bonus=bonus)
+        boxes = [select(rules, replace(cfg, nms_iou=overlap), c, False) for c in found]
+        per_group = {
+            name: tune_on_detections([boxes[i] for i in rows], [truths[i] for i in rows], codes).mean_ap
+            for name, rows in groups.items()
+        }
+        scored = [v for v in per_group.values() if np.isfinite(v)]
+        mean = float(np.mean(scored)) if scored else float("nan")
+        tried[f"nms_iou={overlap}, part_bonus={bonus}, part_suppression={suppression}"] = {
+            **{k: round(v, 4) for k, v in per_group.items()},
+            "mean": round(mean, 4),
+        }
+        if best is None or mean > best[0]:
+            best = (mean, overlap, bonus, suppression)
     assert best is not None
     _, overlap, bonus, suppression = best
     tuned = model.with_net(nms_iou=overlap, part_bonus=bonus, part_suppression=suppression)

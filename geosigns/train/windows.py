@@ -15,6 +15,7 @@ not fire DE:244.1 — and its pictogram (×0.5–0.7 inside) — so that a DE:24
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -31,13 +32,24 @@ SHIFT_JITTER = 0.07
 NEAR_MISS_IOU = 0.5
 """A near-miss window's box overlaps every sign's by less than this: detections are matched at IoU > 0.5,
 so a box from a near miss is a false box; positives (:func:`box_windows`) overlap by more than 0.6."""
+
+
+class NearMiss(NamedTuple):
+    """One kind of near miss: how often, its side as a multiple of the sign window's, and its centre
+    shift as a fraction of its side (on either side of the centre when ``either_side``)."""
+
+    odds: float
+    size: tuple[float, float]
+    shift: tuple[float, float]
+    either_side: bool = False
+
+
 NEAR_MISS_KINDS = (
-    # (probability, size range, centre shift range as a fraction of the side, shift sign random)
-    (0.25, (1.8, 3.2), (-0.15, 0.15)),  # much larger: the sign small in its middle
-    (0.15, (0.35, 0.6), (-0.3, 0.3)),  # a part of the sign
-    (0.2, (0.7, 1.4), (0.4, 0.8)),  # half beside it
-    (0.2, (1.45, 1.8), (-0.08, 0.08)),  # the sign with a rim of surroundings (a composite around it)
-    (0.2, (0.5, 0.7), (-0.15, 0.15)),  # its pictogram, inside it
+    NearMiss(0.25, (1.8, 3.2), (-0.15, 0.15)),  # much larger: the sign small in its middle
+    NearMiss(0.15, (0.35, 0.6), (-0.3, 0.3)),  # a part of the sign
+    NearMiss(0.2, (0.7, 1.4), (0.4, 0.8), either_side=True),  # half beside it
+    NearMiss(0.2, (1.45, 1.8), (-0.08, 0.08)),  # the sign with a rim of surroundings (a composite around it)
+    NearMiss(0.2, (0.5, 0.7), (-0.15, 0.15)),  # its pictogram, inside it
 )
 
 Window = tuple[float, float, float, float]
@@ -72,15 +84,14 @@ def near_miss_windows(
     of the kinds in :data:`NEAR_MISS_KINDS`."""
     base = sign_window(box_xyxy)
     boxes = np.asarray(all_boxes, dtype=np.float64).reshape(-1, 4)
-    odds = np.array([k[0] for k in NEAR_MISS_KINDS])
+    odds = np.array([k.odds for k in NEAR_MISS_KINDS])
     out: list[Window] = []
     for _ in range(n * attempts):
         if len(out) == n:
             break
-        kind = int(rng.choice(len(NEAR_MISS_KINDS), p=odds / odds.sum()))
-        _, (lo, hi), (s_lo, s_hi) = NEAR_MISS_KINDS[kind]
-        size, shift = float(rng.uniform(lo, hi)), rng.uniform(s_lo, s_hi, 2)
-        if kind == 2:  # beside: off centre in both directions, either side
+        kind = NEAR_MISS_KINDS[int(rng.choice(len(NEAR_MISS_KINDS), p=odds / odds.sum()))]
+        size, shift = float(rng.uniform(*kind.size)), rng.uniform(*kind.shift, 2)
+        if kind.either_side:
             shift = shift * rng.choice([-1, 1], 2)
         window = _jittered(base, size, float(shift[0]), float(shift[1]))
         if len(boxes) and iou_matrix(window_box(window)[None], boxes).max() >= NEAR_MISS_IOU:

@@ -131,6 +131,21 @@ def test_damaged_model_is_reported(tmp_path: Path) -> None:
         load_model(tmp_path / "m")
 
 
+@pytest.mark.parametrize("width", ['"wide"', "-1", "true"])
+def test_a_bad_wide_frame_limit_in_a_model_file_is_reported(tmp_path: Path, width: str) -> None:
+    target = save_model(trained_model(), tmp_path / "m")
+    from safetensors import safe_open
+
+    with safe_open(str(target), framework="pt") as handle:
+        meta = handle.metadata()
+        tensors = {k: handle.get_tensor(k) for k in handle.keys()}  # noqa: SIM118
+    assert '"max_width_px": null' in meta["model"]
+    meta["model"] = meta["model"].replace('"max_width_px": null', f'"max_width_px": {width}')
+    save_file(tensors, str(target), metadata=meta)
+    with pytest.raises(ModelFileError, match="max_width_px must be a positive number of pixels"):
+        load_model(tmp_path / "m")
+
+
 def test_model_whose_forest_reads_other_features_than_its_layers_give_is_refused(tmp_path: Path) -> None:
     target = save_model(trained_model(colour=True), tmp_path / "m")
     from safetensors import safe_open
