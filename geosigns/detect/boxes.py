@@ -14,6 +14,14 @@ about 0.6× the sign's size whose IoU with the sign's box (≈ 0.35) is below an
 So a box of a part class lying mostly (PART_INSIDE) inside a box of a class that lists it as a part, and
 scoring no higher, is dropped: it is that sign's pictogram, not a sign of its own. A part scoring higher
 than its container is kept (a real 237 beside a weak 240 false box).
+
+Box voting (Gidaris & Komodakis 2015; ours, a model stores whether it is on): a window's box can only take
+the pyramid's sizes (steps of 1.3) and the stride's positions, so a kept box may be up to ±14 % off the
+sign's size — and localization turns box size into distance. Each kept box becomes the score-weighted mean,
+in centre and log side, of the candidates of its class that overlap it by at least ``VOTE_IOU`` (its own
+and the neighbouring scale's windows on the same sign). Then every box may be scaled about its centre by
+the model's ``box_scale``, the median true / detected side on validation (what the windows' crop
+convention leaves as a bias).
 """
 
 from __future__ import annotations
@@ -31,6 +39,9 @@ PART_IOU = 0.2
 PART_BONUS = 0.2
 PART_INSIDE = 0.8
 """A part box lies inside its sign's box when this fraction of its area does."""
+VOTE_IOU = 0.4
+"""Candidates that vote on a kept box overlap it by at least this: the windows one pyramid step larger or
+smaller on the same centre overlap by 1 / 1.3² = 0.59, two steps by 0.35."""
 
 
 @dataclass(frozen=True)
@@ -144,6 +155,34 @@ def suppress_parts(boxes: Boxes, parts: Mapping[str, Sequence[str]]) -> Boxes:
     return boxes.take(np.flatnonzero(~drop))
 
 
+def vote_boxes(kept: Boxes, candidate_boxes: Boxes, iou: float = VOTE_IOU) -> Boxes:
+    """Each kept box as the score-weighted mean (centre, log side) of its class's candidates overlapping it
+    by at least ``iou``; scores and labels stay."""
+    if len(kept) == 0 or len(candidate_boxes) == 0:
+        return kept
+    overlaps = iou_matrix(kept.xyxy, candidate_boxes.xyxy)
+    centres = (candidate_boxes.xyxy[:, :2] + candidate_boxes.xyxy[:, 2:]) / 2
+    log_sides = np.log(np.maximum(candidate_boxes.xyxy[:, 2:] - candidate_boxes.xyxy[:, :2], 1e-6))
+    xyxy = kept.xyxy.copy()
+    for i, code in enumerate(kept.labels):
+        voters = np.flatnonzero((candidate_boxes.labels == code) & (overlaps[i] >= iou))
+        if len(voters) == 0:  # a box that is not one of the candidates (a caller's own)
+            continue
+        w = candidate_boxes.scores[voters] / candidate_boxes.scores[voters].sum()
+        centre, side = w @ centres[voters], np.exp(w @ log_sides[voters])
+        xyxy[i] = np.concatenate([centre - side / 2, centre + side / 2])
+    return Boxes(xyxy, kept.scores, kept.labels)
+
+
+def scale_boxes(boxes: Boxes, factor: float) -> Boxes:
+    """Every box scaled about its centre by ``factor``."""
+    if factor == 1.0 or len(boxes) == 0:
+        return boxes
+    centre = (boxes.xyxy[:, :2] + boxes.xyxy[:, 2:]) / 2
+    half = (boxes.xyxy[:, 2:] - boxes.xyxy[:, :2]) * factor / 2
+    return Boxes(np.concatenate([centre - half, centre + half], axis=1), boxes.scores, boxes.labels)
+
+
 def select_boxes(
     candidate_boxes: Boxes,
     parts: Mapping[str, Sequence[str]],
@@ -152,14 +191,20 @@ def select_boxes(
     thresholds: Mapping[str, float] | None = None,
     part_suppression: bool = False,
     part_bonus: bool = True,
+    box_voting: bool = False,
+    box_scale: float = 1.0,
 ) -> Boxes:
-    """Per-class NMS, [parts bonus,] [parts suppression,] global NMS, then (if given) the thresholds t_c."""
+    """Per-class NMS, [parts bonus,] [parts suppression,] global NMS, [box voting,] box scale, then (if
+    given) the thresholds t_c."""
     boxes = nms_per_class(candidate_boxes, class_nms_iou)
     if part_bonus:
         boxes = add_part_bonus(boxes, parts)
     if part_suppression:
         boxes = suppress_parts(boxes, parts)
     boxes = nms(boxes, nms_iou)
+    if box_voting:
+        boxes = vote_boxes(boxes, candidate_boxes)
+    boxes = scale_boxes(boxes, box_scale)
     if thresholds is not None and len(boxes):
         t_c = np.array([thresholds.get(code, np.inf) for code in boxes.labels])
         boxes = boxes.take(np.flatnonzero(boxes.scores >= t_c))

@@ -43,6 +43,8 @@ def select(model: DetectorModel, cfg: DetectConfig, candidate_boxes: Boxes, appl
         thresholds=model.thresholds if apply_thresholds else None,
         part_suppression=model.part_suppression,
         part_bonus=model.part_bonus,
+        box_voting=model.box_voting,
+        box_scale=model.box_scale,
     )
 
 

@@ -84,6 +84,11 @@ class DetectorModel:
     part_suppression: bool = False
     """Whether a part's box inside its sign's box goes (:func:`geosigns.detect.boxes.suppress_parts`); not
     in the paper, so off unless validation chose it."""
+    box_voting: bool = False
+    """Whether each kept box is refined by the candidates overlapping it
+    (:func:`geosigns.detect.boxes.vote_boxes`); not in the paper, so off unless validation chose it."""
+    box_scale: float = 1.0
+    """Every box is scaled about its centre by this: the median true / detected side on validation."""
     provenance: dict[str, Any] = field(default_factory=dict)
     colour_cells: bool = False
     """Whether the colour-layout features (:mod:`geosigns.detect.colour`) follow relu3 in the input."""
@@ -149,6 +154,8 @@ def save_model(model: DetectorModel, path: Path) -> Path:
         "nms_iou": model.nms_iou,
         "part_bonus": model.part_bonus,
         "part_suppression": model.part_suppression,
+        "box_voting": model.box_voting,
+        "box_scale": model.box_scale,
         "colour_cells": model.colour_cells,
         "gate": None if model.gate is None else model.gate.to_document(),
         "provenance": model.provenance,
@@ -215,6 +222,12 @@ def load_model(path: Path | None = None, device: str = "cpu") -> DetectorModel:
         raise ModelFileError(f"{target} is a damaged geosigns detector model ({exc}); retrain it") from exc
 
 
+def _box_scale(value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not 0.5 <= value <= 2.0:
+        raise ValueError(f"box_scale must be a number between 0.5 and 2, not {value!r}")
+    return float(value)
+
+
 def _from_parts(doc: dict[str, Any], tensors: dict[str, torch.Tensor]) -> DetectorModel:
     info_raw = doc["feature_info"]
     info = FeatureNetInfo(
@@ -268,6 +281,8 @@ def _from_parts(doc: dict[str, Any], tensors: dict[str, torch.Tensor]) -> Detect
         nms_iou=float(doc.get("nms_iou", 0.5)),  # files before it was stored: the paper's 0.5
         part_bonus=bool(doc.get("part_bonus", True)),
         part_suppression=bool(doc.get("part_suppression", False)),
+        box_voting=bool(doc.get("box_voting", False)),
+        box_scale=_box_scale(doc.get("box_scale", 1.0)),
         provenance=dict(doc["provenance"]),
         colour_cells=colour_cells,
     )

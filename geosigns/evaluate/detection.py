@@ -147,6 +147,37 @@ def all_false_positives(
     return n
 
 
+@dataclass(frozen=True)
+class BoxFit:
+    """How well boxes fit the true boxes they match (same class, best IoU > 0.3): what localization's
+    distance from box size depends on."""
+
+    n_matched: int
+    mean_iou: float
+    log_side_ratio: np.ndarray  # log(true side / detected side), (n_matched, 2) for width and height
+
+
+def _sides(xyxy: np.ndarray) -> np.ndarray:
+    return np.maximum(xyxy[:, 2:] - xyxy[:, :2], 1e-6)
+
+
+def box_fit(detections: Sequence[Boxes], truths: Sequence[Boxes], iou: float = 0.3) -> BoxFit:
+    ious, ratios = [], []
+    for det, truth in zip(detections, truths, strict=True):
+        if len(det) == 0 or len(truth) == 0:
+            continue
+        overlaps = iou_matrix(det.xyxy, truth.xyxy)
+        overlaps[det.labels[:, None] != truth.labels[None, :]] = 0.0
+        best = overlaps.argmax(axis=1)
+        hit = overlaps[np.arange(len(det)), best] > iou
+        ious.append(overlaps[np.arange(len(det)), best][hit])
+        ratios.append(np.log(_sides(truth.xyxy[best[hit]]) / _sides(det.xyxy[hit])))
+    if not ious:
+        return BoxFit(0, float("nan"), np.zeros((0, 2)))
+    all_ious = np.concatenate(ious)
+    return BoxFit(len(all_ious), float(all_ious.mean()), np.concatenate(ratios))
+
+
 def finite(value: Any) -> Any:
     """A report with NaN / inf (no detection, a class never found) as None, so it stays strict JSON."""
     if isinstance(value, dict):

@@ -23,7 +23,14 @@ import numpy as np
 
 from geosigns.detect.boxes import Boxes
 from geosigns.detect.model import DetectorModel
-from geosigns.evaluate.detection import Ranked, average_precision, best_f1_threshold, fmt, rank_class
+from geosigns.evaluate.detection import (
+    Ranked,
+    average_precision,
+    best_f1_threshold,
+    box_fit,
+    fmt,
+    rank_class,
+)
 from geosigns.evaluate.labelled import LabelledImage
 
 log = logging.getLogger(__name__)
@@ -173,8 +180,8 @@ def tune_box_rules(
 ) -> tuple[DetectorModel, Thresholds, dict[str, Any]]:
     """The box rules — the global NMS overlap, with or without the parts bonus and the parts suppression
     (:func:`geosigns.detect.boxes.add_part_bonus`, :func:`~geosigns.detect.boxes.suppress_parts`) — with
-    the best mean validation mAP over the validation sources (:func:`validation_groups`), then t_c per
-    class by best F1 on all of validation under them.
+    the best mean validation mAP over the validation sources (:func:`validation_groups`), then how boxes
+    are fitted (:func:`tune_box_fit`), then t_c per class by best F1 on all of validation under them.
 
     The network runs once per image (:func:`~geosigns.evaluate.labelled.detect_candidates`); each rule
     only re-selects the boxes. A detector whose windows are sharper than the paper's forest (one
@@ -187,6 +194,7 @@ def tune_box_rules(
     from geosigns.evaluate.labelled import detect_candidates
 
     cfg = DetectConfig()
+    model = model.with_net(box_voting=False, box_scale=1.0)  # chosen after the rules, below
     found = detect_candidates(model, validation, cfg)
     truths = [im.truth for im in validation]
     codes = list(model.sign_columns.values())
@@ -211,14 +219,52 @@ def tune_box_rules(
     assert best is not None
     _, overlap, bonus, suppression = best
     tuned = model.with_net(nms_iou=overlap, part_bonus=bonus, part_suppression=suppression)
+    tuned, fit = tune_box_fit(tuned, found, truths)
     boxes = [select(tuned, cfg, c, False) for c in found]
     thresholds = tune_on_detections(boxes, truths, codes, default)
     log.info(
-        "box rules by validation mAP %s: nms_iou %s, parts bonus %s, part suppression %s",
+        "box rules by validation mAP %s: nms_iou %s, parts bonus %s, part suppression %s; box fit %s",
         tried,
         overlap,
         bonus,
         suppression,
+        fit,
     )
-    record = {"nms_iou": overlap, "part_bonus": bonus, "part_suppression": suppression, "map_per_rule": tried}
+    record = {
+        "nms_iou": overlap,
+        "part_bonus": bonus,
+        "part_suppression": suppression,
+        "map_per_rule": tried,
+        **fit,
+    }
     return tuned.with_net(thresholds=dict(thresholds.values)), thresholds, record
+
+
+def tune_box_fit(
+    model: DetectorModel, found: Sequence[Boxes], truths: Sequence[Boxes]
+) -> tuple[DetectorModel, dict[str, Any]]:
+    """Box voting on when it raises the mean IoU of the validation boxes with the true boxes they match;
+    then ``box_scale``, the median true / detected side of those boxes (width and height pooled).
+
+    Both only move boxes, so they come after the rules chosen by mAP; the box size is what localization
+    turns into a distance, and a bias of a few per cent is a bias of metres at 40 m."""
+    from geosigns.config import DetectConfig
+    from geosigns.detect.detector import select
+
+    cfg = DetectConfig()
+    fits = {
+        voting: box_fit([select(model.with_net(box_voting=voting), cfg, c, False) for c in found], truths)
+        for voting in (False, True)
+    }
+    voting = fits[True].mean_iou > fits[False].mean_iou
+    ratios = fits[voting].log_side_ratio
+    scale = float(np.exp(np.median(ratios))) if len(ratios) else 1.0
+    scale = float(np.clip(scale, 0.8, 1.25))
+    record = {
+        "box_voting": voting,
+        "box_scale": round(scale, 4),
+        "box_fit": {
+            f"voting={v}": {"matched": f.n_matched, "mean_iou": round(f.mean_iou, 4)} for v, f in fits.items()
+        },
+    }
+    return model.with_net(box_voting=voting, box_scale=round(scale, 4)), record

@@ -12,6 +12,7 @@ from geosigns.detect.boxes import (
     nms,
     select_boxes,
     suppress_parts,
+    vote_boxes,
 )
 from geosigns.detect.fcn import ScaleMap
 
@@ -107,3 +108,34 @@ def test_select_boxes_without_the_parts_bonus_keeps_the_scores() -> None:
         part_bonus=False,
     )
     assert len(kept) == 2
+
+
+def test_box_voting_averages_the_overlapping_windows_of_the_class_in_log_size() -> None:
+    kept = _boxes([(0, 0, 26, 26, 0.9, "a")])
+    cands = _boxes(
+        [
+            (0, 0, 26, 26, 0.9, "a"),  # the kept window itself
+            (2, 2, 22, 22, 0.9, "a"),  # the next pyramid step down, same centre-ish
+            (1, 1, 21, 21, 0.9, "b"),  # another class: no vote
+            (60, 60, 86, 86, 0.9, "a"),  # elsewhere: no vote
+        ]
+    )
+    out = vote_boxes(kept, cands)
+    side = np.exp((np.log(26) + np.log(20)) / 2)
+    centre = (13 + 12) / 2
+    lo, hi = centre - side / 2, centre + side / 2
+    np.testing.assert_allclose(out.xyxy, [[lo, lo, hi, hi]])
+    assert out.scores.tolist() == [0.9] and out.labels.tolist() == ["a"]
+    # weights are the scores: a weak neighbour moves the box less
+    weak = vote_boxes(kept, _boxes([(0, 0, 26, 26, 0.9, "a"), (2, 2, 22, 22, 0.1, "a")]))
+    assert 26 - (weak.xyxy[0, 2] - weak.xyxy[0, 0]) < 26 - side
+
+
+def test_box_scale_and_voting_are_rules_of_select_boxes() -> None:
+    cands = _boxes([(0, 0, 26, 26, 0.9, "a"), (2, 2, 22, 22, 0.8, "a")])
+    plain = select_boxes(cands, {}, class_nms_iou=0.5, nms_iou=0.5)
+    assert plain.xyxy.tolist() == [[0, 0, 26, 26]]  # NMS keeps the best window as it is
+    voted = select_boxes(cands, {}, class_nms_iou=0.5, nms_iou=0.5, box_voting=True)
+    assert voted.xyxy[0, 2] - voted.xyxy[0, 0] < 26
+    scaled = select_boxes(cands, {}, class_nms_iou=0.5, nms_iou=0.5, box_scale=0.5)
+    np.testing.assert_allclose(scaled.xyxy, [[6.5, 6.5, 19.5, 19.5]])

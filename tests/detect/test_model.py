@@ -146,6 +146,27 @@ def test_a_bad_wide_frame_limit_in_a_model_file_is_reported(tmp_path: Path, widt
         load_model(tmp_path / "m")
 
 
+def test_box_rules_round_trip_and_old_files_keep_the_windows_as_they_are(tmp_path: Path) -> None:
+    assert (trained_model().box_voting, trained_model().box_scale) == (False, 1.0)
+    loaded = load_model(save_model(trained_model().with_net(box_voting=True, box_scale=0.96), tmp_path / "m"))
+    assert (loaded.box_voting, loaded.box_scale) == (True, 0.96)
+
+
+@pytest.mark.parametrize("scale", ['"big"', "0.1", "true"])
+def test_a_bad_box_scale_in_a_model_file_is_reported(tmp_path: Path, scale: str) -> None:
+    target = save_model(trained_model(), tmp_path / "m")
+    from safetensors import safe_open
+
+    with safe_open(str(target), framework="pt") as handle:
+        meta = handle.metadata()
+        tensors = {k: handle.get_tensor(k) for k in handle.keys()}  # noqa: SIM118
+    assert '"box_scale": 1.0' in meta["model"]
+    meta["model"] = meta["model"].replace('"box_scale": 1.0', f'"box_scale": {scale}')
+    save_file(tensors, str(target), metadata=meta)
+    with pytest.raises(ModelFileError, match=r"box_scale must be a number between 0\.5 and 2"):
+        load_model(tmp_path / "m")
+
+
 def test_model_whose_forest_reads_other_features_than_its_layers_give_is_refused(tmp_path: Path) -> None:
     target = save_model(trained_model(colour=True), tmp_path / "m")
     from safetensors import safe_open

@@ -4,14 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from detector_fixtures import random_feature_net, tiny_catalogue
 
 from geosigns.detect.boxes import Boxes
+from geosigns.detect.fcn import LinearHead
+from geosigns.detect.model import DetectorModel
 from geosigns.evaluate.detection import truth_boxes
 from geosigns.evaluate.labelled import LabelledImage
 from geosigns.train.thresholds import (
     FALLBACK_DEFAULT,
     FALLBACK_MEDIAN,
     holdout_split,
+    tune_box_fit,
     tune_on_detections,
     tune_on_patches,
     validation_groups,
@@ -101,3 +105,35 @@ def test_validation_frames_group_by_their_source_folder() -> None:
         for name in ("val/000000", "sim-404/frame_00001.jpg", "val/000001", "single.png")
     ]
     assert validation_groups(frames) == {"val": [0, 2], "sim-404": [1], "single.png": [3]}
+
+
+def test_box_fit_turns_voting_on_when_it_fits_better_and_removes_the_size_bias() -> None:
+    net, info = random_feature_net()
+    classes = ("DE:237", "DE:240", "background")
+    head = LinearHead(np.zeros((3, 128), np.float32), np.zeros(3, np.float32))
+    model = DetectorModel(net, info, classes, tiny_catalogue(), None, head, combine="head")
+    # every sign (side 20) is found by a window 10 % too large (best) and one 1.3× smaller: voting lands
+    # near 20 · 1.1 / 1.14 ≈ 19.3, and box_scale makes up the rest
+    truths = [_truth([(10 * k, 0, 10 * k + 20, 20, "DE:237")]) for k in range(8)]
+    found = [
+        _boxes(
+            [
+                (10 * k - 1, -1, 10 * k + 21, 21, 0.9, "DE:237"),
+                (10 * k + 1.5, 1.5, 10 * k + 18.5, 18.5, 0.8, "DE:237"),
+            ]
+        )
+        for k in range(8)
+    ]
+    tuned, record = tune_box_fit(model, found, truths)
+    assert tuned.box_voting and record["box_voting"]
+    voted = np.exp((0.9 * np.log(22) + 0.8 * np.log(17)) / 1.7)
+    assert tuned.box_scale == pytest.approx(20 / voted, abs=1e-4)
+    fits = record["box_fit"]
+    assert fits["voting=True"]["mean_iou"] > fits["voting=False"]["mean_iou"]
+    # a detector whose kept windows already fit: no voting, no scale
+    exact = [
+        _boxes([(10 * k, 0, 10 * k + 20, 20, 0.9, "DE:237"), (10 * k + 5, 5, 10 * k + 30, 30, 0.8, "DE:237")])
+        for k in range(8)
+    ]
+    plain, _ = tune_box_fit(model, exact, truths)
+    assert not plain.box_voting and plain.box_scale == 1.0
