@@ -29,7 +29,7 @@ import torch
 
 from geosigns.config import DetectConfig
 from geosigns.detect import boxes as bx
-from geosigns.detect.model import default_model_path, load_model
+from geosigns.detect.model import DetectorModel, default_model_path, load_model
 from geosigns.evaluate.labelled import LabelledImage, detect_candidates, read_labelled_csv
 from geosigns.provenance import git_revision
 from geosigns.train import default_model as dm
@@ -49,10 +49,20 @@ def sources(work: Path, codes: Sequence[str]) -> dict[str, list[LabelledImage]]:
     }
 
 
-def select(
-    c: bx.Boxes, parts: dict[str, tuple[str, ...]], overlap: float, suppress: bool, bonus: bool
-) -> bx.Boxes:
-    return bx.select_boxes(c, parts, 0.5, overlap, None, part_suppression=suppress, part_bonus=bonus)
+def select(model: DetectorModel, c: bx.Boxes, overlap: float, suppress: bool, bonus: bool) -> bx.Boxes:
+    """The boxes under one rule, fitted as the model fits its boxes (voting, aspects, scales)."""
+    return bx.select_boxes(
+        c,
+        {s.code: tuple(s.parts) for s in model.catalogue.signs},
+        model.class_nms_iou,
+        overlap,
+        None,
+        part_suppression=suppress,
+        part_bonus=bonus,
+        box_voting=model.box_voting,
+        box_aspects=model.box_aspects,
+        box_scales=model.box_scales,
+    )
 
 
 def false_box_kinds(
@@ -106,12 +116,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         for name, images in sets.items():
             truths = [im.truth for im in images]
             present = sorted({str(c) for t in truths for c in t.labels})
-            found = [select(c, parts, overlap, suppress, bonus) for c in cands[name]]
+            found = [select(model, c, overlap, suppress, bonus) for c in cands[name]]
             row[name] = round(tune_on_detections(found, truths, present).mean_ap, 4)
         rules.append(row)
     own = {
         name: false_box_kinds(
-            [select(c, parts, model.nms_iou, model.part_suppression, model.part_bonus) for c in cands[name]],
+            [select(model, c, model.nms_iou, model.part_suppression, model.part_bonus) for c in cands[name]],
             [im.truth for im in sets[name]],
             model.thresholds,
             parts,

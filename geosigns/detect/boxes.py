@@ -15,13 +15,14 @@ So a box of a part class lying mostly (PART_INSIDE) inside a box of a class that
 scoring no higher, is dropped: it is that sign's pictogram, not a sign of its own. A part scoring higher
 than its container is kept (a real 237 beside a weak 240 false box).
 
-Box voting (Gidaris & Komodakis 2015; ours, a model stores whether it is on): a window's box can only take
+Box fitting (ours; a model stores what its validation chose): a window's box is square and can only take
 the pyramid's sizes (steps of 1.3) and the stride's positions, so a kept box may be up to ±14 % off the
-sign's size — and localization turns box size into distance. Each kept box becomes the score-weighted mean,
-in centre and log side, of the candidates of its class that overlap it by at least ``VOTE_IOU`` (its own
-and the neighbouring scale's windows on the same sign). Then every box may be scaled about its centre by
-the model's ``box_scale``, the median true / detected side on validation (what the windows' crop
-convention leaves as a bias).
+sign's size — and localization turns box size into distance. **Box voting** (Gidaris & Komodakis 2015)
+makes each kept box the score-weighted mean, in centre and log side, of the candidates of its class that
+overlap it by at least ``VOTE_IOU`` (its own and the neighbouring scale's windows on the same sign); the
+**sign's aspect** (catalogue width / height, a 600 × 450 plate) narrows the square box's shorter side;
+and a **scale per class** (the median true / detected side of that class on validation) takes out what
+the windows' crop convention leaves as a bias.
 """
 
 from __future__ import annotations
@@ -174,12 +175,28 @@ def vote_boxes(kept: Boxes, candidate_boxes: Boxes, iou: float = VOTE_IOU) -> Bo
     return Boxes(xyxy, kept.scores, kept.labels)
 
 
-def scale_boxes(boxes: Boxes, factor: float) -> Boxes:
-    """Every box scaled about its centre by ``factor``."""
-    if factor == 1.0 or len(boxes) == 0:
+def _per_box(boxes: Boxes, values: Mapping[str, float]) -> np.ndarray:
+    return np.array([values.get(str(code), 1.0) for code in boxes.labels], dtype=np.float64)
+
+
+def shape_boxes(boxes: Boxes, aspects: Mapping[str, float]) -> Boxes:
+    """Each box of a class with an aspect (width / height) other than 1 keeps its longer side and takes
+    the sign's aspect for the other, about its centre."""
+    if not aspects or len(boxes) == 0:
+        return boxes
+    aspect = _per_box(boxes, aspects)
+    centre = (boxes.xyxy[:, :2] + boxes.xyxy[:, 2:]) / 2
+    side = (boxes.xyxy[:, 2:] - boxes.xyxy[:, :2]).max(axis=1)
+    half = np.column_stack([np.minimum(side, side * aspect), np.minimum(side, side / aspect)]) / 2
+    return Boxes(np.concatenate([centre - half, centre + half], axis=1), boxes.scores, boxes.labels)
+
+
+def scale_boxes(boxes: Boxes, scales: Mapping[str, float]) -> Boxes:
+    """Each box scaled about its centre by its class's factor (classes not listed: 1)."""
+    if not scales or len(boxes) == 0:
         return boxes
     centre = (boxes.xyxy[:, :2] + boxes.xyxy[:, 2:]) / 2
-    half = (boxes.xyxy[:, 2:] - boxes.xyxy[:, :2]) * factor / 2
+    half = (boxes.xyxy[:, 2:] - boxes.xyxy[:, :2]) * _per_box(boxes, scales)[:, None] / 2
     return Boxes(np.concatenate([centre - half, centre + half], axis=1), boxes.scores, boxes.labels)
 
 
@@ -192,10 +209,11 @@ def select_boxes(
     part_suppression: bool = False,
     part_bonus: bool = True,
     box_voting: bool = False,
-    box_scale: float = 1.0,
+    box_aspects: Mapping[str, float] | None = None,
+    box_scales: Mapping[str, float] | None = None,
 ) -> Boxes:
-    """Per-class NMS, [parts bonus,] [parts suppression,] global NMS, [box voting,] box scale, then (if
-    given) the thresholds t_c."""
+    """Per-class NMS, [parts bonus,] [parts suppression,] global NMS, [box voting, aspects, scales,] then
+    (if given) the thresholds t_c."""
     boxes = nms_per_class(candidate_boxes, class_nms_iou)
     if part_bonus:
         boxes = add_part_bonus(boxes, parts)
@@ -204,7 +222,7 @@ def select_boxes(
     boxes = nms(boxes, nms_iou)
     if box_voting:
         boxes = vote_boxes(boxes, candidate_boxes)
-    boxes = scale_boxes(boxes, box_scale)
+    boxes = scale_boxes(shape_boxes(boxes, box_aspects or {}), box_scales or {})
     if thresholds is not None and len(boxes):
         t_c = np.array([thresholds.get(code, np.inf) for code in boxes.labels])
         boxes = boxes.take(np.flatnonzero(boxes.scores >= t_c))

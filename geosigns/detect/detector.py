@@ -44,7 +44,8 @@ def select(model: DetectorModel, cfg: DetectConfig, candidate_boxes: Boxes, appl
         part_suppression=model.part_suppression,
         part_bonus=model.part_bonus,
         box_voting=model.box_voting,
-        box_scale=model.box_scale,
+        box_aspects=model.box_aspects,
+        box_scales=model.box_scales,
     )
 
 

@@ -87,8 +87,20 @@ class DetectorModel:
     box_voting: bool = False
     """Whether each kept box is refined by the candidates overlapping it
     (:func:`geosigns.detect.boxes.vote_boxes`); not in the paper, so off unless validation chose it."""
-    box_scale: float = 1.0
-    """Every box is scaled about its centre by this: the median true / detected side on validation."""
+    box_aspect: bool = False
+    """Whether a box takes its sign's width / height from the catalogue
+    (:func:`geosigns.detect.boxes.shape_boxes`); off unless validation chose it."""
+    box_scales: dict[str, float] = field(default_factory=dict)
+    """Each class's boxes are scaled about their centre by this (missing: 1): the median true / detected
+    side on validation."""
+
+    @property
+    def box_aspects(self) -> dict[str, float]:
+        """Width / height of each class's sign where not square, when ``box_aspect`` is on."""
+        if not self.box_aspect:
+            return {}
+        return {s.code: s.width_mm / s.height_mm for s in self.catalogue.signs if s.width_mm != s.height_mm}
+
     provenance: dict[str, Any] = field(default_factory=dict)
     colour_cells: bool = False
     """Whether the colour-layout features (:mod:`geosigns.detect.colour`) follow relu3 in the input."""
@@ -155,7 +167,8 @@ def save_model(model: DetectorModel, path: Path) -> Path:
         "part_bonus": model.part_bonus,
         "part_suppression": model.part_suppression,
         "box_voting": model.box_voting,
-        "box_scale": model.box_scale,
+        "box_aspect": model.box_aspect,
+        "box_scales": model.box_scales,
         "colour_cells": model.colour_cells,
         "gate": None if model.gate is None else model.gate.to_document(),
         "provenance": model.provenance,
@@ -222,10 +235,13 @@ def load_model(path: Path | None = None, device: str = "cpu") -> DetectorModel:
         raise ModelFileError(f"{target} is a damaged geosigns detector model ({exc}); retrain it") from exc
 
 
-def _box_scale(value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not 0.5 <= value <= 2.0:
-        raise ValueError(f"box_scale must be a number between 0.5 and 2, not {value!r}")
-    return float(value)
+def _box_scales(value: Any) -> dict[str, float]:
+    if not isinstance(value, dict):
+        raise ValueError(f"box_scales must map classes to factors, not {value!r}")
+    for code, factor in value.items():
+        if isinstance(factor, bool) or not isinstance(factor, int | float) or not 0.5 <= factor <= 2.0:
+            raise ValueError(f"box_scales[{code!r}] must be a number between 0.5 and 2, not {factor!r}")
+    return {str(code): float(factor) for code, factor in value.items()}
 
 
 def _from_parts(doc: dict[str, Any], tensors: dict[str, torch.Tensor]) -> DetectorModel:
@@ -282,7 +298,8 @@ def _from_parts(doc: dict[str, Any], tensors: dict[str, torch.Tensor]) -> Detect
         part_bonus=bool(doc.get("part_bonus", True)),
         part_suppression=bool(doc.get("part_suppression", False)),
         box_voting=bool(doc.get("box_voting", False)),
-        box_scale=_box_scale(doc.get("box_scale", 1.0)),
+        box_aspect=bool(doc.get("box_aspect", False)),
+        box_scales=_box_scales(doc.get("box_scales", {})),
         provenance=dict(doc["provenance"]),
         colour_cells=colour_cells,
     )

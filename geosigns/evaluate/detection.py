@@ -155,6 +155,7 @@ class BoxFit:
     n_matched: int
     mean_iou: float
     log_side_ratio: np.ndarray  # log(true side / detected side), (n_matched, 2) for width and height
+    labels: np.ndarray  # (n_matched,) the matched boxes' classes
 
 
 def _sides(xyxy: np.ndarray) -> np.ndarray:
@@ -162,7 +163,7 @@ def _sides(xyxy: np.ndarray) -> np.ndarray:
 
 
 def box_fit(detections: Sequence[Boxes], truths: Sequence[Boxes], iou: float = 0.3) -> BoxFit:
-    ious, ratios = [], []
+    ious, ratios, labels = [], [], []
     for det, truth in zip(detections, truths, strict=True):
         if len(det) == 0 or len(truth) == 0:
             continue
@@ -172,10 +173,11 @@ def box_fit(detections: Sequence[Boxes], truths: Sequence[Boxes], iou: float = 0
         hit = overlaps[np.arange(len(det)), best] > iou
         ious.append(overlaps[np.arange(len(det)), best][hit])
         ratios.append(np.log(_sides(truth.xyxy[best[hit]]) / _sides(det.xyxy[hit])))
+        labels.append(det.labels[hit])
     if not ious:
-        return BoxFit(0, float("nan"), np.zeros((0, 2)))
+        return BoxFit(0, float("nan"), np.zeros((0, 2)), np.zeros(0, dtype=object))
     all_ious = np.concatenate(ious)
-    return BoxFit(len(all_ious), float(all_ious.mean()), np.concatenate(ratios))
+    return BoxFit(len(all_ious), float(all_ious.mean()), np.concatenate(ratios), np.concatenate(labels))
 
 
 def finite(value: Any) -> Any:

@@ -24,6 +24,7 @@ import numpy as np
 from geosigns.detect.boxes import Boxes
 from geosigns.detect.model import DetectorModel
 from geosigns.evaluate.detection import (
+    BoxFit,
     Ranked,
     average_precision,
     best_f1_threshold,
@@ -160,6 +161,9 @@ def holdout_split(labels: np.ndarray, fraction: float, seed: int) -> np.ndarray:
 
 
 NMS_CHOICES = (0.5, 0.4, 0.3, 0.2)
+MIN_SCALE_BOXES = 8
+"""A class needs this many matched validation boxes for a box scale of its own (the median of 8 log
+ratios with a spread of 0.1 is good to about ±0.04)."""
 """Global NMS overlaps tried on validation (the paper's 0.5 first: it wins ties)."""
 
 
@@ -194,7 +198,7 @@ def tune_box_rules(
     from geosigns.evaluate.labelled import detect_candidates
 
     cfg = DetectConfig()
-    model = model.with_net(box_voting=False, box_scale=1.0)  # chosen after the rules, below
+    model = model.with_net(box_voting=False, box_aspect=False, box_scales={})  # chosen below
     found = detect_candidates(model, validation, cfg)
     truths = [im.truth for im in validation]
     codes = list(model.sign_columns.values())
@@ -243,28 +247,36 @@ def tune_box_rules(
 def tune_box_fit(
     model: DetectorModel, found: Sequence[Boxes], truths: Sequence[Boxes]
 ) -> tuple[DetectorModel, dict[str, Any]]:
-    """Box voting on when it raises the mean IoU of the validation boxes with the true boxes they match;
-    then ``box_scale``, the median true / detected side of those boxes (width and height pooled).
+    """Box voting and the catalogue's aspect, each on when it raises the mean IoU of the validation boxes
+    with the true boxes they match; then a scale per class, the median true / detected side of its
+    matched boxes (width and height pooled; classes with fewer than ``MIN_SCALE_BOXES``: all classes'
+    median).
 
-    Both only move boxes, so they come after the rules chosen by mAP; the box size is what localization
+    They only move boxes, so they come after the rules chosen by mAP; the box size is what localization
     turns into a distance, and a bias of a few per cent is a bias of metres at 40 m."""
     from geosigns.config import DetectConfig
     from geosigns.detect.detector import select
 
     cfg = DetectConfig()
-    fits = {
-        voting: box_fit([select(model.with_net(box_voting=voting), cfg, c, False) for c in found], truths)
-        for voting in (False, True)
-    }
-    voting = fits[True].mean_iou > fits[False].mean_iou
-    ratios = fits[voting].log_side_ratio
-    scale = float(np.exp(np.median(ratios))) if len(ratios) else 1.0
-    scale = float(np.clip(scale, 0.8, 1.25))
+    fits: dict[tuple[bool, bool], BoxFit] = {}
+    for voting, aspect in itertools.product((False, True), (False, True)):
+        rules = model.with_net(box_voting=voting, box_aspect=aspect, box_scales={})
+        fits[(voting, aspect)] = box_fit([select(rules, cfg, c, False) for c in found], truths)
+    voting, aspect = max(fits, key=lambda k: (np.nan_to_num(fits[k].mean_iou, nan=-1.0), -sum(k)))
+    chosen = fits[(voting, aspect)]
+    overall = float(np.median(chosen.log_side_ratio)) if chosen.n_matched else 0.0
+    scales = {}
+    for code in model.sign_columns.values():
+        rows = chosen.log_side_ratio[chosen.labels == code]
+        log_scale = float(np.median(rows)) if len(rows) >= MIN_SCALE_BOXES else overall
+        scales[code] = round(float(np.clip(np.exp(log_scale), 0.8, 1.25)), 4)
     record = {
         "box_voting": voting,
-        "box_scale": round(scale, 4),
+        "box_aspect": aspect,
+        "box_scales": scales,
         "box_fit": {
-            f"voting={v}": {"matched": f.n_matched, "mean_iou": round(f.mean_iou, 4)} for v, f in fits.items()
+            f"voting={v}, aspect={a}": {"matched": f.n_matched, "mean_iou": round(f.mean_iou, 4)}
+            for (v, a), f in fits.items()
         },
     }
-    return model.with_net(box_voting=voting, box_scale=round(scale, 4)), record
+    return model.with_net(box_voting=voting, box_aspect=aspect, box_scales=scales), record

@@ -131,11 +131,18 @@ def test_box_voting_averages_the_overlapping_windows_of_the_class_in_log_size() 
     assert 26 - (weak.xyxy[0, 2] - weak.xyxy[0, 0]) < 26 - side
 
 
-def test_box_scale_and_voting_are_rules_of_select_boxes() -> None:
+def test_box_voting_aspects_and_scales_are_rules_of_select_boxes() -> None:
     cands = _boxes([(0, 0, 26, 26, 0.9, "a"), (2, 2, 22, 22, 0.8, "a")])
     plain = select_boxes(cands, {}, class_nms_iou=0.5, nms_iou=0.5)
     assert plain.xyxy.tolist() == [[0, 0, 26, 26]]  # NMS keeps the best window as it is
     voted = select_boxes(cands, {}, class_nms_iou=0.5, nms_iou=0.5, box_voting=True)
     assert voted.xyxy[0, 2] - voted.xyxy[0, 0] < 26
-    scaled = select_boxes(cands, {}, class_nms_iou=0.5, nms_iou=0.5, box_scale=0.5)
+    scaled = select_boxes(cands, {}, class_nms_iou=0.5, nms_iou=0.5, box_scales={"a": 0.5, "b": 2.0})
     np.testing.assert_allclose(scaled.xyxy, [[6.5, 6.5, 19.5, 19.5]])
+    # a 4:3 plate keeps its width and loses height; a 3:4 sign the other way; unlisted classes stay square
+    wide = select_boxes(cands, {}, class_nms_iou=0.5, nms_iou=0.5, box_aspects={"a": 4 / 3})
+    np.testing.assert_allclose(wide.xyxy, [[0, 3.25, 26, 22.75]])
+    tall = select_boxes(cands, {}, class_nms_iou=0.5, nms_iou=0.5, box_aspects={"a": 0.75})
+    np.testing.assert_allclose(tall.xyxy, [[3.25, 0, 22.75, 26]])
+    other = select_boxes(cands, {}, class_nms_iou=0.5, nms_iou=0.5, box_aspects={"b": 0.75})
+    assert other.xyxy.tolist() == [[0, 0, 26, 26]]

@@ -147,23 +147,37 @@ def test_a_bad_wide_frame_limit_in_a_model_file_is_reported(tmp_path: Path, widt
 
 
 def test_box_rules_round_trip_and_old_files_keep_the_windows_as_they_are(tmp_path: Path) -> None:
-    assert (trained_model().box_voting, trained_model().box_scale) == (False, 1.0)
-    loaded = load_model(save_model(trained_model().with_net(box_voting=True, box_scale=0.96), tmp_path / "m"))
-    assert (loaded.box_voting, loaded.box_scale) == (True, 0.96)
+    old = trained_model()
+    assert (old.box_voting, old.box_aspect, old.box_scales, old.box_aspects) == (False, False, {}, {})
+    model = old.with_net(box_voting=True, box_aspect=True, box_scales={"DE:237": 0.96})
+    loaded = load_model(save_model(model, tmp_path / "m"))
+    assert (loaded.box_voting, loaded.box_aspect, loaded.box_scales) == (True, True, {"DE:237": 0.96})
+    assert loaded.box_aspects == {}  # the tiny catalogue's signs are square
+    from geosigns.catalogue import load_catalogue
+
+    plates = loaded.with_net(catalogue=load_catalogue()).box_aspects
+    assert plates == {"DE:1000-32": pytest.approx(600 / 450), "DE:1022-10": pytest.approx(600 / 450)}
 
 
-@pytest.mark.parametrize("scale", ['"big"', "0.1", "true"])
-def test_a_bad_box_scale_in_a_model_file_is_reported(tmp_path: Path, scale: str) -> None:
+@pytest.mark.parametrize(
+    ("scales", "message"),
+    [
+        ('{"DE:237": "big"}', r"box_scales\['DE:237'\] must be a number between 0\.5 and 2"),
+        ('{"DE:237": 0.1}', r"box_scales\['DE:237'\] must be a number between 0\.5 and 2"),
+        ("0.96", "box_scales must map classes to factors"),
+    ],
+)
+def test_bad_box_scales_in_a_model_file_are_reported(tmp_path: Path, scales: str, message: str) -> None:
     target = save_model(trained_model(), tmp_path / "m")
     from safetensors import safe_open
 
     with safe_open(str(target), framework="pt") as handle:
         meta = handle.metadata()
         tensors = {k: handle.get_tensor(k) for k in handle.keys()}  # noqa: SIM118
-    assert '"box_scale": 1.0' in meta["model"]
-    meta["model"] = meta["model"].replace('"box_scale": 1.0', f'"box_scale": {scale}')
+    assert '"box_scales": {}' in meta["model"]
+    meta["model"] = meta["model"].replace('"box_scales": {}', f'"box_scales": {scales}')
     save_file(tensors, str(target), metadata=meta)
-    with pytest.raises(ModelFileError, match=r"box_scale must be a number between 0\.5 and 2"):
+    with pytest.raises(ModelFileError, match=message):
         load_model(tmp_path / "m")
 
 

@@ -107,33 +107,45 @@ def test_validation_frames_group_by_their_source_folder() -> None:
     assert validation_groups(frames) == {"val": [0, 2], "sim-404": [1], "single.png": [3]}
 
 
-def test_box_fit_turns_voting_on_when_it_fits_better_and_removes_the_size_bias() -> None:
+def test_box_fit_turns_voting_on_when_it_fits_better_and_removes_the_size_bias_per_class() -> None:
     net, info = random_feature_net()
     classes = ("DE:237", "DE:240", "background")
     head = LinearHead(np.zeros((3, 128), np.float32), np.zeros(3, np.float32))
     model = DetectorModel(net, info, classes, tiny_catalogue(), None, head, combine="head")
-    # every sign (side 20) is found by a window 10 % too large (best) and one 1.3× smaller: voting lands
-    # near 20 · 1.1 / 1.14 ≈ 19.3, and box_scale makes up the rest
-    truths = [_truth([(10 * k, 0, 10 * k + 20, 20, "DE:237")]) for k in range(8)]
+    # every DE:237 (side 20) is found by a window 10 % too large (best) and one 1.3× smaller: voting lands
+    # near 20 · 1.1 / 1.14 ≈ 19.3, and the class's scale makes up the rest; DE:240 has 8 boxes 20 % too
+    # small (a scale of its own); classes with fewer boxes get the median of all
+    truths = [
+        _truth([(40 * k, 0, 40 * k + 20, 20, "DE:237"), (40 * k, 50, 40 * k + 20, 70, "DE:240")])
+        for k in range(8)
+    ]
     found = [
         _boxes(
             [
-                (10 * k - 1, -1, 10 * k + 21, 21, 0.9, "DE:237"),
-                (10 * k + 1.5, 1.5, 10 * k + 18.5, 18.5, 0.8, "DE:237"),
+                (40 * k - 1, -1, 40 * k + 21, 21, 0.9, "DE:237"),
+                (40 * k + 1.5, 1.5, 40 * k + 18.5, 18.5, 0.8, "DE:237"),
+                (40 * k + 2, 52, 40 * k + 18, 68, 0.9, "DE:240"),
             ]
         )
         for k in range(8)
     ]
     tuned, record = tune_box_fit(model, found, truths)
     assert tuned.box_voting and record["box_voting"]
+    assert not tuned.box_aspect  # square signs: the aspect changes nothing, so it stays off
     voted = np.exp((0.9 * np.log(22) + 0.8 * np.log(17)) / 1.7)
-    assert tuned.box_scale == pytest.approx(20 / voted, abs=1e-4)
+    assert tuned.box_scales["DE:237"] == pytest.approx(20 / voted, abs=1e-4)
+    assert tuned.box_scales["DE:240"] == pytest.approx(20 / 16, abs=1e-4)
     fits = record["box_fit"]
-    assert fits["voting=True"]["mean_iou"] > fits["voting=False"]["mean_iou"]
+    assert fits["voting=True, aspect=False"]["mean_iou"] > fits["voting=False, aspect=False"]["mean_iou"]
+    # too few boxes of a class for a scale of its own: the median of all classes' boxes
+    few, _ = tune_box_fit(model, found[:4], truths[:4])
+    assert few.box_scales["DE:237"] == few.box_scales["DE:240"]
     # a detector whose kept windows already fit: no voting, no scale
     exact = [
         _boxes([(10 * k, 0, 10 * k + 20, 20, 0.9, "DE:237"), (10 * k + 5, 5, 10 * k + 30, 30, 0.8, "DE:237")])
         for k in range(8)
     ]
-    plain, _ = tune_box_fit(model, exact, truths)
-    assert not plain.box_voting and plain.box_scale == 1.0
+    plain, _ = tune_box_fit(
+        model, exact, [_truth([(10 * k, 0, 10 * k + 20, 20, "DE:237")]) for k in range(8)]
+    )
+    assert not plain.box_voting and set(plain.box_scales.values()) == {1.0}
