@@ -173,6 +173,7 @@ def score(tour: Path, out: Path, min_single_view_score: float = 0.0) -> dict[str
         "in_accuracy_m": round(float((matched["error_m"] <= matched["accuracy_m"]).mean()), 3)
         if len(matched)
         else None,
+        "per_sign": matched.round(3).to_dict(orient="list"),
     }
 
 
@@ -257,7 +258,9 @@ def entry(name: str, tour: Path, out: Path) -> dict[str, Any]:
         "detections": reports["detect"]["detections"],
         **score(tour, out),
         "false_signs": false_signs(tour, out),
-        "by_min_single_view_score": {str(t): score(tour, out, t) for t in THRESHOLDS},
+        "by_min_single_view_score": {
+            str(t): {k: v for k, v in score(tour, out, t).items() if k != "per_sign"} for t in THRESHOLDS
+        },
     }
 
 
@@ -320,12 +323,20 @@ def pooled(tours: list[dict[str, Any]]) -> dict[str, Any]:
     truth = sum(t["true_signs"] for t in tours)
     fused = sum(t["fused_signs"] for t in tours)
     matched = sum(t["matched"] for t in tours)
+    signs = pd.concat([pd.DataFrame(t["per_sign"]) for t in tours if t.get("per_sign")] or [pd.DataFrame()])
+    error, floor = (float(signs[c].median()) if len(signs) else float("nan") for c in ("error_m", "floor_m"))
     return {
         "true_signs": truth,
         "fused_signs": fused,
         "matched": matched,
         "recall": round(matched / truth, 3) if truth else None,
         "precision": round(matched / fused, 3) if fused else None,
+        "median_error_m": round(error, 2) if len(signs) else None,
+        "median_floor_m": round(floor, 2) if len(signs) else None,
+        "median_error_per_floor": round(error / floor, 2) if len(signs) else None,
+        "in_accuracy_m": round(float((signs["error_m"] <= signs["accuracy_m"]).mean()), 3)
+        if len(signs)
+        else None,
     }
 
 
@@ -340,7 +351,9 @@ def markdown(r: dict[str, Any]) -> str:
         "",
         f"Pooled: recall **{p['recall']}** ({p['matched']} of {p['true_signs']}), "
         f"precision **{p['precision']}**"
-        f" ({p['matched']} of {p['fused_signs']} fused signs). Goals (issue #14): both ≥ 0.9.",
+        f" ({p['matched']} of {p['fused_signs']} fused signs); median error {p['median_error_m']} m vs GPS"
+        f" floor {p['median_floor_m']} m (**{p['median_error_per_floor']}×**), {p['in_accuracy_m']} inside"
+        " accuracy_m. Goals (issue #14): recall and precision ≥ 0.9, median ≤ 1.1 × floor.",
         "",
         "| tour | frames | kept | true signs | in kept frames | fused | recall | precision | median err [m] |"
         " floor [m] | in accuracy_m | process [s] | stages [s] |",
