@@ -18,6 +18,7 @@ from geosigns.ingest.camera import resolve_camera
 from geosigns.ingest.canonical import read_gps_csv, read_sensor_csvs, read_tour_toml
 from geosigns.ingest.frames import FrameSet, place_frames, read_frames
 from geosigns.ingest.gpx import read_gpx
+from geosigns.ingest.heading import aid_frame_headings
 from geosigns.ingest.simra import is_simra_file, read_simra
 from geosigns.ingest.track import clean_gps, clean_sensor
 from geosigns.records import Tour
@@ -46,8 +47,11 @@ def load_tour(tour_dir: Path) -> Tour:
         label = f"{source_name} ({name})" if source == "simra" else f"{name}.csv"
         cleaned[name], more = clean_sensor(series, label)
         problems += more
-    frames, more = place_frames(
-        frameset.frames, gps, float(settings.get("mount", {}).get("heading_offset_deg", 0.0))
+    heading_offset_deg = float(settings.get("mount", {}).get("heading_offset_deg", 0.0))
+    frames, more = place_frames(frameset.frames, gps, heading_offset_deg)
+    problems += more
+    frames, more = aid_frame_headings(
+        frames, gps, cleaned.get("gyroscope"), cleaned.get("accelerometer"), heading_offset_deg
     )
     problems += more
     first = frameset.camera_info
