@@ -294,10 +294,10 @@ def absorb_strays(
     """Move the sightings of tiny groups into a bigger group of the same tour that they belong to.
 
     A stray may join a group of its own class or of a class it is part of (``part_of``).
-    Two cues, either suffices: the stray's rays point at the bigger group's sign at a plausible
-    distance (a box cut too small or too large slides the single-view point along its ray), or the
-    stray lies inside the bigger group's track in time (a GPS jump or a heading spike in the middle
-    of a sign's sightings moves one or two of them far away).
+    Two cues, either suffices: the stray's rays point at the bigger group's sign (ahead of the camera,
+    not on the ray's line behind it) at a plausible distance (a box cut too small or too large slides
+    the single-view point along its ray), or the stray lies inside the bigger group's track in time (a
+    GPS jump or a heading spike in the middle of a sign's sightings moves one or two of them far away).
     """
     sizes = np.bincount(labels)
     targets = np.array([k for k in centres if sizes[k] > cfg.max_stray_size], dtype=int)
@@ -317,10 +317,12 @@ def absorb_strays(
         rel = centre_xy[None, :, :] - s.camera_xy[idx][:, None, :]  # (stray, target, 2)
         along = np.linalg.norm(rel, axis=2)
         miss = np.abs(unit[:, None, 0] * rel[..., 1] - unit[:, None, 1] * rel[..., 0])
+        ahead = unit[:, None, 0] * rel[..., 0] + unit[:, None, 1] * rel[..., 1] > 0  # not behind the camera
         ratio = s.distance_m[idx][:, None] / along
         score = miss / np.sqrt(bearing_var * along**2 + 2.0 * s.gps_sigma_m[idx][:, None] ** 2)
         on_ray = (
-            (score <= cfg.cluster_gate)
+            ahead
+            & (score <= cfg.cluster_gate)
             & (ratio <= cfg.max_distance_ratio)
             & (ratio >= 1.0 / cfg.max_distance_ratio)
         ).all(axis=0)

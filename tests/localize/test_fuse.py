@@ -223,3 +223,21 @@ def test_a_composite_box_around_its_part_is_the_same_sign() -> None:
     beside = around.assign(x1=around["x1"] + 3 * half, x2=around["x2"] + 3 * half)
     obs = project_detections(frames, pd.concat([detections, beside], ignore_index=True), CAT, CAMERA)
     assert sorted(fuse(obs, CAT, CFG)[1]["traffic_sign"]) == ["DE:237", "DE:244.1"]
+
+
+def test_a_stray_does_not_join_a_sign_behind_the_camera_on_the_line_of_its_ray() -> None:
+    # a DE:241-30 on the left at 97 m, a DE:240 on the right at 118 m; in the last frame of the 240 its
+    # pictogram is also found as a DE:237 (half the box, twice the distance): the ray of that stray, run
+    # backwards, passes by the 241-30 just passed, at a plausible distance; it must not join it
+    frames, detections, _ = ride([TrueSign("DE:241-30", 97.0, -4.0), TrueSign("DE:240", 118.0, 4.0)])
+    last = detections.loc[detections["class"] == "DE:240", "file"].max()
+    box = detections[(detections["file"] == last) & (detections["class"] == "DE:240")].iloc[[0]]
+    cx, cy = (box["x1"] + box["x2"]) / 2, (box["y1"] + box["y2"]) / 2
+    half = (box["x2"] - box["x1"]) * 0.25
+    pictogram = box.assign(x1=cx - half, x2=cx + half, y1=cy - half, y2=cy + half, score=0.9)
+    pictogram["class"] = "DE:237"
+    obs = project_detections(frames, pd.concat([detections, pictogram], ignore_index=True), CAT, CAMERA)
+    obs_out, signs = fuse(obs, CAT, CFG)
+    assert sorted(signs["traffic_sign"]) == ["DE:240", "DE:241-30"]
+    of_241 = obs_out.loc[obs_out["traffic_sign"] == "DE:241-30", "sign_id"].unique()
+    assert obs_out.loc[obs_out["traffic_sign"] == "DE:237", "sign_id"].item() not in of_241
