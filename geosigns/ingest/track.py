@@ -16,6 +16,12 @@ from geosigns.geometry import local_xy_m
 from geosigns.ingest.heading import heading_series, interp_circular_deg
 
 VELOCITY_SMOOTH_S = 3.0  # σ of the Gaussian over the velocity from which speed and course come
+SPIKE_MIN_M = 6.0
+"""A fix this far off the line between its neighbours may be a spike (GPS error moves < 1 m per second)."""
+SPIKE_SHARE = 0.25
+SPIKE_TURN_DEG = 100.0
+SPIKE_MAX_SPAN_S = 10.0
+"""Neighbours further apart in time than this say nothing about the fix between them."""
 GPS_COLUMNS = ("time_s", "lat", "lon", "altitude_m", "speed_mps", "bearing_deg", "accuracy_m")
 SENSOR_COLUMNS = ("time_s", "x", "y", "z")
 
@@ -46,7 +52,43 @@ def clean_gps(gps: pd.DataFrame, source: str) -> tuple[pd.DataFrame, list[str]]:
         )
     gps, more = _sorted_unique(gps, source, "GPS")
     problems += more
+    spikes = gps_spikes(gps)
+    if spikes.any():
+        problems.append(
+            f"{source}: dropped {int(spikes.sum())} GPS fixes that jump away and straight back (more than "
+            f"{SPIKE_MIN_M:.0f} m off the line of their neighbours; multipath)"
+        )
+        gps = gps[~spikes].reset_index(drop=True)
     return _with_motion(gps), problems
+
+
+def gps_spikes(gps: pd.DataFrame) -> np.ndarray:
+    """Fixes that leave the track and come straight back: off the line between their neighbours by more
+    than SPIKE_MIN_M (or SPIKE_SHARE of the neighbours' distance, for turns at sparse fixes), with a
+    turn of more than SPIKE_TURN_DEG between the legs in and out. A real turn bends the track by ~90° at
+    most at riding speed; a jump and its return reverse it. One fix is dropped at a time, the worst first,
+    so a burst's neighbours are judged against good fixes."""
+    t = gps["time_s"].to_numpy(dtype=float)
+    x, y = local_xy_m(gps["lat"].to_numpy(), gps["lon"].to_numpy(), gps["lat"].iat[0], gps["lon"].iat[0])
+    spike = np.zeros(len(t), dtype=bool)
+    while True:
+        idx = np.flatnonzero(~spike)
+        if len(idx) < 3:
+            return spike
+        a, b, c = idx[:-2], idx[1:-1], idx[2:]
+        w = (t[b] - t[a]) / np.maximum(t[c] - t[a], 1e-9)
+        off = np.hypot(x[b] - (x[a] + w * (x[c] - x[a])), y[b] - (y[a] + w * (y[c] - y[a])))
+        limit = np.maximum(SPIKE_MIN_M, SPIKE_SHARE * np.hypot(x[c] - x[a], y[c] - y[a]))
+        leg_in = np.column_stack([x[b] - x[a], y[b] - y[a]])
+        leg_out = np.column_stack([x[c] - x[b], y[c] - y[b]])
+        cos_turn = np.einsum("ij,ij->i", leg_in, leg_out) / np.maximum(
+            np.linalg.norm(leg_in, axis=1) * np.linalg.norm(leg_out, axis=1), 1e-9
+        )
+        reversed_ = cos_turn < np.cos(np.radians(SPIKE_TURN_DEG))
+        bad = np.flatnonzero((off > limit) & reversed_ & (t[c] - t[a] <= SPIKE_MAX_SPAN_S))
+        if len(bad) == 0:
+            return spike
+        spike[b[bad[np.argmax(off[bad] - limit[bad])]]] = True
 
 
 def clean_sensor(series: pd.DataFrame, source: str) -> tuple[pd.DataFrame | None, list[str]]:
