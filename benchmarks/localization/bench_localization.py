@@ -454,11 +454,12 @@ def markdown(r: dict[str, Any]) -> str:
         )
     lines += [
         "",
-        "Notes. The floor is the mean GPS error over the frames that saw a sign, outlier fixes (10–30 m "
-        "jumps the reported accuracy does not show) included; the robust fit drops such sightings, so "
-        "some signs beat their floor. What the fused error adds on top of the floor comes from the "
-        "heading (GPS course, about 3° per fix) and the box-size distances. A *split* sign is one whose "
-        "sightings end up in more than one fused sign, i.e. a duplicate on the map. The GPS filter "
+        "Notes. The floor is the mean GPS error over the frames that saw a sign, as ingest places them "
+        "(since session 9 ingest drops single-fix spikes, the simulator's 10–30 m outlier fixes, so the "
+        "floor fell); the robust fit drops sightings that disagree, so some signs beat their floor. What "
+        "the fused error adds on top of the floor comes from the heading (GPS course, gyro-aided where "
+        "the gyroscope earns it: about 1° instead of 3°) and the box-size distances. A *split* sign is "
+        "one whose sightings end up in more than one fused sign, i.e. a duplicate on the map. The GPS filter "
         "(paper VI-E) is off by default: it removes every sighting of the signs passed with worse "
         "than average GPS.",
         "",
