@@ -124,22 +124,14 @@ def aid_frame_headings(
     if gyroscope is None or accelerometer is None or len(gyroscope) < 2 or len(accelerometer) < 2:
         return frames, []
     gyro_t = gyroscope["time_s"].to_numpy(dtype=float)
-    aided, misfit_deg = gyro_aided_heading(
-        frames["time_s"].to_numpy(dtype=float),
-        gps["time_s"].to_numpy(dtype=float),
-        gps["course_deg"].to_numpy(dtype=float),
-        gps["speed_mps"].to_numpy(dtype=float),
-        gyro_t,
-        yaw_rate(gyroscope, accelerometer),
-    )
-    _, smoothing_deg = gyro_aided_heading(
-        frames["time_s"].to_numpy(dtype=float),
-        gps["time_s"].to_numpy(dtype=float),
-        gps["course_deg"].to_numpy(dtype=float),
-        gps["speed_mps"].to_numpy(dtype=float),
-        gyro_t,
-        np.zeros(len(gyro_t)),
-    )
+    t_fix, course, speed = (gps[c].to_numpy(dtype=float) for c in ("time_s", "course_deg", "speed_mps"))
+
+    def aided_by(rate_rad_s: np.ndarray) -> tuple[np.ndarray, float]:
+        times = frames["time_s"].to_numpy(dtype=float)
+        return gyro_aided_heading(times, t_fix, course, speed, gyro_t, rate_rad_s)
+
+    aided, misfit_deg = aided_by(yaw_rate(gyroscope, accelerometer))
+    _, smoothing_deg = aided_by(np.zeros(len(gyro_t)))  # the course smoothed the same way, alone
     if not np.isfinite(misfit_deg) or smoothing_deg < STEADY_COURSE_DEG:
         return frames, []  # no moving fix the gyroscope overlaps, or a course with nothing to take out
     if not misfit_deg < GYRO_MUST_EXPLAIN * smoothing_deg:
