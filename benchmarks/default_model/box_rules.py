@@ -29,6 +29,7 @@ import torch
 
 from geosigns.config import DetectConfig
 from geosigns.detect import boxes as bx
+from geosigns.detect.detector import select as detector_select
 from geosigns.detect.model import DetectorModel, default_model_path, load_model
 from geosigns.evaluate.labelled import LabelledImage, detect_candidates, read_labelled_csv
 from geosigns.provenance import git_revision
@@ -51,18 +52,8 @@ def sources(work: Path, codes: Sequence[str]) -> dict[str, list[LabelledImage]]:
 
 def select(model: DetectorModel, c: bx.Boxes, overlap: float, suppress: bool, bonus: bool) -> bx.Boxes:
     """The boxes under one rule, fitted as the model fits its boxes (voting, aspects, scales)."""
-    return bx.select_boxes(
-        c,
-        {s.code: tuple(s.parts) for s in model.catalogue.signs},
-        model.class_nms_iou,
-        overlap,
-        None,
-        part_suppression=suppress,
-        part_bonus=bonus,
-        box_voting=model.box_voting,
-        box_aspects=model.box_aspects,
-        box_scales=model.box_scales,
-    )
+    rules = model.with_net(part_suppression=suppress, part_bonus=bonus)
+    return detector_select(rules, DetectConfig(nms_iou=overlap), c, apply_thresholds=False)
 
 
 def false_box_kinds(

@@ -324,19 +324,24 @@ def pooled(tours: list[dict[str, Any]]) -> dict[str, Any]:
     fused = sum(t["fused_signs"] for t in tours)
     matched = sum(t["matched"] for t in tours)
     signs = pd.concat([pd.DataFrame(t["per_sign"]) for t in tours if t.get("per_sign")] or [pd.DataFrame()])
-    error, floor = (float(signs[c].median()) if len(signs) else float("nan") for c in ("error_m", "floor_m"))
+    errors: dict[str, Any] = dict.fromkeys(
+        ("median_error_m", "median_floor_m", "median_error_per_floor", "in_accuracy_m")
+    )
+    if len(signs):
+        error, floor = float(signs["error_m"].median()), float(signs["floor_m"].median())
+        errors = {
+            "median_error_m": round(error, 2),
+            "median_floor_m": round(floor, 2),
+            "median_error_per_floor": round(error / floor, 2),
+            "in_accuracy_m": round(float((signs["error_m"] <= signs["accuracy_m"]).mean()), 3),
+        }
     return {
         "true_signs": truth,
         "fused_signs": fused,
         "matched": matched,
         "recall": round(matched / truth, 3) if truth else None,
         "precision": round(matched / fused, 3) if fused else None,
-        "median_error_m": round(error, 2) if len(signs) else None,
-        "median_floor_m": round(floor, 2) if len(signs) else None,
-        "median_error_per_floor": round(error / floor, 2) if len(signs) else None,
-        "in_accuracy_m": round(float((signs["error_m"] <= signs["accuracy_m"]).mean()), 3)
-        if len(signs)
-        else None,
+        **errors,
     }
 
 

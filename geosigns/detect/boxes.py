@@ -175,6 +175,12 @@ def vote_boxes(kept: Boxes, candidate_boxes: Boxes, iou: float = VOTE_IOU) -> Bo
     return Boxes(xyxy, kept.scores, kept.labels)
 
 
+def _resized(boxes: Boxes, sides: np.ndarray) -> Boxes:
+    """The boxes with new (N, 2) width and height about their centres."""
+    centre = (boxes.xyxy[:, :2] + boxes.xyxy[:, 2:]) / 2
+    return Boxes(np.concatenate([centre - sides / 2, centre + sides / 2], axis=1), boxes.scores, boxes.labels)
+
+
 def _per_box(boxes: Boxes, values: Mapping[str, float]) -> np.ndarray:
     return np.array([values.get(str(code), 1.0) for code in boxes.labels], dtype=np.float64)
 
@@ -185,19 +191,17 @@ def shape_boxes(boxes: Boxes, aspects: Mapping[str, float]) -> Boxes:
     if not aspects or len(boxes) == 0:
         return boxes
     aspect = _per_box(boxes, aspects)
-    centre = (boxes.xyxy[:, :2] + boxes.xyxy[:, 2:]) / 2
     side = (boxes.xyxy[:, 2:] - boxes.xyxy[:, :2]).max(axis=1)
-    half = np.column_stack([np.minimum(side, side * aspect), np.minimum(side, side / aspect)]) / 2
-    return Boxes(np.concatenate([centre - half, centre + half], axis=1), boxes.scores, boxes.labels)
+    return _resized(
+        boxes, np.column_stack([np.minimum(side, side * aspect), np.minimum(side, side / aspect)])
+    )
 
 
 def scale_boxes(boxes: Boxes, scales: Mapping[str, float]) -> Boxes:
     """Each box scaled about its centre by its class's factor (classes not listed: 1)."""
     if not scales or len(boxes) == 0:
         return boxes
-    centre = (boxes.xyxy[:, :2] + boxes.xyxy[:, 2:]) / 2
-    half = (boxes.xyxy[:, 2:] - boxes.xyxy[:, :2]) * _per_box(boxes, scales)[:, None] / 2
-    return Boxes(np.concatenate([centre - half, centre + half], axis=1), boxes.scores, boxes.labels)
+    return _resized(boxes, (boxes.xyxy[:, 2:] - boxes.xyxy[:, :2]) * _per_box(boxes, scales)[:, None])
 
 
 def select_boxes(

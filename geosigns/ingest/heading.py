@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+from scipy.integrate import cumulative_trapezoid
 from scipy.ndimage import gaussian_filter1d
 
 HOLD_BELOW_SPEED_MPS = 1.0
@@ -38,9 +39,14 @@ GYRO_MUST_EXPLAIN = 0.9
 (both hold the course's own noise, so on a gentle route with a good gyroscope the share is near 0.8)."""
 
 
+def _moving(course_deg: np.ndarray, speed_mps: np.ndarray) -> np.ndarray:
+    """Fixes whose course means something: a known course at HOLD_BELOW_SPEED_MPS or faster."""
+    return (speed_mps >= HOLD_BELOW_SPEED_MPS) & np.isfinite(course_deg)
+
+
 def heading_series(course_deg: np.ndarray, speed_mps: np.ndarray) -> np.ndarray:
     """Course where the rider moves, held across slow and stopped stretches; NaN if never moving."""
-    moving = (speed_mps >= HOLD_BELOW_SPEED_MPS) & np.isfinite(course_deg)
+    moving = _moving(course_deg, speed_mps)
     if not moving.any():
         return np.full(len(course_deg), np.nan)
     index = np.where(moving, np.arange(len(course_deg)), -1)
@@ -83,15 +89,14 @@ def gyro_aided_heading(
     per unbroken piece of the gyroscope series; NaN outside the pieces and in pieces without a moving
     fix. Also the RMS difference (degrees) between the aided heading and the moving fixes' course."""
     out = np.full(len(times_s), np.nan)
-    moving = (speed_mps >= HOLD_BELOW_SPEED_MPS) & np.isfinite(course_deg)
+    moving = _moving(course_deg, speed_mps)
     misfit: list[np.ndarray] = []
     breaks = np.flatnonzero(np.diff(gyro_time_s) > MAX_GYRO_GAP_S) + 1
     for piece in np.split(np.arange(len(gyro_time_s)), breaks):
         if len(piece) < 2:
             continue
         tg = gyro_time_s[piece]
-        steps = 0.5 * (rate_rad_s[piece][1:] + rate_rad_s[piece][:-1]) * np.diff(tg)
-        yaw_deg = np.degrees(np.concatenate([[0.0], np.cumsum(steps)]))
+        yaw_deg = np.degrees(cumulative_trapezoid(rate_rad_s[piece], tg, initial=0.0))
         fixes = np.flatnonzero(moving & (fix_time_s >= tg[0]) & (fix_time_s <= tg[-1]))
         inside = (times_s >= tg[0]) & (times_s <= tg[-1])
         if len(fixes) == 0 or not inside.any():

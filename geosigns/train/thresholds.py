@@ -161,10 +161,10 @@ def holdout_split(labels: np.ndarray, fraction: float, seed: int) -> np.ndarray:
 
 
 NMS_CHOICES = (0.5, 0.4, 0.3, 0.2)
+"""Global NMS overlaps tried on validation (the paper's 0.5 first: it wins ties)."""
 MIN_SCALE_BOXES = 8
 """A class needs this many matched validation boxes for a box scale of its own (the median of 8 log
 ratios with a spread of 0.1 is good to about ±0.04)."""
-"""Global NMS overlaps tried on validation (the paper's 0.5 first: it wins ties)."""
 
 
 def validation_groups(validation: Sequence[LabelledImage]) -> dict[str, list[int]]:

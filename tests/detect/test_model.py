@@ -118,6 +118,18 @@ def test_files_that_are_not_models_give_a_clear_error(tmp_path: Path) -> None:
         load_model(tmp_path / "missing")
 
 
+def _edit_document(target: Path, old: str, new: str) -> None:
+    """A saved model file with one field of its JSON document changed (``old`` must be there)."""
+    from safetensors import safe_open
+
+    with safe_open(str(target), framework="pt") as handle:
+        meta = handle.metadata()
+        tensors = {k: handle.get_tensor(k) for k in handle.keys()}  # noqa: SIM118
+    assert old in meta["model"]
+    meta["model"] = meta["model"].replace(old, new)
+    save_file(tensors, str(target), metadata=meta)
+
+
 def test_damaged_model_is_reported(tmp_path: Path) -> None:
     target = save_model(trained_model(), tmp_path / "m")
     from safetensors import safe_open
@@ -133,15 +145,9 @@ def test_damaged_model_is_reported(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("width", ['"wide"', "-1", "true"])
 def test_a_bad_wide_frame_limit_in_a_model_file_is_reported(tmp_path: Path, width: str) -> None:
-    target = save_model(trained_model(), tmp_path / "m")
-    from safetensors import safe_open
-
-    with safe_open(str(target), framework="pt") as handle:
-        meta = handle.metadata()
-        tensors = {k: handle.get_tensor(k) for k in handle.keys()}  # noqa: SIM118
-    assert '"max_width_px": null' in meta["model"]
-    meta["model"] = meta["model"].replace('"max_width_px": null', f'"max_width_px": {width}')
-    save_file(tensors, str(target), metadata=meta)
+    _edit_document(
+        save_model(trained_model(), tmp_path / "m"), '"max_width_px": null', f'"max_width_px": {width}'
+    )
     with pytest.raises(ModelFileError, match="max_width_px must be a positive number of pixels"):
         load_model(tmp_path / "m")
 
@@ -168,28 +174,17 @@ def test_box_rules_round_trip_and_old_files_keep_the_windows_as_they_are(tmp_pat
     ],
 )
 def test_bad_box_scales_in_a_model_file_are_reported(tmp_path: Path, scales: str, message: str) -> None:
-    target = save_model(trained_model(), tmp_path / "m")
-    from safetensors import safe_open
-
-    with safe_open(str(target), framework="pt") as handle:
-        meta = handle.metadata()
-        tensors = {k: handle.get_tensor(k) for k in handle.keys()}  # noqa: SIM118
-    assert '"box_scales": {}' in meta["model"]
-    meta["model"] = meta["model"].replace('"box_scales": {}', f'"box_scales": {scales}')
-    save_file(tensors, str(target), metadata=meta)
+    _edit_document(save_model(trained_model(), tmp_path / "m"), '"box_scales": {}', f'"box_scales": {scales}')
     with pytest.raises(ModelFileError, match=message):
         load_model(tmp_path / "m")
 
 
 def test_model_whose_forest_reads_other_features_than_its_layers_give_is_refused(tmp_path: Path) -> None:
-    target = save_model(trained_model(colour=True), tmp_path / "m")
-    from safetensors import safe_open
-
-    with safe_open(str(target), framework="pt") as handle:
-        meta = handle.metadata()
-        tensors = {k: handle.get_tensor(k) for k in handle.keys()}  # noqa: SIM118
-    meta["model"] = meta["model"].replace('"colour_cells": true', '"colour_cells": false')
-    save_file(tensors, str(target), metadata=meta)
+    _edit_document(
+        save_model(trained_model(colour=True), tmp_path / "m"),
+        '"colour_cells": true',
+        '"colour_cells": false',
+    )
     with pytest.raises(ModelFileError, match="reads 176 features, the feature layers give 128"):
         load_model(tmp_path / "m")
 
