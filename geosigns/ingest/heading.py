@@ -11,8 +11,9 @@ Each fix's course is a few degrees off (a phone's course noise, or the derivativ
 position), and a degree is half a metre across at 30 m: the integrated gyroscope follows turns without
 lag, and through stops. The gyroscope is used only where it earns it: the aided heading must follow the
 moving fixes' course better (GYRO_MUST_EXPLAIN) than the course smoothed the same way without
-it. On the simulator's handlebar phone it does (RMS 4–6° against 15–18°); on the two real SimRa rides in
-../shared (phones in a pocket, yaw swamped by the rider's body) it does not (13.5–14° against 10–13°),
+it. On the simulator's handlebar phone it does, and frame heading errors fall from 2.8–3.2° to
+0.8–1.4° RMS; on the two real SimRa rides in ../shared (phones in a pocket, yaw swamped by the rider's
+body) it does not (13.5–14.2° against 10.0–12.8°; benchmarks/ingest/headings.md),
 nor does a gyroscope that records zeros, other units or another axis; those tours keep the course, with
 a note.
 """
