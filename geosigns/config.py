@@ -245,8 +245,13 @@ class LocalizeConfig(_Validated):
     # a plate (catalogue kind "plate") with no main sign near it is mapped on its own; false: not mapped
     # (a lone DE:1022-10 cannot be tagged, and most are false boxes)
     map_lone_plates: bool = False
-    # factor on the 68 % radius: 1.0 holds 77 % of simulated signs (seeds 0-3); 0.88 held 56 % (seeds 10-13)
-    accuracy_scale: float = field(default=1.0, metadata=allowed(gt=0))  # (benchmarks/localization); > 0
+    # factor on the 68 % radius (benchmarks/localization/accuracy.md); > 0
+    accuracy_scale: float = field(default=1.0, metadata=allowed(gt=0))
+    # two passes of one sign this far apart in time (or on different tours) have independent GPS errors, and
+    # their disagreement measures the phone's real accuracy (fuse.repeat_pass_check); > 0
+    repeat_gap_s: float = field(default=600.0, metadata=allowed(gt=0))
+    # accuracy_m is rescaled by what repeat passes measured once this many pass pairs did; >= 0 (0: never)
+    min_repeat_pairs: int = field(default=10, metadata=allowed(ge=0))
 
 
 @dataclass(frozen=True)

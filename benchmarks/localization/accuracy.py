@@ -7,8 +7,11 @@ make: correlation times of 5–300 s, a slow random-walk drift, phones that unde
 their accuracy (reported = ratio × the true 68 % radius), outlier bursts of several seconds, and
 heavier-tailed (Student-t) errors. Every condition's tours are projected and fused with the default
 LocalizeConfig at ``accuracy_scale = 1``; per true main sign the nearest fused sign of its class
-within 15 m gives the error and the raw radius. The scale that makes the pooled mix hold 68 % is the
-calibration; the table shows what each condition holds at the shipped scale.
+within 15 m gives the error and the raw radius. The largest scale that keeps the pooled mix at most
+75 % is the calibration; the table shows what each condition holds at the shipped scale. A single ride
+cannot tell its GPS offset from the sign's position, so a phone that misreports its accuracy gets radii
+off by its ratio; each route is therefore also re-noised a second time and the two rides fused, with
+and without the repeat-pass check that measures the real accuracy from the two passes of each sign.
 
     python benchmarks/localization/accuracy.py [--seeds 3] [--frames 400] [--out benchmarks/localization]
 
@@ -39,6 +42,7 @@ from geosigns.ingest import load_tour
 from geosigns.localize import fuse, project_tour
 from geosigns.localize.project import geodesic_distance_m
 from geosigns.provenance import git_revision
+from geosigns.records import CRS
 from geosigns.simulate import SimulationConfig, simulate_tour
 
 HERE = Path(__file__).resolve().parent
@@ -132,13 +136,19 @@ def renoise(src: Path, dest: Path, noise: Noise, seed: int) -> None:
     gps.to_csv(dest / "gps.csv", index=False)
 
 
-def score_tour(tour_dir: Path, cfg: LocalizeConfig) -> pd.DataFrame:
-    """Per true main sign seen in a frame: error of the nearest fused sign of its class, its radius."""
+def score_tour(tour_dirs: list[Path], cfg: LocalizeConfig) -> pd.DataFrame:
+    """Per true main sign seen in a frame: error of the nearest fused sign of its class, its radius.
+
+    Several ``tour_dirs`` are re-noised copies of one route (the same signs), fused together as a
+    user fuses several rides: their repeat passes measure the GPS accuracy (``fuse.repeat_pass_check``)."""
     catalogue = load_catalogue()
-    detections = pd.read_csv(tour_dir / "truth_detections.csv", dtype={"file": str, "class": str})
-    obs = project_tour(load_tour(tour_dir), detections.drop(columns=["sign_id"]), catalogue, cfg)
-    _, signs = fuse(obs, catalogue, cfg)
-    truth = gpd.read_file(tour_dir / "ground_truth.geojson")
+    detections = pd.read_csv(tour_dirs[0] / "truth_detections.csv", dtype={"file": str, "class": str})
+    obs = pd.concat(
+        [project_tour(load_tour(d), detections.drop(columns=["sign_id"]), catalogue, cfg) for d in tour_dirs],
+        ignore_index=True,
+    )
+    _, signs = fuse(gpd.GeoDataFrame(obs, crs=CRS), catalogue, cfg)
+    truth = gpd.read_file(tour_dirs[0] / "ground_truth.geojson")
     rows: list[dict[str, float]] = []
     if truth.empty:
         return pd.DataFrame(rows, columns=["error_m", "accuracy_m"])
@@ -185,9 +195,13 @@ def coverage(per_sign: pd.DataFrame, scale: float) -> float:
 
 def simulate_and_score(
     seeds: int, frames: int, raw_cfg: LocalizeConfig
-) -> tuple[dict[str, pd.DataFrame], int]:
-    """Per condition, the scored signs of every route re-noised that way; and the number of routes."""
+) -> tuple[dict[str, pd.DataFrame], dict[str, pd.DataFrame], int]:
+    """Per condition, the scored signs of every route re-noised that way (one ride), and of two rides
+    of it fused (``accuracy_m`` with the repeat-pass check, ``reported_m`` without it); and the number
+    of routes."""
     per_condition: dict[str, pd.DataFrame] = {}
+    two_rides: dict[str, pd.DataFrame] = {}
+    unchecked = dataclasses.replace(raw_cfg, min_repeat_pairs=0)
     with tempfile.TemporaryDirectory() as tmp:
         bases = []
         for k, sim in enumerate(routes(seeds, frames)):
@@ -199,14 +213,23 @@ def simulate_and_score(
                 simulate_tour(out, dataclasses.replace(sim, n_frames=290), force=True)
             bases.append(out)
         for c, noise in enumerate(CONDITIONS):
-            parts = []
+            parts, pairs = [], []
             for k, base in enumerate(bases):
-                dest = Path(tmp) / f"c{c}-r{k}"
+                dest, again = Path(tmp) / f"c{c}-r{k}", Path(tmp) / f"c{c}-r{k}-again"
                 renoise(base, dest, noise, seed=1000 * c + k)
-                parts.append(score_tour(dest, raw_cfg))
+                renoise(base, again, noise, seed=1000 * c + k + 500)
+                parts.append(score_tour([dest], raw_cfg))
+                checked = score_tour([dest, again], raw_cfg)
+                reported = score_tour([dest, again], unchecked)
+                same = len(checked) == len(reported) and np.allclose(
+                    checked["error_m"].to_numpy(float), reported["error_m"].to_numpy(float)
+                )
+                if same:  # the check changes radii, never the fused signs
+                    pairs.append(checked.assign(reported_m=reported["accuracy_m"].to_numpy()))
             per_condition[noise.name] = pd.concat(parts, ignore_index=True)
+            two_rides[noise.name] = pd.concat(pairs, ignore_index=True)
             print(f"{noise.name}: {len(per_condition[noise.name])} signs", file=sys.stderr)
-    return per_condition, len(bases)
+    return per_condition, two_rides, len(bases)
 
 
 def main() -> int:
@@ -225,10 +248,17 @@ def main() -> int:
     if args.per_sign is not None:
         saved = pd.read_csv(args.per_sign)
         names = list(dict.fromkeys(saved["condition"]))
-        per_condition = {n: saved.loc[saved["condition"] == n, ["error_m", "accuracy_m"]] for n in names}
+        rides = saved["rides"] if "rides" in saved else pd.Series(1, index=saved.index)
+        per_condition = {
+            n: saved.loc[(saved["condition"] == n) & (rides == 1), ["error_m", "accuracy_m"]] for n in names
+        }
+        two_rides = {
+            n: saved.loc[(saved["condition"] == n) & (rides == 2), ["error_m", "accuracy_m", "reported_m"]]
+            for n in names
+        }
         n_routes: int | str = "saved"
     else:
-        per_condition, n_routes = simulate_and_score(args.seeds, args.frames, raw_cfg)
+        per_condition, two_rides, n_routes = simulate_and_score(args.seeds, args.frames, raw_cfg)
     pooled = pd.concat(per_condition.values(), ignore_index=True)
     calibrated = choose_scale(pooled)
     rows = []
@@ -242,6 +272,7 @@ def main() -> int:
                 "held_at_scale_1": round(coverage(per_sign, 1.0), 3),
                 "held_at_shipped_scale": round(coverage(per_sign, shipped.accuracy_scale), 3),
                 "held_at_calibrated_scale": round(coverage(per_sign, calibrated), 3),
+                **two_rides_row(two_rides.get(name), shipped.accuracy_scale),
             }
         )
     result = {
@@ -259,15 +290,39 @@ def main() -> int:
         "conditions_inside_60_75_at_calibrated_scale": sum(
             0.60 <= coverage(p, calibrated) <= 0.75 for p in per_condition.values()
         ),
+        "conditions_inside_60_75_two_rides_measured": sum(
+            0.60 <= r["two_rides_held_measured"] <= 0.75 for r in rows if "two_rides_held_measured" in r
+        ),
+        "conditions_inside_60_75_two_rides_reported": sum(
+            0.60 <= r["two_rides_held_reported"] <= 0.75 for r in rows if "two_rides_held_reported" in r
+        ),
         "conditions": rows,
     }
     args.out.mkdir(parents=True, exist_ok=True)
-    per_sign_all = pd.concat([p.assign(condition=n) for n, p in per_condition.items()], ignore_index=True)
+    per_sign_all = pd.concat(
+        [p.assign(condition=n, rides=1) for n, p in per_condition.items()]
+        + [p.assign(condition=n, rides=2) for n, p in two_rides.items()],
+        ignore_index=True,
+    )
     per_sign_all.round(3).to_csv(args.out / "accuracy_per_sign.csv", index=False)
     (args.out / "accuracy.json").write_text(json.dumps(result, indent=2) + "\n")
     (args.out / "accuracy.md").write_text(markdown(result))
     print(markdown(result))
     return 0
+
+
+def two_rides_row(per_sign: pd.DataFrame | None, scale: float) -> dict[str, float]:
+    """Coverage of two fused rides with the reported accuracy and with what the repeat passes measured."""
+    if per_sign is None or per_sign.empty:
+        return {}
+    reported = per_sign.assign(accuracy_m=per_sign["reported_m"])
+    factor = per_sign["accuracy_m"] / per_sign["reported_m"]
+    return {
+        "two_rides_signs": len(per_sign),
+        "two_rides_held_reported": round(coverage(reported, scale), 3),
+        "two_rides_held_measured": round(coverage(per_sign, scale), 3),
+        "two_rides_median_factor": round(float(factor.median()), 2),
+    }
 
 
 def markdown(r: dict[str, Any]) -> str:
@@ -285,15 +340,21 @@ def markdown(r: dict[str, Any]) -> str:
         f"{r['conditions_inside_60_75_at_shipped_scale']} inside, "
         f"pooled {r['pooled_held_at_shipped_scale']:.0%}. Per-sign data: accuracy_per_sign.csv.",
         "",
+        "Two rides of each route fused (re-noised twice, the same condition; a user fusing two rides of"
+        " one route): with the reported accuracy, and with what the repeat passes measured"
+        f" (`fuse.repeat_pass_check`): {r['conditions_inside_60_75_two_rides_reported']} and "
+        f"**{r['conditions_inside_60_75_two_rides_measured']}** of {len(r['conditions'])} conditions inside.",
+        "",
         "| condition | signs | median error [m] | median raw radius [m] | held, scale 1 | held, shipped "
-        "| held, calibrated |",
-        "|---|---|---|---|---|---|---|",
+        "| held, calibrated | 2 rides: held, reported | 2 rides: held, measured | measured factor |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in r["conditions"]:
         lines.append(
             f"| {c['condition']} | {c['signs']} | {c['median_error_m']} | {c['median_accuracy_m_raw']} | "
             f"{c['held_at_scale_1']:.0%} | {c['held_at_shipped_scale']:.0%} | "
-            f"{c['held_at_calibrated_scale']:.0%} |"
+            f"{c['held_at_calibrated_scale']:.0%} | {c.get('two_rides_held_reported', float('nan')):.0%} | "
+            f"{c.get('two_rides_held_measured', float('nan')):.0%} | {c.get('two_rides_median_factor', '')} |"
         )
     return "\n".join(lines) + "\n"
 

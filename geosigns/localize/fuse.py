@@ -26,6 +26,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -35,7 +36,7 @@ import numpy as np
 import pandas as pd
 from pyproj import Transformer
 from scipy.cluster.hierarchy import fcluster, linkage
-from scipy.optimize import least_squares
+from scipy.optimize import brentq, least_squares
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
@@ -49,6 +50,8 @@ from geosigns.records import CRS
 log = logging.getLogger(__name__)
 
 RADIUS_68_PER_SIGMA = float(np.sqrt(-2.0 * np.log(1.0 - 0.68)))  # 2-D Gaussian: P(r < 1.51 σ) = 68 %
+MAX_ACCURACY_FACTOR = 3.0
+"""A repeat-pass factor beyond this (or below its inverse) is clipped: wrong merges, not a phone."""
 SIGN_COLUMNS = (
     "sign_id",
     "traffic_sign",
@@ -73,6 +76,15 @@ class _Fit:
     xy: np.ndarray
     cov: np.ndarray
     n_passes: int
+
+
+@dataclass(frozen=True)
+class AccuracyCheck:
+    """What repeat passes said of the reported GPS accuracy (:func:`repeat_pass_check`)."""
+
+    pairs: int  # independent pass pairs of one sign
+    factor: float  # the real GPS accuracy / the reported one, as applied; 1.0 when not applied
+    applied: bool
 
 
 @dataclass(frozen=True)
@@ -386,6 +398,72 @@ def fit_sign(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> _Fit:
     )
 
 
+def repeat_pass_check(s: _Sightings, labels: np.ndarray, cfg: LocalizeConfig) -> AccuracyCheck:
+    """Measure the phone's real GPS accuracy where one sign was passed twice with independent GPS errors.
+
+    A single pass cannot tell its GPS offset from the sign's position, so ``accuracy_m`` rests on the
+    reported accuracy, and a phone that under-reports (urban multipath) gets radii too small. Two passes
+    of one sign on different tours, or ``repeat_gap_s`` apart, fitted alone, disagree by the difference
+    of their GPS errors plus their measurement errors; with honest covariances its Mahalanobis distance²
+    is χ²(2). The factor on the GPS part of the covariance that puts the 68th percentile there is the
+    measurement. Measurement errors a sign's passes share (a sign smaller than the catalogue's) do not
+    show in the difference, so only the GPS part is scaled. It is applied once ``min_repeat_pairs``
+    independent pairs (distinct tour and correlation-time slots of both passes) measured it; two passes
+    minutes apart on one tour share much of their error and would make it too small: hence the gap."""
+    diffs, gps_cov, meas_cov, slots = [], [], [], set()
+    for label in np.unique(labels):
+        idx = np.flatnonzero(labels == label)
+        pass_of = _passes(s, idx, cfg)
+        if pass_of.max() == 0:
+            continue
+        members = [idx[pass_of == p] for p in range(int(pass_of.max()) + 1)]
+        fits = [fit_sign(s, m, cfg) for m in members]
+        times = [float(s.time_s[m].mean()) for m in members]
+        for p in range(len(members)):
+            for q in range(p + 1, len(members)):
+                tour_p, tour_q = int(s.tour[members[p][0]]), int(s.tour[members[q][0]])
+                if tour_p == tour_q and abs(times[p] - times[q]) < cfg.repeat_gap_s:
+                    continue
+                # a single pass's fit: its position covariance is the measurements' plus its GPS prior
+                gps = np.mean(s.gps_sigma_m[members[p]] ** 2) + np.mean(s.gps_sigma_m[members[q]] ** 2)
+                diffs.append(fits[p].xy - fits[q].xy)
+                gps_cov.append(gps)
+                meas_cov.append(_psd(fits[p].cov + fits[q].cov - gps * np.eye(2)))
+                tau = cfg.gps_correlation_s
+                slots.add((tour_p, times[p] // tau, tour_q, times[q] // tau))
+    n = len(slots)
+    if cfg.min_repeat_pairs == 0 or n < cfg.min_repeat_pairs:
+        if n:
+            log.info(
+                "%d independent repeat-pass pairs (< min_repeat_pairs %d): accuracy_m from the reported "
+                "GPS accuracy",
+                n,
+                cfg.min_repeat_pairs,
+            )
+        return AccuracyCheck(pairs=n, factor=1.0, applied=False)
+    d, g, m = np.array(diffs), np.array(gps_cov), np.array(meas_cov)
+
+    def excess(log_k: float) -> float:  # > 0 while the scaled covariances are too small
+        cov = np.exp(2.0 * log_k) * g[:, None, None] * np.eye(2) + m
+        dist2 = np.einsum("ni,nij,nj->n", d, np.linalg.inv(cov), d)
+        return float(np.quantile(dist2, 0.68)) - RADIUS_68_PER_SIGMA**2
+
+    bound = np.log(MAX_ACCURACY_FACTOR)
+    if excess(-bound) <= 0 or excess(bound) >= 0:
+        factor = MAX_ACCURACY_FACTOR ** (1 if excess(bound) >= 0 else -1)
+        log.warning("repeat passes put the GPS accuracy beyond %.2f× the reported one; clipped", factor)
+    else:
+        factor = float(np.exp(brentq(excess, -bound, bound, xtol=1e-4)))
+    log.info("%d independent repeat-pass pairs: GPS accuracy %.2f× the reported one", n, factor)
+    return AccuracyCheck(pairs=n, factor=round(factor, 3), applied=True)
+
+
+def _psd(cov: np.ndarray) -> np.ndarray:
+    """The nearest positive semi-definite matrix (negative eigenvalues set to zero)."""
+    w, v = np.linalg.eigh(cov)
+    return (v * np.clip(w, 0.0, None)) @ v.T
+
+
 def _refit(
     s: _Sightings, old: np.ndarray, new: np.ndarray, fits: dict[int, _Fit], cfg: LocalizeConfig
 ) -> dict[int, _Fit]:
@@ -492,6 +570,10 @@ def fuse(
         fits, labels = _refit(s, labels, moved, fits, cfg), moved
     kept, labels = np.unique(labels, return_inverse=True)
     fits = {label: fits[int(k)] for label, k in enumerate(kept)}
+    check = repeat_pass_check(s, labels, cfg)
+    if check.applied:  # the GPS part of every radius, and the weight of each pass, as measured
+        s = dataclasses.replace(s, gps_sigma_m=check.factor * s.gps_sigma_m)
+        fits = {label: fit_sign(s, np.flatnonzero(labels == label), cfg) for label in fits}
 
     groups = []
     for label in range(len(kept)):
@@ -549,6 +631,7 @@ def fuse(
             }
         )
     signs = gpd.GeoDataFrame(rows, columns=[*SIGN_COLUMNS, "geometry"], geometry="geometry", crs=CRS)
+    signs.attrs["accuracy_check"] = dataclasses.asdict(check)
     obs["sign_id"] = sign_of_group[labels]
     log.info(
         "fused %d observations into %d signs (not mapped: %d seen once below min_single_view_score %.2f, "
@@ -562,16 +645,20 @@ def fuse(
     return obs, signs
 
 
-def fusion_counts(observations: gpd.GeoDataFrame, signs: gpd.GeoDataFrame) -> dict[str, int]:
+def fusion_counts(observations: gpd.GeoDataFrame, signs: gpd.GeoDataFrame) -> dict[str, int | float]:
     """What fusion did, for the stage report: signs seen in one frame, signs whose sightings carried
-    several classes (class flips and composite/part boxes merged into one sign), and observations left
-    unmapped (a weak sign seen once, a plate without its main sign)."""
+    several classes (class flips and composite/part boxes merged into one sign), observations left
+    unmapped (a weak sign seen once, a plate without its main sign), and the repeat-pass accuracy
+    check (``signs`` straight from :func:`fuse`, which keeps it in ``signs.attrs``)."""
     mapped = observations.loc[observations["sign_id"] >= 0]
     classes = mapped.groupby("sign_id")["traffic_sign"].nunique()
+    check = signs.attrs.get("accuracy_check", {})
     return {
         "signs_seen_once": int((signs["n_observations"] == 1).sum()) if len(signs) else 0,
         "signs_merged_from_several_classes": int((classes > 1).sum()),
         "observations_not_mapped": int((observations["sign_id"] < 0).sum()),
+        "repeat_pass_pairs": int(check.get("pairs", 0)),
+        "accuracy_factor": float(check.get("factor", 1.0)),
     }
 
 

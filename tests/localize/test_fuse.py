@@ -218,6 +218,8 @@ def test_a_composite_box_around_its_part_is_the_same_sign() -> None:
         "signs_seen_once": 0,
         "signs_merged_from_several_classes": 1,
         "observations_not_mapped": 0,
+        "repeat_pass_pairs": 0,
+        "accuracy_factor": 1.0,
     }
     # the same boxes beside each other (not nested) are two signs on one post
     beside = around.assign(x1=around["x1"] + 3 * half, x2=around["x2"] + 3 * half)
@@ -241,3 +243,47 @@ def test_a_stray_does_not_join_a_sign_behind_the_camera_on_the_line_of_its_ray()
     assert sorted(signs["traffic_sign"]) == ["DE:240", "DE:241-30"]
     of_241 = obs_out.loc[obs_out["traffic_sign"] == "DE:241-30", "sign_id"].unique()
     assert obs_out.loc[obs_out["traffic_sign"] == "DE:237", "sign_id"].item() not in of_241
+
+
+def _two_tours(offsets: list[tuple[float, float]], n_signs: int = 10) -> gpd.GeoDataFrame:
+    """Tours of one road past ``n_signs`` signs 150 m (30 s, the GPS correlation time) apart, each tour
+    with its own constant GPS offset."""
+    signs_true = [TrueSign("DE:240", 150.0 * (k + 1), 4.0) for k in range(n_signs)]
+    length_m = 150.0 * (n_signs + 1)
+    parts = [
+        _observe(signs_true, length_m=length_m, gps_offset_m=off, prefix=f"t{k}-")[0].assign(tour=f"tour{k}")
+        for k, off in enumerate(offsets)
+    ]
+    return gpd.GeoDataFrame(pd.concat(parts, ignore_index=True), crs=parts[0].crs)
+
+
+def test_repeat_passes_measure_a_phone_that_under_reports_its_accuracy() -> None:
+    # the phone says 3 m (68 %), but the two tours' errors differ by 8 m: ~1.8x what 3 m allows
+    obs = _two_tours([(4.0, 0.0), (-4.0, 0.0)])
+    _, raw = fuse(obs, CAT, LocalizeConfig(min_repeat_pairs=0))
+    _, measured = fuse(obs, CAT, CFG)
+    assert len(raw) == len(measured) == 10 and (measured["n_passes"] == 2).all()
+    counts = fusion_counts(*fuse(obs, CAT, CFG))
+    assert counts["repeat_pass_pairs"] == 10
+    assert 1.4 < counts["accuracy_factor"] < 2.2
+    # the GPS part of the radius is scaled, the measurements' is not
+    ratio = measured["accuracy_m"] / raw["accuracy_m"]
+    assert (ratio > 1.5).all() and (ratio < counts["accuracy_factor"]).all()
+    assert fusion_counts(*fuse(obs, CAT, LocalizeConfig(min_repeat_pairs=0)))["accuracy_factor"] == 1.0
+
+
+def test_repeat_passes_of_an_honest_phone_leave_the_radius_alone_and_too_few_pairs_do_nothing() -> None:
+    # errors differing by 4.24 m: the 68 % radius of the difference of two honest 3-m errors (3 m × √2)
+    obs = _two_tours([(2.12, 0.0), (-2.12, 0.0)])
+    counts = fusion_counts(*fuse(obs, CAT, CFG))
+    assert counts["repeat_pass_pairs"] == 10 and 0.8 < counts["accuracy_factor"] < 1.05
+    few = _two_tours([(4.0, 0.0), (-4.0, 0.0)], n_signs=4)
+    counts = fusion_counts(*fuse(few, CAT, CFG))
+    assert counts["repeat_pass_pairs"] == 4 and counts["accuracy_factor"] == 1.0
+    # one tour passing each sign once has no pair at all
+    assert fusion_counts(*fuse(obs.loc[obs["tour"] == "tour0"], CAT, CFG))["repeat_pass_pairs"] == 0
+
+
+def test_repeat_passes_that_agree_too_well_are_clipped() -> None:
+    obs = _two_tours([(0.0, 0.0), (0.0, 0.0)])
+    assert fusion_counts(*fuse(obs, CAT, CFG))["accuracy_factor"] == pytest.approx(1 / 3, abs=1e-3)
