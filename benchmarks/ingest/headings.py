@@ -94,8 +94,9 @@ def main(argv: list[str] | None = None) -> int:
     else:
         print(f"note: {RIDES} is missing: real rides skipped", file=sys.stderr)
     report = {
-        "command": "python benchmarks/ingest/headings.py "
-        + " ".join(argv if argv is not None else sys.argv[1:]),
+        "command": " ".join(
+            ["python", "benchmarks/ingest/headings.py", *(argv if argv is not None else sys.argv[1:])]
+        ),
         "git_revision": git_revision(),
         "simulated": sims,
         "real_rides": rides,
