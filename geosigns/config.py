@@ -250,8 +250,9 @@ class LocalizeConfig(_Validated):
     # two passes of one sign this far apart in time (or on different tours) have independent GPS errors, and
     # their disagreement measures the phone's real accuracy (fuse.repeat_pass_check); > 0
     repeat_gap_s: float = field(default=600.0, metadata=allowed(gt=0))
-    # accuracy_m is rescaled by what repeat passes measured once this many pass pairs did; >= 0 (0: never)
-    min_repeat_pairs: int = field(default=10, metadata=allowed(ge=0))
+    # accuracy_m is rescaled by what repeat passes measured once this many independent pass pairs did
+    # (±11 % on the factor at 20); >= 0 (0: never)
+    min_repeat_pairs: int = field(default=20, metadata=allowed(ge=0))
 
 
 @dataclass(frozen=True)

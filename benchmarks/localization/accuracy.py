@@ -26,6 +26,7 @@ import json
 import shutil
 import sys
 import tempfile
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,7 +40,7 @@ from geosigns.config import LocalizeConfig
 from geosigns.errors import GeosignsError
 from geosigns.geometry import LocalFrame
 from geosigns.ingest import load_tour
-from geosigns.localize import fuse, project_tour
+from geosigns.localize import fuse, fusion_counts, project_tour
 from geosigns.localize.project import geodesic_distance_m
 from geosigns.provenance import git_revision
 from geosigns.records import CRS
@@ -136,8 +137,9 @@ def renoise(src: Path, dest: Path, noise: Noise, seed: int) -> None:
     gps.to_csv(dest / "gps.csv", index=False)
 
 
-def score_tour(tour_dirs: list[Path], cfg: LocalizeConfig) -> pd.DataFrame:
-    """Per true main sign seen in a frame: error of the nearest fused sign of its class, its radius.
+def score_tour(tour_dirs: list[Path], cfg: LocalizeConfig) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """Per true main sign seen in a frame: error of the nearest fused sign of its class, its radius;
+    and fusion's counts.
 
     Several ``tour_dirs`` are re-noised copies of one route (the same signs), fused together as a
     user fuses several rides: their repeat passes measure the GPS accuracy (``fuse.repeat_pass_check``)."""
@@ -147,11 +149,12 @@ def score_tour(tour_dirs: list[Path], cfg: LocalizeConfig) -> pd.DataFrame:
         [project_tour(load_tour(d), detections.drop(columns=["sign_id"]), catalogue, cfg) for d in tour_dirs],
         ignore_index=True,
     )
-    _, signs = fuse(gpd.GeoDataFrame(obs, crs=CRS), catalogue, cfg)
+    observations, signs = fuse(gpd.GeoDataFrame(obs, crs=CRS), catalogue, cfg)
+    counts = fusion_counts(observations, signs)
     truth = gpd.read_file(tour_dirs[0] / "ground_truth.geojson")
     rows: list[dict[str, float]] = []
     if truth.empty:
-        return pd.DataFrame(rows, columns=["error_m", "accuracy_m"])
+        return pd.DataFrame(rows, columns=["error_m", "accuracy_m"]), counts
     seen = set(detections["sign_id"])
     for t in truth.loc[(truth["kind"] == "main") & truth["sign_id"].isin(seen)].itertuples():
         same = signs.loc[signs["traffic_sign"].str.split(",").str[0] == t.traffic_sign]
@@ -161,7 +164,7 @@ def score_tour(tour_dirs: list[Path], cfg: LocalizeConfig) -> pd.DataFrame:
         k = int(np.argmin(d))
         if d[k] <= MATCH_M:
             rows.append({"error_m": float(d[k]), "accuracy_m": float(same.iloc[k]["accuracy_m"])})
-    return pd.DataFrame(rows, columns=["error_m", "accuracy_m"])
+    return pd.DataFrame(rows, columns=["error_m", "accuracy_m"]), counts
 
 
 def routes(seeds: int, frames: int) -> list[SimulationConfig]:
@@ -193,15 +196,41 @@ def coverage(per_sign: pd.DataFrame, scale: float) -> float:
     )
 
 
-def simulate_and_score(
-    seeds: int, frames: int, raw_cfg: LocalizeConfig
-) -> tuple[dict[str, pd.DataFrame], dict[str, pd.DataFrame], int]:
-    """Per condition, the scored signs of every route re-noised that way (one ride), and of two rides
-    of it fused (``accuracy_m`` with the repeat-pass check, ``reported_m`` without it); and the number
-    of routes."""
-    per_condition: dict[str, pd.DataFrame] = {}
-    two_rides: dict[str, pd.DataFrame] = {}
+def score_condition(
+    c: int, bases: list[Path], tmp: Path, raw_cfg: LocalizeConfig, n_rides: int
+) -> tuple[pd.DataFrame, pd.DataFrame, list[float]]:
+    """One condition on every route: scored signs of one ride; of ``n_rides`` rides fused, with the
+    reported accuracy and with the repeat-pass check (column ``check``); the check's factor per route."""
+    noise = CONDITIONS[c]
     unchecked = dataclasses.replace(raw_cfg, min_repeat_pairs=0)
+    single, multi, factors = [], [], []
+    for k, base in enumerate(bases):
+        rides = [tmp / f"c{c}-r{k}-{j}" for j in range(max(n_rides, 1))]
+        for j, ride in enumerate(rides):
+            renoise(base, ride, noise, seed=1000 * c + k + 500 * j)
+        single.append(score_tour(rides[:1], raw_cfg)[0])
+        if n_rides >= 2:
+            measured, counts = score_tour(rides, raw_cfg)
+            multi += [
+                score_tour(rides, unchecked)[0].assign(check="reported"),
+                measured.assign(check="measured"),
+            ]
+            if counts["independent_pairs"]:
+                factors.append(float(counts["accuracy_factor"]))
+    print(f"{noise.name}: {sum(len(p) for p in single)} signs", file=sys.stderr)
+    empty = pd.DataFrame(columns=["error_m", "accuracy_m", "check"])
+    return (
+        pd.concat(single, ignore_index=True),
+        pd.concat(multi, ignore_index=True) if multi else empty,
+        factors,
+    )
+
+
+def simulate_and_score(
+    seeds: int, frames: int, raw_cfg: LocalizeConfig, n_rides: int, workers: int
+) -> tuple[dict[str, pd.DataFrame], dict[str, pd.DataFrame], dict[str, list[float]], int]:
+    """Per condition, the scored signs of every route re-noised that way (one ride), of ``n_rides`` of
+    it fused, and the repeat-pass factors; and the number of routes."""
     with tempfile.TemporaryDirectory() as tmp:
         bases = []
         for k, sim in enumerate(routes(seeds, frames)):
@@ -212,24 +241,19 @@ def simulate_and_score(
                 print(f"note: {exc}; using 290 frames", file=sys.stderr)
                 simulate_tour(out, dataclasses.replace(sim, n_frames=290), force=True)
             bases.append(out)
-        for c, noise in enumerate(CONDITIONS):
-            parts, pairs = [], []
-            for k, base in enumerate(bases):
-                dest, again = Path(tmp) / f"c{c}-r{k}", Path(tmp) / f"c{c}-r{k}-again"
-                renoise(base, dest, noise, seed=1000 * c + k)
-                renoise(base, again, noise, seed=1000 * c + k + 500)
-                parts.append(score_tour([dest], raw_cfg))
-                checked = score_tour([dest, again], raw_cfg)
-                reported = score_tour([dest, again], unchecked)
-                same = len(checked) == len(reported) and np.allclose(
-                    checked["error_m"].to_numpy(float), reported["error_m"].to_numpy(float)
-                )
-                if same:  # the check changes radii, never the fused signs
-                    pairs.append(checked.assign(reported_m=reported["accuracy_m"].to_numpy()))
-            per_condition[noise.name] = pd.concat(parts, ignore_index=True)
-            two_rides[noise.name] = pd.concat(pairs, ignore_index=True)
-            print(f"{noise.name}: {len(per_condition[noise.name])} signs", file=sys.stderr)
-    return per_condition, two_rides, len(bases)
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futures = [
+                pool.submit(score_condition, c, bases, Path(tmp), raw_cfg, n_rides)
+                for c in range(len(CONDITIONS))
+            ]
+            results = [f.result() for f in futures]
+    names = [n.name for n in CONDITIONS]
+    return (
+        {n: r[0] for n, r in zip(names, results, strict=True)},
+        {n: r[1] for n, r in zip(names, results, strict=True)},
+        {n: r[2] for n, r in zip(names, results, strict=True)},
+        len(bases),
+    )
 
 
 def main() -> int:
@@ -238,6 +262,8 @@ def main() -> int:
     )
     parser.add_argument("--seeds", type=int, default=3, help="synthetic routes (plus each real ride)")
     parser.add_argument("--frames", type=int, default=400)
+    parser.add_argument("--rides", type=int, default=3, help="re-noised rides of each route fused (0: none)")
+    parser.add_argument("--workers", type=int, default=2, help="processes (conditions run in parallel)")
     parser.add_argument("--out", type=Path, default=HERE)
     parser.add_argument(
         "--per-sign", type=Path, help="re-score a saved accuracy_per_sign.csv (no simulation)"
@@ -245,20 +271,18 @@ def main() -> int:
     args = parser.parse_args()
     shipped = LocalizeConfig()
     raw_cfg = dataclasses.replace(shipped, accuracy_scale=1.0)
+    factors: dict[str, list[float]] = {}
     if args.per_sign is not None:
         saved = pd.read_csv(args.per_sign)
         names = list(dict.fromkeys(saved["condition"]))
-        rides = saved["rides"] if "rides" in saved else pd.Series(1, index=saved.index)
-        per_condition = {
-            n: saved.loc[(saved["condition"] == n) & (rides == 1), ["error_m", "accuracy_m"]] for n in names
-        }
-        two_rides = {
-            n: saved.loc[(saved["condition"] == n) & (rides == 2), ["error_m", "accuracy_m", "reported_m"]]
-            for n in names
-        }
+        check = saved["check"].fillna("") if "check" in saved else pd.Series("", index=saved.index)
+        per_condition = {n: saved.loc[(saved["condition"] == n) & (check == "")] for n in names}
+        several = {n: saved.loc[(saved["condition"] == n) & (check != "")] for n in names}
         n_routes: int | str = "saved"
     else:
-        per_condition, two_rides, n_routes = simulate_and_score(args.seeds, args.frames, raw_cfg)
+        per_condition, several, factors, n_routes = simulate_and_score(
+            args.seeds, args.frames, raw_cfg, args.rides, args.workers
+        )
     pooled = pd.concat(per_condition.values(), ignore_index=True)
     calibrated = choose_scale(pooled)
     rows = []
@@ -272,7 +296,7 @@ def main() -> int:
                 "held_at_scale_1": round(coverage(per_sign, 1.0), 3),
                 "held_at_shipped_scale": round(coverage(per_sign, shipped.accuracy_scale), 3),
                 "held_at_calibrated_scale": round(coverage(per_sign, calibrated), 3),
-                **two_rides_row(two_rides.get(name), shipped.accuracy_scale),
+                **several_rides_row(several.get(name), factors.get(name, []), shipped.accuracy_scale),
             }
         )
     result = {
@@ -280,6 +304,7 @@ def main() -> int:
         "git_revision": git_revision(),
         "routes": n_routes,
         "frames_per_route": args.frames,
+        "rides_fused": args.rides,
         "shipped_accuracy_scale": shipped.accuracy_scale,
         "calibrated_accuracy_scale": round(calibrated, 3),
         "pooled_held_at_shipped_scale": round(coverage(pooled, shipped.accuracy_scale), 3),
@@ -290,18 +315,18 @@ def main() -> int:
         "conditions_inside_60_75_at_calibrated_scale": sum(
             0.60 <= coverage(p, calibrated) <= 0.75 for p in per_condition.values()
         ),
-        "conditions_inside_60_75_two_rides_measured": sum(
-            0.60 <= r["two_rides_held_measured"] <= 0.75 for r in rows if "two_rides_held_measured" in r
-        ),
-        "conditions_inside_60_75_two_rides_reported": sum(
-            0.60 <= r["two_rides_held_reported"] <= 0.75 for r in rows if "two_rides_held_reported" in r
-        ),
+        **{
+            f"conditions_inside_60_75_rides_{kind}": sum(
+                0.60 <= r[f"rides_held_{kind}"] <= 0.75 for r in rows if f"rides_held_{kind}" in r
+            )
+            for kind in ("reported", "measured")
+        },
         "conditions": rows,
     }
     args.out.mkdir(parents=True, exist_ok=True)
     per_sign_all = pd.concat(
-        [p.assign(condition=n, rides=1) for n, p in per_condition.items()]
-        + [p.assign(condition=n, rides=2) for n, p in two_rides.items()],
+        [p.assign(condition=n) for n, p in per_condition.items()]
+        + [p.assign(condition=n) for n, p in several.items()],
         ignore_index=True,
     )
     per_sign_all.round(3).to_csv(args.out / "accuracy_per_sign.csv", index=False)
@@ -311,18 +336,17 @@ def main() -> int:
     return 0
 
 
-def two_rides_row(per_sign: pd.DataFrame | None, scale: float) -> dict[str, float]:
-    """Coverage of two fused rides with the reported accuracy and with what the repeat passes measured."""
+def several_rides_row(per_sign: pd.DataFrame | None, factors: list[float], scale: float) -> dict[str, Any]:
+    """Coverage of several fused rides with the reported accuracy and with what repeat passes measured."""
     if per_sign is None or per_sign.empty:
         return {}
-    reported = per_sign.assign(accuracy_m=per_sign["reported_m"])
-    factor = per_sign["accuracy_m"] / per_sign["reported_m"]
-    return {
-        "two_rides_signs": len(per_sign),
-        "two_rides_held_reported": round(coverage(reported, scale), 3),
-        "two_rides_held_measured": round(coverage(per_sign, scale), 3),
-        "two_rides_median_factor": round(float(factor.median()), 2),
+    row: dict[str, Any] = {
+        f"rides_held_{kind}": round(coverage(per_sign.loc[per_sign["check"] == kind], scale), 3)
+        for kind in ("reported", "measured")
     }
+    row["rides_signs"] = int((per_sign["check"] == "measured").sum())
+    row["factors"] = [round(f, 2) for f in factors]
+    return row
 
 
 def markdown(r: dict[str, Any]) -> str:
@@ -340,21 +364,24 @@ def markdown(r: dict[str, Any]) -> str:
         f"{r['conditions_inside_60_75_at_shipped_scale']} inside, "
         f"pooled {r['pooled_held_at_shipped_scale']:.0%}. Per-sign data: accuracy_per_sign.csv.",
         "",
-        "Two rides of each route fused (re-noised twice, the same condition; a user fusing two rides of"
-        " one route): with the reported accuracy, and with what the repeat passes measured"
-        f" (`fuse.repeat_pass_check`): {r['conditions_inside_60_75_two_rides_reported']} and "
-        f"**{r['conditions_inside_60_75_two_rides_measured']}** of {len(r['conditions'])} conditions inside.",
+        f"{r['rides_fused']} rides of each route fused (each re-noised by the condition; a user fusing"
+        " several rides of a commute): with the reported accuracy, and with what the repeat passes measured"
+        f" (`fuse.repeat_pass_check`): {r.get('conditions_inside_60_75_rides_reported', 0)} and "
+        f"**{r.get('conditions_inside_60_75_rides_measured', 0)}** of {len(r['conditions'])} conditions"
+        " inside."
+        " Factors: what the check applied per route (1: too few independent pairs, not applied).",
         "",
         "| condition | signs | median error [m] | median raw radius [m] | held, scale 1 | held, shipped "
-        "| held, calibrated | 2 rides: held, reported | 2 rides: held, measured | measured factor |",
+        "| held, calibrated | rides fused: held, reported | held, measured | factors |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in r["conditions"]:
         lines.append(
             f"| {c['condition']} | {c['signs']} | {c['median_error_m']} | {c['median_accuracy_m_raw']} | "
             f"{c['held_at_scale_1']:.0%} | {c['held_at_shipped_scale']:.0%} | "
-            f"{c['held_at_calibrated_scale']:.0%} | {c.get('two_rides_held_reported', float('nan')):.0%} | "
-            f"{c.get('two_rides_held_measured', float('nan')):.0%} | {c.get('two_rides_median_factor', '')} |"
+            f"{c['held_at_calibrated_scale']:.0%} | {c.get('rides_held_reported', float('nan')):.0%} | "
+            f"{c.get('rides_held_measured', float('nan')):.0%} | "
+            f"{' '.join(f'{f:g}' for f in c.get('factors', []))} |"
         )
     return "\n".join(lines) + "\n"
 

@@ -50,6 +50,10 @@ from geosigns.records import CRS
 log = logging.getLogger(__name__)
 
 RADIUS_68_PER_SIGMA = float(np.sqrt(-2.0 * np.log(1.0 - 0.68)))  # 2-D Gaussian: P(r < 1.51 σ) = 68 %
+CHI2_2_CAP = float(-2.0 * np.log(1e-3))  # χ²(2)'s 99.9th percentile: a wrong merge counts no more
+CHI2_2_CAPPED_MEAN = 2.0 * (1.0 - 1e-3)  # E[min(χ²(2), CHI2_2_CAP)]
+CHECK_ROUNDS = 3
+"""Regroupings with the measured accuracy: a phone that under-reports kept some passes of a sign apart."""
 MAX_ACCURACY_FACTOR = 3.0
 """A repeat-pass factor beyond this (or below its inverse) is clipped: wrong merges, not a phone."""
 SIGN_COLUMNS = (
@@ -82,8 +86,9 @@ class _Fit:
 class AccuracyCheck:
     """What repeat passes said of the reported GPS accuracy (:func:`repeat_pass_check`)."""
 
-    pairs: int  # independent pass pairs of one sign
-    factor: float  # the real GPS accuracy / the reported one, as applied; 1.0 when not applied
+    pairs: int  # pass pairs of one sign with independent GPS errors
+    independent_pairs: float  # what they are worth, their correlation along the rides counted
+    factor: float  # the real GPS accuracy / the reported one (fuse applies it when > 1)
     applied: bool
 
 
@@ -405,12 +410,16 @@ def repeat_pass_check(s: _Sightings, labels: np.ndarray, cfg: LocalizeConfig) ->
     reported accuracy, and a phone that under-reports (urban multipath) gets radii too small. Two passes
     of one sign on different tours, or ``repeat_gap_s`` apart, fitted alone, disagree by the difference
     of their GPS errors plus their measurement errors; with honest covariances its Mahalanobis distance²
-    is χ²(2). The factor on the GPS part of the covariance that puts the 68th percentile there is the
-    measurement. Measurement errors a sign's passes share (a sign smaller than the catalogue's) do not
-    show in the difference, so only the GPS part is scaled. It is applied once ``min_repeat_pairs``
-    independent pairs (distinct tour and correlation-time slots of both passes) measured it; two passes
-    minutes apart on one tour share much of their error and would make it too small: hence the gap."""
-    diffs, gps_cov, meas_cov, slots = [], [], [], set()
+    is χ²(2). The factor on the GPS part of the covariance that gives them χ²(2)'s mean (each capped at
+    its 99.9th percentile, so that a wrong merge counts little) is the measurement: the mean is the most
+    efficient estimate of a variance's scale (±11 % on the factor from 20 independent pairs).
+
+    Measurement errors a sign's passes share (a sign smaller than the catalogue's) do not show in the
+    difference, so only the GPS part is scaled, and :func:`fuse` only widens: passes that agree better
+    than reported may share errors the difference cannot see (a factor below 1 is logged, not applied).
+    The differences along two rides are one correlated series (the GPS error difference), so the factor
+    counts only once they hold ``min_repeat_pairs`` independent ones (:func:`_independent_pairs`)."""
+    diffs, gps_cov, meas_cov, tours, times = [], [], [], [], []
     for label in np.unique(labels):
         idx = np.flatnonzero(labels == label)
         pass_of = _passes(s, idx, cfg)
@@ -418,35 +427,39 @@ def repeat_pass_check(s: _Sightings, labels: np.ndarray, cfg: LocalizeConfig) ->
             continue
         members = [idx[pass_of == p] for p in range(int(pass_of.max()) + 1)]
         fits = [fit_sign(s, m, cfg) for m in members]
-        times = [float(s.time_s[m].mean()) for m in members]
+        pass_time = [float(s.time_s[m].mean()) for m in members]
         for p in range(len(members)):
             for q in range(p + 1, len(members)):
                 tour_p, tour_q = int(s.tour[members[p][0]]), int(s.tour[members[q][0]])
-                if tour_p == tour_q and abs(times[p] - times[q]) < cfg.repeat_gap_s:
+                if tour_p == tour_q and abs(pass_time[p] - pass_time[q]) < cfg.repeat_gap_s:
                     continue
                 # a single pass's fit: its position covariance is the measurements' plus its GPS prior
                 gps = np.mean(s.gps_sigma_m[members[p]] ** 2) + np.mean(s.gps_sigma_m[members[q]] ** 2)
                 diffs.append(fits[p].xy - fits[q].xy)
                 gps_cov.append(gps)
                 meas_cov.append(_psd(fits[p].cov + fits[q].cov - gps * np.eye(2)))
-                tau = cfg.gps_correlation_s
-                slots.add((tour_p, times[p] // tau, tour_q, times[q] // tau))
-    n = len(slots)
-    if cfg.min_repeat_pairs == 0 or n < cfg.min_repeat_pairs:
-        if n:
-            log.info(
-                "%d independent repeat-pass pairs (< min_repeat_pairs %d): accuracy_m from the reported "
-                "GPS accuracy",
-                n,
-                cfg.min_repeat_pairs,
-            )
-        return AccuracyCheck(pairs=n, factor=1.0, applied=False)
+                tours.append((tour_p, tour_q))
+                times.append((pass_time[p], pass_time[q]))
+    if not diffs:
+        return AccuracyCheck(pairs=0, independent_pairs=0.0, factor=1.0, applied=False)
     d, g, m = np.array(diffs), np.array(gps_cov), np.array(meas_cov)
+    cov = g[:, None, None] * np.eye(2) + m
+    white = np.linalg.solve(np.linalg.cholesky(cov), d[:, :, None])[:, :, 0]
+    n_eff = _independent_pairs(np.array(tours), np.array(times), white)
+    if cfg.min_repeat_pairs == 0 or n_eff < cfg.min_repeat_pairs:
+        log.info(
+            "%d repeat-pass pairs, %.1f independent (< min_repeat_pairs %d): accuracy_m from the reported "
+            "GPS accuracy",
+            len(d),
+            n_eff,
+            cfg.min_repeat_pairs,
+        )
+        return AccuracyCheck(pairs=len(d), independent_pairs=round(n_eff, 1), factor=1.0, applied=False)
 
     def excess(log_k: float) -> float:  # > 0 while the scaled covariances are too small
-        cov = np.exp(2.0 * log_k) * g[:, None, None] * np.eye(2) + m
-        dist2 = np.einsum("ni,nij,nj->n", d, np.linalg.inv(cov), d)
-        return float(np.quantile(dist2, 0.68)) - RADIUS_68_PER_SIGMA**2
+        scaled = np.exp(2.0 * log_k) * g[:, None, None] * np.eye(2) + m
+        dist2 = np.einsum("ni,nij,nj->n", d, np.linalg.inv(scaled), d)
+        return float(np.minimum(dist2, CHI2_2_CAP).mean()) - CHI2_2_CAPPED_MEAN
 
     bound = np.log(MAX_ACCURACY_FACTOR)
     if excess(-bound) <= 0 or excess(bound) >= 0:
@@ -454,8 +467,53 @@ def repeat_pass_check(s: _Sightings, labels: np.ndarray, cfg: LocalizeConfig) ->
         log.warning("repeat passes put the GPS accuracy beyond %.2f× the reported one; clipped", factor)
     else:
         factor = float(np.exp(brentq(excess, -bound, bound, xtol=1e-4)))
-    log.info("%d independent repeat-pass pairs: GPS accuracy %.2f× the reported one", n, factor)
-    return AccuracyCheck(pairs=n, factor=round(factor, 3), applied=True)
+    log.info(
+        "%d repeat-pass pairs, %.1f independent: GPS accuracy %.2f× the reported one", len(d), n_eff, factor
+    )
+    return AccuracyCheck(
+        pairs=len(d), independent_pairs=round(n_eff, 1), factor=round(factor, 3), applied=True
+    )
+
+
+def _independent_pairs(tours: np.ndarray, times: np.ndarray, white: np.ndarray) -> float:
+    """How many independent pass differences the (n, 2) whitened ``white`` hold.
+
+    The differences of one pair of rides, in time order, sample one process, the difference of their
+    GPS errors, correlated over its own correlation time. That correlation, ρ(h) = a·exp(−h/τ) at time
+    lag h (a < 1: measurement noise), is fitted to the differences' normalized products; each
+    difference then counts 1 / Σ_j ρ(h_ij) over its ride pair's differences."""
+    keys = [tuple(t) for t in tours]
+    lags, products, members = [], [], []
+    for key in dict.fromkeys(keys):
+        idx = np.flatnonzero([k == key for k in keys])
+        members.append(idx)
+        i, j = np.triu_indices(len(idx), k=1)
+        a, b = idx[i], idx[j]
+        lags.append(np.abs(times[a] - times[b]).mean(axis=1))
+        power = (np.sum(white[a] ** 2, axis=1) + np.sum(white[b] ** 2, axis=1)) / 2.0
+        products.append(np.sum(white[a] * white[b], axis=1) / np.maximum(power, 1e-12))
+    h, r = np.concatenate(lags), np.concatenate(products)
+    if len(h) < 3:
+        return float(len(tours))
+    best = (np.inf, 0.0, 1.0)
+    for tau in np.geomspace(5.0, 5000.0, 61):
+        basis = np.exp(-h / tau)
+        share = float(np.clip(r @ basis / (basis @ basis), 0.0, 1.0))
+        loss = float(np.sum((r - share * basis) ** 2))
+        if loss < best[0]:
+            best = (loss, share, tau)
+    _, share, tau = best
+    n_eff = 0.0
+    for idx in members:
+        lag = np.abs(times[idx][:, None, :] - times[idx][None, :, :]).mean(axis=2)
+        rho = share * np.exp(-lag / tau)
+        np.fill_diagonal(rho, 1.0)
+        n_eff += float(np.sum(1.0 / rho.sum(axis=1)))
+    return n_eff
+
+
+def _clip_factor(factor: float) -> float:
+    return float(np.clip(factor, 1.0 / MAX_ACCURACY_FACTOR, MAX_ACCURACY_FACTOR))
 
 
 def _psd(cov: np.ndarray) -> np.ndarray:
@@ -553,30 +611,47 @@ def fuse(
         obs["sign_id"] = pd.Series(dtype=int)
         return obs, gpd.GeoDataFrame(columns=[*SIGN_COLUMNS, "geometry"], geometry="geometry", crs=CRS)
     transformer = local_transformer(float(obs["camera_lat"].mean()), float(obs["camera_lon"].mean()))
-    s = _sightings(obs, transformer, cfg)
-    compatible = compatible_classes(catalogue, s.classes)
-    labels = group_sightings(s, compatible, cfg)
-    fits = {k: fit_sign(s, np.flatnonzero(labels == k), cfg) for k in range(int(labels.max()) + 1)}
-    part_of = compatible_classes(catalogue, s.classes, symmetric=False)
+    reported = _sightings(obs, transformer, cfg)
+    compatible = compatible_classes(catalogue, reported.classes)
+    part_of = compatible_classes(catalogue, reported.classes, symmetric=False)
     scores = obs["score"].to_numpy(dtype=float)
-    plate = np.array([c in catalogue and catalogue[c].kind == "plate" for c in s.classes], dtype=bool)
-    nested_pairs = _nested_pairs(s, compatible)
-    for step in (
-        lambda lab, f: absorb_strays(s, lab, {k: fit.xy for k, fit in f.items()}, part_of, cfg),
-        lambda lab, f: merge_tours(s, lab, f, compatible, cfg),
-        lambda lab, f: merge_class_flips(s, lab, f, scores, plate, compatible, nested_pairs, cfg),
-    ):
-        moved = step(labels, fits)
-        fits, labels = _refit(s, labels, moved, fits, cfg), moved
-    kept, labels = np.unique(labels, return_inverse=True)
-    fits = {label: fits[int(k)] for label, k in enumerate(kept)}
+    plate = np.array([c in catalogue and catalogue[c].kind == "plate" for c in reported.classes], dtype=bool)
+    nested_pairs = _nested_pairs(reported, compatible)
+
+    def group_and_fit(s: _Sightings) -> tuple[np.ndarray, dict[int, _Fit]]:
+        labels = group_sightings(s, compatible, cfg)
+        fits = {k: fit_sign(s, np.flatnonzero(labels == k), cfg) for k in range(int(labels.max()) + 1)}
+        for step in (
+            lambda lab, f: absorb_strays(s, lab, {k: fit.xy for k, fit in f.items()}, part_of, cfg),
+            lambda lab, f: merge_tours(s, lab, f, compatible, cfg),
+            lambda lab, f: merge_class_flips(s, lab, f, scores, plate, compatible, nested_pairs, cfg),
+        ):
+            moved = step(labels, fits)
+            fits, labels = _refit(s, labels, moved, fits, cfg), moved
+        kept, labels = np.unique(labels, return_inverse=True)
+        return labels, {label: fits[int(k)] for label, k in enumerate(kept)}
+
+    s = reported
+    labels, fits = group_and_fit(s)
     check = repeat_pass_check(s, labels, cfg)
-    if check.applied:  # the GPS part of every radius, and the weight of each pass, as measured
-        s = dataclasses.replace(s, gps_sigma_m=check.factor * s.gps_sigma_m)
+    factor = 1.0  # widen only: passes that agree better than reported may share errors (repeat_pass_check)
+    for _ in range(CHECK_ROUNDS):  # regroup: passes the reported accuracy kept apart may be one sign
+        wider = max(1.0, _clip_factor(factor * check.factor)) if check.applied else factor
+        if wider < 1.05 * factor:
+            break
+        factor = wider
+        s = dataclasses.replace(reported, gps_sigma_m=factor * reported.gps_sigma_m)
+        labels, fits = group_and_fit(s)
+        check = repeat_pass_check(s, labels, cfg)
+    final = max(1.0, _clip_factor(factor * check.factor)) if check.applied else factor
+    if final != factor:  # the GPS part of every radius, and the weight of each pass, as measured
+        factor = final
+        s = dataclasses.replace(reported, gps_sigma_m=factor * reported.gps_sigma_m)
         fits = {label: fit_sign(s, np.flatnonzero(labels == label), cfg) for label in fits}
+    check = dataclasses.replace(check, factor=round(factor, 3), applied=factor != 1.0)
 
     groups = []
-    for label in range(len(kept)):
+    for label in range(len(fits)):
         idx = np.flatnonzero(labels == label)
         fit = fits[label]
         inside = (labels[nested_pairs[:, 0]] == label) & (labels[nested_pairs[:, 1]] == label)
@@ -658,6 +733,7 @@ def fusion_counts(observations: gpd.GeoDataFrame, signs: gpd.GeoDataFrame) -> di
         "signs_merged_from_several_classes": int((classes > 1).sum()),
         "observations_not_mapped": int((observations["sign_id"] < 0).sum()),
         "repeat_pass_pairs": int(check.get("pairs", 0)),
+        "independent_pairs": float(check.get("independent_pairs", 0.0)),
         "accuracy_factor": float(check.get("factor", 1.0)),
     }
 

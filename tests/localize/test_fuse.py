@@ -219,6 +219,7 @@ def test_a_composite_box_around_its_part_is_the_same_sign() -> None:
         "signs_merged_from_several_classes": 1,
         "observations_not_mapped": 0,
         "repeat_pass_pairs": 0,
+        "independent_pairs": 0.0,
         "accuracy_factor": 1.0,
     }
     # the same boxes beside each other (not nested) are two signs on one post
@@ -245,45 +246,68 @@ def test_a_stray_does_not_join_a_sign_behind_the_camera_on_the_line_of_its_ray()
     assert obs_out.loc[obs_out["traffic_sign"] == "DE:237", "sign_id"].item() not in of_241
 
 
-def _two_tours(offsets: list[tuple[float, float]], n_signs: int = 10) -> gpd.GeoDataFrame:
-    """Tours of one road past ``n_signs`` signs 150 m (30 s, the GPS correlation time) apart, each tour
-    with its own constant GPS offset."""
-    signs_true = [TrueSign("DE:240", 150.0 * (k + 1), 4.0) for k in range(n_signs)]
-    length_m = 150.0 * (n_signs + 1)
-    parts = [
-        _observe(signs_true, length_m=length_m, gps_offset_m=off, prefix=f"t{k}-")[0].assign(tour=f"tour{k}")
-        for k, off in enumerate(offsets)
-    ]
+def _tours(errors_m: np.ndarray) -> gpd.GeoDataFrame:
+    """Tours past the same signs, one every 150 m (30 s: the GPS correlation time); ``errors_m``
+    (tours, signs, 2) is each tour's GPS error (east, north) while it passes each sign."""
+    parts = []
+    for k, tour_errors in enumerate(errors_m):
+        for j, error in enumerate(tour_errors):
+            frames, detections, _ = ride(
+                [TrueSign("DE:240", 30.0, 4.0)],
+                length_m=60.0,
+                gps_offset_m=(float(error[0]), float(error[1])),
+                prefix=f"t{k}-s{j}-",
+                start=(START_LAT, START_LON + 0.0025 * j),  # ~170 m apart
+            )
+            frames["time_s"] += 30.0 * j
+            parts.append(project_detections(frames, detections, CAT, CAMERA).assign(tour=f"tour{k}"))
     return gpd.GeoDataFrame(pd.concat(parts, ignore_index=True), crs=parts[0].crs)
 
 
+def _phone(ratio: float, n_tours: int = 2, n_signs: int = 30, seed: int = 0) -> gpd.GeoDataFrame:
+    """Tours whose GPS errors are ``ratio`` × what the reported 3 m (68 %) promise, independent per sign."""
+    sigma_axis = ratio * 3.0 / 1.515
+    return _tours(np.random.default_rng(seed).normal(0.0, sigma_axis, (n_tours, n_signs, 2)))
+
+
 def test_repeat_passes_measure_a_phone_that_under_reports_its_accuracy() -> None:
-    # the phone says 3 m (68 %), but the two tours' errors differ by 8 m: ~1.8x what 3 m allows
-    obs = _two_tours([(4.0, 0.0), (-4.0, 0.0)])
+    obs = _phone(1.6)
     _, raw = fuse(obs, CAT, LocalizeConfig(min_repeat_pairs=0))
-    _, measured = fuse(obs, CAT, CFG)
-    assert len(raw) == len(measured) == 10 and (measured["n_passes"] == 2).all()
-    counts = fusion_counts(*fuse(obs, CAT, CFG))
-    assert counts["repeat_pass_pairs"] == 10
-    assert 1.4 < counts["accuracy_factor"] < 2.2
+    measured_obs, measured = fuse(obs, CAT, CFG)
+    # the reported accuracy kept some passes of a sign apart; with the measured one they are one sign
+    assert len(raw) > 30 and len(measured) == 30 and (measured["n_passes"] == 2).all()
+    counts = fusion_counts(measured_obs, measured)
+    assert counts["repeat_pass_pairs"] == 30 and counts["independent_pairs"] > 20
+    assert 1.3 < counts["accuracy_factor"] < 2.0
     # the GPS part of the radius is scaled, the measurements' is not
-    ratio = measured["accuracy_m"] / raw["accuracy_m"]
-    assert (ratio > 1.5).all() and (ratio < counts["accuracy_factor"]).all()
+    two_passes = raw.loc[raw["n_passes"] == 2, "accuracy_m"].median()
+    assert 1.2 * two_passes < measured["accuracy_m"].median() < counts["accuracy_factor"] * two_passes
     assert fusion_counts(*fuse(obs, CAT, LocalizeConfig(min_repeat_pairs=0)))["accuracy_factor"] == 1.0
 
 
-def test_repeat_passes_of_an_honest_phone_leave_the_radius_alone_and_too_few_pairs_do_nothing() -> None:
-    # errors differing by 4.24 m: the 68 % radius of the difference of two honest 3-m errors (3 m × √2)
-    obs = _two_tours([(2.12, 0.0), (-2.12, 0.0)])
-    counts = fusion_counts(*fuse(obs, CAT, CFG))
-    assert counts["repeat_pass_pairs"] == 10 and 0.8 < counts["accuracy_factor"] < 1.05
-    few = _two_tours([(4.0, 0.0), (-4.0, 0.0)], n_signs=4)
-    counts = fusion_counts(*fuse(few, CAT, CFG))
-    assert counts["repeat_pass_pairs"] == 4 and counts["accuracy_factor"] == 1.0
+def test_repeat_passes_of_an_honest_phone_leave_the_radius_alone() -> None:
+    counts = fusion_counts(*fuse(_phone(1.0), CAT, CFG))
+    assert counts["independent_pairs"] > 20 and 0.8 < counts["accuracy_factor"] < 1.2
+
+
+def test_repeat_passes_whose_errors_are_one_offset_count_once() -> None:
+    # each tour one constant offset (a very long correlation time): 30 pairs, but one measurement
+    errors = np.broadcast_to(np.array([[[3.0, 0.0]], [[-3.0, 0.0]]]), (2, 30, 2))
+    counts = fusion_counts(*fuse(_tours(errors), CAT, CFG))
+    assert counts["repeat_pass_pairs"] == 30 and counts["independent_pairs"] < 3
+    assert counts["accuracy_factor"] == 1.0
     # one tour passing each sign once has no pair at all
-    assert fusion_counts(*fuse(obs.loc[obs["tour"] == "tour0"], CAT, CFG))["repeat_pass_pairs"] == 0
+    one = _phone(2.0, n_tours=1)
+    assert fusion_counts(*fuse(one, CAT, CFG))["repeat_pass_pairs"] == 0
 
 
-def test_repeat_passes_that_agree_too_well_are_clipped() -> None:
-    obs = _two_tours([(0.0, 0.0), (0.0, 0.0)])
-    assert fusion_counts(*fuse(obs, CAT, CFG))["accuracy_factor"] == pytest.approx(1 / 3, abs=1e-3)
+def test_passes_that_agree_better_than_reported_narrow_nothing(caplog: pytest.LogCaptureFixture) -> None:
+    # they may share errors that their difference cannot show: the radius stays the reported one
+    obs = _phone(0.05, n_tours=3)
+    _, raw = fuse(obs, CAT, LocalizeConfig(min_repeat_pairs=0))
+    with caplog.at_level("INFO", logger="geosigns.localize.fuse"):
+        observations, signs = fuse(obs, CAT, CFG)
+    counts = fusion_counts(observations, signs)
+    assert counts["independent_pairs"] > 30 and counts["accuracy_factor"] == 1.0
+    np.testing.assert_allclose(signs["accuracy_m"], raw["accuracy_m"])
+    assert "beyond 0.33× the reported one" in caplog.text
