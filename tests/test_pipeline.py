@@ -22,7 +22,7 @@ from pipeline_fixtures import BATCH_CONFIG, STAGES, Run, recording
 import geosigns.cluster as cluster
 from geosigns.cli import cli
 from geosigns.errors import OutputExistsError
-from geosigns.pipeline import process
+from geosigns.pipeline import ProcessResult, process
 
 
 @pytest.fixture
@@ -402,3 +402,11 @@ def test_unreadable_frames_are_skipped_and_decoding_runs_ahead_in_a_thread(
     ours = pd.read_csv(tmp_path / "out" / "detections.csv")
     theirs = pd.read_csv(first_run.out / "detections.csv")
     pd.testing.assert_frame_equal(ours, theirs[theirs["file"] != kept[1]].reset_index(drop=True))
+
+
+def test_the_summary_says_when_repeat_passes_widened_the_radii(tmp_path: Path) -> None:
+    fused = {"tours": 2, "observations": 90, "signs": 30, "repeat_pass_pairs": 60, "accuracy_factor": 1.0}
+    plain = ProcessResult(tmp_path, tours={}, fused=fused).summary()
+    assert "observations fused into 30 signs" in plain and "accuracy_m ×" not in plain
+    widened = ProcessResult(tmp_path, tours={}, fused={**fused, "accuracy_factor": 1.42}).summary()
+    assert "accuracy_m × 1.42: what 60 repeat passes of a sign measured" in widened
