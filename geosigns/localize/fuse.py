@@ -393,9 +393,27 @@ def fit_sign(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> _Fit:
         prior = (offsets / pass_sigma[:, None]).ravel()
         return np.concatenate([perp, along, prior])
 
+    n = len(idx)
+    rows = np.arange(n)
+    prior_jac = np.zeros((2 * n_passes, 2 + 2 * n_passes))
+    prior_jac[:, 2:] = np.diag(np.repeat(1.0 / pass_sigma, 2))
+
+    def jacobian(x: np.ndarray) -> np.ndarray:
+        """∂residuals/∂x: a sighting's residuals move with the sign and its own pass's offset alike."""
+        offsets = x[2:].reshape(n_passes, 2)
+        rel = x[:2] - cam + offsets[pass_of]
+        norm = np.maximum(np.linalg.norm(rel, axis=1), 1e-9)
+        d_perp = np.column_stack([-unit[:, 1], unit[:, 0]]) / sigma_perp[:, None]
+        d_along = rel / (norm * sigma_range)[:, None]
+        jac = np.zeros((2 * n, 2 + 2 * n_passes))
+        for block, d in ((0, d_perp), (n, d_along)):
+            jac[block + rows, 0], jac[block + rows, 1] = d[:, 0], d[:, 1]
+            jac[block + rows, 2 + 2 * pass_of], jac[block + rows, 3 + 2 * pass_of] = d[:, 0], d[:, 1]
+        return np.vstack([jac, prior_jac])
+
     x0 = np.concatenate([np.median(s.point_xy[idx], axis=0), np.zeros(2 * n_passes)])
-    loss = _cauchy_then_linear(2 * len(idx), cfg.robust_scale)
-    fit = least_squares(residuals, x0, loss=loss)
+    loss = _cauchy_then_linear(2 * n, cfg.robust_scale)
+    fit = least_squares(residuals, x0, jac=jacobian, loss=loss)
     return _Fit(
         xy=fit.x[:2],
         cov=np.linalg.pinv(fit.jac.T @ fit.jac)[:2, :2],
