@@ -111,7 +111,9 @@ class ProcessResult:
             lines.append(f"{n_tours} of {n_given} tours: {n_obs} observations fused into {n_signs} signs")
             pairs, factor = self.fused.get("repeat_pass_pairs", 0), self.fused.get("accuracy_factor", 1.0)
             if pairs and factor != 1.0:  # the phone's accuracy measured where tours passed one sign
-                lines.append(f"  accuracy_m × {factor:g}: what {pairs} repeat passes of a sign measured")
+                lines.append(
+                    f"  accuracy_m × {factor:g}: the GPS accuracy {pairs} pairs of repeat passes measured"
+                )
         lines.append(f"results in {self.out_dir}: " + ", ".join(sorted(self.outputs)))
         return "\n".join(lines)
 

@@ -409,4 +409,4 @@ def test_the_summary_says_when_repeat_passes_widened_the_radii(tmp_path: Path) -
     plain = ProcessResult(tmp_path, tours={}, fused=fused).summary()
     assert "observations fused into 30 signs" in plain and "accuracy_m ×" not in plain
     widened = ProcessResult(tmp_path, tours={}, fused={**fused, "accuracy_factor": 1.42}).summary()
-    assert "accuracy_m × 1.42: what 60 repeat passes of a sign measured" in widened
+    assert "accuracy_m × 1.42: the GPS accuracy 60 pairs of repeat passes measured" in widened
