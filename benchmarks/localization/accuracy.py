@@ -10,12 +10,16 @@ LocalizeConfig at ``accuracy_scale = 1``; per true main sign the nearest fused s
 within 15 m gives the error and the raw radius. The largest scale that keeps the pooled mix at most
 75 % is the calibration; the table shows what each condition holds at the shipped scale. A single ride
 cannot tell its GPS offset from the sign's position, so a phone that misreports its accuracy gets radii
-off by its ratio; each route is therefore also re-noised a second time and the two rides fused, with
-and without the repeat-pass check that measures the real accuracy from the two passes of each sign.
+off by its ratio; each route is therefore also re-noised ``--rides`` times and the rides fused, with
+and without the repeat-pass check that measures the real accuracy from the passes of each sign. The
+rides share their true boxes, so their measurement errors are the same in every ride: the difference
+of two passes cannot show them (the hardest case for the check, which scales only the GPS part).
 
-    python benchmarks/localization/accuracy.py [--seeds 3] [--frames 400] [--out benchmarks/localization]
+    python benchmarks/localization/accuracy.py [--seeds 3] [--frames 400] [--rides 3] [--workers 2]
+        [--out benchmarks/localization]
 
-Writes accuracy.md and accuracy.json. A few minutes on 2 cores.
+Writes accuracy.md, accuracy.json and accuracy_per_sign.csv. About 10 minutes on 2 cores at
+``--seeds 6 --frames 600 --rides 3``.
 """
 
 from __future__ import annotations
