@@ -311,3 +311,13 @@ def test_passes_that_agree_better_than_reported_narrow_nothing(caplog: pytest.Lo
     assert counts["independent_pairs"] > 30 and counts["accuracy_factor"] == 1.0
     np.testing.assert_allclose(signs["accuracy_m"], raw["accuracy_m"])
     assert "beyond 0.33× the reported one" in caplog.text
+
+
+def test_one_tour_passing_its_signs_again_later_measures_too() -> None:
+    obs = _phone(1.0)
+    second = obs["tour"] == "tour1"
+    for gap_s, pairs in ((700.0, 30), (300.0, 0)):  # repeat_gap_s is 600 s: minutes apart share errors
+        loop = obs.copy()
+        loop.loc[second, "tour"] = "tour0"
+        loop.loc[second, "time_s"] += gap_s
+        assert fusion_counts(*fuse(loop, CAT, CFG))["repeat_pass_pairs"] == pairs
