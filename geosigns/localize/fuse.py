@@ -444,20 +444,25 @@ def repeat_pass_check(s: _Sightings, labels: np.ndarray, cfg: LocalizeConfig) ->
         if pass_of.max() == 0:
             continue
         members = [idx[pass_of == p] for p in range(int(pass_of.max()) + 1)]
-        fits = [fit_sign(s, m, cfg) for m in members]
         pass_time = [float(s.time_s[m].mean()) for m in members]
-        for p in range(len(members)):
-            for q in range(p + 1, len(members)):
-                tour_p, tour_q = int(s.tour[members[p][0]]), int(s.tour[members[q][0]])
-                if tour_p == tour_q and abs(pass_time[p] - pass_time[q]) < cfg.repeat_gap_s:
-                    continue
-                # a single pass's fit: its position covariance is the measurements' plus its GPS prior
-                gps = np.mean(s.gps_sigma_m[members[p]] ** 2) + np.mean(s.gps_sigma_m[members[q]] ** 2)
-                diffs.append(fits[p].xy - fits[q].xy)
-                gps_cov.append(gps)
-                meas_cov.append(_psd(fits[p].cov + fits[q].cov - gps * np.eye(2)))
-                tours.append((tour_p, tour_q))
-                times.append((pass_time[p], pass_time[q]))
+        pass_tour = [int(s.tour[m[0]]) for m in members]
+        pairs = [
+            (p, q)
+            for p in range(len(members))
+            for q in range(p + 1, len(members))
+            if pass_tour[p] != pass_tour[q] or abs(pass_time[p] - pass_time[q]) >= cfg.repeat_gap_s
+        ]
+        if not pairs:  # e.g. one tour that stopped by a sign: its passes share their GPS error
+            continue
+        fits = [fit_sign(s, m, cfg) for m in members]
+        for p, q in pairs:
+            # a single pass's fit: its position covariance is the measurements' plus its GPS prior
+            gps = np.mean(s.gps_sigma_m[members[p]] ** 2) + np.mean(s.gps_sigma_m[members[q]] ** 2)
+            diffs.append(fits[p].xy - fits[q].xy)
+            gps_cov.append(gps)
+            meas_cov.append(_psd(fits[p].cov + fits[q].cov - gps * np.eye(2)))
+            tours.append((pass_tour[p], pass_tour[q]))
+            times.append((pass_time[p], pass_time[q]))
     if not diffs:
         return AccuracyCheck(pairs=0, independent_pairs=0.0, factor=1.0, applied=False)
     d, g, m = np.array(diffs), np.array(gps_cov), np.array(meas_cov)
@@ -500,11 +505,10 @@ def _independent_pairs(tours: np.ndarray, times: np.ndarray, white: np.ndarray) 
     GPS errors, correlated over its own correlation time. That correlation, ρ(h) = a·exp(−h/τ) at time
     lag h (a < 1: measurement noise), is fitted to the differences' normalized products; each
     difference then counts 1 / Σ_j ρ(h_ij) over its ride pair's differences."""
-    keys = [tuple(t) for t in tours]
-    lags, products, members = [], [], []
-    for key in dict.fromkeys(keys):
-        idx = np.flatnonzero([k == key for k in keys])
-        members.append(idx)
+    _, ride_pair = np.unique(tours, axis=0, return_inverse=True)
+    members = [np.flatnonzero(ride_pair == k) for k in range(int(ride_pair.max()) + 1)]
+    lags, products = [], []
+    for idx in members:
         i, j = np.triu_indices(len(idx), k=1)
         a, b = idx[i], idx[j]
         lags.append(np.abs(times[a] - times[b]).mean(axis=1))
@@ -649,22 +653,26 @@ def fuse(
         kept, labels = np.unique(labels, return_inverse=True)
         return labels, {label: fits[int(k)] for label, k in enumerate(kept)}
 
-    s = reported
+    def measured(factor: float) -> _Sightings:
+        return dataclasses.replace(reported, gps_sigma_m=factor * reported.gps_sigma_m)
+
+    def widened(factor: float, check: AccuracyCheck) -> float:
+        """Widen only: passes that agree better than reported may share errors (repeat_pass_check)."""
+        return max(1.0, _clip_factor(factor * check.factor)) if check.applied else factor
+
+    s, factor = reported, 1.0
     labels, fits = group_and_fit(s)
     check = repeat_pass_check(s, labels, cfg)
-    factor = 1.0  # widen only: passes that agree better than reported may share errors (repeat_pass_check)
     for _ in range(CHECK_ROUNDS):  # regroup: passes the reported accuracy kept apart may be one sign
-        wider = max(1.0, _clip_factor(factor * check.factor)) if check.applied else factor
-        if wider < 1.05 * factor:
+        if widened(factor, check) < 1.05 * factor:
             break
-        factor = wider
-        s = dataclasses.replace(reported, gps_sigma_m=factor * reported.gps_sigma_m)
+        factor = widened(factor, check)
+        s = measured(factor)
         labels, fits = group_and_fit(s)
         check = repeat_pass_check(s, labels, cfg)
-    final = max(1.0, _clip_factor(factor * check.factor)) if check.applied else factor
-    if final != factor:  # the GPS part of every radius, and the weight of each pass, as measured
-        factor = final
-        s = dataclasses.replace(reported, gps_sigma_m=factor * reported.gps_sigma_m)
+    if widened(factor, check) != factor:  # the GPS part of every radius, and each pass's weight, as measured
+        factor = widened(factor, check)
+        s = measured(factor)
         fits = {label: fit_sign(s, np.flatnonzero(labels == label), cfg) for label in fits}
     check = dataclasses.replace(check, factor=round(factor, 3), applied=factor != 1.0)
 
