@@ -14,13 +14,15 @@ together from
 then hard negatives are mined with the model on whole GTSDB training frames and the model trained further;
 the box rules (global NMS overlap, parts bonus, parts suppression) by validation mAP and t_c per class
 by best F1 on validation frames from two renderers: scenes rendered on GTSDB 400-499 and a simulated
-tour (seed 404), plus the sign-free GTSDB frames 400-499 at full HD (their boxes are false positives
-for t_c; they have no mAP, so the box rules are chosen on the other two).
+tour (seed 404), plus the GTSDB frames 400-499 at full HD that show no catalogue sign (12 without any
+sign, 84 with only other signs: their boxes are false positives for t_c; they have no mAP, so the box
+rules are chosen on the other two).
 The window gate is the baseline model's (it was trained on true sign windows, whatever scores them next).
 
 Evaluated beside the baseline (default: the shipped model) as ``geosigns detect`` runs: rendered test
-scenes on GTSDB 500-599, real GTSDB frames with DE:267, the sample tour, and the sign-free GTSDB frames
-500-599 resized to full HD (false boxes per frame).
+scenes on GTSDB 500-599, real GTSDB frames with DE:267, the sample tour, and the GTSDB frames 500-599
+without a catalogue sign resized to full HD (false boxes per frame): the 55 with no sign at all, and the
+41 with only other signs.
 
 Reads ../shared (beside the repository; skips with a message when it is missing); writes the model under
 --work and, with --ship, to geosigns/data/models. Output: finetuned.json / finetuned.md next to this file.
@@ -123,6 +125,19 @@ def build(
     return model
 
 
+def catalogue_free_sets(limit: int) -> Sets:
+    """The full-HD test frames without a catalogue sign, the sign-free ones first (the issue's goal is
+    counted on them), then those with only other signs; ``limit`` frames in all."""
+    free = {im.name.split("@")[0] for im in dm.sign_free_frames(SHARED, dm.TEST_FRAMES)}
+    frames = dm.sign_free_frames(SHARED, dm.TEST_FRAMES, FULL_HD, other_signs=True)
+    sign_free = [im for im in frames if im.name.split("@")[0] in free]
+    other = [im for im in frames if im.name.split("@")[0] not in free]
+    return {
+        "sign_free_full_hd": (sign_free[:limit], DetectConfig()),
+        "other_signs_full_hd": (other[: max(0, limit - len(sign_free))], DetectConfig()),
+    }
+
+
 def validation_summary(validation: list[LabelledImage]) -> dict[str, int]:
     """Validation frames per source (the groups the box rules are chosen on)."""
     return {name: len(rows) for name, rows in validation_groups(validation).items()}
@@ -173,11 +188,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--val-sign-free",
         type=int,
-        default=40,
-        help="sign-free GTSDB validation frames (400-499, full HD): their boxes are false positives for t_c",
+        default=96,
+        help="GTSDB validation frames (400-499, full HD) with no catalogue sign: their boxes are false "
+        "positives for t_c",
     )
     parser.add_argument("--test-scenes", type=int, default=60)
-    parser.add_argument("--sign-free", type=int, default=25, help="sign-free full-HD frames to score")
+    parser.add_argument(
+        "--sign-free",
+        type=int,
+        default=96,
+        help="full-HD test frames (500-599) with no catalogue sign to score (the sign-free ones first)",
+    )
     parser.add_argument("--tour-step", type=int, default=1, help="score every n-th sample-tour frame")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument(
@@ -218,7 +239,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     validation = dm.eval_scenes(val_bg, catalogue, dm.VALIDATION_SEED, work / "val", SHARED)
     validation += dm.simulated_frames(work, args.val_tour_frames, VALIDATION_TOUR_SEEDS)
     # most frames of a ride show no sign: without such frames the best F1 ignores their false boxes
-    validation += dm.sign_free_frames(SHARED, dm.VAL_FRAMES, FULL_HD)[: args.val_sign_free]
+    validation += dm.sign_free_frames(SHARED, dm.VAL_FRAMES, FULL_HD, other_signs=True)[: args.val_sign_free]
     if args.retune is not None:
         model = retune(load_model(args.retune), catalogue, validation, command)
     else:
@@ -237,10 +258,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "real_gtsdb_267": (dm.real_267_images(SHARED), dm.GTSDB_DETECT),
         "real_gtsdb_267_model_pyramid": (dm.real_267_images(SHARED), DetectConfig()),
         "sample_tour": (dm.tour_frames(SAMPLE_TOUR, args.tour_step), DetectConfig()),
-        "sign_free_full_hd": (
-            dm.sign_free_frames(SHARED, dm.TEST_FRAMES, FULL_HD)[: args.sign_free],
-            DetectConfig(),
-        ),
+        **catalogue_free_sets(args.sign_free),
     }
     results = {"new": score_sets(model, sets)}
     if not args.no_baseline:
@@ -308,7 +326,8 @@ def markdown(report: dict[str, Any]) -> str:
         "P / R at each model's own t_c; false boxes = boxes at or above t_c matching no true box of their "
         "class, any class. `real_gtsdb_267`: GTSDB frames with a DE:267 sign, the paper's pyramid from "
         "scale 1 (as the earlier reports); `_model_pyramid`: the model's own, as `geosigns detect` runs it. "
-        "`sign_free_full_hd`: the GTSDB frames 500-599 without an annotated sign, resized to 1920×1080.",
+        "`sign_free_full_hd`: the GTSDB frames 500-599 without an annotated sign, resized to 1920×1080; "
+        "`other_signs_full_hd`: those showing only signs outside the catalogue (every box on them is false).",
         "",
     ]
     lines += score_table(report["sets"], report["results"], ("baseline", "new"))

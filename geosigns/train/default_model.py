@@ -402,14 +402,22 @@ def frame_windows(backgrounds: Sequence[synth.Background], per_frame: int, seed:
 
 
 def sign_free_frames(
-    shared: SharedData, numbers: range, size_px: tuple[int, int] | None = None
+    shared: SharedData,
+    numbers: range,
+    size_px: tuple[int, int] | None = None,
+    other_signs: bool = False,
 ) -> list[LabelledImage]:
     """GTSDB frames with no annotated sign (truth empty), optionally resized to ``size_px`` (w, h), e.g.
-    full HD: every box on them is a false one, unless the frame shows a sign GTSDB does not annotate."""
+    full HD: every box on them is a false one, unless the frame shows a sign GTSDB does not annotate.
+
+    ``other_signs`` also takes the frames whose annotated signs are none of the catalogue's (every GTSDB
+    class but GTSRB-17, DE:267): a ride passes far more warning, speed and keep-right signs than
+    cyclist signs, and a box of a catalogue class on one of them is as false as one on a wall."""
     gt = synth.read_gtsdb_boxes(shared.gtsdb / "gt.txt")
+    with_267 = shared.frames_with_267()
     out = []
     for n in numbers:
-        if gt.get(n):
+        if n in with_267 or (gt.get(n) and not other_signs):
             continue
         path = shared.gtsdb / f"{n:05d}.jpg"
         if size_px is None:

@@ -38,6 +38,7 @@ log = logging.getLogger(__name__)
 
 FALLBACK_MEDIAN = "fallback: median of the tuned classes"
 FALLBACK_DEFAULT = "fallback: default (no class could be tuned)"
+RAISED = ", raised for the false-box budget"
 
 
 @dataclass(frozen=True)
@@ -114,6 +115,75 @@ def tune_on_detections(
     return thresholds_from_ranked(ranked, "validation", default)
 
 
+FALSE_BOX_BUDGET = 0.05
+"""False boxes per validation frame without a true box that t_c may leave, all classes together. Best F1
+prices a false box like a missed sign of its own class, one class at a time; a ride is mostly frames
+without a cyclist sign, so ten classes each keeping one or two false boxes on them add up to more false
+boxes than signs. Half of the 0.1 per frame a mapper can review (#14), for the unseen frames' spread."""
+
+
+def cap_false_boxes(
+    thresholds: Thresholds,
+    detections: Sequence[Boxes],
+    truths: Sequence[Boxes],
+    budget_per_frame: float = FALSE_BOX_BUDGET,
+) -> Thresholds:
+    """Raise t_c until the boxes at or above it on the frames with no true box number at most
+    ``budget_per_frame`` per such frame: each step drops the lowest such box of the class whose F1 on
+    the whole split falls least for it (a class that gains nothing from its last false boxes gives
+    them up first). Unchanged when the split has no frame without a true box."""
+    free = [i for i, t in enumerate(truths) if len(t) == 0]
+    if not free:
+        return thresholds
+    allowed = int(np.floor(budget_per_frame * len(free) + 1e-9))
+    codes = list(thresholds.values)
+    ranked = {code: rank_class(detections, truths, code) for code in codes}
+    free_scores = {
+        code: np.sort(
+            np.concatenate(
+                [detections[i].scores[detections[i].labels == code] for i in free] or [np.zeros(0)]
+            )
+        )
+        for code in codes
+    }
+    values = dict(thresholds.values)
+    raised: set[str] = set()
+
+    def over(code: str, t: float) -> int:
+        return int((free_scores[code] >= t).sum())
+
+    def f1_at(code: str, t: float) -> float:
+        r = ranked[code]
+        kept = r.scores >= t
+        tp = int(r.true_positive[kept].sum())
+        n = int(kept.sum())
+        return 2 * tp / (n + r.n_truth) if n + r.n_truth else 0.0
+
+    while sum(over(c, values[c]) for c in codes) > allowed:
+        steps = {}
+        for code in codes:
+            above = free_scores[code][free_scores[code] >= values[code]]
+            if len(above):
+                t = float(np.nextafter(above[0], np.inf))
+                steps[code] = (f1_at(code, values[code]) - f1_at(code, t), t)
+        code = min(steps, key=lambda c: (steps[c][0], -values[c]))
+        values[code] = steps[code][1]
+        raised.add(code)
+    if raised:
+        log.info(
+            "t_c raised for %s: at most %d false boxes on the %d validation frames without a true box",
+            ", ".join(sorted(raised)),
+            allowed,
+            len(free),
+        )
+    return Thresholds(
+        values,
+        {c: f1_at(c, values[c]) if c in raised else thresholds.f1[c] for c in codes},
+        {c: thresholds.source[c] + (RAISED if c in raised else "") for c in codes},
+        thresholds.ap,
+    )
+
+
 def rank_patches(probabilities: np.ndarray, labels: np.ndarray, column: int, code: str) -> Ranked:
     """Held-out patches ranked by one class's probability; a patch labelled ``code`` is a true positive."""
     scores = probabilities[:, column].astype(np.float64)
@@ -181,11 +251,14 @@ def tune_box_rules(
     validation: Sequence[LabelledImage],
     default: float = 0.5,
     nms_choices: Sequence[float] = NMS_CHOICES,
+    false_box_budget: float | None = FALSE_BOX_BUDGET,
 ) -> tuple[DetectorModel, Thresholds, dict[str, Any]]:
     """The box rules — the global NMS overlap, with or without the parts bonus and the parts suppression
     (:func:`geosigns.detect.boxes.add_part_bonus`, :func:`~geosigns.detect.boxes.suppress_parts`) — with
     the best mean validation mAP over the validation sources (:func:`validation_groups`), then how boxes
-    are fitted (:func:`tune_box_fit`), then t_c per class by best F1 on all of validation under them.
+    are fitted (:func:`tune_box_fit`), then t_c per class by best F1 on all of validation under them,
+    raised where the validation frames without a true box keep more than ``false_box_budget`` false
+    boxes each (:func:`cap_false_boxes`; None: best F1 alone).
 
     The network runs once per image (:func:`~geosigns.evaluate.labelled.detect_candidates`); each rule
     only re-selects the boxes. A detector whose windows are sharper than the paper's forest (one
@@ -226,6 +299,8 @@ def tune_box_rules(
     tuned, fit = tune_box_fit(tuned, found, truths)
     boxes = [select(tuned, cfg, c, False) for c in found]
     thresholds = tune_on_detections(boxes, truths, codes, default)
+    if false_box_budget is not None:
+        thresholds = cap_false_boxes(thresholds, boxes, truths, false_box_budget)
     log.info(
         "box rules by validation mAP %s: nms_iou %s, parts bonus %s, part suppression %s; box fit %s",
         tried,
@@ -238,6 +313,7 @@ def tune_box_rules(
         "nms_iou": overlap,
         "part_bonus": bonus,
         "part_suppression": suppression,
+        "false_box_budget": false_box_budget,
         "map_per_rule": tried,
         **fit,
     }

@@ -14,6 +14,7 @@ from geosigns.evaluate.labelled import LabelledImage
 from geosigns.train.thresholds import (
     FALLBACK_DEFAULT,
     FALLBACK_MEDIAN,
+    cap_false_boxes,
     holdout_split,
     tune_box_fit,
     tune_on_detections,
@@ -69,6 +70,34 @@ def test_best_f1_on_validation_gives_the_expected_cuts_and_the_fallback() -> Non
     record = t.record()
     assert record["A"] == {"t_c": 0.7, "f1": 0.8, "ap": round(t.ap["A"], 4), "source": "validation"}
     assert record["D"]["f1"] is None
+
+
+def test_false_box_budget_raises_the_class_that_loses_least() -> None:
+    # Frame 0 shows an A and a B; frames 1-4 show nothing. A ranks 0.7 (false), 0.55 (false), 0.5 (hit):
+    # best F1 cuts at 0.5 (F1 1/2). B ranks 0.65 (false), 0.6 (hit): cut 0.6 (F1 2/3). The three false
+    # boxes all lie on the sign-free frames.
+    truths = [_truth([(0, 0, 10, 10, "A"), (50, 50, 60, 60, "B")])] + [_truth([])] * 4
+    detections = [
+        _boxes([(0, 0, 10, 10, 0.5, "A"), (50, 50, 60, 60, 0.6, "B")]),
+        _boxes([(0, 0, 9, 9, 0.7, "A")]),
+        _boxes([(0, 0, 9, 9, 0.55, "A"), (5, 5, 9, 9, 0.65, "B")]),
+        _boxes([]),
+        _boxes([]),
+    ]
+    t = tune_on_detections(detections, truths, ["A", "B"])
+    assert t.values == {"A": pytest.approx(0.5), "B": pytest.approx(0.6)}
+    # 0.25 per frame allows 1 box: dropping A's 0.55 costs A 1/2 of F1, B's 0.65 costs 2/3 -> A;
+    # then A's 0.7 costs nothing more -> A again; one box (B's) is left
+    capped = cap_false_boxes(t, detections, truths, budget_per_frame=0.25)
+    assert capped.values["A"] > 0.7 and capped.f1["A"] == 0.0
+    assert "false-box budget" in capped.source["A"]
+    assert capped.values["B"] == pytest.approx(0.6) and capped.source["B"] == "validation"
+    assert capped.f1["B"] == t.f1["B"]
+    # 0.1 per frame allows none: B goes too
+    capped = cap_false_boxes(t, detections, truths, budget_per_frame=0.1)
+    assert capped.values["A"] > 0.7 and capped.values["B"] > 0.65 and capped.f1["B"] == 0.0
+    # no frame without truth: nothing to price
+    assert cap_false_boxes(t, detections[:1], truths[:1], 0.0) == t
 
 
 def test_no_class_tunable_falls_back_to_the_default() -> None:
