@@ -103,9 +103,7 @@ def build(
         f"(data/signs/DE-png and geosigns.simulate.drawings), {args.gtsrb_267} GTSRB-17 crops as DE:267, "
         f"{args.gtsrb_other} GTSRB crops per other class as other, {args.frame_windows} windows per "
         f"training frame, {len(joint.class_ids)} GTSRB crops for the 43-class head; hard negatives mined on "
-        f"{len(mining)} whole training frames; box rules and t_c on {len(validation)} validation "
-        f"frames (rendered scenes on GTSDB {dm.VAL_FRAMES.start}-{dm.VAL_FRAMES.stop - 1} and a simulated "
-        "tour, and sign-free frames at full HD)"
+        f"{len(mining)} whole training frames; {validation_line(validation)}"
     )
     recipe = FinetuneRecipe(
         finetune=FinetuneConfig(epochs=args.epochs, seed=dm.SEED, n_threads=args.threads),
@@ -143,6 +141,20 @@ def validation_summary(validation: list[LabelledImage]) -> dict[str, int]:
     return {name: len(rows) for name, rows in validation_groups(validation).items()}
 
 
+VALIDATION_LINE = "box rules and t_c on"
+
+
+def validation_line(validation: list[LabelledImage]) -> str:
+    """The validation part of a model's data line."""
+    n = validation_summary(validation)
+    frames = f"GTSDB {dm.VAL_FRAMES.start}-{dm.VAL_FRAMES.stop - 1}"
+    return (
+        f"{VALIDATION_LINE} {len(validation)} validation frames ({n.get('val', 0)} rendered scenes on "
+        f"{frames}, {sum(v for k, v in n.items() if k.startswith('sim-'))} frames of a simulated tour, "
+        f"{n.get('gtsdb', 0)} {frames} frames at full HD without a catalogue sign)"
+    )
+
+
 def retune(
     model: DetectorModel, catalogue: Catalogue, validation: list[LabelledImage], command: str
 ) -> DetectorModel:
@@ -151,10 +163,12 @@ def retune(
     current = model.with_net(catalogue=catalogue, scales=dm.SCALES)
     tuned, thresholds, rules = tune_box_rules(current, validation)
     record = {**tuned.provenance.get("finetune", {}), "thresholds": thresholds.record(), "box_rules": rules}
+    training = str(tuned.provenance.get("data", "")).split(f"; {VALIDATION_LINE}")[0]
     return tuned.with_net(
         provenance=finite(
             {
                 **tuned.provenance,
+                "data": f"{training}; {validation_line(validation)}",
                 "finetune": record,
                 "metrics": {"validation": {"map": round(thresholds.mean_ap, 4)}},
                 "retuned": {
