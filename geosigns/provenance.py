@@ -1,9 +1,12 @@
-"""Where a model or a benchmark figure came from: the git revision of the code that made it."""
+"""Where a model or a benchmark figure came from: the git revision of the code that made it, and records
+that stay strict JSON."""
 
 from __future__ import annotations
 
+import math
 import subprocess
 from pathlib import Path
+from typing import Any
 
 _REPO = Path(__file__).resolve().parent
 
@@ -25,3 +28,14 @@ def git_revision(watched: tuple[str, ...] = ()) -> str:
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return rev + ("-dirty" if dirty else "")
+
+
+def finite(value: Any) -> Any:
+    """A record with NaN / inf (no detection, a class never found) as None, so it stays strict JSON."""
+    if isinstance(value, dict):
+        return {k: finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value

@@ -49,9 +49,9 @@ from geosigns.catalogue import Catalogue, load_catalogue
 from geosigns.config import DetectConfig
 from geosigns.detect.features import load_feature_net
 from geosigns.detect.model import DetectorModel, default_model_path, load_model, save_model
-from geosigns.evaluate.detection import finite, fmt
+from geosigns.evaluate.detection import fmt
 from geosigns.evaluate.labelled import LabelledImage, Sets, score_sets, score_table
-from geosigns.provenance import git_revision
+from geosigns.provenance import finite, git_revision
 from geosigns.train import default_model as dm
 from geosigns.train import synth
 from geosigns.train.examples import ExampleSet

@@ -41,9 +41,9 @@ from geosigns.detect.fcn import resize_image
 from geosigns.detect.features import preprocess
 from geosigns.detect.gate import pass_mask
 from geosigns.detect.model import DetectorModel, load_model
-from geosigns.evaluate.detection import finite, score_detections
+from geosigns.evaluate.detection import score_detections
 from geosigns.evaluate.labelled import LabelledImage, detect_labelled, detect_variants
-from geosigns.provenance import git_revision
+from geosigns.provenance import finite, git_revision
 from geosigns.train import default_model as dm
 from geosigns.train import synth
 

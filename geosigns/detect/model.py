@@ -28,6 +28,7 @@ from geosigns.detect.forest import ForestArrays
 from geosigns.detect.gate import WindowGate
 from geosigns.detect.memory import keep_freed_memory
 from geosigns.errors import GeosignsError, ModelFileError
+from geosigns.provenance import finite
 
 log = logging.getLogger(__name__)
 
@@ -158,7 +159,7 @@ def save_model(model: DetectorModel, path: Path) -> Path:
     document = {
         "classes": list(model.classes),
         "catalogue": model.catalogue.to_records(),
-        "feature_info": asdict(model.feature_info),
+        "feature_info": finite(asdict(model.feature_info)),
         "combine": model.combine,
         "scales": asdict(model.scales),
         "thresholds": model.thresholds,
@@ -171,7 +172,7 @@ def save_model(model: DetectorModel, path: Path) -> Path:
         "box_scales": model.box_scales,
         "colour_cells": model.colour_cells,
         "gate": None if model.gate is None else model.gate.to_document(),
-        "provenance": model.provenance,
+        "provenance": finite(model.provenance),  # records: NaN would make the README non-JSON
     }
     text = json.dumps(document, sort_keys=True, default=_json_default)
     header = {"format": FORMAT_NAME, "format_version": str(FORMAT_VERSION), "model": text}

@@ -180,17 +180,6 @@ def box_fit(detections: Sequence[Boxes], truths: Sequence[Boxes], iou: float = 0
     return BoxFit(len(all_ious), float(all_ious.mean()), np.concatenate(ratios), np.concatenate(labels))
 
 
-def finite(value: Any) -> Any:
-    """A report with NaN / inf (no detection, a class never found) as None, so it stays strict JSON."""
-    if isinstance(value, dict):
-        return {k: finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [finite(v) for v in value]
-    if isinstance(value, float) and not np.isfinite(value):
-        return None
-    return value
-
-
 def boxes_to_json(boxes: Boxes) -> dict[str, list[Any]]:
     return {"xyxy": boxes.xyxy.tolist(), "scores": boxes.scores.tolist(), "labels": boxes.labels.tolist()}
 

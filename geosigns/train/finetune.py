@@ -34,9 +34,9 @@ from geosigns.detect.features import FEATURE_DIM, FeatureNet, FeatureNetInfo
 from geosigns.detect.gate import WindowGate
 from geosigns.detect.model import OTHER, DetectorModel, ScaleConfig
 from geosigns.errors import DatasetError
-from geosigns.evaluate.detection import finite, truth_boxes
+from geosigns.evaluate.detection import truth_boxes
 from geosigns.evaluate.labelled import LabelledImage, read_labelled_csv
-from geosigns.provenance import git_revision
+from geosigns.provenance import finite, git_revision
 from geosigns.train import feature_net as fn
 from geosigns.train.detector import class_list
 from geosigns.train.examples import ExampleSet
@@ -290,7 +290,7 @@ def train_finetuned(
     }
     info = FeatureNetInfo(
         class_ids=feature_info.class_ids,
-        metadata={**feature_info.metadata, "fine_tuned": {"git_revision": revision, **record}},
+        metadata={**feature_info.metadata, "fine_tuned": finite({"git_revision": revision, **record})},
     )
     return replace(
         model,

@@ -36,9 +36,9 @@ from geosigns.detect.features import FeatureNet, FeatureNetInfo
 from geosigns.detect.gate import WindowGate
 from geosigns.detect.model import DetectorModel
 from geosigns.errors import DatasetError
-from geosigns.evaluate.detection import finite, score_detections, truth_boxes
+from geosigns.evaluate.detection import score_detections, truth_boxes
 from geosigns.evaluate.labelled import LabelledImage, detect_variants, read_labelled_csv
-from geosigns.provenance import git_revision
+from geosigns.provenance import finite, git_revision
 from geosigns.train.detector import (
     TrainConfig,
     TrainingData,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import pickle
 from pathlib import Path
 
@@ -71,6 +72,20 @@ def test_round_trip_keeps_predictions_thresholds_and_provenance(
     columns = features.T.reshape(model.feature_dim, -1, 1)
     with torch.no_grad():
         assert torch.equal(model.net.classify_features(columns), loaded.net.classify_features(columns))
+
+
+def test_records_in_a_model_file_stay_strict_json(tmp_path: Path) -> None:
+    # a validation group without truth has mAP NaN: the model's README must still parse as JSON
+    model = trained_model("mean", False)
+    model = model.with_net(provenance={"command": "test", "metrics": {"map": float("nan")}})
+    save_model(model, tmp_path / "m")
+    text = (tmp_path / "m" / README_FILE).read_text(encoding="utf-8")
+
+    def refuse(constant: str) -> None:
+        raise ValueError(constant)
+
+    assert json.loads(text, parse_constant=refuse)["provenance"]["metrics"] == {"map": None}
+    assert load_model(tmp_path / "m").provenance["metrics"] == {"map": None}
 
 
 def test_training_separates_easy_toy_signs() -> None:
