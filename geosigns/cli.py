@@ -483,6 +483,15 @@ def train_forest_command(
 )
 @click.option("--mine-max", type=click.IntRange(min=1), default=4000, show_default=True)
 @click.option("--mine-epochs", type=click.IntRange(min=1), default=2, show_default=True)
+@click.option(
+    "--false-box-budget",
+    type=click.FloatRange(min=0),
+    default=0.05,  # geosigns.train.thresholds.FALSE_BOX_BUDGET (the CLI does not import training)
+    show_default=True,
+    help="False boxes per sign-free validation frame (all classes) that t_c may leave; raises t_c above "
+    "best F1 where they keep more. List sign-free frames in --validation (image only) in a folder of "
+    "their own: a folder without any box is what counts as sign-free.",
+)
 @click.option("--seed", type=int, default=0, show_default=True)
 @model_output_opt
 @force_opt
@@ -502,6 +511,7 @@ def train_finetune_command(
     mine_frames: int,
     mine_max: int,
     mine_epochs: int,
+    false_box_budget: float,
     seed: int,
     out_path: Path,
     force: bool,
@@ -524,7 +534,10 @@ def train_finetune_command(
         mine_frames=mine_frames,
     )
     recipe = FinetuneRecipe(
-        finetune=FinetuneConfig(epochs=epochs, seed=seed), mine_limit=mine_max, mine_epochs=mine_epochs
+        finetune=FinetuneConfig(epochs=epochs, seed=seed),
+        mine_limit=mine_max,
+        mine_epochs=mine_epochs,
+        false_box_budget=false_box_budget,
     )
     command = "geosigns " + shlex.join(sys.argv[1:])
     base = load_model(base_path)

@@ -197,7 +197,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--mine-epochs", type=int, default=2)
     parser.add_argument("--val-scenes", type=int, default=40)
     parser.add_argument(
-        "--val-tour-frames", type=int, default=60, help="validation frames of a simulated tour"
+        "--val-tour-frames",
+        type=int,
+        default=240,
+        help="validation frames of a simulated tour (60 frames pass only 6 posts: too few to choose the "
+        "parts bonus on)",
     )
     parser.add_argument(
         "--val-sign-free",

@@ -42,7 +42,7 @@ from geosigns.train.detector import class_list
 from geosigns.train.examples import ExampleSet
 from geosigns.train.gtsrb import GtsrbCrops
 from geosigns.train.mining import mine_hard_negatives
-from geosigns.train.thresholds import tune_box_rules
+from geosigns.train.thresholds import FALSE_BOX_BUDGET, tune_box_rules
 
 log = logging.getLogger(__name__)
 
@@ -214,6 +214,9 @@ class FinetuneRecipe:
     default_threshold: float = 0.5
     """t_c while mining (mining keeps every candidate down to t_min; t_c only matters for the record)."""
     canvas_px: int = CANVAS_PX
+    false_box_budget: float | None = FALSE_BOX_BUDGET
+    """t_c rise until sign-free validation frames (a source without any true box) keep at most this
+    many false boxes each (:func:`geosigns.train.thresholds.cap_false_boxes`); None: best F1 alone."""
 
 
 @dataclass(frozen=True)
@@ -276,7 +279,10 @@ def train_finetuned(
         second = replace(config, epochs=recipe.mine_epochs, max_lr=config.max_lr * recipe.mine_lr_factor)
         tuned = finetune(feature_net, feature_info.class_ids, windows, classes, data.gtsrb, second, first)
     model, thresholds, rules = tune_box_rules(
-        as_model(tuned, default_t), data.validation, recipe.default_threshold
+        as_model(tuned, default_t),
+        data.validation,
+        recipe.default_threshold,
+        false_box_budget=recipe.false_box_budget,
     )
     record = {
         "recipe": asdict(recipe),

@@ -116,7 +116,7 @@ def tune_on_detections(
 
 
 FALSE_BOX_BUDGET = 0.05
-"""False boxes per validation frame without a true box that t_c may leave, all classes together. Best F1
+"""False boxes per sign-free validation frame that t_c may leave, all classes together. Best F1
 prices a false box like a missed sign of its own class, one class at a time; a ride is mostly frames
 without a cyclist sign, so ten classes each keeping one or two false boxes on them add up to more false
 boxes than signs. Half of the 0.1 per frame a mapper can review (#14), for the unseen frames' spread."""
@@ -127,12 +127,13 @@ def cap_false_boxes(
     detections: Sequence[Boxes],
     truths: Sequence[Boxes],
     budget_per_frame: float = FALSE_BOX_BUDGET,
+    sign_free: Sequence[int] | None = None,
 ) -> Thresholds:
-    """Raise t_c until the boxes at or above it on the frames with no true box number at most
-    ``budget_per_frame`` per such frame: each step drops the lowest such box of the class whose F1 on
-    the whole split falls least for it (a class that gains nothing from its last false boxes gives
-    them up first). Unchanged when the split has no frame without a true box."""
-    free = [i for i, t in enumerate(truths) if len(t) == 0]
+    """Raise t_c until the boxes at or above it on the sign-free frames (indices ``sign_free``; default:
+    every frame without a true box) number at most ``budget_per_frame`` per such frame: each step drops
+    the lowest such box of the class whose F1 on the whole split falls least for it (a class that gains
+    nothing from its last false boxes gives them up first). Unchanged without sign-free frames."""
+    free = [i for i, t in enumerate(truths) if len(t) == 0] if sign_free is None else list(sign_free)
     if not free:
         return thresholds
     allowed = int(np.floor(budget_per_frame * len(free) + 1e-9))
@@ -171,7 +172,7 @@ def cap_false_boxes(
         raised.add(code)
     if raised:
         log.info(
-            "t_c raised for %s: at most %d false boxes on the %d validation frames without a true box",
+            "t_c raised for %s: at most %d false boxes on the %d sign-free validation frames",
             ", ".join(sorted(raised)),
             allowed,
             len(free),
@@ -246,6 +247,14 @@ def validation_groups(validation: Sequence[LabelledImage]) -> dict[str, list[int
     return groups
 
 
+def sign_free_indices(validation: Sequence[LabelledImage]) -> list[int]:
+    """The validation frames of sources (:func:`validation_groups`) without any true box: frames known
+    to show no sign. A frame without a true box among frames with signs may still show one its truth
+    leaves out (too small, cut by the frame's edge, turned away), so it does not count."""
+    groups = validation_groups(validation).values()
+    return [i for rows in groups if not any(len(validation[i].truth) for i in rows) for i in rows]
+
+
 def tune_box_rules(
     model: DetectorModel,
     validation: Sequence[LabelledImage],
@@ -257,8 +266,8 @@ def tune_box_rules(
     (:func:`geosigns.detect.boxes.add_part_bonus`, :func:`~geosigns.detect.boxes.suppress_parts`) — with
     the best mean validation mAP over the validation sources (:func:`validation_groups`), then how boxes
     are fitted (:func:`tune_box_fit`), then t_c per class by best F1 on all of validation under them,
-    raised where the validation frames without a true box keep more than ``false_box_budget`` false
-    boxes each (:func:`cap_false_boxes`; None: best F1 alone).
+    raised where the sign-free validation frames (:func:`sign_free_indices`: sources without a true box)
+    keep more than ``false_box_budget`` false boxes each (:func:`cap_false_boxes`; None: best F1 alone).
 
     The network runs once per image (:func:`~geosigns.evaluate.labelled.detect_candidates`); each rule
     only re-selects the boxes. A detector whose windows are sharper than the paper's forest (one
@@ -300,7 +309,9 @@ def tune_box_rules(
     boxes = [select(tuned, cfg, c, False) for c in found]
     thresholds = tune_on_detections(boxes, truths, codes, default)
     if false_box_budget is not None:
-        thresholds = cap_false_boxes(thresholds, boxes, truths, false_box_budget)
+        thresholds = cap_false_boxes(
+            thresholds, boxes, truths, false_box_budget, sign_free_indices(validation)
+        )
     log.info(
         "box rules by validation mAP %s: nms_iou %s, parts bonus %s, part suppression %s; box fit %s",
         tried,

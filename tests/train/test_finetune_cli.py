@@ -9,7 +9,7 @@ from recipe_fixtures import BLUE, RED, training_files
 
 from geosigns.cli import cli
 from geosigns.detect.model import load_model
-from geosigns.train.thresholds import NMS_CHOICES
+from geosigns.train.thresholds import FALSE_BOX_BUDGET, NMS_CHOICES
 
 
 def _args(files: dict[str, Path], out: Path) -> list[str]:
@@ -54,6 +54,8 @@ def test_cli_train_finetune_writes_a_head_model_with_its_recipe(tmp_path: Path) 
     assert model.nms_iou == rules["nms_iou"] in NMS_CHOICES
     assert model.part_suppression is rules["part_suppression"]
     assert model.part_bonus is rules["part_bonus"]
+    # the CLI's default budget is the library's (it does not import training to read it)
+    assert record["recipe"]["false_box_budget"] == rules["false_box_budget"] == FALSE_BOX_BUDGET
     assert model.provenance["command"].startswith("geosigns ")
     assert model.gate is not None  # kept from the base model (the shipped one)
     assert model.feature_info.metadata["fine_tuned"]["thresholds"].keys() == record["thresholds"].keys()

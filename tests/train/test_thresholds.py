@@ -16,6 +16,7 @@ from geosigns.train.thresholds import (
     FALLBACK_MEDIAN,
     cap_false_boxes,
     holdout_split,
+    sign_free_indices,
     tune_box_fit,
     tune_on_detections,
     tune_on_patches,
@@ -98,6 +99,19 @@ def test_false_box_budget_raises_the_class_that_loses_least() -> None:
     assert capped.values["A"] > 0.7 and capped.values["B"] > 0.65 and capped.f1["B"] == 0.0
     # no frame without truth: nothing to price
     assert cap_false_boxes(t, detections[:1], truths[:1], 0.0) == t
+    # only the frames named sign-free count: frame 1 alone (A's 0.7) fits a budget of 1 box
+    assert cap_false_boxes(t, detections, truths, 1.0, sign_free=[1]) == t
+
+
+def test_sign_free_frames_are_those_of_sources_without_any_true_box() -> None:
+    empty, sign = _truth([]), _truth([(0, 0, 10, 10, "A")])
+    validation = [
+        LabelledImage("tour/f1", sign),
+        LabelledImage("tour/f2", empty),  # may show a sign its truth leaves out: not sign-free
+        LabelledImage("free/a", empty),
+        LabelledImage("free/b", empty),
+    ]
+    assert sign_free_indices(validation) == [2, 3]
 
 
 def test_no_class_tunable_falls_back_to_the_default() -> None:
