@@ -6,6 +6,10 @@ split, a fraction of the training examples and negatives is held out, a detector
 and t_c is the best-F1 cut of the held-out patches' class probabilities (a patch of class c is a true
 positive, every other held-out patch a false one).
 
+Where validation has sign-free frames (a source without any true box), t_c may then rise above best
+F1 until they keep at most ``FALSE_BOX_BUDGET`` false boxes per frame, all classes together
+(:func:`cap_false_boxes`).
+
 Fallback, the same in both cases: a class with no truth in the split, or never scored correctly there,
 would get t_c = inf and never be reported; it gets the median of the other classes' tuned thresholds, or
 ``default`` when no class could be tuned. Its ``source`` says so.
