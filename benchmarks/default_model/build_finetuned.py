@@ -126,10 +126,13 @@ def build(
 def catalogue_free_sets(limit: int) -> Sets:
     """The full-HD test frames without a catalogue sign, the sign-free ones first (the issue's goal is
     counted on them), then those with only other signs; ``limit`` frames in all."""
-    free = {im.name.split("@")[0] for im in dm.sign_free_frames(SHARED, dm.TEST_FRAMES)}
-    frames = dm.sign_free_frames(SHARED, dm.TEST_FRAMES, FULL_HD, other_signs=True)
-    sign_free = [im for im in frames if im.name.split("@")[0] in free]
-    other = [im for im in frames if im.name.split("@")[0] not in free]
+    sign_free = dm.sign_free_frames(SHARED, dm.TEST_FRAMES, FULL_HD)
+    names = {im.name for im in sign_free}
+    other = [
+        im
+        for im in dm.sign_free_frames(SHARED, dm.TEST_FRAMES, FULL_HD, other_signs=True)
+        if im.name not in names
+    ]
     return {
         "sign_free_full_hd": (sign_free[:limit], DetectConfig()),
         "other_signs_full_hd": (other[: max(0, limit - len(sign_free))], DetectConfig()),

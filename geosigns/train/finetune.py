@@ -296,7 +296,7 @@ def train_finetuned(
     }
     info = FeatureNetInfo(
         class_ids=feature_info.class_ids,
-        metadata={**feature_info.metadata, "fine_tuned": finite({"git_revision": revision, **record})},
+        metadata={**feature_info.metadata, "fine_tuned": {"git_revision": revision, **record}},
     )
     return replace(
         model,

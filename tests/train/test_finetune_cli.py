@@ -80,6 +80,9 @@ def test_cli_train_finetune_bad_inputs_give_one_line(tmp_path: Path) -> None:
     not_gtsrb.mkdir()
     result = CliRunner().invoke(cli, [*_args(files, tmp_path / "m3"), "--gtsrb", str(not_gtsrb)])
     assert result.exit_code == 1 and "GTSRB root folder" in result.output
+    result = CliRunner().invoke(cli, [*_args(files, tmp_path / "m4"), "--false-box-budget", "-1"])
+    assert result.exit_code == 2 and "--false-box-budget" in result.output
+    assert not (tmp_path / "m4").exists()
     assert not (tmp_path / "m3").exists()  # nothing half-written
     result = CliRunner().invoke(cli, ["train", "finetune", "--boxes", str(files["boxes.csv"]), "-o", "x"])
     assert result.exit_code == 2 and "--validation" in result.output
