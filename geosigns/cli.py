@@ -33,6 +33,7 @@ from geosigns.options import (
     images_opt,
     model_opt,
     model_output_opt,
+    t_c_shrink_opt,
     tour_dir_arg,
     validation_images_opt,
 )
@@ -298,9 +299,11 @@ def evaluate_features(gtsrb_dir: Path, model_path: Path | None, fmt: str) -> Non
     "validation_csv",
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
     help="Validation frames, a CSV like --boxes (a row with only 'image' is a frame without signs): "
-    "t_c per class by best F1 and the --combine auto choice on them. Without it, on held-out examples.",
+    "t_c per class by best F1 (shrunk, see --t-c-shrink) and the --combine auto choice on them. "
+    "Without it, on held-out examples (best F1).",
 )
 @validation_images_opt
+@t_c_shrink_opt
 @click.option(
     "--holdout",
     type=click.FloatRange(0, 1, min_open=True, max_open=True),
@@ -366,6 +369,7 @@ def train_forest_command(
     augment: int,
     validation_csv: Path | None,
     validation_root: Path | None,
+    shrink_boxes: float,
     holdout: float,
     mine_frames: int,
     mine_rounds: int,
@@ -381,7 +385,7 @@ def train_forest_command(
     force: bool,
 ) -> None:
     """Train the few-shot detector from ~15 examples per class: forest (+ linear head) on CNN features,
-    hard negatives, per-class thresholds t_c by best F1, the head chosen on validation, optional gate."""
+    hard negatives, per-class thresholds t_c by F1, the head chosen on validation, optional gate."""
     from geosigns.detect import save_model
     from geosigns.detect.forest import ForestConfig
     from geosigns.detect.model import ScaleConfig
@@ -405,6 +409,7 @@ def train_forest_command(
         mine_rounds=mine_rounds,
         mine_per_round=mine_max,
         holdout_fraction=holdout,
+        shrink_boxes=shrink_boxes,
         gate=GateTrainConfig(epochs=gate_epochs, seed=seed) if gate else None,
     )
     data = TrainingData(
@@ -489,9 +494,10 @@ def train_forest_command(
     default=0.05,  # geosigns.train.thresholds.FALSE_BOX_BUDGET (the CLI does not import training)
     show_default=True,
     help="False boxes per sign-free validation frame (all classes) that t_c may leave; raises t_c above "
-    "best F1 where they keep more. List sign-free frames in --validation (image only) in a folder of "
-    "their own: a folder without any box is what counts as sign-free.",
+    "the F1 cut where they keep more. List sign-free frames in --validation (image only) in a folder "
+    "of their own: a folder without any box is what counts as sign-free.",
 )
+@t_c_shrink_opt
 @click.option("--seed", type=int, default=0, show_default=True)
 @model_output_opt
 @force_opt
@@ -512,6 +518,7 @@ def train_finetune_command(
     mine_max: int,
     mine_epochs: int,
     false_box_budget: float,
+    shrink_boxes: float,
     seed: int,
     out_path: Path,
     force: bool,
@@ -538,6 +545,7 @@ def train_finetune_command(
         mine_limit=mine_max,
         mine_epochs=mine_epochs,
         false_box_budget=false_box_budget,
+        shrink_boxes=shrink_boxes,
     )
     command = "geosigns " + shlex.join(sys.argv[1:])
     base = load_model(base_path)

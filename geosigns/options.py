@@ -53,6 +53,16 @@ images_opt = click.option(
     default=None,
     help="Folder the --boxes image paths are relative to (default: the CSV's folder).",
 )
+t_c_shrink_opt = click.option(
+    "--t-c-shrink",
+    "shrink_boxes",
+    type=click.FloatRange(min=0),
+    default=20.0,  # geosigns.train.thresholds.SHRINK_BOXES (the CLI does not import training)
+    show_default=True,
+    help="With validation frames: each class's best-F1 t_c is shrunk toward the best-F1 cut of all "
+    "classes pooled; a class with this many validation boxes weighs half (0: each class alone, the "
+    "paper's best F1).",
+)
 validation_images_opt = click.option(
     "--validation-images",
     "validation_root",

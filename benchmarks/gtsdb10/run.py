@@ -589,15 +589,19 @@ def train_variants(setup: Setup, recipe: Recipe, wanted: list[Variant], cache: P
 def tune_thresholds(
     models: dict[str, Any], wanted: list[Variant], val_boxes: dict[str, list], val_truth: list
 ) -> dict[str, Any]:
-    """Per-class t_c by best F1 on validation images; returns {variant: {val_mAP, val_AP, thresholds}}
-    and stores the thresholds in ``models``."""
-    from geosigns.train.thresholds import tune_on_detections
+    """Per-class t_c on validation images, by the library's rule (best F1 per class shrunk toward the
+    pooled cut, SHRINK_BOXES; the paper variant: the paper's best F1 per class); returns {variant:
+    {val_mAP, val_AP, thresholds}} and stores the thresholds in ``models``."""
+    from geosigns.train.thresholds import SHRINK_BOXES, tune_on_detections
 
     out: dict[str, Any] = {}
     for v in wanted:
         # the library's rule: a class never found on the validation images (or absent there) would get
         # t_c = inf and never be reported; it falls back to the median of the tuned thresholds
-        tuned = tune_on_detections(val_boxes[v.name], val_truth, [str(c) for c in TARGETS])
+        shrink = 0.0 if v.name == "paper" else SHRINK_BOXES
+        tuned = tune_on_detections(
+            val_boxes[v.name], val_truth, [str(c) for c in TARGETS], shrink_boxes=shrink
+        )
         models[v.name] = replace(models[v.name], thresholds=dict(tuned.values))
         out[v.name] = {
             "description": v.description,

@@ -42,7 +42,7 @@ from geosigns.train.detector import class_list
 from geosigns.train.examples import ExampleSet
 from geosigns.train.gtsrb import GtsrbCrops
 from geosigns.train.mining import mine_hard_negatives
-from geosigns.train.thresholds import FALSE_BOX_BUDGET, tune_box_rules
+from geosigns.train.thresholds import FALSE_BOX_BUDGET, SHRINK_BOXES, tune_box_rules
 
 log = logging.getLogger(__name__)
 
@@ -216,7 +216,9 @@ class FinetuneRecipe:
     canvas_px: int = CANVAS_PX
     false_box_budget: float | None = FALSE_BOX_BUDGET
     """t_c rise until sign-free validation frames (a source without any true box) keep at most this
-    many false boxes each (:func:`geosigns.train.thresholds.cap_false_boxes`); None: best F1 alone."""
+    many false boxes each (:func:`geosigns.train.thresholds.cap_false_boxes`); None: the F1 rule alone."""
+    shrink_boxes: float = SHRINK_BOXES
+    """Each class's best-F1 t_c is shrunk toward the pooled cut; this many validation boxes weigh half."""
 
 
 @dataclass(frozen=True)
@@ -225,7 +227,7 @@ class FinetuneData:
 
     windows: ExampleSet
     validation: Sequence[LabelledImage]
-    """Frames with the catalogue-class boxes: t_c per class by best F1."""
+    """Frames with the catalogue-class boxes: t_c per class by F1 there."""
     mining: Sequence[LabelledImage] = ()
     """Frames with *every* sign boxed (or none, sign-free): their false boxes become background."""
     gtsrb: GtsrbCrops | None = None
@@ -283,6 +285,7 @@ def train_finetuned(
         data.validation,
         recipe.default_threshold,
         false_box_budget=recipe.false_box_budget,
+        shrink_boxes=recipe.shrink_boxes,
     )
     record = {
         "recipe": asdict(recipe),

@@ -9,7 +9,7 @@ with known boxes, and does what ``benchmarks/default_model/build.py`` used to do
 3. with ``gate`` set, train the window gate on the gate frames (:mod:`geosigns.train.gate`; a fifth of the
    frames held out to set its cut);
 4. per combine variant (forest, head, mean, geomean; or the one asked for) the per-class thresholds t_c by
-   best F1 (:mod:`geosigns.train.thresholds`) on the validation frames, or, without them, on held-out
+   F1 (:mod:`geosigns.train.thresholds`) on the validation frames, or, without them, on held-out
    examples; ``combine="auto"`` keeps the variant with the best validation mAP (ties: the first of
    forest, head, mean, geomean).
 
@@ -50,7 +50,7 @@ from geosigns.train.detector import (
 from geosigns.train.examples import IMAGE_SUFFIXES, ExampleSet, boxes_by_image
 from geosigns.train.gate import GateTrainConfig, gate_samples, train_gate
 from geosigns.train.mining import mine_hard_negatives
-from geosigns.train.thresholds import holdout_split, tune_on_detections, tune_on_patches
+from geosigns.train.thresholds import SHRINK_BOXES, holdout_split, tune_on_detections, tune_on_patches
 
 log = logging.getLogger(__name__)
 
@@ -71,6 +71,9 @@ class RecipeConfig:
     """At most this many mined windows per round (the highest-scoring false boxes)."""
     holdout_fraction: float = 0.2
     """Without validation frames: the fraction of every label's examples held out to tune t_c."""
+    shrink_boxes: float = SHRINK_BOXES
+    """With validation frames: each class's best-F1 t_c is shrunk toward the pooled cut; a class with this
+    many validation boxes weighs half (:func:`geosigns.train.thresholds.thresholds_from_ranked`)."""
     gate: GateTrainConfig | None = None
     """Train a window gate with this config (None: no gate)."""
     gate_held_out_fraction: float = 0.2
@@ -84,6 +87,8 @@ class RecipeConfig:
             raise ValueError("mine_rounds and mine_per_round must be >= 0")
         if not 0 < self.holdout_fraction < 1 or not 0 < self.gate_held_out_fraction < 1:
             raise ValueError("held-out fractions must lie in (0, 1)")
+        if self.shrink_boxes < 0:
+            raise ValueError(f"shrink_boxes must be >= 0, not {self.shrink_boxes}")
 
 
 @dataclass(frozen=True)
@@ -153,7 +158,9 @@ def train_recipe(
         tuned_on = "validation"
         truths = [im.truth for im in data.validation]
         found = detect_variants(model, data.validation, config.detect, variants)
-        thresholds = {v: tune_on_detections(found[v], truths, codes, default) for v in variants}
+        thresholds = {
+            v: tune_on_detections(found[v], truths, codes, default, config.shrink_boxes) for v in variants
+        }
         for v in variants:
             metrics[v] = score_detections(found[v], truths, codes, thresholds[v].values)
         split_record: dict[str, Any] = {

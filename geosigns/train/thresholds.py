@@ -1,13 +1,15 @@
-"""Per-class thresholds t_c by the best F1 (paper §VI-C): on a validation split, or on held-out examples.
+"""Per-class thresholds t_c by F1 (paper §VI-C): on a validation split, or on held-out examples.
 
-With validation images (frames with true boxes, never trained on), t_c is the score cut with the best F1
-of the class's boxes there (:func:`geosigns.evaluate.detection.best_f1_threshold`). Without a separate
-split, a fraction of the training examples and negatives is held out, a detector is fitted on the rest,
-and t_c is the best-F1 cut of the held-out patches' class probabilities (a patch of class c is a true
-positive, every other held-out patch a false one).
+With validation images (frames with true boxes, never trained on), t_c starts from the score cut with the
+best F1 of the class's boxes there (:func:`geosigns.evaluate.detection.best_f1_threshold`), shrunk toward
+the best-F1 cut of all classes' boxes pooled: ``w t_class + (1 - w) t_pooled`` with ``w = n / (n +
+SHRINK_BOXES)`` for a class with ``n`` validation boxes (``shrink_boxes=0``: the paper's best F1 per
+class). Without a separate split, a fraction of the training examples and negatives is held out, a
+detector is fitted on the rest, and t_c is the best-F1 cut of the held-out patches' class probabilities
+(a patch of class c is a true positive, every other held-out patch a false one; the paper's rule).
 
-Where validation has sign-free frames (a source without any true box), t_c may then rise above best
-F1 until they keep at most ``FALSE_BOX_BUDGET`` false boxes per frame, all classes together
+Where validation has sign-free frames (a source without any true box), t_c may then rise above that
+cut until they keep at most ``FALSE_BOX_BUDGET`` false boxes per frame, all classes together
 (:func:`cap_false_boxes`).
 
 Fallback, the same in both cases: a class with no truth in the split, or never scored correctly there,
@@ -82,8 +84,39 @@ class Thresholds:
         }
 
 
-def thresholds_from_ranked(ranked: Mapping[str, Ranked], tuned_on: str, default: float) -> Thresholds:
-    """Best-F1 t_c per class from each class's ranked detections; the fallback for the rest."""
+SHRINK_BOXES = 20.0
+"""Validation boxes at which a class's own best-F1 cut weighs as much as the pooled one. Best F1 over the
+7-40 validation boxes a class has is noise between neighbouring cuts, and it fell on high ones (GTSDB-10:
+recall 0.41-0.63 at t_c for four classes; an outside run measured the final boxes' mAP at 0.754 against
+0.851 over all candidates); the pooled cut rests on every class's boxes. 10 and 30 score alike
+(``benchmarks/gtsdb10/thresholds.md``)."""
+
+
+def pooled_ranking(ranked: Mapping[str, Ranked]) -> Ranked:
+    """All classes' ranked detections as one ranking (each detection keeps its own class's match)."""
+    rows = [r for r in ranked.values() if len(r.scores)]
+    if not rows:
+        return Ranked(np.zeros(0), np.zeros(0, dtype=bool), sum(r.n_truth for r in ranked.values()))
+    scores = np.concatenate([r.scores for r in rows])
+    order = np.argsort(-scores, kind="stable")
+    hits = np.concatenate([r.true_positive for r in rows])[order]
+    return Ranked(scores[order], hits, sum(r.n_truth for r in ranked.values()))
+
+
+def f1_at(r: Ranked, t: float) -> float:
+    """F1 of one class's ranked detections cut at ``t``."""
+    kept = r.scores >= t
+    tp = int(r.true_positive[kept].sum())
+    n = int(kept.sum())
+    return 2 * tp / (n + r.n_truth) if n + r.n_truth else 0.0
+
+
+def thresholds_from_ranked(
+    ranked: Mapping[str, Ranked], tuned_on: str, default: float, shrink_boxes: float = 0.0
+) -> Thresholds:
+    """Best-F1 t_c per class from each class's ranked detections, shrunk toward the pooled best-F1 cut
+    by ``shrink_boxes`` (0: none); the fallback for the rest."""
+    pooled, _ = best_f1_threshold(pooled_ranking(ranked)) if shrink_boxes > 0 else (np.inf, 0.0)
     values: dict[str, float] = {}
     f1: dict[str, float] = {}
     source: dict[str, str] = {}
@@ -98,6 +131,10 @@ def thresholds_from_ranked(ranked: Mapping[str, Ranked], tuned_on: str, default:
         if not np.isfinite(t):
             missing[code] = "never scored correctly"
             continue
+        if np.isfinite(pooled):
+            w = r.n_truth / (r.n_truth + shrink_boxes)
+            t = w * t + (1.0 - w) * float(pooled)
+            best = f1_at(r, t)
         values[code], f1[code], source[code] = t, best, tuned_on
     fallback = float(np.median(list(values.values()))) if values else default
     rule = FALLBACK_MEDIAN if values else FALLBACK_DEFAULT
@@ -112,11 +149,19 @@ def thresholds_from_ranked(ranked: Mapping[str, Ranked], tuned_on: str, default:
 
 
 def tune_on_detections(
-    detections: Sequence[Boxes], truths: Sequence[Boxes], codes: Sequence[str], default: float = 0.5
+    detections: Sequence[Boxes],
+    truths: Sequence[Boxes],
+    codes: Sequence[str],
+    default: float = 0.5,
+    shrink_boxes: float = SHRINK_BOXES,
 ) -> Thresholds:
-    """t_c per class by the best F1 of its boxes on validation images (VOC matching, IoU > 0.5)."""
+    """t_c per class by the best F1 of its boxes on validation images (VOC matching, IoU > 0.5), shrunk
+    toward the pooled best-F1 cut (:func:`thresholds_from_ranked`)."""
     ranked = {code: rank_class(detections, truths, code) for code in codes}
-    return thresholds_from_ranked(ranked, "validation", default)
+    tuned_on = (
+        f"validation (shrunk to the pooled cut, {shrink_boxes:g} boxes)" if shrink_boxes else "validation"
+    )
+    return thresholds_from_ranked(ranked, tuned_on, default, shrink_boxes)
 
 
 FALSE_BOX_BUDGET = 0.05
@@ -157,20 +202,13 @@ def cap_false_boxes(
     def over(code: str, t: float) -> int:
         return int((free_scores[code] >= t).sum())
 
-    def f1_at(code: str, t: float) -> float:
-        r = ranked[code]
-        kept = r.scores >= t
-        tp = int(r.true_positive[kept].sum())
-        n = int(kept.sum())
-        return 2 * tp / (n + r.n_truth) if n + r.n_truth else 0.0
-
     while sum(over(c, values[c]) for c in codes) > allowed:
         steps = {}
         for code in codes:
             above = free_scores[code][free_scores[code] >= values[code]]
             if len(above):
                 t = float(np.nextafter(above[0], np.inf))
-                steps[code] = (f1_at(code, values[code]) - f1_at(code, t), t)
+                steps[code] = (f1_at(ranked[code], values[code]) - f1_at(ranked[code], t), t)
         code = min(steps, key=lambda c: (steps[c][0], -values[c]))
         values[code] = steps[code][1]
         raised.add(code)
@@ -183,7 +221,7 @@ def cap_false_boxes(
         )
     return Thresholds(
         values,
-        {c: f1_at(c, values[c]) if c in raised else thresholds.f1[c] for c in codes},
+        {c: f1_at(ranked[c], values[c]) if c in raised else thresholds.f1[c] for c in codes},
         {c: thresholds.source[c] + (RAISED if c in raised else "") for c in codes},
         thresholds.ap,
     )
@@ -265,13 +303,15 @@ def tune_box_rules(
     default: float = 0.5,
     nms_choices: Sequence[float] = NMS_CHOICES,
     false_box_budget: float | None = FALSE_BOX_BUDGET,
+    shrink_boxes: float = SHRINK_BOXES,
 ) -> tuple[DetectorModel, Thresholds, dict[str, Any]]:
     """The box rules — the global NMS overlap, with or without the parts bonus and the parts suppression
     (:func:`geosigns.detect.boxes.add_part_bonus`, :func:`~geosigns.detect.boxes.suppress_parts`) — with
     the best mean validation mAP over the validation sources (:func:`validation_groups`), then how boxes
-    are fitted (:func:`tune_box_fit`), then t_c per class by best F1 on all of validation under them,
-    raised where the sign-free validation frames (:func:`sign_free_indices`: sources without a true box)
-    keep more than ``false_box_budget`` false boxes each (:func:`cap_false_boxes`; None: best F1 alone).
+    are fitted (:func:`tune_box_fit`), then t_c per class by best F1 on all of validation under them
+    (shrunk toward the pooled cut by ``shrink_boxes``), raised where the sign-free validation frames
+    (:func:`sign_free_indices`: sources without a true box) keep more than ``false_box_budget`` false
+    boxes each (:func:`cap_false_boxes`; None: the F1 cut alone).
 
     The network runs once per image (:func:`~geosigns.evaluate.labelled.detect_candidates`); each rule
     only re-selects the boxes. A detector whose windows are sharper than the paper's forest (one
@@ -311,7 +351,7 @@ def tune_box_rules(
     tuned = model.with_net(nms_iou=overlap, part_bonus=bonus, part_suppression=suppression)
     tuned, fit = tune_box_fit(tuned, found, truths)
     boxes = [select(tuned, cfg, c, False) for c in found]
-    thresholds = tune_on_detections(boxes, truths, codes, default)
+    thresholds = tune_on_detections(boxes, truths, codes, default, shrink_boxes)
     if false_box_budget is not None:
         thresholds = cap_false_boxes(
             thresholds, boxes, truths, false_box_budget, sign_free_indices(validation)
@@ -329,6 +369,7 @@ def tune_box_rules(
         "part_bonus": bonus,
         "part_suppression": suppression,
         "false_box_budget": false_box_budget,
+        "shrink_boxes": shrink_boxes,
         "map_per_rule": tried,
         **fit,
     }

@@ -9,7 +9,7 @@ from recipe_fixtures import BLUE, RED, training_files
 
 from geosigns.cli import cli
 from geosigns.detect.model import load_model
-from geosigns.train.thresholds import FALSE_BOX_BUDGET, NMS_CHOICES
+from geosigns.train.thresholds import FALSE_BOX_BUDGET, NMS_CHOICES, SHRINK_BOXES
 
 
 def _args(files: dict[str, Path], out: Path) -> list[str]:
@@ -56,6 +56,7 @@ def test_cli_train_finetune_writes_a_head_model_with_its_recipe(tmp_path: Path) 
     assert model.part_bonus is rules["part_bonus"]
     # the CLI's default budget is the library's (it does not import training to read it)
     assert record["recipe"]["false_box_budget"] == rules["false_box_budget"] == FALSE_BOX_BUDGET
+    assert record["recipe"]["shrink_boxes"] == rules["shrink_boxes"] == SHRINK_BOXES
     assert model.provenance["command"].startswith("geosigns ")
     assert model.gate is not None  # kept from the base model (the shipped one)
     assert model.feature_info.metadata["fine_tuned"]["thresholds"].keys() == record["thresholds"].keys()
@@ -83,6 +84,9 @@ def test_cli_train_finetune_bad_inputs_give_one_line(tmp_path: Path) -> None:
     result = CliRunner().invoke(cli, [*_args(files, tmp_path / "m4"), "--false-box-budget", "-1"])
     assert result.exit_code == 2 and "--false-box-budget" in result.output
     assert not (tmp_path / "m4").exists()
+    result = CliRunner().invoke(cli, [*_args(files, tmp_path / "m5"), "--t-c-shrink", "-0.5"])
+    assert result.exit_code == 2 and "--t-c-shrink" in result.output
+    assert not (tmp_path / "m5").exists()
     assert not (tmp_path / "m3").exists()  # nothing half-written
     result = CliRunner().invoke(cli, ["train", "finetune", "--boxes", str(files["boxes.csv"]), "-o", "x"])
     assert result.exit_code == 2 and "--validation" in result.output

@@ -26,6 +26,7 @@ from geosigns.train.detector import TrainConfig, train_detector
 from geosigns.train.examples import ExampleSet
 from geosigns.train.mining import mine_hard_negatives, sign_window
 from geosigns.train.recipe import RecipeConfig, RecipeData, train_recipe
+from geosigns.train.thresholds import SHRINK_BOXES
 
 SMALL = TrainConfig(
     forest=ForestConfig(n_trees=8, class_weight="balanced_subsample"),
@@ -204,6 +205,7 @@ def test_cli_train_forest_with_validation_records_t_c_and_the_recipe(tmp_path: P
     assert model.gate is not None and rec["gate"]["frames"] == 2
     assert model.provenance["command"].startswith("geosigns ") and model.provenance["git_revision"]
     assert rec["data"]["validation_csv"] == str(files["validation.csv"])
+    assert rec["config"]["shrink_boxes"] == SHRINK_BOXES  # the CLI's default is the library's
     readable = json.loads((out / "detector.json").read_text())
     assert readable["provenance"]["recipe"]["thresholds"].keys() == rec["thresholds"].keys()
 
@@ -222,6 +224,8 @@ def test_cli_train_forest_bad_validation_inputs(tmp_path: Path) -> None:
     assert result.exit_code == 1 and "hold no box" in result.output
     result = runner.invoke(cli, [*_train_args(files, tmp_path / "m3"), "--gate"])
     assert result.exit_code == 1 and "gate needs frames" in result.output
+    result = runner.invoke(cli, [*_train_args(files, tmp_path / "m5"), "--t-c-shrink", "-1"])
+    assert result.exit_code == 2 and "--t-c-shrink" in result.output and not (tmp_path / "m5").exists()
     # a class without validation truth: the documented fallback, the median of the tuned classes
     two = training_files(tmp_path / "two", {"DE:237": RED, "DE:240": BLUE})
     only_237 = two["validation.csv"].with_name("only237.csv")

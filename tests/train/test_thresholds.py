@@ -1,4 +1,4 @@
-"""Per-class t_c by the best F1: on validation boxes, on held-out patches, and the documented fallback."""
+"""Per-class t_c by F1: on validation boxes, on held-out patches, and the documented fallback."""
 
 from __future__ import annotations
 
@@ -9,14 +9,16 @@ from detector_fixtures import random_feature_net, tiny_catalogue
 from geosigns.detect.boxes import Boxes
 from geosigns.detect.fcn import LinearHead
 from geosigns.detect.model import DetectorModel
-from geosigns.evaluate.detection import truth_boxes
+from geosigns.evaluate.detection import Ranked, truth_boxes
 from geosigns.evaluate.labelled import LabelledImage
 from geosigns.train.thresholds import (
     FALLBACK_DEFAULT,
     FALLBACK_MEDIAN,
+    SHRINK_BOXES,
     cap_false_boxes,
     holdout_split,
     sign_free_indices,
+    thresholds_from_ranked,
     tune_box_fit,
     tune_on_detections,
     tune_on_patches,
@@ -38,7 +40,7 @@ def _truth(rows: list[tuple[float, float, float, float, str]]) -> Boxes:
     return _boxes([(*r[:4], 1.0, r[4]) for r in rows])
 
 
-def test_best_f1_on_validation_gives_the_expected_cuts_and_the_fallback() -> None:
+def test_f1_on_validation_gives_the_expected_cuts_and_the_fallback() -> None:
     # A: scores 0.9 (hit), 0.8 (miss), 0.7 (hit), 0.3 (miss) for 2 true boxes:
     #    cut 0.9 -> F1 2/3, cut 0.7 -> P 2/3 R 1 F1 0.8 (best), cut 0.3 -> F1 2/3
     # B: 0.6 (hit), 0.95 (miss), 1 true box: cut 0.6 -> F1 2/3 beats 0.95 -> F1 0
@@ -60,7 +62,7 @@ def test_best_f1_on_validation_gives_the_expected_cuts_and_the_fallback() -> Non
             ]
         ),
     ]
-    t = tune_on_detections(detections, truths, ["A", "B", "C", "D"])
+    t = tune_on_detections(detections, truths, ["A", "B", "C", "D"], shrink_boxes=0.0)
     assert t.values["A"] == pytest.approx(0.7) and t.f1["A"] == pytest.approx(0.8)
     assert t.values["B"] == pytest.approx(0.6) and t.f1["B"] == pytest.approx(2 / 3)
     assert t.values["C"] == pytest.approx(0.65) and t.values["D"] == pytest.approx(0.65)
@@ -71,6 +73,26 @@ def test_best_f1_on_validation_gives_the_expected_cuts_and_the_fallback() -> Non
     record = t.record()
     assert record["A"] == {"t_c": 0.7, "f1": 0.8, "ap": round(t.ap["A"], 4), "source": "validation"}
     assert record["D"]["f1"] is None
+    # the default rule shrinks each class's cut toward the pooled one: all 8 boxes ranked together
+    # (0.95 B miss, 0.9 A hit, 0.8 A miss, 0.7 A hit, 0.6 B hit, 0.5 C, 0.4 D, 0.3 A; 4 true boxes) have
+    # their best F1 (2/3) at 0.6; A (2 boxes) weighs 2 / (2 + 20)
+    d = tune_on_detections(detections, truths, ["A", "B", "C", "D"])
+    w = 2 / (2 + SHRINK_BOXES)
+    assert d.values["A"] == pytest.approx(w * 0.7 + (1 - w) * 0.6) and d.f1["A"] == pytest.approx(0.8)
+    assert d.values["B"] == pytest.approx(0.6)  # its own cut is the pooled one
+    assert d.values["C"] == pytest.approx((d.values["A"] + 0.6) / 2)  # the fallback: their median
+    assert d.source["A"] == f"validation (shrunk to the pooled cut, {SHRINK_BOXES:g} boxes)"
+    # a class with many boxes keeps (nearly) its own cut
+    many = thresholds_from_ranked(
+        {
+            "A": Ranked(np.array([0.9, 0.5]), np.array([True, False]), 2000),
+            "B": Ranked(np.array([0.2]), np.array([True]), 1),
+        },
+        "validation",
+        0.5,
+        SHRINK_BOXES,
+    )
+    assert many.values["A"] == pytest.approx(0.9, abs=0.01)
 
 
 def test_false_box_budget_raises_the_class_that_loses_least() -> None:
@@ -85,7 +107,7 @@ def test_false_box_budget_raises_the_class_that_loses_least() -> None:
         _boxes([]),
         _boxes([]),
     ]
-    t = tune_on_detections(detections, truths, ["A", "B"])
+    t = tune_on_detections(detections, truths, ["A", "B"], shrink_boxes=0.0)
     assert t.values == {"A": pytest.approx(0.5), "B": pytest.approx(0.6)}
     # 0.25 per frame allows 1 box: dropping A's 0.55 costs A 1/2 of F1, B's 0.65 costs 2/3 -> A;
     # then A's 0.7 costs nothing more -> A again; one box (B's) is left

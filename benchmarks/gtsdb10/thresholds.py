@@ -1,0 +1,270 @@
+"""GTSDB-10: how the rule that picks t_c shapes ``geosigns detect``'s final boxes.
+
+``run.py`` scores every candidate down to t_min (ranked mAP); ``geosigns detect`` reports only boxes at or
+above each class's t_c, so the mAP of its final boxes is the ranked curve cut at t_c's recall. With best F1
+on ~7 validation boxes per class the cut is noisy and often high (an outside run: 0.851 ranked, 0.754
+final). This script runs the committed default model (``model/``) once over the validation and test
+images of ``results.json``'s split, caches the boxes, and compares t_c rules chosen on validation only:
+final-box mAP, precision and recall at t_c, and false boxes per test image without a target sign.
+
+Reads ``../shared`` beside the repository (GTSDB) and exits with a ``skip:`` line when it is missing.
+
+    python benchmarks/gtsdb10/thresholds.py [--cache /tmp/gtsdb10-thresholds]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from geosigns.detect.boxes import Boxes
+from geosigns.detect.model import load_model
+from geosigns.evaluate.detection import (
+    average_precision,
+    best_f1_threshold,
+    boxes_from_json,
+    boxes_to_json,
+    fmt,
+    rank_class,
+    truth_boxes,
+)
+from geosigns.evaluate.labelled import LabelledImage, detect_labelled
+from geosigns.provenance import git_revision
+from geosigns.train.thresholds import (
+    FALSE_BOX_BUDGET,
+    SHRINK_BOXES,
+    Thresholds,
+    cap_false_boxes,
+    f1_at,
+    tune_on_detections,
+)
+
+log = logging.getLogger("gtsdb10.thresholds")
+
+HERE = Path(__file__).resolve().parent
+GTSDB = HERE.parents[1] / ".." / "shared" / "data" / "gtsdb"
+TARGETS = ("1", "2", "11", "12", "13", "14", "17", "18", "25", "38")
+
+
+def read_truth() -> dict[int, list[tuple[list[float], str]]]:
+    """Target boxes per GTSDB image (gt.txt is 1-px inclusive: the right/bottom edge is x2 + 1)."""
+    out: dict[int, list[tuple[list[float], str]]] = {}
+    for line in (GTSDB / "gt.txt").read_text().splitlines():
+        name, x1, y1, x2, y2, c = line.split(";")
+        if c in TARGETS:
+            out.setdefault(int(name[:5]), []).append(
+                ([float(x1), float(y1), float(x2) + 1, float(y2) + 1], c)
+            )
+    return out
+
+
+def images(numbers: Sequence[int], truth: dict[int, list[tuple[list[float], str]]]) -> list[LabelledImage]:
+    return [
+        LabelledImage(f"{n:05d}", truth_boxes(truth.get(n, [])), path=GTSDB / f"{n:05d}.jpg") for n in numbers
+    ]
+
+
+def cached_boxes(model_dir: Path, frames: list[LabelledImage], cache: Path) -> list[Boxes]:
+    """Every box down to t_min after NMS (``detect --all-candidates``), one JSON file per image."""
+    model = load_model(model_dir)
+    cache.mkdir(parents=True, exist_ok=True)
+    out, started = [], time.time()
+    for k, frame in enumerate(frames):
+        path = cache / f"{frame.name}.json"
+        if not path.exists():
+            path.write_text(json.dumps(boxes_to_json(detect_labelled(model, [frame])[0])))
+            if k % 25 == 0:
+                log.info("%d / %d images (%.0f s)", k + 1, len(frames), time.time() - started)
+        out.append(boxes_from_json(json.loads(path.read_text())))
+    return out
+
+
+def within_one_se(boxes: Sequence[Boxes], truths: Sequence[Boxes], free: list[int]) -> Thresholds:
+    """Tried and not adopted: per class the lowest cut whose F1 is within one standard error,
+    sqrt(F1 (1 - F1) / n), of the best."""
+    values = {}
+    for code in TARGETS:
+        r = rank_class(boxes, truths, code)
+        t, best = best_f1_threshold(r)
+        if np.isfinite(t):
+            cuts = np.append(r.scores[1:] != r.scores[:-1], True)
+            ok = [
+                k
+                for k in np.flatnonzero(cuts)
+                if f1_at(r, r.scores[k]) >= best - np.sqrt(best * (1 - best) / r.n_truth)
+            ]
+            t = float(r.scores[max(ok)])
+        values[code] = t
+    base = tune_on_detections(boxes, truths, list(TARGETS), shrink_boxes=0.0)
+    return Thresholds(
+        {c: v if np.isfinite(v) else base.values[c] for c, v in values.items()}, base.f1, base.source, base.ap
+    )
+
+
+def rule(
+    shrink_boxes: float, budget: bool
+) -> Callable[[Sequence[Boxes], Sequence[Boxes], list[int]], Thresholds]:
+    """t_c on validation: best F1 per class shrunk toward the pooled cut, optionally capped by the
+    false-box budget on the validation images without a target sign."""
+
+    def tune(boxes: Sequence[Boxes], truths: Sequence[Boxes], free: list[int]) -> Thresholds:
+        t = tune_on_detections(boxes, truths, list(TARGETS), shrink_boxes=shrink_boxes)
+        return cap_false_boxes(t, boxes, truths, FALSE_BOX_BUDGET, free) if budget else t
+
+    return tune
+
+
+DEFAULT = f"shrunk, {SHRINK_BOXES:g} boxes (the default)"
+RULES = {
+    "best F1 per class (the paper; the rule before session 12)": rule(0.0, False),
+    "pooled: one best-F1 cut for all classes": rule(1e12, False),
+    "shrunk, 10 boxes": rule(10.0, False),
+    DEFAULT: rule(SHRINK_BOXES, False),
+    "shrunk, 30 boxes": rule(30.0, False),
+    f"shrunk, {SHRINK_BOXES:g} boxes + false-box budget": rule(SHRINK_BOXES, True),
+    "lowest cut within 1 SE of best F1 (tried)": within_one_se,
+}
+
+
+def final_scores(
+    boxes: Sequence[Boxes], truths: Sequence[Boxes], t: Thresholds, free: list[int]
+) -> dict[str, Any]:
+    """Final-box AP per class (boxes at or above t_c), ranked AP, precision / recall at t_c."""
+    per_class, tp_all, kept_all, n_all = {}, 0, 0, 0
+    for code in TARGETS:
+        ranked = rank_class(boxes, truths, code)
+        if ranked.n_truth == 0:
+            continue
+        t_c = t.values[code]
+        final = [b.take(np.flatnonzero((b.labels != code) | (b.scores >= t_c))) for b in boxes]
+        kept = ranked.scores >= t_c
+        tp = int(ranked.true_positive[kept].sum())
+        per_class[code] = {
+            "t_c": round(t_c, 4),
+            "ap_ranked": round(average_precision(ranked), 4),
+            "ap_final": round(average_precision(rank_class(final, truths, code)), 4),
+            "recall": round(tp / ranked.n_truth, 4),
+            "precision": round(tp / int(kept.sum()), 4) if kept.any() else float("nan"),
+        }
+        tp_all, kept_all, n_all = tp_all + tp, kept_all + int(kept.sum()), n_all + ranked.n_truth
+    free_false = sum(
+        int((b.scores >= np.array([t.values.get(str(c), np.inf) for c in b.labels])).sum())
+        for b in (boxes[i] for i in free)
+    )
+    return {
+        "map_final": round(float(np.mean([v["ap_final"] for v in per_class.values()])), 4),
+        "map_ranked": round(float(np.mean([v["ap_ranked"] for v in per_class.values()])), 4),
+        "recall": round(tp_all / n_all, 4),
+        "precision": round(tp_all / kept_all, 4) if kept_all else float("nan"),
+        "false_boxes_per_target_free_image": round(free_false / len(free), 4) if free else float("nan"),
+        "per_class": per_class,
+    }
+
+
+def report(results: dict[str, Any]) -> str:
+    lines = [
+        "# GTSDB-10: the t_c rule and `geosigns detect`'s final boxes (thresholds.py)",
+        "",
+        f"Committed default model (`model/`, {results['model']}); t_c chosen on the "
+        f"{results['n_val']} validation images only, scored on the {results['n_test']} test images "
+        f"({results['n_test_boxes']} target boxes; {results['n_test_free']} without a target sign) of "
+        "`results.json`'s split. *final mAP*: AP of the boxes at or above t_c (what `geosigns detect` "
+        "prints); *ranked*: all candidates down to t_min (`results.md`). The false-box budget "
+        f"({FALSE_BOX_BUDGET} per frame) counts the {results['n_val_free']} validation images without a "
+        "target sign.",
+        "",
+        "| rule | final mAP | ranked mAP | recall at t_c | precision at t_c | false boxes per "
+        "target-free image |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, r in results["rules"].items():
+        lines.append(
+            f"| {name} | {fmt(r['map_final'])} | {fmt(r['map_ranked'])} | {fmt(r['recall'])} | "
+            f"{fmt(r['precision'])} | {fmt(r['false_boxes_per_target_free_image'], 2)} |"
+        )
+    lines += ["", "Per class (recall at t_c / final AP):", ""]
+    names = list(results["rules"])
+    lines += ["| class | boxes | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
+    for code in TARGETS:
+        cells = []
+        for name in names:
+            c = results["rules"][name]["per_class"].get(code)
+            cells.append("–" if c is None else f"{fmt(c['recall'], 2)} / {fmt(c['ap_final'], 2)}")
+        n = results["n_test_boxes_per_class"].get(code, 0)
+        lines.append(f"| {code} | {n} | " + " | ".join(cells) + " |")
+    lines += ["", f"Command: `{results['command']}`; git revision {results['git_revision']}.", ""]
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--cache", type=Path, default=Path("/tmp/gtsdb10-thresholds"))
+    parser.add_argument("--model", type=Path, default=HERE / "model")
+    parser.add_argument("--out", type=Path, default=HERE / "thresholds")
+    parser.add_argument(
+        "--write-model",
+        action="store_true",
+        help="store the default rule's t_c in --model's detector.json (the thresholds it ships with)",
+    )
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    if not (GTSDB / "gt.txt").exists():
+        print(f"skip: GTSDB not found at {GTSDB.resolve()} (../shared beside the repository)")
+        return 0
+    split = json.loads((HERE / "results.json").read_text())["split"]
+    truth = read_truth()
+    val = images(split["validation_images"], truth)
+    test = images(split["test_images"], truth)
+    boxes = cached_boxes(args.model, val + test, args.cache)
+    val_boxes, test_boxes = boxes[: len(val)], boxes[len(val) :]
+    val_truth, test_truth = [im.truth for im in val], [im.truth for im in test]
+    val_free = [i for i, t in enumerate(val_truth) if len(t) == 0]
+    test_free = [i for i, t in enumerate(test_truth) if len(t) == 0]
+    results: dict[str, Any] = {
+        "model": str(args.model.relative_to(HERE) if args.model.is_relative_to(HERE) else args.model),
+        "n_val": len(val),
+        "n_val_free": len(val_free),
+        "n_test": len(test),
+        "n_test_free": len(test_free),
+        "n_test_boxes": int(sum(len(t) for t in test_truth)),
+        "n_test_boxes_per_class": {c: int(sum((t.labels == c).sum() for t in test_truth)) for c in TARGETS},
+        "rules": {},
+        "command": "python benchmarks/gtsdb10/thresholds.py "
+        + " ".join(sys.argv[1:] if argv is None else argv),
+        "git_revision": git_revision(),
+    }
+    chosen: Thresholds | None = None
+    for name, tune in RULES.items():
+        t = tune(val_boxes, val_truth, val_free)
+        results["rules"][name] = final_scores(test_boxes, test_truth, t, test_free)
+        if name == DEFAULT:
+            chosen = t
+    args.out.with_suffix(".json").write_text(json.dumps(results, indent=1) + "\n")
+    args.out.with_suffix(".md").write_text(report(results))
+    print(report(results))
+    if args.write_model and chosen is not None:
+        path = args.model / "detector.json"
+        record = json.loads(path.read_text())
+        record["thresholds"] = {k: round(v, 6) for k, v in chosen.values.items()}
+        record.setdefault("provenance", {})["thresholds"] = {
+            "rule": f"best F1 per class on the validation images, shrunk toward the pooled cut "
+            f"({SHRINK_BOXES:g} boxes weigh half)",
+            "command": results["command"],
+            "git_revision": results["git_revision"],
+            "per_class": chosen.record(),
+        }
+        path.write_text(json.dumps(record, indent=1) + "\n")
+        log.info("wrote the default rule's t_c into %s", path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
