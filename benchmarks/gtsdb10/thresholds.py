@@ -15,6 +15,7 @@ Reads ``../shared`` beside the repository (GTSDB) and exits with a ``skip:`` lin
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import logging
 import sys
@@ -26,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from geosigns.detect.boxes import Boxes
-from geosigns.detect.model import load_model
+from geosigns.detect.model import load_model, save_model
 from geosigns.evaluate.detection import (
     average_precision,
     best_f1_threshold,
@@ -72,10 +73,25 @@ def images(numbers: Sequence[int], truth: dict[int, list[tuple[list[float], str]
     ]
 
 
+def network_digest(model_dir: Path) -> str:
+    """SHA-256 of a model's tensors (not its metadata: t_c may change, the boxes down to t_min do not)."""
+    from safetensors.numpy import load_file
+
+    digest = hashlib.sha256()
+    for name, array in sorted(load_file(str(model_dir / "detector.safetensors")).items()):
+        digest.update(name.encode())
+        digest.update(np.ascontiguousarray(array).tobytes())
+    return digest.hexdigest()
+
+
 def cached_boxes(model_dir: Path, frames: list[LabelledImage], cache: Path) -> list[Boxes]:
     """Every box down to t_min after NMS (``detect --all-candidates``), one JSON file per image."""
     model = load_model(model_dir)
     cache.mkdir(parents=True, exist_ok=True)
+    stamp, network = cache / "network.sha256", network_digest(model_dir)
+    if stamp.exists() and stamp.read_text() != network:
+        raise SystemExit(f"error: {cache} holds boxes of another network; pass a new --cache")
+    stamp.write_text(network)
     out, started = [], time.time()
     for k, frame in enumerate(frames):
         path = cache / f"{frame.name}.json"
@@ -173,7 +189,7 @@ def report(results: dict[str, Any]) -> str:
     lines = [
         "# GTSDB-10: the t_c rule and `geosigns detect`'s final boxes (thresholds.py)",
         "",
-        f"Committed default model (`model/`, {results['model']}); t_c chosen on the "
+        f"Model `{results['model']}/`; t_c chosen on the "
         f"{results['n_val']} validation images only, scored on the {results['n_test']} test images "
         f"({results['n_test_boxes']} target boxes; {results['n_test_free']} without a target sign) of "
         "`results.json`'s split. *final mAP*: AP of the boxes at or above t_c (what `geosigns detect` "
@@ -251,18 +267,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.out.with_suffix(".md").write_text(report(results))
     print(report(results))
     if args.write_model and chosen is not None:
-        path = args.model / "detector.json"
-        record = json.loads(path.read_text())
-        record["thresholds"] = {k: round(v, 6) for k, v in chosen.values.items()}
-        record.setdefault("provenance", {})["thresholds"] = {
+        model = load_model(args.model)
+        retuned = {
             "rule": f"best F1 per class on the validation images, shrunk toward the pooled cut "
             f"({SHRINK_BOXES:g} boxes weigh half)",
             "command": results["command"],
             "git_revision": results["git_revision"],
             "per_class": chosen.record(),
         }
-        path.write_text(json.dumps(record, indent=1) + "\n")
-        log.info("wrote the default rule's t_c into %s", path)
+        model = model.with_net(
+            thresholds=dict(chosen.values), provenance={**model.provenance, "thresholds_retuned": retuned}
+        )
+        save_model(model, args.model)
+        log.info("wrote the default rule's t_c into %s", args.model)
     return 0
 
 
