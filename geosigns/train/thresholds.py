@@ -131,11 +131,13 @@ def thresholds_from_ranked(
         if not np.isfinite(t):
             missing[code] = "never scored correctly"
             continue
+        source[code] = tuned_on
         if np.isfinite(pooled):
             w = r.n_truth / (r.n_truth + shrink_boxes)
             t = w * t + (1.0 - w) * float(pooled)
             best = f1_at(r, t)
-        values[code], f1[code], source[code] = t, best, tuned_on
+            source[code] = f"{tuned_on} (shrunk to the pooled cut, {shrink_boxes:g} boxes)"
+        values[code], f1[code] = t, best
     fallback = float(np.median(list(values.values()))) if values else default
     rule = FALLBACK_MEDIAN if values else FALLBACK_DEFAULT
     for code, why in missing.items():
@@ -158,10 +160,7 @@ def tune_on_detections(
     """t_c per class by the best F1 of its boxes on validation images (VOC matching, IoU > 0.5), shrunk
     toward the pooled best-F1 cut (:func:`thresholds_from_ranked`)."""
     ranked = {code: rank_class(detections, truths, code) for code in codes}
-    tuned_on = (
-        f"validation (shrunk to the pooled cut, {shrink_boxes:g} boxes)" if shrink_boxes else "validation"
-    )
-    return thresholds_from_ranked(ranked, tuned_on, default, shrink_boxes)
+    return thresholds_from_ranked(ranked, "validation", default, shrink_boxes)
 
 
 FALSE_BOX_BUDGET = 0.05

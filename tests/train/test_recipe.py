@@ -118,7 +118,7 @@ def test_combine_auto_keeps_the_head_with_the_best_validation_map(
         v == 0.0 for k, v in rec["combine_map"].items() if k != better
     )
     assert model.thresholds["DE:237"] == pytest.approx(0.8)
-    assert rec["thresholds"]["DE:237"]["source"] == "validation"
+    assert rec["thresholds"]["DE:237"]["source"].startswith("validation")
     assert rec["thresholds"]["DE:240"]["source"].startswith("fallback: median")  # no DE:240 truth
     assert (model.forest is not None) == (better != "head") and (model.head is not None) == (
         better != "forest"
