@@ -63,7 +63,14 @@ from geosigns.train.finetune import (
     gtsrb_canvases,
     train_finetuned,
 )
-from geosigns.train.thresholds import Thresholds, tune_box_rules, validation_groups
+from geosigns.train.thresholds import (
+    FALSE_BOX_BUDGET,
+    SHRINK_BOXES,
+    Thresholds,
+    tune_box_rules,
+    tune_thresholds,
+    validation_groups,
+)
 
 log = logging.getLogger("default_model.finetuned")
 
@@ -159,13 +166,28 @@ def validation_line(validation: list[LabelledImage]) -> str:
 
 
 def retune(
-    model: DetectorModel, catalogue: Catalogue, validation: list[LabelledImage], command: str
+    model: DetectorModel,
+    catalogue: Catalogue,
+    validation: list[LabelledImage],
+    command: str,
+    keep_box_rules: bool = False,
 ) -> DetectorModel:
     """The network of an earlier build with the current catalogue (its parts) and pyramid (``dm.SCALES``),
-    and the box rules re-tuned."""
+    and the box rules re-tuned; with ``keep_box_rules`` only t_c (by today's rule), under the box rules
+    and box fit the model has."""
     current = model.with_net(catalogue=catalogue, scales=dm.SCALES)
-    tuned, thresholds, rules = tune_box_rules(current, validation)
-    record = {**tuned.provenance.get("finetune", {}), "thresholds": thresholds.record(), "box_rules": rules}
+    finetune_record = dict(current.provenance.get("finetune", {}))
+    if keep_box_rules:
+        tuned, thresholds = tune_thresholds(current, validation)
+        rules = {
+            **finetune_record.get("box_rules", {}),
+            "false_box_budget": FALSE_BOX_BUDGET,
+            "shrink_boxes": SHRINK_BOXES,
+            "kept": "box rules and box fit of the model retuned; t_c re-tuned",
+        }
+    else:
+        tuned, thresholds, rules = tune_box_rules(current, validation)
+    record = {**finetune_record, "thresholds": thresholds.record(), "box_rules": rules}
     training = str(tuned.provenance.get("data", "")).split(f"; {VALIDATION_LINE}")[0]
     return tuned.with_net(
         provenance=finite(
@@ -233,6 +255,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         "re-tune the box rules (NMS overlap, parts bonus/suppression, t_c) on validation, then evaluate "
         "(no training)",
     )
+    parser.add_argument(
+        "--keep-box-rules",
+        action="store_true",
+        help="with --retune: keep the model's box rules and box fit, re-tune t_c alone",
+    )
     parser.add_argument("--no-baseline", action="store_true", help="score the new model only")
     parser.add_argument("--ship", action="store_true", help="also write the model to geosigns/data/models")
     args = parser.parse_args(argv)
@@ -262,7 +289,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     # most frames of a ride show no sign: without such frames the best F1 ignores their false boxes
     validation += dm.sign_free_frames(SHARED, dm.VAL_FRAMES, FULL_HD, other_signs=True)[: args.val_sign_free]
     if args.retune is not None:
-        model = retune(load_model(args.retune), catalogue, validation, command)
+        model = retune(load_model(args.retune), catalogue, validation, command, args.keep_box_rules)
     else:
         model = build(args, catalogue, baseline, validation, command, started)
     build_s = round(time.time() - started)

@@ -375,6 +375,30 @@ def tune_box_rules(
     return tuned.with_net(thresholds=dict(thresholds.values)), thresholds, record
 
 
+def tune_thresholds(
+    model: DetectorModel,
+    validation: Sequence[LabelledImage],
+    default: float = 0.5,
+    false_box_budget: float | None = FALSE_BOX_BUDGET,
+    shrink_boxes: float = SHRINK_BOXES,
+) -> tuple[DetectorModel, Thresholds]:
+    """t_c alone, under the model's own box rules and box fit: the second half of :func:`tune_box_rules`
+    for a model whose rules are kept (a new t_c rule on a shipped network)."""
+    from geosigns.config import DetectConfig
+    from geosigns.detect.detector import select
+    from geosigns.evaluate.labelled import detect_candidates
+
+    cfg = DetectConfig()
+    truths = [im.truth for im in validation]
+    boxes = [select(model, cfg, c, False) for c in detect_candidates(model, validation, cfg)]
+    thresholds = tune_on_detections(boxes, truths, list(model.sign_columns.values()), default, shrink_boxes)
+    if false_box_budget is not None:
+        thresholds = cap_false_boxes(
+            thresholds, boxes, truths, false_box_budget, sign_free_indices(validation)
+        )
+    return model.with_net(thresholds=dict(thresholds.values)), thresholds
+
+
 def tune_box_fit(
     model: DetectorModel, found: Sequence[Boxes], truths: Sequence[Boxes]
 ) -> tuple[DetectorModel, dict[str, Any]]:
