@@ -22,6 +22,7 @@ from geosigns.train.thresholds import (
     tune_box_fit,
     tune_on_detections,
     tune_on_patches,
+    tune_thresholds,
     validation_groups,
 )
 
@@ -214,3 +215,40 @@ def test_box_fit_turns_voting_on_when_it_fits_better_and_removes_the_size_bias_p
         model, exact, [_truth([(10 * k, 0, 10 * k + 20, 20, "DE:237")]) for k in range(8)]
     )
     assert not plain.box_voting and set(plain.box_scales.values()) == {1.0}
+
+
+def test_tune_thresholds_keeps_the_box_rules_and_caps_false_boxes(monkeypatch: pytest.MonkeyPatch) -> None:
+    net, info = random_feature_net()
+    classes = ("DE:237", "DE:240", "background")
+    head = LinearHead(np.zeros((3, 128), np.float32), np.zeros(3, np.float32))
+    model = DetectorModel(net, info, classes, tiny_catalogue(), None, head, combine="head").with_net(
+        nms_iou=0.3, part_bonus=False, part_suppression=True, box_scales={"DE:237": 1.1}
+    )
+    # a scene with a DE:237 found at 0.8 and a false DE:240 at 0.6; two sign-free frames ("free/")
+    # with a DE:240 at 0.7 each
+    scene = _truth([(0, 0, 20, 20, "DE:237"), (50, 0, 70, 20, "DE:240")])
+    found = [
+        _boxes(
+            [
+                (0, 0, 20, 20, 0.8, "DE:237"),
+                (50, 0, 70, 20, 0.65, "DE:240"),
+                (80, 80, 99, 99, 0.6, "DE:240"),
+            ]
+        ),
+        _boxes([(5, 5, 25, 25, 0.7, "DE:240")]),
+        _boxes([(5, 5, 25, 25, 0.7, "DE:240")]),
+    ]
+    validation = [
+        LabelledImage("val/0", scene),
+        LabelledImage("free/a", _truth([])),
+        LabelledImage("free/b", _truth([])),
+    ]
+    monkeypatch.setattr("geosigns.evaluate.labelled.detect_candidates", lambda m, images, cfg: found)
+    tuned, t = tune_thresholds(model, validation, false_box_budget=0.0, shrink_boxes=0.0)
+    assert (tuned.nms_iou, tuned.part_bonus, tuned.part_suppression) == (0.3, False, True)
+    assert tuned.box_scales == {"DE:237": 1.1}
+    # DE:240's cut (0.65, its true box) leaves both sign-free boxes (0.7): a budget of 0 raises it
+    assert tuned.thresholds["DE:240"] > 0.7 and "false-box budget" in t.source["DE:240"]
+    assert tuned.thresholds["DE:237"] == pytest.approx(t.values["DE:237"]) and t.values["DE:237"] <= 0.8
+    free, _ = tune_thresholds(model, validation, false_box_budget=None, shrink_boxes=0.0)
+    assert free.thresholds["DE:240"] < 0.7  # without the budget: the F1 cut
