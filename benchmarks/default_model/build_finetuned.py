@@ -189,21 +189,19 @@ def retune(
         tuned, thresholds, rules = tune_box_rules(current, validation)
     record = {**finetune_record, "thresholds": thresholds.record(), "box_rules": rules}
     training = str(tuned.provenance.get("data", "")).split(f"; {VALIDATION_LINE}")[0]
-    return tuned.with_net(
-        provenance=finite(
-            {
-                **tuned.provenance,
-                "data": f"{training}; {validation_line(validation)}",
-                "finetune": record,
-                "metrics": {"validation": {"map": round(thresholds.mean_ap, 4)}},
-                "retuned": {
-                    "validation": validation_summary(validation),
-                    "command": command,
-                    "git_revision": git_revision(),
-                    "from": str(model.provenance.get("command")),
-                },
-            }
-        )
+    return tuned.with_net(  # save_model writes NaN in the record as null
+        provenance={
+            **tuned.provenance,
+            "data": f"{training}; {validation_line(validation)}",
+            "finetune": record,
+            "metrics": {"validation": {"map": round(thresholds.mean_ap, 4)}},
+            "retuned": {
+                "validation": validation_summary(validation),
+                "command": command,
+                "git_revision": git_revision(),
+                "from": str(model.provenance.get("command")),
+            },
+        }
     )
 
 

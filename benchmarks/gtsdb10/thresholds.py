@@ -29,16 +29,19 @@ import numpy as np
 from geosigns.detect.boxes import Boxes
 from geosigns.detect.model import load_model, save_model
 from geosigns.evaluate.detection import (
+    all_false_positives,
     average_precision,
     best_f1_threshold,
     boxes_from_json,
     boxes_to_json,
     fmt,
     rank_class,
+    score_detections,
     truth_boxes,
 )
 from geosigns.evaluate.labelled import LabelledImage, detect_labelled
 from geosigns.provenance import git_revision
+from geosigns.train.synth import read_gtsdb_boxes
 from geosigns.train.thresholds import (
     FALSE_BOX_BUDGET,
     SHRINK_BOXES,
@@ -55,19 +58,15 @@ GTSDB = HERE.parents[1] / ".." / "shared" / "data" / "gtsdb"
 TARGETS = ("1", "2", "11", "12", "13", "14", "17", "18", "25", "38")
 
 
-def read_truth() -> dict[int, list[tuple[list[float], str]]]:
-    """Target boxes per GTSDB image (gt.txt is 1-px inclusive: the right/bottom edge is x2 + 1)."""
-    out: dict[int, list[tuple[list[float], str]]] = {}
-    for line in (GTSDB / "gt.txt").read_text().splitlines():
-        name, x1, y1, x2, y2, c = line.split(";")
-        if c in TARGETS:
-            out.setdefault(int(name[:5]), []).append(
-                ([float(x1), float(y1), float(x2) + 1, float(y2) + 1], c)
-            )
-    return out
+def read_truth() -> dict[int, list[tuple[tuple[float, float, float, float], str]]]:
+    """Target boxes per GTSDB image (the library's reader: exclusive right / bottom edges)."""
+    return {
+        n: [(box, str(c)) for box, c in boxes if str(c) in TARGETS]
+        for n, boxes in read_gtsdb_boxes(GTSDB / "gt.txt").items()
+    }
 
 
-def images(numbers: Sequence[int], truth: dict[int, list[tuple[list[float], str]]]) -> list[LabelledImage]:
+def images(numbers: Sequence[int], truth: dict[int, list[tuple[Any, str]]]) -> list[LabelledImage]:
     return [
         LabelledImage(f"{n:05d}", truth_boxes(truth.get(n, [])), path=GTSDB / f"{n:05d}.jpg") for n in numbers
     ]
@@ -153,35 +152,24 @@ RULES = {
 def final_scores(
     boxes: Sequence[Boxes], truths: Sequence[Boxes], t: Thresholds, free: list[int]
 ) -> dict[str, Any]:
-    """Final-box AP per class (boxes at or above t_c), ranked AP, precision / recall at t_c."""
-    per_class, tp_all, kept_all, n_all = {}, 0, 0, 0
-    for code in TARGETS:
-        ranked = rank_class(boxes, truths, code)
-        if ranked.n_truth == 0:
-            continue
-        t_c = t.values[code]
-        final = [b.take(np.flatnonzero((b.labels != code) | (b.scores >= t_c))) for b in boxes]
-        kept = ranked.scores >= t_c
-        tp = int(ranked.true_positive[kept].sum())
-        per_class[code] = {
-            "t_c": round(t_c, 4),
-            "ap_ranked": round(average_precision(ranked), 4),
-            "ap_final": round(average_precision(rank_class(final, truths, code)), 4),
-            "recall": round(tp / ranked.n_truth, 4),
-            "precision": round(tp / int(kept.sum()), 4) if kept.any() else float("nan"),
-        }
-        tp_all, kept_all, n_all = tp_all + tp, kept_all + int(kept.sum()), n_all + ranked.n_truth
-    free_false = sum(
-        int((b.scores >= np.array([t.values.get(str(c), np.inf) for c in b.labels])).sum())
-        for b in (boxes[i] for i in free)
-    )
+    """:func:`~geosigns.evaluate.detection.score_detections` at t_c (ranked AP, precision / recall),
+    with each class's AP over its final boxes (those at or above t_c) and the false boxes per image
+    without a target sign."""
+    scored = score_detections(boxes, truths, TARGETS, t.values)
+    for code, row in scored["per_class"].items():
+        final = [b.take(np.flatnonzero((b.labels != code) | (b.scores >= t.values[code]))) for b in boxes]
+        row.update(
+            t_c=round(t.values[code], 4),
+            ap_final=round(average_precision(rank_class(final, truths, code)), 4),
+        )
+    false_free = all_false_positives([boxes[i] for i in free], [truths[i] for i in free], t.values)
     return {
-        "map_final": round(float(np.mean([v["ap_final"] for v in per_class.values()])), 4),
-        "map_ranked": round(float(np.mean([v["ap_ranked"] for v in per_class.values()])), 4),
-        "recall": round(tp_all / n_all, 4),
-        "precision": round(tp_all / kept_all, 4) if kept_all else float("nan"),
-        "false_boxes_per_target_free_image": round(free_false / len(free), 4) if free else float("nan"),
-        "per_class": per_class,
+        "map_final": round(float(np.mean([v["ap_final"] for v in scored["per_class"].values()])), 4),
+        "map_ranked": scored["map"],
+        "recall": scored["recall"],
+        "precision": scored["precision"],
+        "false_boxes_per_target_free_image": round(false_free / len(free), 4) if free else float("nan"),
+        "per_class": scored["per_class"],
     }
 
 

@@ -94,13 +94,10 @@ recall 0.41-0.63 at t_c for four classes; an outside run measured the final boxe
 
 def pooled_ranking(ranked: Mapping[str, Ranked]) -> Ranked:
     """All classes' ranked detections as one ranking (each detection keeps its own class's match)."""
-    rows = [r for r in ranked.values() if len(r.scores)]
-    if not rows:
-        return Ranked(np.zeros(0), np.zeros(0, dtype=bool), sum(r.n_truth for r in ranked.values()))
-    scores = np.concatenate([r.scores for r in rows])
+    scores = np.concatenate([np.zeros(0), *(r.scores for r in ranked.values())])
+    hits = np.concatenate([np.zeros(0, dtype=bool), *(r.true_positive for r in ranked.values())])
     order = np.argsort(-scores, kind="stable")
-    hits = np.concatenate([r.true_positive for r in rows])[order]
-    return Ranked(scores[order], hits, sum(r.n_truth for r in ranked.values()))
+    return Ranked(scores[order], hits[order], sum(r.n_truth for r in ranked.values()))
 
 
 def f1_at(r: Ranked, t: float) -> float:
@@ -350,11 +347,7 @@ def tune_box_rules(
     tuned = model.with_net(nms_iou=overlap, part_bonus=bonus, part_suppression=suppression)
     tuned, fit = tune_box_fit(tuned, found, truths)
     boxes = [select(tuned, cfg, c, False) for c in found]
-    thresholds = tune_on_detections(boxes, truths, codes, default, shrink_boxes)
-    if false_box_budget is not None:
-        thresholds = cap_false_boxes(
-            thresholds, boxes, truths, false_box_budget, sign_free_indices(validation)
-        )
+    thresholds = _t_c(boxes, validation, codes, default, false_box_budget, shrink_boxes)
     log.info(
         "box rules by validation mAP %s: nms_iou %s, parts bonus %s, part suppression %s; box fit %s",
         tried,
@@ -389,14 +382,26 @@ def tune_thresholds(
     from geosigns.evaluate.labelled import detect_candidates
 
     cfg = DetectConfig()
-    truths = [im.truth for im in validation]
     boxes = [select(model, cfg, c, False) for c in detect_candidates(model, validation, cfg)]
-    thresholds = tune_on_detections(boxes, truths, list(model.sign_columns.values()), default, shrink_boxes)
-    if false_box_budget is not None:
-        thresholds = cap_false_boxes(
-            thresholds, boxes, truths, false_box_budget, sign_free_indices(validation)
-        )
+    codes = list(model.sign_columns.values())
+    thresholds = _t_c(boxes, validation, codes, default, false_box_budget, shrink_boxes)
     return model.with_net(thresholds=dict(thresholds.values)), thresholds
+
+
+def _t_c(
+    boxes: Sequence[Boxes],
+    validation: Sequence[LabelledImage],
+    codes: Sequence[str],
+    default: float,
+    false_box_budget: float | None,
+    shrink_boxes: float,
+) -> Thresholds:
+    """t_c on the validation frames' boxes, then the false-box budget on their sign-free sources."""
+    truths = [im.truth for im in validation]
+    thresholds = tune_on_detections(boxes, truths, codes, default, shrink_boxes)
+    if false_box_budget is None:
+        return thresholds
+    return cap_false_boxes(thresholds, boxes, truths, false_box_budget, sign_free_indices(validation))
 
 
 def tune_box_fit(
