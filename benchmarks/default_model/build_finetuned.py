@@ -64,8 +64,6 @@ from geosigns.train.finetune import (
     train_finetuned,
 )
 from geosigns.train.thresholds import (
-    FALSE_BOX_BUDGET,
-    SHRINK_BOXES,
     Thresholds,
     tune_box_rules,
     tune_thresholds,
@@ -178,11 +176,10 @@ def retune(
     current = model.with_net(catalogue=catalogue, scales=dm.SCALES)
     finetune_record = dict(current.provenance.get("finetune", {}))
     if keep_box_rules:
-        tuned, thresholds = tune_thresholds(current, validation)
+        tuned, thresholds, how = tune_thresholds(current, validation)
         rules = {
             **finetune_record.get("box_rules", {}),
-            "false_box_budget": FALSE_BOX_BUDGET,
-            "shrink_boxes": SHRINK_BOXES,
+            **how,
             "kept": "box rules and box fit of the model retuned; t_c re-tuned",
         }
     else:

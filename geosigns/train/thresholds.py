@@ -12,9 +12,10 @@ Where validation has sign-free frames (a source without any true box), t_c may t
 cut until they keep at most ``FALSE_BOX_BUDGET`` false boxes per frame, all classes together
 (:func:`cap_false_boxes`).
 
-Fallback, the same in both cases: a class with no truth in the split, or never scored correctly there,
-would get t_c = inf and never be reported; it gets the median of the other classes' tuned thresholds, or
-``default`` when no class could be tuned. Its ``source`` says so.
+Fallback: a class with no truth in the split, or never scored correctly there, would get t_c = inf and
+never be reported. With shrinkage it gets the pooled cut (the rule at ``n = 0``: its boxes are in the
+pool, as false ones); otherwise the median of the other classes' tuned thresholds, or ``default`` when no
+class could be tuned. Its ``source`` says so.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ from geosigns.evaluate.labelled import LabelledImage
 log = logging.getLogger(__name__)
 
 FALLBACK_MEDIAN = "fallback: median of the tuned classes"
+FALLBACK_POOLED = "fallback: the pooled cut"
 FALLBACK_DEFAULT = "fallback: default (no class could be tuned)"
 RAISED = ", raised for the false-box budget"
 
@@ -112,7 +114,7 @@ def thresholds_from_ranked(
     ranked: Mapping[str, Ranked], tuned_on: str, default: float, shrink_boxes: float = 0.0
 ) -> Thresholds:
     """Best-F1 t_c per class from each class's ranked detections, shrunk toward the pooled best-F1 cut
-    by ``shrink_boxes`` (0: none); the fallback for the rest."""
+    by ``shrink_boxes`` (0: none); the fallback (module docstring) for the rest."""
     pooled, _ = best_f1_threshold(pooled_ranking(ranked)) if shrink_boxes > 0 else (np.inf, 0.0)
     values: dict[str, float] = {}
     f1: dict[str, float] = {}
@@ -135,8 +137,12 @@ def thresholds_from_ranked(
             best = f1_at(r, t)
             source[code] = f"{tuned_on} (shrunk to the pooled cut, {shrink_boxes:g} boxes)"
         values[code], f1[code] = t, best
-    fallback = float(np.median(list(values.values()))) if values else default
-    rule = FALLBACK_MEDIAN if values else FALLBACK_DEFAULT
+    if np.isfinite(pooled):
+        fallback, rule = float(pooled), FALLBACK_POOLED
+    elif values:
+        fallback, rule = float(np.median(list(values.values()))), FALLBACK_MEDIAN
+    else:
+        fallback, rule = default, FALLBACK_DEFAULT
     for code, why in missing.items():
         values[code], f1[code] = fallback, float("nan")
         source[code] = f"{rule} ({why})"
@@ -374,9 +380,10 @@ def tune_thresholds(
     default: float = 0.5,
     false_box_budget: float | None = FALSE_BOX_BUDGET,
     shrink_boxes: float = SHRINK_BOXES,
-) -> tuple[DetectorModel, Thresholds]:
+) -> tuple[DetectorModel, Thresholds, dict[str, Any]]:
     """t_c alone, under the model's own box rules and box fit: the second half of :func:`tune_box_rules`
-    for a model whose rules are kept (a new t_c rule on a shipped network)."""
+    for a model whose rules are kept (a new t_c rule on a shipped network); the record says how t_c
+    was tuned."""
     from geosigns.config import DetectConfig
     from geosigns.detect.detector import select
     from geosigns.evaluate.labelled import detect_candidates
@@ -385,7 +392,8 @@ def tune_thresholds(
     boxes = [select(model, cfg, c, False) for c in detect_candidates(model, validation, cfg)]
     codes = list(model.sign_columns.values())
     thresholds = _t_c(boxes, validation, codes, default, false_box_budget, shrink_boxes)
-    return model.with_net(thresholds=dict(thresholds.values)), thresholds
+    record = {"false_box_budget": false_box_budget, "shrink_boxes": shrink_boxes}
+    return model.with_net(thresholds=dict(thresholds.values)), thresholds, record
 
 
 def _t_c(

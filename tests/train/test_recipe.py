@@ -119,7 +119,9 @@ def test_combine_auto_keeps_the_head_with_the_best_validation_map(
     )
     assert model.thresholds["DE:237"] == pytest.approx(0.8)
     assert rec["thresholds"]["DE:237"]["source"].startswith("validation")
-    assert rec["thresholds"]["DE:240"]["source"].startswith("fallback: median")  # no DE:240 truth
+    # no DE:240 truth: the pooled cut, here DE:237's only box
+    assert rec["thresholds"]["DE:240"]["source"] == "fallback: the pooled cut (no truth)"
+    assert model.thresholds["DE:240"] == pytest.approx(0.8)
     assert (model.forest is not None) == (better != "head") and (model.head is not None) == (
         better != "forest"
     )

@@ -14,6 +14,7 @@ from geosigns.evaluate.labelled import LabelledImage
 from geosigns.train.thresholds import (
     FALLBACK_DEFAULT,
     FALLBACK_MEDIAN,
+    FALLBACK_POOLED,
     SHRINK_BOXES,
     cap_false_boxes,
     holdout_split,
@@ -81,7 +82,11 @@ def test_f1_on_validation_gives_the_expected_cuts_and_the_fallback() -> None:
     w = 2 / (2 + SHRINK_BOXES)
     assert d.values["A"] == pytest.approx(w * 0.7 + (1 - w) * 0.6) and d.f1["A"] == pytest.approx(0.8)
     assert d.values["B"] == pytest.approx(0.6)  # its own cut is the pooled one
-    assert d.values["C"] == pytest.approx((d.values["A"] + 0.6) / 2)  # the fallback: their median
+    # the fallback is the rule at n = 0: the pooled cut, for a class never scored correctly and one
+    # without truth alike
+    assert d.values["C"] == d.values["D"] == pytest.approx(0.6)
+    assert d.source["C"] == f"{FALLBACK_POOLED} (never scored correctly)"
+    assert d.source["D"] == f"{FALLBACK_POOLED} (no truth)"
     assert d.source["A"] == f"validation (shrunk to the pooled cut, {SHRINK_BOXES:g} boxes)"
     # a class with many boxes keeps (nearly) its own cut
     many = thresholds_from_ranked(
@@ -244,11 +249,12 @@ def test_tune_thresholds_keeps_the_box_rules_and_caps_false_boxes(monkeypatch: p
         LabelledImage("free/b", _truth([])),
     ]
     monkeypatch.setattr("geosigns.evaluate.labelled.detect_candidates", lambda m, images, cfg: found)
-    tuned, t = tune_thresholds(model, validation, false_box_budget=0.0, shrink_boxes=0.0)
+    tuned, t, how = tune_thresholds(model, validation, false_box_budget=0.0, shrink_boxes=0.0)
+    assert how == {"false_box_budget": 0.0, "shrink_boxes": 0.0}
     assert (tuned.nms_iou, tuned.part_bonus, tuned.part_suppression) == (0.3, False, True)
     assert tuned.box_scales == {"DE:237": 1.1}
     # DE:240's cut (0.65, its true box) leaves both sign-free boxes (0.7): a budget of 0 raises it
     assert tuned.thresholds["DE:240"] > 0.7 and "false-box budget" in t.source["DE:240"]
     assert tuned.thresholds["DE:237"] == pytest.approx(t.values["DE:237"]) and t.values["DE:237"] <= 0.8
-    free, _ = tune_thresholds(model, validation, false_box_budget=None, shrink_boxes=0.0)
+    free, _, _ = tune_thresholds(model, validation, false_box_budget=None, shrink_boxes=0.0)
     assert free.thresholds["DE:240"] < 0.7  # without the budget: the F1 cut
