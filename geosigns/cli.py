@@ -819,7 +819,8 @@ def process_command(
 
     A rerun reuses every stage whose inputs are unchanged (an interrupted detection resumes where it
     stopped); results made from other inputs are never overwritten without --force. Of several tours, one
-    that fails is skipped and named; the others go on.
+    that fails is skipped and named; the others go on, and their signs are fused with the [localize]
+    settings their tour.toml files share (where they differ, the run's, with a warning).
     """
     from geosigns.pipeline import ToursFailedError, process
 

@@ -34,7 +34,7 @@ from typing import Any
 import pandas as pd
 
 from geosigns.cluster import ClusterError, DetectRunner
-from geosigns.config import Config
+from geosigns.config import Config, LocalizeConfig
 from geosigns.dataset import OBSERVATIONS, SIGNS, TourDataset, fingerprint
 from geosigns.errors import GeosignsError
 from geosigns.export import FORMATS, write_outputs
@@ -265,24 +265,20 @@ def _fuse_tours(
     from geosigns.localize.fuse import fuse, fusion_counts
 
     started = time.perf_counter()
+    joint = joint_localize_config(states, config.localize)
     stage_fp = fingerprint(
         "fuse",
         sorted(s.fingerprints["localize"] for s in states.values()),
-        dataclasses.asdict(config.localize),
+        dataclasses.asdict(joint),
     )
     plan = dataset.plan("fuse", stage_fp, FUSED_OUTPUTS)
     if not plan.run:
         return {**(plan.previous or {}), "reused": True}
     every = gpd.GeoDataFrame(
-        pd.concat(
-            [s.need(s.observations, "observations").assign(tour=name) for name, s in states.items()],
-            ignore_index=True,
-        ),
+        pd.concat([_tour_observations(name, s) for name, s in states.items()], ignore_index=True),
         crs=CRS,
     )
-    observations, signs = fuse(
-        every.drop(columns=["sign_id"], errors="ignore"), model.catalogue, config.localize
-    )
+    observations, signs = fuse(every.drop(columns=["sign_id"], errors="ignore"), model.catalogue, joint)
     dataset.save_observations(observations)
     dataset.save_signs(signs)
     runs = {name: s.tour_run() for name, s in states.items()}
@@ -299,6 +295,33 @@ def _fuse_tours(
         "finished": True,
     }
     return {**dataset.write_report("fuse", report), "reused": False}
+
+
+def joint_localize_config(states: dict[str, TourState], run: LocalizeConfig) -> LocalizeConfig:
+    """The [localize] settings for fusing several tours: the tours' own (tour.toml over the run's) where
+    they all agree; where they differ, the run's, with a warning naming the settings (one fusion
+    cannot group some sightings by one gate and others by another)."""
+    configs = [s.config.localize for s in states.values()]
+    if all(c == configs[0] for c in configs):
+        return configs[0]
+    differ = [
+        f.name
+        for f in dataclasses.fields(LocalizeConfig)
+        if any(getattr(c, f.name) != getattr(configs[0], f.name) for c in configs)
+    ]
+    log.warning(
+        "the tours' [localize] settings differ in %s; the tours are fused with the run's settings "
+        "(set them alike in each tour.toml, or pass a config)",
+        ", ".join(differ),
+    )
+    return run
+
+
+def _tour_observations(name: str, state: TourState) -> pd.DataFrame:
+    """A tour's observations for the joint fusion; fixes without an accuracy get the tour's own default."""
+    observations = state.need(state.observations, "observations").assign(tour=name)
+    default = state.config.localize.default_gps_accuracy_m
+    return observations.assign(gps_accuracy_m=observations["gps_accuracy_m"].fillna(default))
 
 
 # --- helpers ---------------------------------------------------------------------------------------

@@ -15,7 +15,6 @@ import pandas as pd
 import torch
 
 import geosigns.cluster as cluster
-from geosigns.config import Config
 from geosigns.pipeline import ProcessResult
 from geosigns.simulate import SimulationConfig, simulate_tour
 
@@ -26,8 +25,6 @@ TEST_TOML = (
     "\n[filter]\nbump_k = 1.2\nspeed_drop_threshold_mps2 = 0.1\n\n[detect]\nt_min = 0.5\n"
     "\n[localize]\nmin_single_view_score = 0.0\n"  # the tiny model's scores are low: map every sign
 )
-# the same for the fusion of several tours, which follows the run's config, not one tour's tour.toml
-BATCH_CONFIG = Config().overlay({"localize": {"min_single_view_score": 0.0}})
 
 
 def make_sim_tour(root: Path) -> Path:

@@ -12,17 +12,18 @@ from pathlib import Path
 from typing import Any
 
 import geopandas as gpd
+import numpy as np
 import pandas as pd
 import pyogrio
 import pytest
 import torch
 from click.testing import CliRunner
-from pipeline_fixtures import BATCH_CONFIG, STAGES, Run, recording
+from pipeline_fixtures import STAGES, Run, recording
 
 import geosigns.cluster as cluster
 from geosigns.cli import cli
 from geosigns.errors import OutputExistsError
-from geosigns.pipeline import ProcessResult, process
+from geosigns.pipeline import TOUR_OUTPUTS, ProcessResult, process
 
 
 @pytest.fixture
@@ -137,7 +138,7 @@ def test_several_tours_get_own_folders_and_fused_signs(
     out = tmp_path / "all"
     for name in ("ride", "ride-2"):  # both tours already processed: only the fusion runs
         shutil.copytree(first_run.out, out / name)
-    result = process([tour, second], out, BATCH_CONFIG, model_path=model_path)
+    result = process([tour, second], out, model_path=model_path)
     assert sorted(result.tours) == ["ride", "ride-2"] and detect_calls == []
     assert all(r["reused"] for stages in result.tours.values() for r in stages.values())
     assert result.fused is not None and result.fused["tours"] == 2
@@ -149,6 +150,38 @@ def test_several_tours_get_own_folders_and_fused_signs(
     assert fused["n_observations"].sum() == 2 * per_tour["n_observations"].sum()
     assert {"signs.gpkg", "signs.osm", "observations.geojson"} <= {p.name for p in out.iterdir()}
     assert not (out / "tour.rrd").exists()  # recordings are per tour
+
+
+def test_several_tours_fuse_with_their_own_localize_settings(
+    tour: Path,
+    first_run: Run,
+    tmp_path: Path,
+    model_path: Path,
+    caplog: pytest.LogCaptureFixture,
+    detect_calls: list[list[str]],
+) -> None:
+    def fused(scales: tuple[float, float]) -> gpd.GeoDataFrame:
+        out = tmp_path / f"out-{scales[0]}-{scales[1]}"
+        tours = []
+        for name, scale in zip(("a", "b"), scales, strict=True):
+            copy = Path(shutil.copytree(tour, tmp_path / f"tours-{out.name}" / name))
+            with (copy / "tour.toml").open("a") as fh:
+                fh.write(f"accuracy_scale = {scale}\n")  # under TEST_TOML's [localize]
+            shutil.copytree(first_run.out, out / name)  # ingest, filter, detect reused
+            for done in (*TOUR_OUTPUTS, "reports/localize.json", "reports/export.json"):
+                (out / name / done).unlink()
+            tours.append(copy)
+        process(tours, out, model_path=model_path)
+        return gpd.read_file(out / "signs.geojson")
+
+    alike = fused((2.0, 2.0))
+    with caplog.at_level(logging.WARNING, logger="geosigns.pipeline"):
+        mixed = fused((2.0, 1.0))
+    assert "differ in accuracy_scale" in caplog.text
+    # both tours ask for radii twice as wide: the joint fusion follows them; when they disagree it falls
+    # back to the run's settings (1.0)
+    assert len(alike) == len(mixed) > 0 and detect_calls == []
+    np.testing.assert_allclose(alike["accuracy_m"], 2.0 * mixed["accuracy_m"], rtol=0.01)
 
 
 def test_a_tour_exports_while_the_next_one_detects(
@@ -331,7 +364,7 @@ def test_a_failing_tour_is_skipped_and_the_others_fused(
     bad = _broken(tour, "bad")
     out = tmp_path / "all"
     shutil.copytree(first_run.out, out / "ride")  # the good tour is done: only the fusion runs
-    result = process([bad, tour], out, BATCH_CONFIG, model_path=model_path)
+    result = process([bad, tour], out, model_path=model_path)
     assert list(result.tours) == ["ride"] and list(result.failed) == ["bad"] and detect_calls == []
     assert "gps" in result.failed["bad"]
     assert result.fused is not None and result.fused["tours"] == 1 and result.fused["failed_tours"] == ["bad"]
@@ -341,7 +374,7 @@ def test_a_failing_tour_is_skipped_and_the_others_fused(
     shutil.rmtree(bad)  # fixed: the fusion of the good tours alone is replaced without --force
     shutil.copytree(tour, bad)
     shutil.copytree(first_run.out, out / "bad", dirs_exist_ok=True)
-    again = process([bad, tour], out, BATCH_CONFIG, model_path=model_path)
+    again = process([bad, tour], out, model_path=model_path)
     assert again.failed == {} and again.fused is not None and again.fused["tours"] == 2
     assert again.fused["failed_tours"] == [] and not again.fused["reused"]
 
