@@ -498,6 +498,14 @@ def train_forest_command(
     "of their own: a folder without any box is what counts as sign-free.",
 )
 @t_c_shrink_opt
+@click.option(
+    "--part-bonus",
+    type=click.Choice(["off", "on", "auto"]),
+    default="off",
+    show_default=True,
+    help="The paper's parts bonus (a sign's score lifted by its parts' boxes): auto chooses it by "
+    "validation mAP. Off by default: chosen so it mapped composite signs on their parts' posts.",
+)
 @click.option("--seed", type=int, default=0, show_default=True)
 @model_output_opt
 @force_opt
@@ -519,6 +527,7 @@ def train_finetune_command(
     mine_epochs: int,
     false_box_budget: float,
     shrink_boxes: float,
+    part_bonus: str,
     seed: int,
     out_path: Path,
     force: bool,
@@ -546,6 +555,7 @@ def train_finetune_command(
         mine_epochs=mine_epochs,
         false_box_budget=false_box_budget,
         shrink_boxes=shrink_boxes,
+        part_bonus=part_bonus,
     )
     command = "geosigns " + shlex.join(sys.argv[1:])
     base = load_model(base_path)

@@ -64,6 +64,7 @@ from geosigns.train.finetune import (
     train_finetuned,
 )
 from geosigns.train.thresholds import (
+    PART_BONUS_CHOICES,
     Thresholds,
     tune_box_rules,
     tune_thresholds,
@@ -114,6 +115,7 @@ def build(
         finetune=FinetuneConfig(epochs=args.epochs, seed=dm.SEED, n_threads=args.threads),
         mine_limit=args.mine_limit,
         mine_epochs=args.mine_epochs,
+        part_bonus=args.part_bonus,
     )
     record = {"summary": data_line, "counts": windows.counts()}
     data = FinetuneData(windows, validation, mining, joint, record)
@@ -169,6 +171,7 @@ def retune(
     validation: list[LabelledImage],
     command: str,
     keep_box_rules: bool = False,
+    part_bonus: str = FinetuneRecipe.part_bonus,
 ) -> DetectorModel:
     """The network of an earlier build with the current catalogue (its parts) and pyramid (``dm.SCALES``),
     and the box rules re-tuned; with ``keep_box_rules`` only t_c (by today's rule), under the box rules
@@ -183,7 +186,8 @@ def retune(
             "kept": "box rules and box fit of the model retuned; t_c re-tuned",
         }
     else:
-        tuned, thresholds, rules = tune_box_rules(current, validation)
+        bonus = PART_BONUS_CHOICES[part_bonus]
+        tuned, thresholds, rules = tune_box_rules(current, validation, bonus_choices=bonus)
     record = {**finetune_record, "thresholds": thresholds.record(), "box_rules": rules}
     training = str(tuned.provenance.get("data", "")).split(f"; {VALIDATION_LINE}")[0]
     return tuned.with_net(  # save_model writes NaN in the record as null
@@ -255,6 +259,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="with --retune: keep the model's box rules and box fit, re-tune t_c alone",
     )
+    parser.add_argument(
+        "--part-bonus",
+        choices=sorted(PART_BONUS_CHOICES),
+        default=FinetuneRecipe.part_bonus,
+        help="the parts bonus: off (the recipe's default), on, or auto (chosen by validation mAP)",
+    )
     parser.add_argument("--no-baseline", action="store_true", help="score the new model only")
     parser.add_argument("--ship", action="store_true", help="also write the model to geosigns/data/models")
     args = parser.parse_args(argv)
@@ -284,7 +294,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     # most frames of a ride show no sign: without such frames the best F1 ignores their false boxes
     validation += dm.sign_free_frames(SHARED, dm.VAL_FRAMES, FULL_HD, other_signs=True)[: args.val_sign_free]
     if args.retune is not None:
-        model = retune(load_model(args.retune), catalogue, validation, command, args.keep_box_rules)
+        model = retune(
+            load_model(args.retune), catalogue, validation, command, args.keep_box_rules, args.part_bonus
+        )
     else:
         model = build(args, catalogue, baseline, validation, command, started)
     build_s = round(time.time() - started)

@@ -42,7 +42,7 @@ from geosigns.train.detector import class_list
 from geosigns.train.examples import ExampleSet
 from geosigns.train.gtsrb import GtsrbCrops
 from geosigns.train.mining import mine_hard_negatives
-from geosigns.train.thresholds import FALSE_BOX_BUDGET, SHRINK_BOXES, tune_box_rules
+from geosigns.train.thresholds import FALSE_BOX_BUDGET, PART_BONUS_CHOICES, SHRINK_BOXES, tune_box_rules
 
 log = logging.getLogger(__name__)
 
@@ -219,6 +219,19 @@ class FinetuneRecipe:
     many false boxes each (:func:`geosigns.train.thresholds.cap_false_boxes`); None: the F1 rule alone."""
     shrink_boxes: float = SHRINK_BOXES
     """Each class's best-F1 t_c is shrunk toward the pooled cut; this many validation boxes weigh half."""
+    part_bonus: str = "off"
+    """The parts bonus: ``off``, ``on``, or ``auto`` (by validation mAP, like the other box rules). Off
+    by default: chosen by validation mAP it won twice on per-frame boxes (test mAP 0.90 both times) and
+    lost end to end both times, precision of fused signs 0.936 against 0.985 and 0.992 without it (a
+    composite sign lifted over its part's post in every frame fuses into a confirmed false sign;
+    ``benchmarks/default_model/finetuned-retuned-bonus-session12.md``, ``finetuned-800x8-retuned-
+    session11.md``). A softmax head already scores a composite on its own."""
+
+    def __post_init__(self) -> None:
+        if self.part_bonus not in PART_BONUS_CHOICES:
+            raise ValueError(
+                f"part_bonus must be one of {', '.join(PART_BONUS_CHOICES)}, not {self.part_bonus!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -286,6 +299,7 @@ def train_finetuned(
         recipe.default_threshold,
         false_box_budget=recipe.false_box_budget,
         shrink_boxes=recipe.shrink_boxes,
+        bonus_choices=PART_BONUS_CHOICES[recipe.part_bonus],
     )
     record = {
         "recipe": asdict(recipe),

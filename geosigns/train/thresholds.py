@@ -277,6 +277,8 @@ def holdout_split(labels: np.ndarray, fraction: float, seed: int) -> np.ndarray:
 
 NMS_CHOICES = (0.5, 0.4, 0.3, 0.2)
 """Global NMS overlaps tried on validation (the paper's 0.5 first: it wins ties)."""
+PART_BONUS_CHOICES: dict[str, tuple[bool, ...]] = {"off": (False,), "on": (True,), "auto": (True, False)}
+"""The parts bonus choices by name: ``auto`` tries both on validation (the paper's bonus first)."""
 MIN_SCALE_BOXES = 8
 """A class needs this many matched validation boxes for a box scale of its own (the median of 8 log
 ratios with a spread of 0.1 is good to about ±0.04)."""
@@ -306,9 +308,11 @@ def tune_box_rules(
     nms_choices: Sequence[float] = NMS_CHOICES,
     false_box_budget: float | None = FALSE_BOX_BUDGET,
     shrink_boxes: float = SHRINK_BOXES,
+    bonus_choices: Sequence[bool] = PART_BONUS_CHOICES["auto"],
 ) -> tuple[DetectorModel, Thresholds, dict[str, Any]]:
-    """The box rules — the global NMS overlap, with or without the parts bonus and the parts suppression
-    (:func:`geosigns.detect.boxes.add_part_bonus`, :func:`~geosigns.detect.boxes.suppress_parts`) — with
+    """The box rules — the global NMS overlap, with or without the parts bonus (among ``bonus_choices``)
+    and the parts suppression (:func:`geosigns.detect.boxes.add_part_bonus`,
+    :func:`~geosigns.detect.boxes.suppress_parts`) — with
     the best mean validation mAP over the validation sources (:func:`validation_groups`), then how boxes
     are fitted (:func:`tune_box_fit`), then t_c per class by best F1 on all of validation under them
     (shrunk toward the pooled cut by ``shrink_boxes``), raised where the sign-free validation frames
@@ -333,7 +337,9 @@ def tune_box_rules(
     groups = validation_groups(validation)
     tried: dict[str, dict[str, float]] = {}
     best: tuple[float, float, bool, bool] | None = None
-    for bonus, suppression, overlap in itertools.product((True, False), (False, True), nms_choices):
+    if not bonus_choices:
+        raise ValueError("bonus_choices is empty: pass (True,), (False,) or both")
+    for bonus, suppression, overlap in itertools.product(bonus_choices, (False, True), nms_choices):
         rules = model.with_net(part_suppression=suppression, part_bonus=bonus)
         boxes = [select(rules, replace(cfg, nms_iou=overlap), c, False) for c in found]
         per_group = {
@@ -366,6 +372,7 @@ def tune_box_rules(
         "nms_iou": overlap,
         "part_bonus": bonus,
         "part_suppression": suppression,
+        "part_bonus_choices": list(bonus_choices),
         "false_box_budget": false_box_budget,
         "shrink_boxes": shrink_boxes,
         "map_per_rule": tried,

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
 from click.testing import CliRunner
 from recipe_fixtures import BLUE, RED, training_files
 
 from geosigns.cli import cli
 from geosigns.detect.model import load_model
+from geosigns.train.finetune import FinetuneRecipe
 from geosigns.train.thresholds import FALSE_BOX_BUDGET, NMS_CHOICES, SHRINK_BOXES
 
 
@@ -50,10 +52,12 @@ def test_cli_train_finetune_writes_a_head_model_with_its_recipe(tmp_path: Path) 
     assert record["data"]["windows"]["DE:237"] == 2 * 3  # two training scenes, three windows each
     assert record["validation_images"] == 2
     rules = record["box_rules"]  # the global NMS overlap with the best validation mAP, stored in the model
-    assert len(rules["map_per_rule"]) == 4 * len(NMS_CHOICES)  # every overlap, bonus and suppression on/off
+    # every overlap, suppression on/off; the parts bonus off by default (--part-bonus)
+    assert len(rules["map_per_rule"]) == 2 * len(NMS_CHOICES) and rules["part_bonus_choices"] == [False]
     assert model.nms_iou == rules["nms_iou"] in NMS_CHOICES
     assert model.part_suppression is rules["part_suppression"]
-    assert model.part_bonus is rules["part_bonus"]
+    assert model.part_bonus is rules["part_bonus"] is False
+    assert record["recipe"]["part_bonus"] == FinetuneRecipe.part_bonus == "off"  # the CLI's default
     # the CLI's default budget is the library's (it does not import training to read it)
     assert record["recipe"]["false_box_budget"] == rules["false_box_budget"] == FALSE_BOX_BUDGET
     assert record["recipe"]["shrink_boxes"] == rules["shrink_boxes"] == SHRINK_BOXES
@@ -87,6 +91,10 @@ def test_cli_train_finetune_bad_inputs_give_one_line(tmp_path: Path) -> None:
     result = CliRunner().invoke(cli, [*_args(files, tmp_path / "m5"), "--t-c-shrink", "-0.5"])
     assert result.exit_code == 2 and "--t-c-shrink" in result.output
     assert not (tmp_path / "m5").exists()
+    result = CliRunner().invoke(cli, [*_args(files, tmp_path / "m6"), "--part-bonus", "maybe"])
+    assert result.exit_code == 2 and "--part-bonus" in result.output
+    with pytest.raises(ValueError, match="part_bonus must be one of off, on, auto"):
+        FinetuneRecipe(part_bonus="maybe")
     assert not (tmp_path / "m3").exists()  # nothing half-written
     result = CliRunner().invoke(cli, ["train", "finetune", "--boxes", str(files["boxes.csv"]), "-o", "x"])
     assert result.exit_code == 2 and "--validation" in result.output

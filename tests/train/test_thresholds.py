@@ -15,12 +15,15 @@ from geosigns.train.thresholds import (
     FALLBACK_DEFAULT,
     FALLBACK_MEDIAN,
     FALLBACK_POOLED,
+    NMS_CHOICES,
+    PART_BONUS_CHOICES,
     SHRINK_BOXES,
     cap_false_boxes,
     holdout_split,
     sign_free_indices,
     thresholds_from_ranked,
     tune_box_fit,
+    tune_box_rules,
     tune_on_detections,
     tune_on_patches,
     tune_thresholds,
@@ -258,3 +261,21 @@ def test_tune_thresholds_keeps_the_box_rules_and_caps_false_boxes(monkeypatch: p
     assert tuned.thresholds["DE:237"] == pytest.approx(t.values["DE:237"]) and t.values["DE:237"] <= 0.8
     free, _, _ = tune_thresholds(model, validation, false_box_budget=None, shrink_boxes=0.0)
     assert free.thresholds["DE:240"] < 0.7  # without the budget: the F1 cut
+
+
+@pytest.mark.parametrize(("choice", "tried"), [("off", {False}), ("on", {True}), ("auto", {True, False})])
+def test_box_rules_try_only_the_parts_bonus_choices_given(
+    monkeypatch: pytest.MonkeyPatch, choice: str, tried: set[bool]
+) -> None:
+    net, info = random_feature_net()
+    head = LinearHead(np.zeros((3, 128), np.float32), np.zeros(3, np.float32))
+    model = DetectorModel(net, info, ("DE:237", "DE:240", "background"), tiny_catalogue(), None, head)
+    found = [_boxes([(0, 0, 20, 20, 0.8, "DE:237"), (2, 2, 18, 18, 0.6, "DE:240")])]
+    validation = [LabelledImage("val/0", _truth([(0, 0, 20, 20, "DE:237")]))]
+    monkeypatch.setattr("geosigns.evaluate.labelled.detect_candidates", lambda m, images, cfg: found)
+    tuned, _, record = tune_box_rules(model, validation, bonus_choices=PART_BONUS_CHOICES[choice])
+    assert {"part_bonus=True" in rule for rule in record["map_per_rule"]} == tried
+    assert len(record["map_per_rule"]) == 2 * len(tried) * len(NMS_CHOICES)
+    assert tuned.part_bonus in tried and record["part_bonus_choices"] == list(PART_BONUS_CHOICES[choice])
+    with pytest.raises(ValueError, match="bonus_choices"):
+        tune_box_rules(model, validation, bonus_choices=())
