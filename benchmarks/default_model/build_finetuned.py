@@ -89,6 +89,7 @@ def build(
     catalogue: Catalogue,
     baseline: DetectorModel,
     validation: list[LabelledImage],
+    recipe: FinetuneRecipe,
     command: str,
     started: float,
 ) -> DetectorModel:
@@ -110,12 +111,6 @@ def build(
         f"{args.gtsrb_other} GTSRB crops per other class as other, {args.frame_windows} windows per "
         f"training frame, {len(joint.class_ids)} GTSRB crops for the 43-class head; hard negatives mined on "
         f"{len(mining)} whole training frames; {validation_line(validation)}"
-    )
-    recipe = FinetuneRecipe(
-        finetune=FinetuneConfig(epochs=args.epochs, seed=dm.SEED, n_threads=args.threads),
-        mine_limit=args.mine_limit,
-        mine_epochs=args.mine_epochs,
-        part_bonus=args.part_bonus,
     )
     record = {"summary": data_line, "counts": windows.counts()}
     data = FinetuneData(windows, validation, mining, joint, record)
@@ -171,23 +166,26 @@ def retune(
     validation: list[LabelledImage],
     command: str,
     keep_box_rules: bool = False,
-    part_bonus: str = FinetuneRecipe.part_bonus,
+    recipe: FinetuneRecipe | None = None,
 ) -> DetectorModel:
     """The network of an earlier build with the current catalogue (its parts) and pyramid (``dm.SCALES``),
-    and the box rules re-tuned; with ``keep_box_rules`` only t_c (by today's rule), under the box rules
-    and box fit the model has."""
+    and the box rules re-tuned as ``recipe`` says (parts bonus choices, false-box budget, t_c shrinkage;
+    default: the library's recipe); with ``keep_box_rules`` only t_c, under the box rules and box fit the
+    model has."""
+    recipe = recipe or FinetuneRecipe()
     current = model.with_net(catalogue=catalogue, scales=dm.SCALES)
     finetune_record = dict(current.provenance.get("finetune", {}))
+    tuning = {"false_box_budget": recipe.false_box_budget, "shrink_boxes": recipe.shrink_boxes}
     if keep_box_rules:
-        tuned, thresholds, how = tune_thresholds(current, validation)
+        tuned, thresholds, how = tune_thresholds(current, validation, **tuning)
         rules = {
             **finetune_record.get("box_rules", {}),
             **how,
             "kept": "box rules and box fit of the model retuned; t_c re-tuned",
         }
     else:
-        bonus = PART_BONUS_CHOICES[part_bonus]
-        tuned, thresholds, rules = tune_box_rules(current, validation, bonus_choices=bonus)
+        bonus = PART_BONUS_CHOICES[recipe.part_bonus]
+        tuned, thresholds, rules = tune_box_rules(current, validation, **tuning, bonus_choices=bonus)
     record = {**finetune_record, "thresholds": thresholds.record(), "box_rules": rules}
     training = str(tuned.provenance.get("data", "")).split(f"; {VALIDATION_LINE}")[0]
     return tuned.with_net(  # save_model writes NaN in the record as null
@@ -265,6 +263,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=FinetuneRecipe.part_bonus,
         help="the parts bonus: off (the recipe's default), on, or auto (chosen by validation mAP)",
     )
+    parser.add_argument(
+        "--false-box-budget",
+        type=float,
+        default=FinetuneRecipe.false_box_budget,
+        help="false boxes per sign-free validation frame that t_c may leave (the recipe's default)",
+    )
     parser.add_argument("--no-baseline", action="store_true", help="score the new model only")
     parser.add_argument("--ship", action="store_true", help="also write the model to geosigns/data/models")
     args = parser.parse_args(argv)
@@ -293,12 +297,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     validation += dm.simulated_frames(work, args.val_tour_frames, VALIDATION_TOUR_SEEDS)
     # most frames of a ride show no sign: without such frames the best F1 ignores their false boxes
     validation += dm.sign_free_frames(SHARED, dm.VAL_FRAMES, FULL_HD, other_signs=True)[: args.val_sign_free]
+    recipe = FinetuneRecipe(
+        finetune=FinetuneConfig(epochs=args.epochs, seed=dm.SEED, n_threads=args.threads),
+        mine_limit=args.mine_limit,
+        mine_epochs=args.mine_epochs,
+        false_box_budget=args.false_box_budget,
+        part_bonus=args.part_bonus,
+    )
     if args.retune is not None:
-        model = retune(
-            load_model(args.retune), catalogue, validation, command, args.keep_box_rules, args.part_bonus
-        )
+        model = retune(load_model(args.retune), catalogue, validation, command, args.keep_box_rules, recipe)
     else:
-        model = build(args, catalogue, baseline, validation, command, started)
+        model = build(args, catalogue, baseline, validation, recipe, command, started)
     build_s = round(time.time() - started)
     finetune_record = model.provenance["finetune"]
     validation_map = model.provenance["metrics"]["validation"]["map"]
