@@ -504,7 +504,8 @@ def train_forest_command(
     default="off",
     show_default=True,
     help="The paper's parts bonus (a sign's score lifted by its parts' boxes): auto chooses it by "
-    "validation mAP. Off by default: chosen so it mapped composite signs on their parts' posts.",
+    "validation mAP. Off by default: chosen by validation mAP, it mapped composite signs on their parts' "
+    "posts.",
 )
 @click.option("--seed", type=int, default=0, show_default=True)
 @model_output_opt

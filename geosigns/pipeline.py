@@ -318,8 +318,11 @@ def joint_localize_config(states: dict[str, TourState], run: LocalizeConfig) -> 
 
 
 def _tour_observations(name: str, state: TourState) -> pd.DataFrame:
-    """A tour's observations for the joint fusion; fixes without an accuracy get the tour's own default."""
+    """A tour's observations for the joint fusion; fixes without an accuracy get the tour's own default
+    (a tour without observations, read back from its empty GeoJSON, has no columns to fill)."""
     observations = state.need(state.observations, "observations").assign(tour=name)
+    if "gps_accuracy_m" not in observations:
+        return observations
     default = state.config.localize.default_gps_accuracy_m
     return observations.assign(gps_accuracy_m=observations["gps_accuracy_m"].fillna(default))
 

@@ -184,6 +184,25 @@ def test_several_tours_fuse_with_their_own_localize_settings(
     np.testing.assert_allclose(alike["accuracy_m"], 2.0 * mixed["accuracy_m"], rtol=0.01)
 
 
+def test_a_tour_without_observations_joins_the_joint_fusion() -> None:
+    from types import SimpleNamespace
+
+    from geosigns.config import Config
+    from geosigns.pipeline import _tour_observations
+
+    def state(observations: gpd.GeoDataFrame) -> Any:
+        config = Config().overlay({"localize": {"default_gps_accuracy_m": 7.0}})
+        return SimpleNamespace(observations=observations, config=config, need=lambda value, what: value)
+
+    # read back from an empty GeoJSON, a tour's observations have a geometry column only
+    empty = _tour_observations("quiet", state(gpd.GeoDataFrame(geometry=[], crs="EPSG:4326")))
+    assert empty.empty and list(empty.columns) == ["geometry", "tour"]
+    seen = gpd.GeoDataFrame(
+        {"gps_accuracy_m": [None, 3.0]}, geometry=gpd.points_from_xy([13.4, 13.4], [52.5, 52.5])
+    )
+    assert _tour_observations("ride", state(seen))["gps_accuracy_m"].tolist() == [7.0, 3.0]
+
+
 def test_a_tour_exports_while_the_next_one_detects(
     tour: Path, tmp_path: Path, model_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

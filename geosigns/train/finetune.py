@@ -224,8 +224,8 @@ class FinetuneRecipe:
     by default: chosen by validation mAP it won twice on per-frame boxes (test mAP 0.90 both times) and
     lost end to end both times, precision of fused signs 0.936 against 0.985 and 0.992 without it (a
     composite sign lifted over its part's post in every frame fuses into a confirmed false sign;
-    ``benchmarks/default_model/finetuned-retuned-bonus-session12.md``, ``finetuned-800x8-retuned-
-    session11.md``). A softmax head already scores a composite on its own."""
+    ``benchmarks/default_model/finetuned-retuned-bonus-session12.md`` and
+    ``finetuned-800x8-retuned-session11.md``). A softmax head already scores a composite on its own."""
 
     def __post_init__(self) -> None:
         if self.part_bonus not in PART_BONUS_CHOICES:

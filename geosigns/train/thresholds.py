@@ -312,8 +312,8 @@ def tune_box_rules(
 ) -> tuple[DetectorModel, Thresholds, dict[str, Any]]:
     """The box rules — the global NMS overlap, with or without the parts bonus (among ``bonus_choices``)
     and the parts suppression (:func:`geosigns.detect.boxes.add_part_bonus`,
-    :func:`~geosigns.detect.boxes.suppress_parts`) — with
-    the best mean validation mAP over the validation sources (:func:`validation_groups`), then how boxes
+    :func:`~geosigns.detect.boxes.suppress_parts`) — with the best mean validation mAP over the
+    validation sources (:func:`validation_groups`), then how boxes
     are fitted (:func:`tune_box_fit`), then t_c per class by best F1 on all of validation under them
     (shrunk toward the pooled cut by ``shrink_boxes``), raised where the sign-free validation frames
     (:func:`sign_free_indices`: sources without a true box) keep more than ``false_box_budget`` false
@@ -329,6 +329,8 @@ def tune_box_rules(
     from geosigns.detect.detector import select
     from geosigns.evaluate.labelled import detect_candidates
 
+    if not bonus_choices:
+        raise ValueError("bonus_choices is empty: pass (True,), (False,) or both")
     cfg = DetectConfig()
     model = model.with_net(box_voting=False, box_aspect=False, box_scales={})  # chosen below
     found = detect_candidates(model, validation, cfg)
@@ -337,8 +339,6 @@ def tune_box_rules(
     groups = validation_groups(validation)
     tried: dict[str, dict[str, float]] = {}
     best: tuple[float, float, bool, bool] | None = None
-    if not bonus_choices:
-        raise ValueError("bonus_choices is empty: pass (True,), (False,) or both")
     for bonus, suppression, overlap in itertools.product(bonus_choices, (False, True), nms_choices):
         rules = model.with_net(part_suppression=suppression, part_bonus=bonus)
         boxes = [select(rules, replace(cfg, nms_iou=overlap), c, False) for c in found]
