@@ -24,7 +24,12 @@ def read_csv_table(path: Path, required: Sequence[str], optional: Sequence[str] 
         raise TourFormatError(f"{path} is empty; it needs a header line {','.join(required)}") from exc
     except (pd.errors.ParserError, UnicodeDecodeError) as exc:
         reason = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
-        raise TourFormatError(f"{path} is not a readable CSV file ({reason})") from exc
+        fix = (
+            "save it as UTF-8 text"
+            if isinstance(exc, UnicodeDecodeError)
+            else "every row needs as many comma-separated fields as the header; see docs/tour-format.md"
+        )
+        raise TourFormatError(f"{path} is not a readable CSV file ({reason}); {fix}") from exc
     raw.columns = [str(c).strip().lower() for c in raw.columns]
     missing = [c for c in required if c not in raw.columns]
     if missing:

@@ -42,6 +42,20 @@ def test_missing_or_misspelled_column_is_named(tmp_path: Path) -> None:
         load_tour(tmp_path)
 
 
+def test_unreadable_csv_says_how_to_fix_it(tmp_path: Path) -> None:
+    write_tour(tmp_path)
+    gps = tmp_path / "gps.csv"
+    original = gps.read_bytes()
+    gps.write_bytes(original.replace(b"accuracy_m", b"accuracy_m,g\xe9nauigkeit", 1))  # Latin-1, not UTF-8
+    with pytest.raises(TourFormatError, match=r"gps.csv is not a readable CSV file \(.*\); save it as UTF-8"):
+        load_tour(tmp_path)
+    gps.write_bytes(original + b"1,2,3,4,5,6,7\n")  # a row with more fields than the header
+    with pytest.raises(
+        TourFormatError, match=r"; every row needs as many comma-separated fields as the header"
+    ):
+        load_tour(tmp_path)
+
+
 def test_iso_times_with_offsets_are_read(tmp_path: Path) -> None:
     write_tour(tmp_path)
     frames_csv = tmp_path / "frames.csv"
