@@ -103,6 +103,7 @@ class ProcessResult:
                 if not report.get("reused") and report.get("frames_per_s") is not None:
                     how += f", {report['frames_per_s']:g} frames/s"
                 lines.append(f"  {stage:<9} {counts} ({how})")
+                lines += _problem_lines(report.get("problems") or [])
         for name, message in self.failed.items():
             lines.append(f"{name}: skipped: {message}")
         if self.fused is not None:
@@ -116,6 +117,21 @@ class ProcessResult:
                 )
         lines.append(f"results in {self.out_dir}: " + ", ".join(sorted(self.outputs)))
         return "\n".join(lines)
+
+
+MAX_PROBLEM_LINES = 5
+
+
+def _problem_lines(problems: list[str]) -> list[str]:
+    """What ingest repaired or left out (frames outside the GPS time, dropped fixes), so a rider sees it
+    without opening the report; the whole list is in reports/ingest.json and ``geosigns inspect``."""
+    if not problems:
+        return []
+    lines = [f"  {'problems':<9} {len(problems)} (reports/ingest.json)"]
+    lines += [f"    - {p}" for p in problems[:MAX_PROBLEM_LINES]]
+    if len(problems) > MAX_PROBLEM_LINES:
+        lines.append(f"    ... and {len(problems) - MAX_PROBLEM_LINES} more")
+    return lines
 
 
 def _plain(value: Any) -> str:

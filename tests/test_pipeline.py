@@ -456,6 +456,16 @@ def test_unreadable_frames_are_skipped_and_decoding_runs_ahead_in_a_thread(
     pd.testing.assert_frame_equal(ours, theirs[theirs["file"] != kept[1]].reset_index(drop=True))
 
 
+def test_the_summary_lists_what_ingest_repaired_or_left_out(tmp_path: Path) -> None:
+    problems = [f"problem {i}" for i in range(7)]
+    ingest = {"frames": 30, "gps_fixes": 35, "problems": problems, "wall_s": 0.1}
+    summary = ProcessResult(tmp_path, tours={"ride": {"ingest": ingest}}).summary().splitlines()
+    at = summary.index("  problems  7 (reports/ingest.json)")
+    assert summary[at + 1 : at + 7] == [*(f"    - problem {i}" for i in range(5)), "    ... and 2 more"]
+    clean = ProcessResult(tmp_path, tours={"ride": {"ingest": {**ingest, "problems": []}}}).summary()
+    assert "problems" not in clean
+
+
 def test_the_summary_says_when_repeat_passes_widened_the_radii(tmp_path: Path) -> None:
     fused = {"tours": 2, "observations": 90, "signs": 30, "repeat_pass_pairs": 60, "accuracy_factor": 1.0}
     plain = ProcessResult(tmp_path, tours={}, fused=fused).summary()
