@@ -38,6 +38,8 @@ def load_tour(tour_dir: Path) -> Tour:
         tour_dir, float(settings.get("time", {}).get("camera_offset_s", 0.0)), need_exif=source == "exif"
     )
     problems += frameset.problems
+    frameset, more = _one_frame_size(frameset)
+    problems += more
     if gps_raw is None:
         gps_raw = _gps_from_exif(frameset)
     gps, more = clean_gps(gps_raw, source_name)
@@ -55,9 +57,6 @@ def load_tour(tour_dir: Path) -> Tour:
     )
     problems += more
     first = frameset.camera_info
-    sizes = {(i.width_px, i.height_px) for i in frameset.info.values()}
-    if len(sizes) > 1:
-        problems.append(f"frames differ in size ({len(sizes)} sizes); using the first frame's")
     camera = resolve_camera(settings.get("camera", {}), first, (first.width_px, first.height_px))
     for line in problems:
         log.info("%s: %s", tour_dir.name, line)
@@ -72,6 +71,29 @@ def load_tour(tour_dir: Path) -> Tour:
         source=source,
         problems=tuple(problems),
     )
+
+
+def _one_frame_size(frameset: FrameSet) -> tuple[FrameSet, list[str]]:
+    """The frames of the tour's most common size (ties: the first frame's); the others are left out and
+    reported. A box becomes a bearing and a distance through the angle of view per pixel, which holds for
+    one image size (one camera) only."""
+    size_of = {f: (i.width_px, i.height_px) for f, i in frameset.info.items()}
+    sizes = frameset.frames["file"].map(size_of)
+    counts = sizes.value_counts(sort=False)
+    if len(counts) <= 1:
+        return frameset, []
+    first = (frameset.camera_info.width_px, frameset.camera_info.height_px)
+    keep = max(counts.index, key=lambda size: (counts[size], size == first))
+    other = frameset.frames.loc[sizes != keep, "file"].tolist()
+    frames = frameset.frames.loc[sizes == keep].reset_index(drop=True)
+    camera_info = frameset.info[min(frames["file"])] if keep != first else frameset.camera_info
+    listed = ", ".join(other[:3]) + (", ..." if len(other) > 3 else "")
+    problem = (
+        f"left out {len(other)} frame(s) of another size than the tour's {keep[0]}x{keep[1]} ({listed}): "
+        "one tour is one camera; put another camera's frames in a tour folder of their own"
+    )
+    kept_info = {f: i for f, i in frameset.info.items() if size_of[f] == keep}
+    return FrameSet(frames, kept_info, camera_info, frameset.problems), [problem]
 
 
 def _gps_source(

@@ -2,7 +2,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from jpegs import write
+from jpegs import plain_jpeg, write
 from tour_folders import LAT0, T0_S, east_lon, write_gps, write_tour
 
 from geosigns.errors import TourFormatError
@@ -54,6 +54,22 @@ def test_unreadable_csv_says_how_to_fix_it(tmp_path: Path) -> None:
         TourFormatError, match=r"; every row needs as many comma-separated fields as the header"
     ):
         load_tour(tmp_path)
+
+
+def test_frames_of_another_size_are_left_out_and_reported(tmp_path: Path) -> None:
+    write_tour(tmp_path)
+    for name in ("frame_000.jpg", "frame_007.jpg"):  # the first frame too: the tour keeps the common size
+        write(tmp_path / "images" / name, plain_jpeg(64, 48))
+    tour = load_tour(tmp_path)
+    assert len(tour.frames) == 18 and "frame_000.jpg" not in set(tour.frames["file"])
+    assert (tour.camera.image_width_px, tour.camera.image_height_px) == (32, 24)
+    assert any(
+        p.startswith(
+            "left out 2 frame(s) of another size than the tour's 32x24 (frame_000.jpg, frame_007.jpg)"
+        )
+        and "a tour folder of their own" in p
+        for p in tour.problems
+    )
 
 
 def test_iso_times_with_offsets_are_read(tmp_path: Path) -> None:
