@@ -8,8 +8,10 @@ the EXIF GPS tags of the frames themselves.
 from __future__ import annotations
 
 import logging
+from collections import Counter
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from geosigns.config import Config
@@ -78,14 +80,15 @@ def _one_frame_size(frameset: FrameSet) -> tuple[FrameSet, list[str]]:
     reported. A box becomes a bearing and a distance through the angle of view per pixel, which holds for
     one image size (one camera) only."""
     size_of = {f: (i.width_px, i.height_px) for f, i in frameset.info.items()}
-    sizes = frameset.frames["file"].map(size_of)
-    counts = sizes.value_counts(sort=False)
+    sizes = [size_of[f] for f in frameset.frames["file"]]
+    counts = Counter(sizes)
     if len(counts) <= 1:
         return frameset, []
     first = (frameset.camera_info.width_px, frameset.camera_info.height_px)
-    keep = max(counts.index, key=lambda size: (counts[size], size == first))
-    other = frameset.frames.loc[sizes != keep, "file"].tolist()
-    frames = frameset.frames.loc[sizes == keep].reset_index(drop=True)
+    keep = max(counts, key=lambda size: (counts[size], size == first))
+    same = np.array([size == keep for size in sizes])
+    other = frameset.frames.loc[~same, "file"].tolist()
+    frames = frameset.frames.loc[same].reset_index(drop=True)
     camera_info = frameset.info[min(frames["file"])] if keep != first else frameset.camera_info
     listed = ", ".join(other[:3]) + (", ..." if len(other) > 3 else "")
     problem = (

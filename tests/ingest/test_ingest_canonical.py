@@ -70,6 +70,11 @@ def test_frames_of_another_size_are_left_out_and_reported(tmp_path: Path) -> Non
         and "a tour folder of their own" in p
         for p in tour.problems
     )
+    # two frames of two sizes: the first frame's wins the tie
+    write_tour(tmp_path / "two", n_frames=2)
+    write(tmp_path / "two" / "images" / "frame_001.jpg", plain_jpeg(64, 48))
+    two = load_tour(tmp_path / "two")
+    assert two.frames["file"].tolist() == ["frame_000.jpg"] and two.camera.image_width_px == 32
 
 
 def test_iso_times_with_offsets_are_read(tmp_path: Path) -> None:
