@@ -11,7 +11,7 @@ from recipe_fixtures import BLUE, RED, training_files
 from geosigns.cli import cli
 from geosigns.detect.model import load_model
 from geosigns.train.finetune import FinetuneRecipe
-from geosigns.train.thresholds import FALSE_BOX_BUDGET, NMS_CHOICES, SHRINK_BOXES
+from geosigns.train.thresholds import FALSE_BOX_BUDGET, NMS_CHOICES, PART_BONUS_CHOICES, SHRINK_BOXES
 
 
 def _args(files: dict[str, Path], out: Path) -> list[str]:
@@ -95,6 +95,10 @@ def test_cli_train_finetune_bad_inputs_give_one_line(tmp_path: Path) -> None:
     assert result.exit_code == 2 and "--part-bonus" in result.output
     with pytest.raises(ValueError, match="part_bonus must be one of off, on, auto"):
         FinetuneRecipe(part_bonus="maybe")
+    # the CLI spells the choices out (it does not import training): they are the library's
+    command = cli.commands["train"].commands["finetune"]
+    option = next(p for p in command.params if p.name == "part_bonus")
+    assert set(option.type.choices) == set(PART_BONUS_CHOICES)
     assert not (tmp_path / "m3").exists()  # nothing half-written
     result = CliRunner().invoke(cli, ["train", "finetune", "--boxes", str(files["boxes.csv"]), "-o", "x"])
     assert result.exit_code == 2 and "--validation" in result.output
