@@ -103,14 +103,20 @@ def build(
     windows = ExampleSet.concat([rendered, real, frames])
     log.info("windows: %s (%.0f s)", windows.counts(), time.time() - started)
     joint = gtsrb_canvases(SHARED.gtsrb, args.gtsrb_joint, dm.SEED, feature_info.class_ids)
-    mining = dm.real_sign_frames(SHARED, train_numbers[:: max(1, len(train_numbers) // args.mine_frames)])
-    mining = mining[: args.mine_frames]
+    step = max(1, len(train_numbers) // max(1, args.mine_frames))
+    mining = dm.real_sign_frames(SHARED, train_numbers[::step])[: args.mine_frames]
+    native_n = len(mining)
+    if args.mine_full_hd:  # other training frames, upscaled as a phone's frames are (halfway between)
+        others = [n for n in train_numbers[step // 2 :: step] if n not in train_numbers[::step]]
+        mining += dm.resized_frames(dm.real_sign_frames(SHARED, others[: args.mine_full_hd]), FULL_HD)
     data_line = (
         f"../shared: {args.per_class} rendered images per class on {len(train_bg)} GTSDB training frames "
         f"(data/signs/DE-png and geosigns.simulate.drawings), {args.gtsrb_267} GTSRB-17 crops as DE:267, "
         f"{args.gtsrb_other} GTSRB crops per other class as other, {args.frame_windows} windows per "
         f"training frame, {len(joint.class_ids)} GTSRB crops for the 43-class head; hard negatives mined on "
-        f"{len(mining)} whole training frames; {validation_line(validation)}"
+        f"{native_n} whole training frames"
+        + (f" and {len(mining) - native_n} more at full HD" if len(mining) > native_n else "")
+        + f"; {validation_line(validation)}"
     )
     record = {"summary": data_line, "counts": windows.counts()}
     data = FinetuneData(windows, validation, mining, joint, record)
@@ -215,6 +221,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--gtsrb-joint", type=int, default=20000, help="GTSRB crops for the 43-class head")
     parser.add_argument("--epochs", type=int, default=6)
     parser.add_argument("--mine-frames", type=int, default=40, help="whole training frames to mine on")
+    parser.add_argument(
+        "--mine-full-hd",
+        type=int,
+        default=0,
+        help="other whole training frames, resized to full HD, to mine on as well",
+    )
     parser.add_argument("--mine-limit", type=int, default=4000)
     parser.add_argument("--mine-epochs", type=int, default=2)
     parser.add_argument("--val-scenes", type=int, default=40)

@@ -32,6 +32,7 @@ import pandas as pd
 
 from geosigns.catalogue import Catalogue
 from geosigns.config import DetectConfig
+from geosigns.detect import boxes as bx
 from geosigns.detect.model import BACKGROUND, OTHER, ScaleConfig
 from geosigns.evaluate.detection import truth_boxes
 from geosigns.evaluate.labelled import LabelledImage
@@ -269,6 +270,21 @@ def real_sign_frames(shared: SharedData, numbers: Sequence[int]) -> list[Labelle
         )
         for n in numbers
     ]
+
+
+def resized_frames(frames: Sequence[LabelledImage], size_px: tuple[int, int]) -> list[LabelledImage]:
+    """``frames`` resized to ``size_px`` (w, h), their boxes scaled along: a phone's full-HD frame shows
+    the same street larger than GTSDB's 1360×800, so its textures reach other pyramid scales (the false
+    boxes on full-HD frames are not those on the native ones)."""
+    out = []
+    for im in frames:
+        rgb = im.rgb()
+        sx, sy = size_px[0] / rgb.shape[1], size_px[1] / rgb.shape[0]
+        xyxy = np.asarray(im.truth.xyxy, dtype=np.float64).reshape(-1, 4) * [sx, sy, sx, sy]
+        truth = bx.Boxes(xyxy, im.truth.scores, im.truth.labels)
+        pixels = cv2.resize(rgb, size_px, interpolation=cv2.INTER_LINEAR)
+        out.append(LabelledImage(f"{im.name}@{size_px[0]}x{size_px[1]}", truth, pixels=pixels))
+    return out
 
 
 def tour_frames(tour: Path, step: int = 1) -> list[LabelledImage]:
