@@ -200,7 +200,7 @@ class LocalizeConfig(_Validated):
     """Single-view projection and fusion (paper IV). Owned by geosigns/localize.
 
     GPS accuracies are read as the radius holding the true position 68 % of the time (Android's
-    convention), i.e. 1.515 × the per-axis standard deviation.
+    convention), i.e. 1.51 × the per-axis standard deviation.
     """
 
     table: ClassVar[str] = "localize"
