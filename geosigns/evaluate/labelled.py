@@ -198,10 +198,14 @@ Sets = dict[str, tuple[list[LabelledImage], DetectConfig]]
 
 def score_sets(model: DetectorModel, sets: Sets) -> dict[str, Any]:
     """Scores of one model on every evaluation set at its own t_c: mAP over all candidates, precision /
-    recall of its classes, false boxes of any class (also of classes without truth there), seconds."""
+    recall of its classes, false boxes of any class (also of classes without truth there), seconds. An
+    empty set is left out."""
     codes = list(model.sign_columns.values())
     out: dict[str, Any] = {}
     for name, (images, cfg) in sets.items():
+        if not images:
+            log.info("%s: no images, not scored", name)
+            continue
         started = time.perf_counter()
         found = detect_labelled(model, images, cfg)
         seconds = time.perf_counter() - started
