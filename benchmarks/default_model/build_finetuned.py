@@ -11,7 +11,8 @@ together from
 * windows of whole GTSDB training frames: their real signs as ``other`` and plain background;
 * a quarter of every batch GTSRB crops through CNN^F's own 43-class head (it stays a GTSRB classifier);
 
-then hard negatives are mined with the model on whole GTSDB training frames and the model trained further;
+then hard negatives are mined with the model on whole GTSDB training frames, at their size and (others)
+resized to full HD as a phone's frames are, and the model trained further;
 the box rules (global NMS overlap, parts bonus, parts suppression) by validation mAP and t_c per class
 by best F1 on validation frames from two renderers: scenes rendered on GTSDB 400-499 and a simulated
 tour (seed 404), plus the GTSDB frames 400-499 at full HD that show no catalogue sign (12 without any
@@ -213,19 +214,20 @@ def retune(
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "geosigns-finetuned")
-    parser.add_argument("--per-class", type=int, default=500, help="rendered training images per class")
+    parser.add_argument("--per-class", type=int, default=800, help="rendered training images per class")
     parser.add_argument("--train-frames", type=int, default=None, help="limit the GTSDB training frames")
     parser.add_argument("--frame-windows", type=int, default=60, help="background windows per frame")
     parser.add_argument("--gtsrb-267", type=int, default=1500, help="real GTSRB-17 windows (DE:267)")
     parser.add_argument("--gtsrb-other", type=int, default=60, help="real GTSRB windows per other class")
     parser.add_argument("--gtsrb-joint", type=int, default=20000, help="GTSRB crops for the 43-class head")
-    parser.add_argument("--epochs", type=int, default=6)
+    parser.add_argument("--epochs", type=int, default=8)
     parser.add_argument("--mine-frames", type=int, default=40, help="whole training frames to mine on")
     parser.add_argument(
         "--mine-full-hd",
         type=int,
-        default=0,
-        help="other whole training frames, resized to full HD, to mine on as well",
+        default=40,
+        help="other whole training frames, resized to full HD, to mine on as well (a phone frame's false "
+        "boxes are not those of GTSDB's 1360x800)",
     )
     parser.add_argument("--mine-limit", type=int, default=4000)
     parser.add_argument("--mine-epochs", type=int, default=2)
