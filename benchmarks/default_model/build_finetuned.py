@@ -105,10 +105,12 @@ def build(
     log.info("windows: %s (%.0f s)", windows.counts(), time.time() - started)
     joint = gtsrb_canvases(SHARED.gtsrb, args.gtsrb_joint, dm.SEED, feature_info.class_ids)
     step = max(1, len(train_numbers) // max(1, args.mine_frames))
-    mining = dm.real_sign_frames(SHARED, train_numbers[::step])[: args.mine_frames]
+    native = train_numbers[::step][: args.mine_frames]
+    mining = dm.real_sign_frames(SHARED, native)
     native_n = len(mining)
     if args.mine_full_hd:  # other training frames, upscaled as a phone's frames are (halfway between)
-        others = [n for n in train_numbers[step // 2 :: step] if n not in train_numbers[::step]]
+        taken = set(native)
+        others = [n for n in train_numbers[step // 2 :: step] if n not in taken]
         mining += dm.resized_frames(dm.real_sign_frames(SHARED, others[: args.mine_full_hd]), FULL_HD)
     data_line = (
         f"../shared: {args.per_class} rendered images per class on {len(train_bg)} GTSDB training frames "

@@ -431,15 +431,9 @@ def sign_free_frames(
     cyclist signs, and a box of a catalogue class on one of them is as false as one on a wall."""
     gt = synth.read_gtsdb_boxes(shared.gtsdb / "gt.txt")
     with_267 = shared.frames_with_267()
-    out = []
-    for n in numbers:
-        if n in with_267 or (gt.get(n) and not other_signs):
-            continue
-        path = shared.gtsdb / f"{n:05d}.jpg"
-        if size_px is None:
-            out.append(LabelledImage(f"gtsdb/{n:05d}", truth_boxes([]), path=path))
-        else:
-            rgb = cv2.resize(read_image(path), size_px, interpolation=cv2.INTER_LINEAR)
-            name = f"gtsdb/{n:05d}@{size_px[0]}x{size_px[1]}"
-            out.append(LabelledImage(name, truth_boxes([]), pixels=rgb))
-    return out
+    out = [
+        LabelledImage(f"gtsdb/{n:05d}", truth_boxes([]), path=shared.gtsdb / f"{n:05d}.jpg")
+        for n in numbers
+        if n not in with_267 and (other_signs or not gt.get(n))
+    ]
+    return out if size_px is None else resized_frames(out, size_px)
