@@ -199,8 +199,9 @@ PROJECTIONS = ("pinhole", "paper")  # geosigns.localize.project.PROJECTIONS
 class LocalizeConfig(_Validated):
     """Single-view projection and fusion (paper IV). Owned by geosigns/localize.
 
-    GPS accuracies are read as the radius holding the true position 68 % of the time (Android's
-    convention), i.e. 1.51 × the per-axis standard deviation.
+    GPS accuracies are the radius holding the true position 68 % of the time (Android's convention),
+    i.e. 1.51 × the per-axis standard deviation; ingest converts other conventions (tour.toml ``[gps]
+    accuracy_kind``).
     """
 
     table: ClassVar[str] = "localize"

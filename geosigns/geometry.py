@@ -6,6 +6,7 @@
   de-duplication distances);
 * the pinhole's focal length ↔ horizontal angle of view;
 * the difference of two compass angles;
+* radii of a circular 2-D Gaussian position error (what a GPS accuracy figure means);
 * epoch seconds as ISO 8601 UTC text.
 
 pyproj and pandas are imported where they are needed, so that importing this module stays cheap.
@@ -95,6 +96,25 @@ def angle_of_view_deg(focal_length: float, width: float) -> float:
 def angle_diff_deg(a: ArrayLike, b: ArrayLike) -> np.ndarray:
     """Absolute difference of two compass angles, 0–180° (NaN where either is NaN)."""
     return np.abs((np.asarray(a) - np.asarray(b) + 180.0) % 360.0 - 180.0)
+
+
+# --- GPS error radii -----------------------------------------------------------------------------
+
+
+def radius_per_sigma(fraction: float) -> float:
+    """The radius holding ``fraction`` of a circular 2-D Gaussian error, in per-axis σ (Rayleigh)."""
+    return math.sqrt(-2.0 * math.log(1.0 - fraction))
+
+
+RADIUS_68_PER_SIGMA = radius_per_sigma(0.68)  # 1.51: Android's accuracy, geosigns' gps_accuracy_m
+ACCURACY_KINDS: dict[str, float] = {
+    "radius68": 1.0,  # the radius holding 68 %: Android Location.getAccuracy(), SimRa
+    "sigma": RADIUS_68_PER_SIGMA,  # 1 σ per axis: many simulators, some receivers
+    "cep": RADIUS_68_PER_SIGMA / radius_per_sigma(0.5),  # circular error probable (50 %): 1.28
+    "drms": RADIUS_68_PER_SIGMA / math.sqrt(2.0),  # root-mean-square radius: 1.07
+    "radius95": RADIUS_68_PER_SIGMA / radius_per_sigma(0.95),  # 95 % radius: 0.62
+}
+"""What a source's accuracy figure may state, as the factor that makes it the 68 % radius."""
 
 
 # --- time ----------------------------------------------------------------------------------------

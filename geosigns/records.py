@@ -38,7 +38,8 @@ class Tour:
     """A recorded ride after ingest: per-frame table, raw sensor series, camera, problems found.
 
     ``frames``: DataFrame with FRAME_COLUMNS (one row per readable frame, sorted by time).
-    ``gps``: DataFrame time_s, lat, lon, altitude_m, speed_mps, bearing_deg, accuracy_m (NaN where unknown).
+    ``gps``: DataFrame time_s, lat, lon, altitude_m, speed_mps, bearing_deg, accuracy_m (NaN where unknown;
+    the radius holding 68 %, converted from the source's ``accuracy_kind``).
     ``accelerometer`` / ``gyroscope`` / ``magnetometer``: DataFrames time_s, x, y, z, or None.
     ``problems``: human-readable notes on what was skipped or repaired (reported, never silent).
     """
@@ -51,4 +52,5 @@ class Tour:
     gyroscope: pd.DataFrame | None = None
     magnetometer: pd.DataFrame | None = None
     source: str = "canonical"
+    accuracy_kind: str = "radius68"  # what the source's accuracy figure stated (geometry.ACCURACY_KINDS)
     problems: tuple[str, ...] = ()

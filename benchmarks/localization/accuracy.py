@@ -4,16 +4,19 @@ Tours are simulated (true boxes, no images) on a synthetic route and along the r
 ../shared/data/rides/simra (read-only shared data; without it only synthetic routes are used) and
 their ``gps.csv`` is then re-noised from the true track with error models the simulator does not
 make: correlation times of 5–300 s, a slow random-walk drift, phones that under- or over-report
-their accuracy (reported = ratio × the true 68 % radius), outlier bursts of several seconds, and
-heavier-tailed (Student-t) errors. Every condition's tours are projected and fused with the default
-LocalizeConfig at ``accuracy_scale = 1``; per true main sign the nearest fused sign of its class
-within 15 m gives the error and the raw radius. The largest scale that keeps the pooled mix at most
-75 % is the calibration; the table shows what each condition holds at the shipped scale. A single ride
-cannot tell its GPS offset from the sign's position, so a phone that misreports its accuracy gets radii
-off by its ratio; each route is therefore also re-noised ``--rides`` times and the rides fused, with
-and without the repeat-pass check that measures the real accuracy from the passes of each sign. The
-rides share their true boxes, so their measurement errors are the same in every ride: the difference
-of two passes cannot show them (the hardest case for the check, which scales only the GPS part).
+their accuracy (reported = ratio × the true 68 % radius), outlier bursts of several seconds,
+heavier-tailed (Student-t) errors, and loggers that write another figure than the 68 % radius (1 σ
+per axis, a CEP) with and without tour.toml ``[gps] accuracy_kind`` saying so. Every condition's
+tours are projected and fused with the default LocalizeConfig at ``accuracy_scale = 1``; per true
+main sign the nearest fused sign of its class within 15 m gives the error and the raw radius. The
+largest scale that keeps the pooled mix at most 75 % is the calibration (a logger left undeclared is a
+setting to fix, not a phone to calibrate for: those conditions are shown, not pooled); the table
+shows what each condition holds at the shipped scale. A single ride cannot tell its GPS offset from
+the sign's position, so a phone that misreports its accuracy gets radii off by its ratio; each route
+is therefore also re-noised ``--rides`` times and the rides fused, with and without the repeat-pass
+check that measures the real accuracy from the passes of each sign. The rides share their true
+boxes, so their measurement errors are the same in every ride: the difference of two passes cannot
+show them (the hardest case for the check, which scales only the GPS part).
 
     python benchmarks/localization/accuracy.py [--seeds 3] [--frames 400] [--rides 3] [--workers 2]
         [--out benchmarks/localization]
@@ -42,7 +45,7 @@ import pandas as pd
 from geosigns.catalogue import load_catalogue
 from geosigns.config import LocalizeConfig
 from geosigns.errors import GeosignsError
-from geosigns.geometry import LocalFrame
+from geosigns.geometry import ACCURACY_KINDS, LocalFrame
 from geosigns.ingest import load_tour
 from geosigns.localize import fuse, fusion_counts, project_tour
 from geosigns.localize.project import geodesic_distance_m
@@ -61,7 +64,8 @@ MATCH_M = 15.0
 class Noise:
     """A GPS error model: Gauss–Markov per axis (``sigma_m`` horizontal RMS, correlation ``tau_s``),
     plus a random-walk drift, Student-t innovations, outlier bursts, and the reported accuracy as
-    ``report_ratio`` × the true 68 % radius (jittered ±20 %)."""
+    ``report_ratio`` × the true 68 % radius (jittered ±20 %), written as the ``logger_kind`` figure
+    (geometry.ACCURACY_KINDS) and ``declared`` in tour.toml or not."""
 
     name: str
     sigma_m: float = 3.0
@@ -72,6 +76,13 @@ class Noise:
     burst_s: float = 5.0
     burst_m: float = 15.0
     report_ratio: float = 1.0
+    logger_kind: str = "radius68"
+    declared: bool = True
+
+    @property
+    def in_mix(self) -> bool:
+        """Pooled for the calibration: every phone, but not a logger left mis-declared."""
+        return self.declared or self.logger_kind == "radius68"
 
 
 CONDITIONS = (
@@ -88,11 +99,14 @@ CONDITIONS = (
     Noise("poor GPS (5 m, τ 60 s)", sigma_m=5.0, tau_s=60.0),
     Noise("good GPS (1.5 m, τ 60 s)", sigma_m=1.5, tau_s=60.0),
     Noise("urban mix", sigma_m=4.0, tau_s=90.0, drift_mps=0.1, burst_rate=0.005, report_ratio=0.8),
+    Noise("logger writes 1 σ per axis, undeclared", logger_kind="sigma", declared=False),
+    Noise("logger writes CEP, undeclared", logger_kind="cep", declared=False),
+    Noise("logger writes 1 σ per axis, accuracy_kind = sigma", logger_kind="sigma"),
 )
 
 
 def gps_error(noise: Noise, t_s: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 2) east/north error in metres and the reported accuracy (68 % radius) per fix."""
+    """(N, 2) east/north error in metres and the reported accuracy per fix (the logger's figure)."""
     n = len(t_s)
     sigma_axis = noise.sigma_m / np.sqrt(2.0)
     err = np.zeros((n, 2))
@@ -118,7 +132,7 @@ def gps_error(noise: Noise, t_s: np.ndarray, rng: np.random.Generator) -> tuple[
             err[span] += noise.burst_m * np.array([np.sin(angle), np.cos(angle)])
     radius_68 = 1.51 * sigma_axis  # what an honest phone would report for this model
     accuracy = np.maximum(1.0, noise.report_ratio * radius_68 * np.exp(rng.normal(0.0, 0.2, n)))
-    return err, accuracy
+    return err, accuracy / ACCURACY_KINDS[noise.logger_kind]
 
 
 def _epoch_s(times: pd.Series) -> np.ndarray:
@@ -139,6 +153,9 @@ def renoise(src: Path, dest: Path, noise: Noise, seed: int) -> None:
     lon, lat = frame.to_lonlat(e + err[:, 0], n + err[:, 1])
     gps["lat"], gps["lon"], gps["accuracy_m"] = np.round(lat, 8), np.round(lon, 8), np.round(accuracy, 1)
     gps.to_csv(dest / "gps.csv", index=False)
+    if noise.declared and noise.logger_kind != "radius68":
+        toml = dest / "tour.toml"
+        toml.write_text(toml.read_text() + f'\n[gps]\naccuracy_kind = "{noise.logger_kind}"\n')
 
 
 def score_tour(tour_dirs: list[Path], cfg: LocalizeConfig) -> tuple[pd.DataFrame, dict[str, Any]]:
@@ -287,13 +304,16 @@ def main() -> int:
         per_condition, several, factors, n_routes = simulate_and_score(
             args.seeds, args.frames, raw_cfg, args.rides, args.workers
         )
-    pooled = pd.concat(per_condition.values(), ignore_index=True)
+    unpooled = {c.name for c in CONDITIONS if not c.in_mix}
+    mix = {n: p for n, p in per_condition.items() if n not in unpooled}
+    pooled = pd.concat(mix.values(), ignore_index=True)
     calibrated = choose_scale(pooled)
     rows = []
     for name, per_sign in per_condition.items():
         rows.append(
             {
                 "condition": name,
+                "in_mix": name in mix,
                 "signs": len(per_sign),
                 "median_error_m": round(float(per_sign["error_m"].median()), 2),
                 "median_accuracy_m_raw": round(float(per_sign["accuracy_m"].median()), 2),
@@ -314,14 +334,17 @@ def main() -> int:
         "pooled_held_at_shipped_scale": round(coverage(pooled, shipped.accuracy_scale), 3),
         "pooled_held_at_calibrated_scale": round(coverage(pooled, calibrated), 3),
         "conditions_inside_60_75_at_shipped_scale": sum(
-            0.60 <= coverage(p, shipped.accuracy_scale) <= 0.75 for p in per_condition.values()
+            0.60 <= coverage(p, shipped.accuracy_scale) <= 0.75 for p in mix.values()
         ),
         "conditions_inside_60_75_at_calibrated_scale": sum(
-            0.60 <= coverage(p, calibrated) <= 0.75 for p in per_condition.values()
+            0.60 <= coverage(p, calibrated) <= 0.75 for p in mix.values()
         ),
+        "conditions_in_mix": len(mix),
         **{
             f"conditions_inside_60_75_rides_{kind}": sum(
-                0.60 <= r[f"rides_held_{kind}"] <= 0.75 for r in rows if f"rides_held_{kind}" in r
+                0.60 <= r[f"rides_held_{kind}"] <= 0.75
+                for r in rows
+                if f"rides_held_{kind}" in r and r["in_mix"]
             )
             for kind in ("reported", "measured")
         },
@@ -363,7 +386,8 @@ def markdown(r: dict[str, Any]) -> str:
         "",
         f"Calibrated `accuracy_scale` (the largest with the pooled mix at most 75 %): "
         f"**{r['calibrated_accuracy_scale']}** — {r['conditions_inside_60_75_at_calibrated_scale']} of "
-        f"{len(r['conditions'])} conditions inside, pooled {r['pooled_held_at_calibrated_scale']:.0%}. "
+        f"{r['conditions_in_mix']} conditions of the mix inside, "
+        f"pooled {r['pooled_held_at_calibrated_scale']:.0%}. "
         f"Shipped scale {r['shipped_accuracy_scale']}: "
         f"{r['conditions_inside_60_75_at_shipped_scale']} inside, "
         f"pooled {r['pooled_held_at_shipped_scale']:.0%}. Per-sign data: accuracy_per_sign.csv.",
@@ -371,17 +395,23 @@ def markdown(r: dict[str, Any]) -> str:
         f"{r['rides_fused']} rides of each route fused (each re-noised by the condition; a user fusing"
         " several rides of a commute): with the reported accuracy, and with what the repeat passes measured"
         f" (`fuse.repeat_pass_check`): {r.get('conditions_inside_60_75_rides_reported', 0)} and "
-        f"**{r.get('conditions_inside_60_75_rides_measured', 0)}** of {len(r['conditions'])} conditions"
+        f"**{r.get('conditions_inside_60_75_rides_measured', 0)}** of {r['conditions_in_mix']} conditions"
         " inside."
         " Factors: what the check applied per route (1: too few independent pairs, not applied).",
+        "",
+        "Conditions marked *not pooled* are loggers whose figure is not a 68 % radius and whose tour.toml"
+        " does not say so (`[gps] accuracy_kind`): shown for what such a setting costs, left out of the"
+        " calibration and the counts.",
         "",
         "| condition | signs | median error [m] | median raw radius [m] | held, scale 1 | held, shipped "
         "| held, calibrated | rides fused: held, reported | held, measured | factors |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in r["conditions"]:
+        pooled = "" if c.get("in_mix", True) else " (*not pooled*)"
         lines.append(
-            f"| {c['condition']} | {c['signs']} | {c['median_error_m']} | {c['median_accuracy_m_raw']} | "
+            f"| {c['condition']}{pooled} | {c['signs']} | {c['median_error_m']} | "
+            f"{c['median_accuracy_m_raw']} | "
             f"{c['held_at_scale_1']:.0%} | {c['held_at_shipped_scale']:.0%} | "
             f"{c['held_at_calibrated_scale']:.0%} | {c.get('rides_held_reported', float('nan')):.0%} | "
             f"{c.get('rides_held_measured', float('nan')):.0%} | "

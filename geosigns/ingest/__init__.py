@@ -16,6 +16,7 @@ import pandas as pd
 
 from geosigns.config import Config
 from geosigns.errors import TourFormatError
+from geosigns.geometry import ACCURACY_KINDS
 from geosigns.ingest.camera import resolve_camera
 from geosigns.ingest.canonical import read_gps_csv, read_sensor_csvs, read_tour_toml
 from geosigns.ingest.frames import FrameSet, place_frames, read_frames
@@ -44,6 +45,8 @@ def load_tour(tour_dir: Path) -> Tour:
     problems += more
     if gps_raw is None:
         gps_raw = _gps_from_exif(frameset)
+    accuracy_kind = str(settings.get("gps", {}).get("accuracy_kind", "radius68"))
+    gps_raw = _as_radius68(gps_raw, accuracy_kind, source)
     gps, more = clean_gps(gps_raw, source_name)
     problems += more
     cleaned: dict[str, pd.DataFrame | None] = {}
@@ -71,8 +74,25 @@ def load_tour(tour_dir: Path) -> Tour:
         gyroscope=cleaned.get("gyroscope"),
         magnetometer=cleaned.get("magnetometer"),
         source=source,
+        accuracy_kind=accuracy_kind,
         problems=tuple(problems),
     )
+
+
+def _as_radius68(gps: pd.DataFrame, accuracy_kind: str, source: str) -> pd.DataFrame:
+    """The accuracy column as the radius holding 68 % (``[gps] accuracy_kind`` says what it was).
+
+    Every later stage reads accuracies so: fusion's GPS weights, grouping gate and radii. A GPX
+    track's accuracy is geosigns' own estimate from its HDOP (already a 68 % radius), so a kind there
+    is a mistake, not a convention."""
+    if accuracy_kind == "radius68" or "accuracy_m" not in gps:
+        return gps
+    if source == "gpx":
+        raise TourFormatError(
+            f"tour.toml: [gps] accuracy_kind = {accuracy_kind!r} does not apply to a GPX track (its "
+            "accuracy is estimated from HDOP as a 68 % radius); remove the key"
+        )
+    return gps.assign(accuracy_m=gps["accuracy_m"] * ACCURACY_KINDS[accuracy_kind])
 
 
 def _one_frame_size(frameset: FrameSet) -> tuple[FrameSet, list[str]]:

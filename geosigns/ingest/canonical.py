@@ -11,6 +11,7 @@ import pandas as pd
 
 from geosigns.config import Config
 from geosigns.errors import TourFormatError
+from geosigns.geometry import ACCURACY_KINDS
 from geosigns.ingest.tables import numeric, read_csv_table
 from geosigns.ingest.timeparse import parse_times
 
@@ -20,9 +21,10 @@ SENSOR_FILES = {
     "gyroscope": "gyroscope.csv",
     "magnetometer": "magnetometer.csv",
 }
-TOUR_TABLES = {"camera", "time", "mount"}  # plus the stage tables of geosigns.config.Config
+TOUR_TABLES = {"camera", "time", "mount", "gps"}  # plus the stage tables of geosigns.config.Config
 TIME_KEYS = {"camera_offset_s"}
 MOUNT_KEYS = {"heading_offset_deg"}
+GPS_KEYS = {"accuracy_kind"}
 
 
 def read_tour_toml(tour_dir: Path) -> dict[str, Any]:
@@ -49,6 +51,14 @@ def read_tour_toml(tour_dir: Path) -> dict[str, Any]:
                 raise TourFormatError(f"tour.toml: [{name}] {key} must be a number, got {value!r}")
     if not isinstance(data.get("camera", {}), dict):
         raise TourFormatError("tour.toml: [camera] must be a table of key = value")
+    gps = data.get("gps", {})
+    if not isinstance(gps, dict) or set(gps) - GPS_KEYS:
+        raise TourFormatError(f"tour.toml: [gps] may only hold {', '.join(sorted(GPS_KEYS))}")
+    if "accuracy_kind" in gps and gps["accuracy_kind"] not in ACCURACY_KINDS:
+        raise TourFormatError(
+            f"tour.toml: [gps] accuracy_kind = {gps['accuracy_kind']!r}: expected one of "
+            f"{', '.join(repr(k) for k in ACCURACY_KINDS)} (what the GPS source's accuracy figure states)"
+        )
     return data
 
 

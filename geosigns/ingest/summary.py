@@ -45,6 +45,7 @@ def summarize_tour(tour: Tour) -> dict[str, Any]:
         "gps_accuracy_m": (
             {
                 "fixes_with_accuracy": len(accuracy),
+                "read_as": tour.accuracy_kind,
                 **{
                     name: round(float(np.percentile(accuracy, q)), 2)
                     for name, q in (("min", 0), ("p50", 50), ("p90", 90), ("max", 100))
@@ -71,6 +72,7 @@ def format_summary(summary: dict[str, Any]) -> str:
     accuracy = (
         f"min {acc['min']:g}, median {acc['p50']:g}, p90 {acc['p90']:g}, max {acc['max']:g} m "
         f"({acc['fixes_with_accuracy']} of {summary['gps_fixes']} fixes)"
+        + ("" if acc["read_as"] == "radius68" else f", 68 % radius from the source's {acc['read_as']}")
         if acc
         else "not reported"
     )

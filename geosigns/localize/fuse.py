@@ -44,12 +44,11 @@ from shapely.geometry import Point
 
 from geosigns.catalogue import Catalogue, join_codes
 from geosigns.config import LocalizeConfig
-from geosigns.geometry import angle_diff_deg, iso_utc_ms, local_transformer
+from geosigns.geometry import RADIUS_68_PER_SIGMA, angle_diff_deg, iso_utc_ms, local_transformer
 from geosigns.records import CRS
 
 log = logging.getLogger(__name__)
 
-RADIUS_68_PER_SIGMA = float(np.sqrt(-2.0 * np.log(1.0 - 0.68)))  # 2-D Gaussian: P(r < 1.51 σ) = 68 %
 CHI2_2_CAP = float(-2.0 * np.log(1e-3))  # χ²(2)'s 99.9th percentile: a wrong merge counts no more
 CHI2_2_CAPPED_MEAN = 2.0 * (1.0 - 1e-3)  # E[min(χ²(2), CHI2_2_CAP)]
 CHECK_ROUNDS = 3

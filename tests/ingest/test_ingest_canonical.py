@@ -7,6 +7,7 @@ from tour_folders import LAT0, T0_S, east_lon, write_gps, write_tour
 
 from geosigns.errors import TourFormatError
 from geosigns.ingest import load_tour, load_tour_config
+from geosigns.ingest.summary import format_summary, summarize_tour
 from geosigns.records import FRAME_COLUMNS
 
 
@@ -208,12 +209,25 @@ def test_sensor_csv_problems_are_reported_not_fatal(tmp_path: Path) -> None:
         ("[camera]\nfocal_length_mm = 4\n", "needs both focal_length_mm and sensor_width_mm"),
         ('[time]\ncamera_offset_s = "1h"\n', "camera_offset_s must be a number"),
         ("[mount]\nheading_offset = 3\n", r"\[mount\] may only hold heading_offset_deg"),
+        ("[gps]\naccuracy = 'cep'\n", r"\[gps\] may only hold accuracy_kind"),
+        ("[gps]\naccuracy_kind = 'CEP50'\n", r"accuracy_kind = 'CEP50': expected one of 'radius68', 'sigma'"),
     ],
 )
 def test_bad_tour_toml_is_a_clear_error(tmp_path: Path, toml: str, message: str) -> None:
     write_tour(tmp_path, toml=toml)
     with pytest.raises(TourFormatError, match=message):
         load_tour(tmp_path)
+
+
+@pytest.mark.parametrize(("kind", "factor"), [("sigma", 1.5096), ("cep", 1.2822), ("drms", 1.0674)])
+def test_accuracy_kind_gives_the_68_percent_radius(tmp_path: Path, kind: str, factor: float) -> None:
+    tour = load_tour(write_tour(tmp_path, toml=f"[gps]\naccuracy_kind = '{kind}'\n"))
+    assert tour.accuracy_kind == kind
+    np.testing.assert_allclose(tour.gps["accuracy_m"], 4.0 * factor, rtol=1e-4)
+    np.testing.assert_allclose(tour.frames["gps_accuracy_m"], 4.0 * factor, rtol=1e-4)
+    summary = summarize_tour(tour)
+    assert summary["gps_accuracy_m"]["read_as"] == kind
+    assert f"68 % radius from the source's {kind}" in format_summary(summary)
 
 
 def test_tour_toml_stage_tables_overlay_the_config(tmp_path: Path) -> None:

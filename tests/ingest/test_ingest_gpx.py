@@ -41,6 +41,13 @@ def test_gpx_track_is_the_gps_source(tmp_path: Path) -> None:
     np.testing.assert_allclose(tour.frames["heading_deg"], 90.0, atol=1.0)
 
 
+def test_accuracy_kind_is_refused_for_a_gpx_track(tmp_path: Path) -> None:
+    gpx_tour(tmp_path, track_points())
+    (tmp_path / "tour.toml").write_text("[gps]\naccuracy_kind = 'sigma'\n")
+    with pytest.raises(TourFormatError, match=r"does not apply to a GPX track .*; remove the key"):
+        load_tour(tmp_path)
+
+
 def test_gpx_without_points_is_fatal(tmp_path: Path) -> None:
     gpx_tour(tmp_path, "")
     with pytest.raises(TourFormatError, match="has no track or route points"):
