@@ -7,26 +7,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
-from scipy.signal import lfilter
 
-from geosigns.simulate.trajectory import Trajectory
+from geosigns.simulate.trajectory import Trajectory, gauss_markov
 
 if TYPE_CHECKING:
     from geosigns.simulate.writer import SimulationConfig
 
 GRAVITY_MPS2 = 9.81
 EARTH_FIELD_UT = (18.5, 46.0)  # horizontal (to magnetic north), vertical (down) in Berlin
-
-
-def gauss_markov(
-    rng: np.random.Generator, n: int, dt_s: float, sigma: float, tau_s: float, scale: np.ndarray | None = None
-) -> np.ndarray:
-    """First-order Gauss–Markov series with stationary standard deviation ``sigma`` (times ``scale``)."""
-    phi = np.exp(-dt_s / tau_s)
-    w = rng.normal(0.0, 1.0, n) * (np.ones(n) if scale is None else scale)
-    drive = sigma * np.sqrt(1.0 - phi**2) * w
-    drive[0] = sigma * w[0]  # start in the stationary distribution
-    return np.asarray(lfilter([1.0], [1.0, -phi], drive))
 
 
 def simulate_gps(

@@ -84,11 +84,15 @@ class Trajectory:
         return np.interp(distance_m, self.distance_samples_m, self.time_s)
 
 
-def _ou(rng: np.random.Generator, n: int, dt_s: float, sigma: float, tau_s: float) -> np.ndarray:
-    """A stationary first-order autoregressive (Ornstein–Uhlenbeck) series."""
+def gauss_markov(
+    rng: np.random.Generator, n: int, dt_s: float, sigma: float, tau_s: float, scale: np.ndarray | None = None
+) -> np.ndarray:
+    """First-order Gauss–Markov (Ornstein–Uhlenbeck) series with stationary standard deviation
+    ``sigma`` (times ``scale``), started in its stationary distribution."""
     phi = np.exp(-dt_s / tau_s)
-    drive = rng.normal(0.0, sigma * np.sqrt(1.0 - phi**2), n)
-    drive[0] = rng.normal(0.0, sigma)  # start in the stationary distribution
+    w = rng.normal(0.0, 1.0, n) * (np.ones(n) if scale is None else scale)
+    drive = sigma * np.sqrt(1.0 - phi**2) * w
+    drive[0] = sigma * w[0]
     return np.asarray(lfilter([1.0], [1.0, -phi], drive))
 
 
@@ -103,13 +107,13 @@ def synthetic_trajectory(
     """A smooth urban ride: wandering speed and course, right-angle turns, slow-downs at crossings."""
     n = round(duration_s / SAMPLE_DT_S) + 1
     t = np.arange(n) * SAMPLE_DT_S
-    speed = cruise_speed_mps + _ou(rng, n, SAMPLE_DT_S, 0.12 * cruise_speed_mps, 15.0)
+    speed = cruise_speed_mps + gauss_markov(rng, n, SAMPLE_DT_S, 0.12 * cruise_speed_mps, 15.0)
     for t_stop in np.arange(rng.uniform(0.4, 1.0) * stop_every_s, duration_s, stop_every_s):
         dip = np.exp(-0.5 * ((t - t_stop) / rng.uniform(2.0, 4.0)) ** 2)
         speed *= 1.0 - rng.uniform(0.6, 1.0) * dip
     speed = np.clip(gaussian_filter1d(speed, 1.0 / SAMPLE_DT_S), 0.0, None)
     distance = np.cumsum(speed) * SAMPLE_DT_S
-    turn_rate = _ou(rng, n, SAMPLE_DT_S, np.radians(2.0), 6.0)
+    turn_rate = gauss_markov(rng, n, SAMPLE_DT_S, np.radians(2.0), 6.0)
     for d_turn in np.arange(rng.uniform(0.5, 1.0) * turn_every_m, distance[-1], turn_every_m):
         i = int(np.searchsorted(distance, d_turn))
         width = round(4.0 / SAMPLE_DT_S)

@@ -7,17 +7,10 @@ import pytest
 
 from geosigns.geometry import LocalFrame
 from geosigns.simulate import SimulationConfig
-from geosigns.simulate.sensors import gauss_markov, simulate_gps, simulate_imu
+from geosigns.simulate.sensors import simulate_gps, simulate_imu
 from geosigns.simulate.trajectory import synthetic_trajectory
 
 ORIGIN = LocalFrame(52.5, 13.4)
-
-
-def test_gauss_markov_is_time_correlated_with_the_given_sigma() -> None:
-    series = gauss_markov(np.random.default_rng(1), 40_000, 1.0, 2.0, 30.0)
-    lag1 = np.corrcoef(series[:-1], series[1:])[0, 1]
-    assert lag1 == pytest.approx(np.exp(-1 / 30), abs=0.01)
-    assert series.std() == pytest.approx(2.0, rel=0.1)
 
 
 def test_gps_error_is_realistic() -> None:

@@ -1,4 +1,4 @@
-"""Rider trajectories from real rides."""
+"""Rider trajectories from real rides, and the Gauss–Markov series the simulator draws from."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from geosigns.simulate.trajectory import ride_trajectory
+from geosigns.simulate.trajectory import gauss_markov, ride_trajectory
 
 
 def _simra_file(path: Path, n_fixes: int = 40) -> Path:
@@ -51,3 +51,10 @@ def test_a_real_ride_gets_a_grey_frame_every_second_of_its_gps_span(tmp_path: Pa
     tour = load_tour(tmp_path / "tour")
     assert n == len(tour.frames) == 117  # 40 fixes 3 s apart: 117 s of GPS
     assert tour.source == "simra" and tour.accelerometer is not None
+
+
+def test_gauss_markov_is_time_correlated_with_the_given_sigma() -> None:
+    series = gauss_markov(np.random.default_rng(1), 40_000, 1.0, 2.0, 30.0)
+    lag1 = np.corrcoef(series[:-1], series[1:])[0, 1]
+    assert lag1 == pytest.approx(np.exp(-1 / 30), abs=0.01)
+    assert series.std() == pytest.approx(2.0, rel=0.1)
