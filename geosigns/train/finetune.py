@@ -284,9 +284,9 @@ def train_finetuned(
 
     first = finetune(feature_net, feature_info.class_ids, data.windows, classes, data.gtsrb, config)
     default_t = {c: recipe.default_threshold for c in catalogue.codes}
-    windows, mined_n, tuned = data.windows, 0, first
+    windows, mined_n, false_n, tuned = data.windows, 0, 0, first
     if data.mining:
-        mined = mine_hard_negatives(
+        mined, false_n = mine_hard_negatives(
             as_model(first, default_t), data.mining, recipe.mine_limit, canvas_px=recipe.canvas_px
         )
         mined_n = len(mined)
@@ -306,6 +306,7 @@ def train_finetuned(
         "data": data.record,
         "rounds": [first.record] + ([tuned.record] if tuned is not first else []),
         "mined": mined_n,
+        "mining_false_boxes": false_n,
         "mining_frames": len(data.mining),
         "validation_images": len(data.validation),
         "thresholds": thresholds.record(),

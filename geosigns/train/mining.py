@@ -46,9 +46,10 @@ def mine_hard_negatives(
     limit: int,
     cfg: DetectConfig | None = None,
     canvas_px: int = PATCH_PX,
-) -> ExampleSet:
+) -> tuple[ExampleSet, int]:
     """Up to ``limit`` false-positive windows of ``model`` on ``frames`` as background examples (cut as
-    ``canvas_px`` canvases, :func:`~geosigns.train.examples.crop_canvas`)."""
+    ``canvas_px`` canvases, :func:`~geosigns.train.examples.crop_canvas`), and how many false boxes
+    there were to choose from (what a model record keeps of the mining)."""
     cfg = DetectConfig() if cfg is None else cfg
     candidates: list[tuple[float, str, tuple[float, float, float, float]]] = []
     found = detect_variants(model, frames, cfg, [model.combine])[model.combine]
@@ -63,7 +64,7 @@ def mine_hard_negatives(
     chosen = candidates[: max(limit, 0)]
     if not chosen:
         log.info("mining: no false positives on %d frames", len(frames))
-        return ExampleSet.empty()
+        return ExampleSet.empty(), 0
     by_frame = {f.name: f for f in frames}
     patches: list[np.ndarray] = [np.zeros(0)] * len(chosen)
     for name in dict.fromkeys(n for _, n, _ in chosen):  # each frame read once; patches in score order
@@ -75,6 +76,7 @@ def mine_hard_negatives(
     log.info(
         "mining: %d hard negatives of %d false boxes on %d frames", len(chosen), len(candidates), len(frames)
     )
-    return ExampleSet(
+    mined = ExampleSet(
         np.stack(patches), np.array([BACKGROUND] * len(patches), object), np.array(sources, object)
     )
+    return mined, len(candidates)

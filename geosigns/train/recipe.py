@@ -136,8 +136,10 @@ def train_recipe(
     model = fit(x, y)
     mining: list[dict[str, int]] = []
     for round_ in range(config.mine_rounds if data.mining else 0):
-        mined = mine_hard_negatives(model, data.mining, config.mine_per_round, config.detect)
-        mining.append({"round": round_ + 1, "frames": len(data.mining), "added": len(mined)})
+        mined, n_false = mine_hard_negatives(model, data.mining, config.mine_per_round, config.detect)
+        mining.append(
+            {"round": round_ + 1, "frames": len(data.mining), "false_boxes": n_false, "added": len(mined)}
+        )
         if not len(mined):
             break
         x = np.concatenate([x, patch_features(feature_net, mined.patches, train_config.colour_cells)])

@@ -49,6 +49,7 @@ def test_cli_train_finetune_writes_a_head_model_with_its_recipe(tmp_path: Path) 
     assert set(model.thresholds) >= {"DE:237", "DE:240"}
     record = model.provenance["finetune"]
     assert record["mining_frames"] == 2 and len(record["rounds"]) == 2
+    assert 0 < record["mined"] <= record["mining_false_boxes"]
     assert record["data"]["windows"]["DE:237"] == 2 * 3  # two training scenes, three windows each
     assert record["validation_images"] == 2
     rules = record["box_rules"]  # the global NMS overlap with the best validation mAP, stored in the model

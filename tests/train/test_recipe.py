@@ -57,8 +57,8 @@ def test_mining_adds_false_positive_windows_as_background() -> None:
         LabelledImage("unlabelled", truth_boxes([]), pixels=unlabelled),
         LabelledImage("labelled", truth_boxes([(box, "DE:237")]), pixels=labelled),
     ]
-    mined = mine_hard_negatives(model, frames, limit=50, cfg=DetectConfig(t_min=0.3))
-    assert len(mined) > 0 and set(mined.labels) == {"background"}
+    mined, n_false = mine_hard_negatives(model, frames, limit=50, cfg=DetectConfig(t_min=0.3))
+    assert 0 < len(mined) <= n_false and set(mined.labels) == {"background"}
     assert mined.patches.shape[1:] == (32, 32, 3)
     from_unlabelled = [s for s in mined.sources if s.startswith("mined:unlabelled:")]
     assert from_unlabelled, mined.sources
@@ -66,7 +66,8 @@ def test_mining_adds_false_positive_windows_as_background() -> None:
         if source.startswith("mined:labelled:"):
             x, y, side = (float(v) for v in source.rsplit(":", 1)[1].split(","))
             assert iou_matrix(np.array([[x, y, x + side, y + side]]), np.array([box])).max() == 0
-    assert len(mine_hard_negatives(model, frames, limit=2, cfg=DetectConfig(t_min=0.3))) == 2
+    few, n_false_again = mine_hard_negatives(model, frames, limit=2, cfg=DetectConfig(t_min=0.3))
+    assert len(few) == 2 and n_false_again == n_false
     assert sign_window((10, 10, 34, 34)) == pytest.approx((6, 6, 38, 38))
 
 
@@ -80,7 +81,7 @@ def test_recipe_mines_retrains_and_records_it() -> None:
     net, info = random_feature_net()
     model = train_recipe(data, load_catalogue(), net, info, config, {"command": "test"})
     rec = model.provenance["recipe"]
-    assert rec["mining"][0]["added"] > 0
+    assert 0 < rec["mining"][0]["added"] <= rec["mining"][0]["false_boxes"]
     assert model.provenance["train_counts"]["background"] == 80 + rec["mining"][0]["added"]
     assert rec["tuned_on"] == "held-out examples" and model.combine == "forest" and model.head is None
     assert set(model.thresholds) == {"DE:237", "DE:240"}
