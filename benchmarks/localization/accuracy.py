@@ -1,22 +1,23 @@
 """Does ``accuracy_m`` hold 68 % of fused signs on GPS errors that are not the simulator's own?
 
 Tours are simulated (true boxes, no images) on a synthetic route and along the real SimRa rides in
-../shared/data/rides/simra (read-only shared data; without it only synthetic routes are used) and
-their ``gps.csv`` is then re-noised from the true track with error models the simulator does not
-make: correlation times of 5–300 s, a slow random-walk drift, phones that under- or over-report
-their accuracy (reported = ratio × the true 68 % radius), outlier bursts of several seconds,
-heavier-tailed (Student-t) errors, and loggers that write another figure than the 68 % radius (1 σ
-per axis, a CEP) with and without tour.toml ``[gps] accuracy_kind`` saying so. Every condition's
-tours are projected and fused with the default LocalizeConfig at ``accuracy_scale = 1``; per true
-main sign the nearest fused sign of its class within 15 m gives the error and the raw radius. The
-largest scale that keeps the pooled mix at most 75 % is the calibration (a logger left undeclared is a
-setting to fix, not a phone to calibrate for: those conditions are shown, not pooled); the table
-shows what each condition holds at the shipped scale. A single ride cannot tell its GPS offset from
-the sign's position, so a phone that misreports its accuracy gets radii off by its ratio; each route
-is therefore also re-noised ``--rides`` times and the rides fused, with and without the repeat-pass
-check that measures the real accuracy from the passes of each sign. The rides share their true
-boxes, so their measurement errors are the same in every ride: the difference of two passes cannot
-show them (the hardest case for the check, which scales only the GPS part).
+../shared/data/rides/simra (read-only shared data; without it only synthetic routes are used) and their
+``gps.csv`` is then re-noised from the true track with error models the simulator does not make:
+correlation times of 5–300 s, a slow random-walk drift, phones that under- or over-report their accuracy
+(reported = ratio × the true 68 % radius), outlier bursts of several seconds, heavier-tailed (Student-t)
+errors, and loggers that write another figure than the 68 % radius (1 σ per axis, a CEP) with and
+without tour.toml ``[gps] accuracy_kind`` saying so; and routes whose signs are not all the catalogue's
+size (VwV-StVO size classes 1–3, ``SimulationConfig.sign_sizes``). Every condition's tours are projected
+and fused with the default LocalizeConfig at ``accuracy_scale = 1``; per true main sign the nearest
+fused sign of its class within 15 m gives the error and the raw radius. The largest scale that keeps the
+pooled mix at most 75 % is the calibration (a logger left undeclared is a setting to fix, not a phone to
+calibrate for: those conditions are shown, not pooled); the table shows what each condition holds at the
+shipped scale. A single ride cannot tell its GPS offset from the sign's position, so a phone that
+misreports its accuracy gets radii off by its ratio; each route is therefore also re-noised ``--rides``
+times and the rides fused, with and without the repeat-pass check that measures the real accuracy from
+the passes of each sign. The rides share their true boxes, so their measurement errors are the same in
+every ride: the difference of two passes cannot show them (the hardest case for the check, which scales
+only the GPS part).
 
     python benchmarks/localization/accuracy.py [--seeds 3] [--frames 400] [--rides 3] [--workers 2]
         [--out benchmarks/localization]
@@ -60,12 +61,17 @@ MAPILLARY = SHARED / "mapillary" / "berlin-signs-237-240-241.geojson"
 MATCH_M = 15.0
 
 
+SIZE_CLASSES = (0.7, 1.0, 1.0, 1.0, 1.25)
+"""VwV-StVO size classes 1 / 2 / 3 of a round sign (420 / 600 / 750 mm) at 1:3:1, on class 2's 600 mm."""
+
+
 @dataclass(frozen=True)
 class Noise:
     """A GPS error model: Gauss–Markov per axis (``sigma_m`` horizontal RMS, correlation ``tau_s``),
     plus a random-walk drift, Student-t innovations, outlier bursts, and the reported accuracy as
     ``report_ratio`` × the true 68 % radius (jittered ±20 %), written as the ``logger_kind`` figure
-    (geometry.ACCURACY_KINDS) and ``declared`` in tour.toml or not."""
+    (geometry.ACCURACY_KINDS) and ``declared`` in tour.toml or not; on routes whose signs have the
+    catalogue's size or ``sign_sizes`` factors of it."""
 
     name: str
     sigma_m: float = 3.0
@@ -78,6 +84,7 @@ class Noise:
     report_ratio: float = 1.0
     logger_kind: str = "radius68"
     declared: bool = True
+    sign_sizes: tuple[float, ...] = (1.0,)  # the world's, not the GPS's: SimulationConfig.sign_sizes
 
     @property
     def in_mix(self) -> bool:
@@ -99,6 +106,17 @@ CONDITIONS = (
     Noise("poor GPS (5 m, τ 60 s)", sigma_m=5.0, tau_s=60.0),
     Noise("good GPS (1.5 m, τ 60 s)", sigma_m=1.5, tau_s=60.0),
     Noise("urban mix", sigma_m=4.0, tau_s=90.0, drift_mps=0.1, burst_rate=0.005, report_ratio=0.8),
+    Noise("signs of size classes 1-3 (1:3:1)", sign_sizes=SIZE_CLASSES),
+    Noise("every sign size class 1 (420 mm)", sign_sizes=(0.7,)),
+    Noise(
+        "urban mix, size classes 1-3",
+        sigma_m=4.0,
+        tau_s=90.0,
+        drift_mps=0.1,
+        burst_rate=0.005,
+        report_ratio=0.8,
+        sign_sizes=SIZE_CLASSES,
+    ),
     Noise("logger writes 1 σ per axis, undeclared", logger_kind="sigma", declared=False),
     Noise("logger writes CEP, undeclared", logger_kind="cep", declared=False),
     Noise("logger writes 1 σ per axis, accuracy_kind = sigma", logger_kind="sigma"),
@@ -218,14 +236,14 @@ def coverage(per_sign: pd.DataFrame, scale: float) -> float:
 
 
 def score_condition(
-    c: int, bases: list[Path], tmp: Path, raw_cfg: LocalizeConfig, n_rides: int
+    c: int, worlds: dict[tuple[float, ...], list[Path]], tmp: Path, raw_cfg: LocalizeConfig, n_rides: int
 ) -> tuple[pd.DataFrame, pd.DataFrame, list[float]]:
     """One condition on every route: scored signs of one ride; of ``n_rides`` rides fused, with the
     reported accuracy and with the repeat-pass check (column ``check``); the check's factor per route."""
     noise = CONDITIONS[c]
     unchecked = dataclasses.replace(raw_cfg, min_repeat_pairs=0)
     single, multi, factors = [], [], []
-    for k, base in enumerate(bases):
+    for k, base in enumerate(worlds[noise.sign_sizes]):
         rides = [tmp / f"c{c}-r{k}-{j}" for j in range(max(n_rides, 1))]
         for j, ride in enumerate(rides):
             renoise(base, ride, noise, seed=1000 * c + k + 500 * j)
@@ -253,18 +271,20 @@ def simulate_and_score(
     """Per condition, the scored signs of every route re-noised that way (one ride), of ``n_rides`` of
     it fused, and the repeat-pass factors; and the number of routes."""
     with tempfile.TemporaryDirectory() as tmp:
-        bases = []
-        for k, sim in enumerate(routes(seeds, frames)):
-            out = Path(tmp) / f"route{k}"
-            try:
-                simulate_tour(out, sim)
-            except GeosignsError as exc:  # a short real ride: as many frames as it lasts
-                print(f"note: {exc}; using 290 frames", file=sys.stderr)
-                simulate_tour(out, dataclasses.replace(sim, n_frames=290), force=True)
-            bases.append(out)
+        worlds: dict[tuple[float, ...], list[Path]] = {}
+        for w, sizes in enumerate(dict.fromkeys(c.sign_sizes for c in CONDITIONS)):
+            worlds[sizes] = []
+            for k, sim in enumerate(routes(seeds, frames)):
+                out, sim = Path(tmp) / f"world{w}-route{k}", dataclasses.replace(sim, sign_sizes=sizes)
+                try:
+                    simulate_tour(out, sim)
+                except GeosignsError as exc:  # a short real ride: as many frames as it lasts
+                    print(f"note: {exc}; using 290 frames", file=sys.stderr)
+                    simulate_tour(out, dataclasses.replace(sim, n_frames=290), force=True)
+                worlds[sizes].append(out)
         with ProcessPoolExecutor(max_workers=workers) as pool:
             futures = [
-                pool.submit(score_condition, c, bases, Path(tmp), raw_cfg, n_rides)
+                pool.submit(score_condition, c, worlds, Path(tmp), raw_cfg, n_rides)
                 for c in range(len(CONDITIONS))
             ]
             results = [f.result() for f in futures]
@@ -273,7 +293,7 @@ def simulate_and_score(
         {n: r[0] for n, r in zip(names, results, strict=True)},
         {n: r[1] for n, r in zip(names, results, strict=True)},
         {n: r[2] for n, r in zip(names, results, strict=True)},
-        len(bases),
+        len(worlds[(1.0,)]),
     )
 
 

@@ -367,7 +367,13 @@ def _passes(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> np.ndarray:
 
 
 def fit_sign(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> _Fit:
-    """Robust position of one sign from its sightings ``idx``."""
+    """Robust position of one sign from its sightings ``idx``.
+
+    Unknowns: the position, one GPS offset per pass and, with ``sign_size_sigma_rel`` > 0, the log of
+    the sign's size on the catalogue's. Every box-size distance of one sign is off by the same factor
+    when the sign is smaller or larger than the catalogue says (VwV-StVO sizes 420 / 600 / 750 mm), so
+    that factor is one unknown shared by the sign's sightings, not noise that averages out: the bearings
+    of an approach measure it where their geometry can, and its prior widens the covariance where not."""
     cam = s.camera_xy[idx]
     ray = s.point_xy[idx] - cam
     dist = np.linalg.norm(ray, axis=1)
@@ -383,34 +389,44 @@ def fit_sign(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> _Fit:
     )
     sigma_perp = np.sqrt((dist * np.radians(cfg.bearing_sigma_deg)) ** 2 + drift_var + 0.01)
     sigma_range = np.sqrt((dist * cfg.distance_sigma_rel) ** 2 + drift_var + 0.01)
+    sized = cfg.sign_size_sigma_rel > 0
+    n_x = 2 + 2 * n_passes + int(sized)  # [sign x, y, offsets per pass, log size]
+
+    def size(x: np.ndarray) -> float:
+        return float(np.exp(x[-1])) if sized else 1.0
 
     def residuals(x: np.ndarray) -> np.ndarray:
-        offsets = x[2:].reshape(n_passes, 2)
+        offsets = x[2 : 2 + 2 * n_passes].reshape(n_passes, 2)
         rel = x[:2] - cam + offsets[pass_of]  # sign minus the true camera position
         perp = (unit[:, 0] * rel[:, 1] - unit[:, 1] * rel[:, 0]) / sigma_perp
-        along = (np.linalg.norm(rel, axis=1) - dist) / sigma_range
+        along = (np.linalg.norm(rel, axis=1) - size(x) * dist) / sigma_range
         prior = (offsets / pass_sigma[:, None]).ravel()
-        return np.concatenate([perp, along, prior])
+        size_prior = [x[-1] / cfg.sign_size_sigma_rel] if sized else []
+        return np.concatenate([perp, along, prior, size_prior])
 
     n = len(idx)
     rows = np.arange(n)
-    prior_jac = np.zeros((2 * n_passes, 2 + 2 * n_passes))
-    prior_jac[:, 2:] = np.diag(np.repeat(1.0 / pass_sigma, 2))
+    prior_jac = np.zeros((2 * n_passes + int(sized), n_x))
+    prior_jac[: 2 * n_passes, 2 : 2 + 2 * n_passes] = np.diag(np.repeat(1.0 / pass_sigma, 2))
+    if sized:
+        prior_jac[-1, -1] = 1.0 / cfg.sign_size_sigma_rel
 
     def jacobian(x: np.ndarray) -> np.ndarray:
         """∂residuals/∂x: a sighting's residuals move with the sign and its own pass's offset alike."""
-        offsets = x[2:].reshape(n_passes, 2)
+        offsets = x[2 : 2 + 2 * n_passes].reshape(n_passes, 2)
         rel = x[:2] - cam + offsets[pass_of]
         norm = np.maximum(np.linalg.norm(rel, axis=1), 1e-9)
         d_perp = np.column_stack([-unit[:, 1], unit[:, 0]]) / sigma_perp[:, None]
         d_along = rel / (norm * sigma_range)[:, None]
-        jac = np.zeros((2 * n, 2 + 2 * n_passes))
+        jac = np.zeros((2 * n, n_x))
         for block, d in ((0, d_perp), (n, d_along)):
             jac[block + rows, 0], jac[block + rows, 1] = d[:, 0], d[:, 1]
             jac[block + rows, 2 + 2 * pass_of], jac[block + rows, 3 + 2 * pass_of] = d[:, 0], d[:, 1]
+        if sized:
+            jac[n + rows, -1] = -size(x) * dist / sigma_range
         return np.vstack([jac, prior_jac])
 
-    x0 = np.concatenate([np.median(s.point_xy[idx], axis=0), np.zeros(2 * n_passes)])
+    x0 = np.concatenate([np.median(s.point_xy[idx], axis=0), np.zeros(n_x - 2)])
     loss = _cauchy_then_linear(2 * n, cfg.robust_scale)
     fit = least_squares(residuals, x0, jac=jacobian, loss=loss)
     return _Fit(
@@ -437,6 +453,8 @@ def repeat_pass_check(s: _Sightings, labels: np.ndarray, cfg: LocalizeConfig) ->
     The differences along two rides are one correlated series (the GPS error difference), so the factor
     counts only once they hold ``min_repeat_pairs`` independent ones (:func:`_independent_pairs`)."""
     diffs, gps_cov, meas_cov, tours, times = [], [], [], [], []
+    # the passes see one sign: its size error is not in their difference, nor may it be in its covariance
+    shared_size_left_out = dataclasses.replace(cfg, sign_size_sigma_rel=0.0)
     for label in np.unique(labels):
         idx = np.flatnonzero(labels == label)
         pass_of = _passes(s, idx, cfg)
@@ -453,7 +471,7 @@ def repeat_pass_check(s: _Sightings, labels: np.ndarray, cfg: LocalizeConfig) ->
         ]
         if not pairs:  # e.g. one tour that stopped by a sign: its passes share their GPS error
             continue
-        fits = [fit_sign(s, m, cfg) for m in members]
+        fits = [fit_sign(s, m, shared_size_left_out) for m in members]
         for p, q in pairs:
             # a single pass's fit: its position covariance is the measurements' plus its GPS prior
             gps = np.mean(s.gps_sigma_m[members[p]] ** 2) + np.mean(s.gps_sigma_m[members[q]] ** 2)

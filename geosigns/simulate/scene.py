@@ -35,6 +35,7 @@ class SignPost:
     north_m: float
     facing_deg: float  # compass direction the faces look (toward the approaching rider)
     codes: tuple[str, ...]  # top to bottom: the main sign, then its plates
+    size_factor: float = 1.0  # the faces' size on the catalogue's (size class 2): 0.7 is class 1
 
     @property
     def traffic_sign(self) -> str:
@@ -91,10 +92,11 @@ def build_panels(
         # the viewer looks along -facing; their right hand points this way:
         across = np.array([-np.cos(f), np.sin(f), 0.0])
         up = np.array([0.0, 0.0, 1.0])
-        top = cfg.sign_bottom_m + sum(s.height_mm / 1000 for s in signs) + PANEL_GAP_M * (len(signs) - 1)
+        metres = post.size_factor / 1000.0  # per catalogue millimetre
+        top = cfg.sign_bottom_m + sum(s.height_mm * metres for s in signs) + PANEL_GAP_M * (len(signs) - 1)
         shade = rng.uniform(0.8, 1.05)
         for sign in signs:
-            w, h = sign.width_mm / 1000, sign.height_mm / 1000
+            w, h = sign.width_mm * metres, sign.height_mm * metres
             centre = np.array([post.east_m, post.north_m, top - h / 2])
             top -= h + PANEL_GAP_M
             corners = np.array(

@@ -16,7 +16,8 @@ direction of travel at 1 fps (``render``), and phone-like sensor series derived 
 
 Written in the canonical tour format (docs/tour-format.md), plus the truth: ``ground_truth.geojson``
 (one point per sign panel: ``traffic_sign``, ``direction`` = compass direction the face looks,
-``sign_id``, ``post_id``, ``post_traffic_sign`` as OSM writes a post, e.g. ``DE:239,1022-10``),
+``sign_id``, ``post_id``, ``post_traffic_sign`` as OSM writes a post, e.g. ``DE:239,1022-10``,
+``width_mm``: the catalogue's width × the post's size factor, ``SimulationConfig.sign_sizes``),
 ``truth_detections.csv`` (the exact boxes in the detect CSV format, score 1, plus the ``sign_id``
 they show), ``truth_track.csv`` (the true camera pose per frame) and ``simulation.json`` (the
 configuration). This module writes them; every file goes to a scratch folder first
@@ -89,6 +90,9 @@ class SimulationConfig:
     max_mapillary_offset_m: float = 12.0
     facing_jitter_deg: float = 8.0
     sign_bottom_m: float = 2.0  # lower edge of the lowest panel above the ground
+    # each post's size on the catalogue's, drawn uniformly: real signs come in VwV-StVO size classes
+    # (round: 420 / 600 / 750 mm), and (0.7, 1.0, 1.0, 1.0, 1.25) mixes classes 1-3 at 1:3:1
+    sign_sizes: tuple[float, ...] = (1.0,)
     # camera
     hfov_deg: float = 60.0
     image_width_px: int = 960
@@ -121,6 +125,8 @@ class SimulationConfig:
         for name in ("frame_interval_s", "gps_interval_s", "gps_tau_s", "imu_rate_hz", "cruise_speed_mps"):
             if getattr(self, name) <= 0:
                 problems.append(f"{name} must be positive")
+        if not self.sign_sizes or min(self.sign_sizes) <= 0:
+            problems.append("sign_sizes must be one or more positive factors")
         if self.gps_sigma_m < 0:
             problems.append("gps_sigma_m must not be negative")
         if not 0 <= self.gps_outlier_rate <= 1:
@@ -220,6 +226,10 @@ def simulate_tour(out_dir: Path, cfg: SimulationConfig, force: bool = False) -> 
         posts = mapillary_posts(traj, seen, cfg.mapillary, catalogue, cfg, sign_rng)
     else:
         posts = place_signs_along(traj, seen, catalogue, cfg, sign_rng)
+    if len(set(cfg.sign_sizes)) > 1 or cfg.sign_sizes[0] != 1.0:  # a stream of its own: the rest unchanged
+        size_rng = np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(len(rngs),)))
+        sizes = size_rng.choice(np.asarray(cfg.sign_sizes, dtype=float), len(posts))
+        posts = [dataclasses.replace(p, size_factor=float(f)) for p, f in zip(posts, sizes, strict=True)]
     panels = build_panels(posts, catalogue, cfg, sign_rng, template_dir)
     camera = cfg.camera
     clock = cfg.start_time_s - t0  # epoch seconds = trajectory time + clock
@@ -308,6 +318,7 @@ def _write_ground_truth(path: Path, panels: list[Panel], frame: LocalFrame) -> N
                 "post_id": p.post.post_id,
                 "post_traffic_sign": p.post.traffic_sign,
                 "kind": p.sign.kind,
+                "width_mm": round(p.sign.width_mm * p.post.size_factor, 1),
             },
             "geometry": {"type": "Point", "coordinates": [float(x), float(y)]},
         }

@@ -1,3 +1,5 @@
+import dataclasses
+
 import geopandas as gpd
 import numpy as np
 import pandas as pd
@@ -40,8 +42,11 @@ def test_one_ride_gives_one_sign_per_post_with_plates_merged() -> None:
     # true boxes: the only error left is the GPS offset shared by all frames (the floor)
     np.testing.assert_allclose(_errors(signs, truth), np.hypot(1.0, -2.0), atol=0.05)
     np.testing.assert_allclose(signs["direction"], 270.0, atol=0.1)  # eastbound rider, sign faces west
-    # one pass: the radius is the GPS floor (68 % radius = the reported accuracy), not shrunk by n
-    assert (signs["accuracy_m"] / CFG.accuracy_scale).between(2.9, 3.5).all()
+    # one pass: the radius is the GPS floor (68 % radius = the reported accuracy), not shrunk by n; the
+    # sign's unknown size widens it a little
+    _, catalogue_sized = fuse(obs, CAT, dataclasses.replace(CFG, sign_size_sigma_rel=0.0))
+    assert catalogue_sized["accuracy_m"].between(2.9, 3.5).all()
+    assert (signs["accuracy_m"] / CFG.accuracy_scale).between(catalogue_sized["accuracy_m"], 4.0).all()
     assert (signs["n_passes"] == 1).all()
     post = signs.loc[signs["traffic_sign"] == "DE:239,1022-10"].iloc[0]
     assert (
@@ -49,6 +54,18 @@ def test_one_ride_gives_one_sign_per_post_with_plates_merged() -> None:
         == obs.loc[obs["traffic_sign"].isin(["DE:239", "DE:1022-10"]), "file"].nunique()
     )
     assert set(obs_out["sign_id"]) == set(signs["sign_id"])
+
+
+def test_a_sign_smaller_than_the_catalogue_says_is_placed_by_its_bearings() -> None:
+    """A size-class-1 sign (420 mm) read as the catalogue's 600 mm: every box distance 43 % too long."""
+    small = TrueSign("DE:240", 100.0, 4.0, width_m=0.42, height_m=0.42)
+    obs, truth = _observe([small], gps_offset_m=(1.0, -2.0))
+    floor_m = np.hypot(1.0, -2.0)
+    _, fixed = fuse(obs, CAT, dataclasses.replace(CFG, sign_size_sigma_rel=0.0))
+    _, signs = fuse(obs, CAT, CFG)
+    assert _errors(fixed, truth)[0] > floor_m + 5.0  # the size taken as known: placed far beyond the post
+    assert _errors(signs, truth)[0] < floor_m + 1.5
+    assert signs["accuracy_m"].iat[0] > fixed["accuracy_m"].iat[0]
 
 
 def test_nearby_signs_of_one_class_stay_apart() -> None:
@@ -87,7 +104,9 @@ def test_a_wild_sighting_barely_moves_the_sign() -> None:
     obs.loc[i, "geometry"] = gpd.points_from_xy([lon], [lat])[0]
     _, signs = fuse(obs, CAT, CFG)
     assert len(signs) == 1
-    assert _errors(signs, truth)[0] < clean + 0.3  # the wild point is ~10 m off
+    # the wild point is ~10 m off (a mean of the sightings would move ~1.4 m); the sign's size, an unknown
+    # of the fit, gives it a little room
+    assert _errors(signs, truth)[0] < clean + 0.5
 
 
 def test_passes_of_several_tours_fuse_and_shrink_the_error_and_radius() -> None:

@@ -82,6 +82,39 @@ def test_tour_files_are_consistent(tmp_path: Path) -> None:
     assert config["seed"] == 5 and config["gps_tau_s"] == 30.0
 
 
+def test_sign_sizes_vary_per_post_and_shrink_the_boxes(tmp_path: Path) -> None:
+    cfg = SimulationConfig(seed=5, n_frames=60, render=False)
+    plain = simulate_tour(tmp_path / "plain", cfg).out_dir
+    mixed = simulate_tour(tmp_path / "mixed", dataclasses.replace(cfg, sign_sizes=(0.7, 1.25))).out_dir
+    # the sizes have a random stream of their own: the world and the noise stay as they were
+    for name in ("truth_track.csv", "gps.csv"):
+        assert (plain / name).read_bytes() == (mixed / name).read_bytes()
+    truth_plain, truth = (
+        read_geojson(plain / "ground_truth.geojson"),
+        read_geojson(mixed / "ground_truth.geojson"),
+    )
+    assert (truth["post_id"] == truth_plain["post_id"]).all()
+    factor = truth["width_mm"] / truth_plain["width_mm"]
+    assert set(factor.round(3)) == {0.7, 1.25}
+    assert (factor.groupby(truth["post_id"]).nunique() == 1).all()  # one size per post
+    boxes = {
+        name: pd.read_csv(root / "truth_detections.csv")
+        .assign(w=lambda b: b.x2 - b.x1)
+        .set_index(["file", "sign_id"])
+        for name, root in (("plain", plain), ("mixed", mixed))
+    }
+    both = boxes["plain"][["w"]].rename(columns={"w": "w_plain"}).join(boxes["mixed"][["w"]], how="inner")
+    both = both.loc[both["w_plain"] >= 30]  # whole pixels and edge clipping aside
+    both["factor"] = (
+        factor.groupby(truth["sign_id"]).first().reindex(both.index.get_level_values("sign_id")).to_numpy()
+    )
+    ratio = (both["w"] / both["w_plain"]).groupby(both["factor"].round(3)).median()
+    assert set(ratio.index) == {0.7, 1.25}
+    np.testing.assert_allclose(ratio.to_numpy(), ratio.index.to_numpy(), rtol=0.03)
+    with pytest.raises(GeosignsError, match="sign_sizes must be one or more positive factors"):
+        SimulationConfig(sign_sizes=(1.0, 0.0))
+
+
 def test_signs_face_the_approaching_rider(tmp_path: Path) -> None:
     """``direction`` is the compass direction the face looks: toward the camera that sees it."""
     root = simulate_tour(tmp_path / "tour", SimulationConfig(seed=6, n_frames=60, render=False)).out_dir
