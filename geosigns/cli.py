@@ -677,6 +677,16 @@ def _image_size(ctx: click.Context, param: click.Parameter, value: str) -> tuple
     return int(width), int(height)
 
 
+def _sign_sizes(ctx: click.Context, param: click.Parameter, value: str) -> tuple[float, ...]:
+    try:
+        sizes = tuple(float(v) for v in value.split(","))
+    except ValueError:
+        sizes = ()
+    if not sizes or min(sizes) <= 0:
+        raise click.BadParameter(f"{value!r}: write positive factors separated by commas, e.g. 0.7,1,1.25")
+    return sizes
+
+
 @cli.command()
 @click.option(
     "-o",
@@ -717,6 +727,14 @@ def _image_size(ctx: click.Context, param: click.Parameter, value: str) -> tuple
     "--gps-sigma-m", type=click.FloatRange(min=0), default=3.0, show_default=True, help="RMS error."
 )
 @click.option("--gps-tau-s", type=click.FloatRange(min=0, min_open=True), default=30.0, show_default=True)
+@click.option(
+    "--sign-sizes",
+    default="1",
+    show_default=True,
+    callback=_sign_sizes,
+    help="Each post's size on the catalogue's, drawn per post from these factors, e.g. 0.7,1,1,1,1.25 "
+    "(VwV-StVO size classes 1-3 at 1:3:1).",
+)
 @click.option("--no-images", is_flag=True, help="Write 1x1 placeholder JPEGs (fast; truth unchanged).")
 @force_opt
 @fail_cleanly
@@ -734,6 +752,7 @@ def simulate(
     image_size: tuple[int, int],
     gps_sigma_m: float,
     gps_tau_s: float,
+    sign_sizes: tuple[float, ...],
     no_images: bool,
     force: bool,
 ) -> None:
@@ -758,6 +777,7 @@ def simulate(
         image_height_px=image_size[1],
         gps_sigma_m=gps_sigma_m,
         gps_tau_s=gps_tau_s,
+        sign_sizes=sign_sizes,
         render=not no_images,
     )
     result = simulate_tour(out_dir, cfg, force=force)

@@ -170,6 +170,8 @@ def test_cli_writes_a_tour_that_ingest_reads(tmp_path: Path) -> None:
         (["--image-size", "960by540"], 2, "WIDTHxHEIGHT"),
         (["--hfov-deg", "200"], 2, "--hfov-deg"),
         (["--gps-tau-s", "0"], 2, "--gps-tau-s"),
+        (["--sign-sizes", "0.7,big"], 2, "positive factors separated by commas"),
+        (["--sign-sizes", "0.7,0"], 2, "positive factors separated by commas"),
         (["--synthetic", "--ride", __file__], 2, "exclude each other"),
         (["--ride", __file__], 1, "Error:"),  # not a SimRa file
     ],
