@@ -223,10 +223,10 @@ class LocalizeConfig(_Validated):
     bearing_sigma_deg: float = field(default=3.0, metadata=allowed(gt=0))
     # relative error of the box-width distance; > 0
     distance_sigma_rel: float = field(default=0.1, metadata=allowed(gt=0))
-    # log-normal spread of a sign's real size on the catalogue's, one unknown per sign in the fit (VwV-StVO
-    # size classes: round signs 420 / 600 / 750 mm, i.e. 0.7 / 1 / 1.25 of size class 2; a sign of class
-    # 1 read as class 2 is placed 43 % too far); >= 0 (0: every sign is the catalogue's size)
-    sign_size_sigma_rel: float = field(default=0.25, metadata=allowed(ge=0))
+    # prior share of signs not of the catalogue's size class, split between 0.7x and 1.25x of it (VwV-StVO
+    # size classes 1 and 3 of a round sign: 420 / 750 mm on 600): the fit tries each (fuse.fit_sign); a
+    # class-1 sign read as class 2 is placed 43 % too far; in [0, 1) (0: every sign the catalogue's size)
+    other_size_share: float = field(default=0.4, metadata=allowed(ge=0, lt=1))
     # GPS error correlation time (Gauss-Markov); passes split at gaps; > 0
     gps_correlation_s: float = field(default=30.0, metadata=allowed(gt=0))
     # max normalized distance between two sightings of one sign; > 0

@@ -55,6 +55,8 @@ CHECK_ROUNDS = 3
 """Regroupings with the measured accuracy: a phone that under-reports kept some passes of a sign apart."""
 MAX_ACCURACY_FACTOR = 3.0
 """A repeat-pass factor beyond this (or below its inverse) is clipped: wrong merges, not a phone."""
+SIZE_CLASS_FACTORS = (420.0 / 600.0, 750.0 / 600.0)
+"""A sign's sizes besides the catalogue's: VwV-StVO size classes 1 and 3 of a round sign, on class 2."""
 SIGN_COLUMNS = (
     "sign_id",
     "traffic_sign",
@@ -367,17 +369,39 @@ def _passes(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> np.ndarray:
 
 
 def fit_sign(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> _Fit:
-    """Robust position of one sign from its sightings ``idx``.
+    """Robust position of one sign from its sightings ``idx``, its size class unknown.
 
-    Unknowns: the position, one GPS offset per pass and, with ``sign_size_sigma_rel`` > 0, the log of
-    the sign's size on the catalogue's. Every box-size distance of one sign is off by the same factor
-    when the sign is smaller or larger than the catalogue says (VwV-StVO sizes 420 / 600 / 750 mm), so
-    that factor is one unknown shared by the sign's sightings, not noise that averages out: the bearings
-    of an approach measure it where their geometry can, and its prior widens the covariance where not."""
+    Real signs come in size classes (VwV-StVO: a round sign 420, 600 or 750 mm; the catalogue holds
+    class 2), and a class-1 sign read as class 2 puts every one of its box distances 43 % too far: one
+    error its sightings share, which more frames never average away. The sign is therefore fitted at
+    each class (:data:`SIZE_CLASS_FACTORS`, prior ``other_size_share`` split evenly); the changing
+    bearings of an approach tell the classes apart where their geometry can. The position is the most
+    probable class's, the covariance the classes' mixture around it: a sign whose class its sightings
+    cannot tell (seen once or twice from afar) gets the radius of that doubt."""
+    share = cfg.other_size_share
+    if share == 0.0:
+        return _fit_at_size(s, idx, cfg, 1.0)[0]
+    classes = [(1.0, 1.0 - share)] + [(f, share / len(SIZE_CLASS_FACTORS)) for f in SIZE_CLASS_FACTORS]
+    fits, log_posterior = [], []
+    for factor, prior in classes:
+        fit, cost = _fit_at_size(s, idx, cfg, factor)
+        fits.append(fit)
+        log_posterior.append(np.log(prior) - cost)  # cost: ½ Σ robust squared residuals, i.e. −log L
+    weight = np.exp(np.array(log_posterior) - max(log_posterior))
+    weight /= weight.sum()
+    best = fits[int(np.argmax(weight))]  # one class's position: a blend of two would fit neither
+    spread = [f.cov + np.outer(f.xy - best.xy, f.xy - best.xy) for f in fits]
+    cov = np.einsum("k,kij->ij", weight, np.array(spread))
+    return _Fit(xy=best.xy, cov=cov, n_passes=best.n_passes)
+
+
+def _fit_at_size(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig, size: float) -> tuple[_Fit, float]:
+    """The fit of a sign ``size`` × the catalogue's, and its cost; unknowns: the position and one GPS
+    offset per pass."""
     cam = s.camera_xy[idx]
     ray = s.point_xy[idx] - cam
-    dist = np.linalg.norm(ray, axis=1)
-    unit = ray / dist[:, None]
+    dist = size * np.linalg.norm(ray, axis=1)  # a box's distance scales with the sign's real size
+    unit = ray / np.linalg.norm(ray, axis=1)[:, None]
     pass_of = _passes(s, idx, cfg)
     n_passes = int(pass_of.max()) + 1
     gps_var = s.gps_sigma_m[idx] ** 2
@@ -389,51 +413,38 @@ def fit_sign(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> _Fit:
     )
     sigma_perp = np.sqrt((dist * np.radians(cfg.bearing_sigma_deg)) ** 2 + drift_var + 0.01)
     sigma_range = np.sqrt((dist * cfg.distance_sigma_rel) ** 2 + drift_var + 0.01)
-    sized = cfg.sign_size_sigma_rel > 0
-    n_x = 2 + 2 * n_passes + int(sized)  # [sign x, y, offsets per pass, log size]
-
-    def size(x: np.ndarray) -> float:
-        return float(np.exp(x[-1])) if sized else 1.0
 
     def residuals(x: np.ndarray) -> np.ndarray:
-        offsets = x[2 : 2 + 2 * n_passes].reshape(n_passes, 2)
+        offsets = x[2:].reshape(n_passes, 2)
         rel = x[:2] - cam + offsets[pass_of]  # sign minus the true camera position
         perp = (unit[:, 0] * rel[:, 1] - unit[:, 1] * rel[:, 0]) / sigma_perp
-        along = (np.linalg.norm(rel, axis=1) - size(x) * dist) / sigma_range
+        along = (np.linalg.norm(rel, axis=1) - dist) / sigma_range
         prior = (offsets / pass_sigma[:, None]).ravel()
-        size_prior = [x[-1] / cfg.sign_size_sigma_rel] if sized else []
-        return np.concatenate([perp, along, prior, size_prior])
+        return np.concatenate([perp, along, prior])
 
     n = len(idx)
     rows = np.arange(n)
-    prior_jac = np.zeros((2 * n_passes + int(sized), n_x))
-    prior_jac[: 2 * n_passes, 2 : 2 + 2 * n_passes] = np.diag(np.repeat(1.0 / pass_sigma, 2))
-    if sized:
-        prior_jac[-1, -1] = 1.0 / cfg.sign_size_sigma_rel
+    prior_jac = np.zeros((2 * n_passes, 2 + 2 * n_passes))
+    prior_jac[:, 2:] = np.diag(np.repeat(1.0 / pass_sigma, 2))
 
     def jacobian(x: np.ndarray) -> np.ndarray:
         """∂residuals/∂x: a sighting's residuals move with the sign and its own pass's offset alike."""
-        offsets = x[2 : 2 + 2 * n_passes].reshape(n_passes, 2)
+        offsets = x[2:].reshape(n_passes, 2)
         rel = x[:2] - cam + offsets[pass_of]
         norm = np.maximum(np.linalg.norm(rel, axis=1), 1e-9)
         d_perp = np.column_stack([-unit[:, 1], unit[:, 0]]) / sigma_perp[:, None]
         d_along = rel / (norm * sigma_range)[:, None]
-        jac = np.zeros((2 * n, n_x))
+        jac = np.zeros((2 * n, 2 + 2 * n_passes))
         for block, d in ((0, d_perp), (n, d_along)):
             jac[block + rows, 0], jac[block + rows, 1] = d[:, 0], d[:, 1]
             jac[block + rows, 2 + 2 * pass_of], jac[block + rows, 3 + 2 * pass_of] = d[:, 0], d[:, 1]
-        if sized:
-            jac[n + rows, -1] = -size(x) * dist / sigma_range
         return np.vstack([jac, prior_jac])
 
-    x0 = np.concatenate([np.median(s.point_xy[idx], axis=0), np.zeros(n_x - 2)])
+    x0 = np.concatenate([np.median(cam + unit * dist[:, None], axis=0), np.zeros(2 * n_passes)])
     loss = _cauchy_then_linear(2 * n, cfg.robust_scale)
     fit = least_squares(residuals, x0, jac=jacobian, loss=loss)
-    return _Fit(
-        xy=fit.x[:2],
-        cov=np.linalg.pinv(fit.jac.T @ fit.jac)[:2, :2],
-        n_passes=n_passes,
-    )
+    sign = _Fit(xy=fit.x[:2], cov=np.linalg.pinv(fit.jac.T @ fit.jac)[:2, :2], n_passes=n_passes)
+    return sign, float(fit.cost)
 
 
 def repeat_pass_check(s: _Sightings, labels: np.ndarray, cfg: LocalizeConfig) -> AccuracyCheck:
@@ -454,7 +465,7 @@ def repeat_pass_check(s: _Sightings, labels: np.ndarray, cfg: LocalizeConfig) ->
     counts only once they hold ``min_repeat_pairs`` independent ones (:func:`_independent_pairs`)."""
     diffs, gps_cov, meas_cov, tours, times = [], [], [], [], []
     # the passes see one sign: its size error is not in their difference, nor may it be in its covariance
-    shared_size_left_out = dataclasses.replace(cfg, sign_size_sigma_rel=0.0)
+    shared_size_left_out = dataclasses.replace(cfg, other_size_share=0.0)
     for label in np.unique(labels):
         idx = np.flatnonzero(labels == label)
         pass_of = _passes(s, idx, cfg)

@@ -44,7 +44,7 @@ def test_one_ride_gives_one_sign_per_post_with_plates_merged() -> None:
     np.testing.assert_allclose(signs["direction"], 270.0, atol=0.1)  # eastbound rider, sign faces west
     # one pass: the radius is the GPS floor (68 % radius = the reported accuracy), not shrunk by n; the
     # sign's unknown size widens it a little
-    _, catalogue_sized = fuse(obs, CAT, dataclasses.replace(CFG, sign_size_sigma_rel=0.0))
+    _, catalogue_sized = fuse(obs, CAT, dataclasses.replace(CFG, other_size_share=0.0))
     assert catalogue_sized["accuracy_m"].between(2.9, 3.5).all()
     assert (signs["accuracy_m"] / CFG.accuracy_scale).between(catalogue_sized["accuracy_m"], 4.0).all()
     assert (signs["n_passes"] == 1).all()
@@ -61,7 +61,7 @@ def test_a_sign_smaller_than_the_catalogue_says_is_placed_by_its_bearings() -> N
     small = TrueSign("DE:240", 100.0, 4.0, width_m=0.42, height_m=0.42)
     obs, truth = _observe([small], gps_offset_m=(1.0, -2.0))
     floor_m = np.hypot(1.0, -2.0)
-    _, fixed = fuse(obs, CAT, dataclasses.replace(CFG, sign_size_sigma_rel=0.0))
+    _, fixed = fuse(obs, CAT, dataclasses.replace(CFG, other_size_share=0.0))
     _, signs = fuse(obs, CAT, CFG)
     assert _errors(fixed, truth)[0] > floor_m + 5.0  # the size taken as known: placed far beyond the post
     assert _errors(signs, truth)[0] < floor_m + 1.5
@@ -104,9 +104,7 @@ def test_a_wild_sighting_barely_moves_the_sign() -> None:
     obs.loc[i, "geometry"] = gpd.points_from_xy([lon], [lat])[0]
     _, signs = fuse(obs, CAT, CFG)
     assert len(signs) == 1
-    # the wild point is ~10 m off (a mean of the sightings would move ~1.4 m); the sign's size, an unknown
-    # of the fit, gives it a little room
-    assert _errors(signs, truth)[0] < clean + 0.5
+    assert _errors(signs, truth)[0] < clean + 0.3  # the wild point is ~10 m off
 
 
 def test_passes_of_several_tours_fuse_and_shrink_the_error_and_radius() -> None:
@@ -145,7 +143,11 @@ def test_a_gps_jump_inside_a_track_does_not_make_a_second_sign() -> None:
     obs = project_detections(frames, detections, CAT, CAMERA)
     _, signs = fuse(obs, CAT, CFG)
     assert len(signs) == 1
-    assert _errors(signs, truth)[0] < 1.0  # the robust fit leaves the jumped sightings out
+    # the jumped sightings also fit a larger sign a little better: the size doubt may move the sign,
+    # and its radius says so
+    assert _errors(signs, truth)[0] < signs["accuracy_m"].iat[0]
+    _, sized = fuse(obs, CAT, dataclasses.replace(CFG, other_size_share=0.0))
+    assert _errors(sized, truth)[0] < 1.0  # the robust fit leaves the jumped sightings out
 
 
 def test_the_same_sign_from_two_tours_stays_one_sign_but_neighbours_do_not_merge() -> None:
