@@ -56,15 +56,17 @@ def test_one_ride_gives_one_sign_per_post_with_plates_merged() -> None:
     assert set(obs_out["sign_id"]) == set(signs["sign_id"])
 
 
-def test_a_sign_smaller_than_the_catalogue_says_is_placed_by_its_bearings() -> None:
-    """A size-class-1 sign (420 mm) read as the catalogue's 600 mm: every box distance 43 % too long."""
-    small = TrueSign("DE:240", 100.0, 4.0, width_m=0.42, height_m=0.42)
-    obs, truth = _observe([small], gps_offset_m=(1.0, -2.0))
+@pytest.mark.parametrize(("width_m", "miss_m"), [(0.42, 5.0), (0.75, 0.5)])
+def test_a_sign_of_another_size_class_is_placed_by_its_bearings(width_m: float, miss_m: float) -> None:
+    """A size-class-1 (420 mm) or -3 (750 mm) sign read as the catalogue's 600 mm: every box distance
+    43 % too long or 20 % too short."""
+    sign = TrueSign("DE:240", 100.0, 4.0, width_m=width_m, height_m=width_m)
+    obs, truth = _observe([sign], gps_offset_m=(1.0, -2.0))
     floor_m = np.hypot(1.0, -2.0)
     _, fixed = fuse(obs, CAT, dataclasses.replace(CFG, other_size_share=0.0))
     _, signs = fuse(obs, CAT, CFG)
-    assert _errors(fixed, truth)[0] > floor_m + 5.0  # the size taken as known: placed far beyond the post
-    assert _errors(signs, truth)[0] < floor_m + 1.5
+    assert _errors(fixed, truth)[0] > floor_m + miss_m  # the size taken as known: off along the rays
+    assert _errors(signs, truth)[0] < floor_m + 0.1
     assert signs["accuracy_m"].iat[0] > fixed["accuracy_m"].iat[0]
 
 
