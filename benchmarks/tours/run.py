@@ -39,7 +39,7 @@ from geosigns.errors import GeosignsError
 from geosigns.geometry import LocalFrame
 from geosigns.localize.project import geodesic_distance_m
 from geosigns.provenance import git_revision
-from geosigns.simulate import SimulationConfig, simulate_tour
+from geosigns.simulate import SimulationConfig, simulate_tour, simulation_record
 from geosigns.simulate.trajectory import ride_trajectory
 
 HERE = Path(__file__).resolve().parent
@@ -236,6 +236,17 @@ def process_tour(tour: Path, out: Path, model: Path | None = None) -> tuple[dict
     return json.loads(run.stdout)["tours"][tour.name], wall_s
 
 
+def processed(tour: Path, out: Path, cfg: SimulationConfig) -> bool:
+    """A --keep folder already holds this tour, simulated from ``cfg`` (or its 290-frame cut) and processed
+    to the end: an interrupted or extended run goes on from there."""
+    record = tour / "simulation.json"
+    if not (record.exists() and (out / "process_wall_s.txt").exists()):
+        return False
+    written = {k: v for k, v in json.loads(record.read_text()).items() if k != "n_frames"}
+    wanted = json.loads(json.dumps(simulation_record(cfg), default=str))
+    return written == {k: v for k, v in wanted.items() if k != "n_frames"}
+
+
 def relocalize(tour: Path, out: Path) -> None:
     """``geosigns localize`` on a processed tour's detections, replacing its observations and signs."""
     cmd = ["geosigns", "-q", "localize", str(tour), "--detections", str(out / "detections.csv")]
@@ -271,7 +282,11 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--synthetic", type=int, default=2, help="synthetic routes besides the real rides")
     parser.add_argument("--out", type=Path, default=HERE)
-    parser.add_argument("--keep", type=Path, help="keep the tours and their outputs in this folder")
+    parser.add_argument(
+        "--keep",
+        type=Path,
+        help="keep the tours and their outputs in this folder (tours it holds already processed are reused)",
+    )
     parser.add_argument("--model", type=Path, help="detector model (default: the shipped one)")
     parser.add_argument(
         "--relocalize",
@@ -288,7 +303,9 @@ def main() -> int:
         work = args.rescore or args.keep or Path(tmp)
         for name, cfg in tour_configs(args.frames, args.synthetic):
             tour, out = work / name, work / f"{name}-out"
-            if args.rescore is None:
+            if args.rescore is None and processed(tour, out, cfg):
+                print(f"note: {name} was simulated and processed in {work} already: reused", file=sys.stderr)
+            elif args.rescore is None:
                 try:
                     simulate_tour(tour, cfg)
                 except GeosignsError as exc:  # a short real ride: as many frames as it lasts

@@ -188,7 +188,7 @@ def _staging(out_dir: Path, force: bool) -> Iterator[Path]:
         yield stage
 
 
-def _config_json(cfg: SimulationConfig) -> dict[str, Any]:
+def simulation_record(cfg: SimulationConfig) -> dict[str, Any]:
     """The configuration as written to simulation.json; ``catalogue`` only when not the built-in one."""
     values = {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(cfg).items()}
     if cfg.catalogue is None:
@@ -291,7 +291,7 @@ def simulate_tour(out_dir: Path, cfg: SimulationConfig, force: bool = False) -> 
             encoding="utf-8",
         )
         (stage / "simulation.json").write_text(
-            json.dumps(_config_json(cfg), indent=2) + "\n", encoding="utf-8"
+            json.dumps(simulation_record(cfg), indent=2) + "\n", encoding="utf-8"
         )
 
     rms = float(np.sqrt(np.mean(np.sum(gps_err[~gps_jumps] ** 2, axis=1))))
