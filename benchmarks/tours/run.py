@@ -342,7 +342,13 @@ def pooled(tours: list[dict[str, Any]]) -> dict[str, Any]:
     matched = sum(t["matched"] for t in tours)
     signs = pd.concat([pd.DataFrame(t["per_sign"]) for t in tours if t.get("per_sign")] or [pd.DataFrame()])
     errors: dict[str, Any] = dict.fromkeys(
-        ("median_error_m", "median_floor_m", "median_error_per_floor", "in_accuracy_m")
+        (
+            "median_error_m",
+            "median_floor_m",
+            "median_error_per_floor",
+            "median_sign_error_per_floor",
+            "in_accuracy_m",
+        )
     )
     if len(signs):
         error, floor = float(signs["error_m"].median()), float(signs["floor_m"].median())
@@ -350,6 +356,9 @@ def pooled(tours: list[dict[str, Any]]) -> dict[str, Any]:
             "median_error_m": round(error, 2),
             "median_floor_m": round(floor, 2),
             "median_error_per_floor": round(error / floor, 2),
+            # the median of each sign's own ratio: the ratio of the pooled medians above moves with which
+            # tours have large GPS errors
+            "median_sign_error_per_floor": round(float((signs["error_m"] / signs["floor_m"]).median()), 2),
             "in_accuracy_m": round(float((signs["error_m"] <= signs["accuracy_m"]).mean()), 3),
         }
     return {
@@ -374,7 +383,8 @@ def markdown(r: dict[str, Any]) -> str:
         f"Pooled: recall **{p['recall']}** ({p['matched']} of {p['true_signs']}), "
         f"precision **{p['precision']}**"
         f" ({p['matched']} of {p['fused_signs']} fused signs); median error {p['median_error_m']} m vs GPS"
-        f" floor {p['median_floor_m']} m (**{p['median_error_per_floor']}×**), {p['in_accuracy_m']} inside"
+        f" floor {p['median_floor_m']} m (**{p['median_error_per_floor']}×**; the median of each sign's error"
+        f" / its floor {p.get('median_sign_error_per_floor')}), {p['in_accuracy_m']} inside"
         " accuracy_m. Goals (issue #14): recall and precision ≥ 0.9, median ≤ 1.1 × floor.",
         "",
         "| tour | frames | kept | true signs | in kept frames | fused | recall | precision | median err [m] |"
