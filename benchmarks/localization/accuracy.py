@@ -265,23 +265,30 @@ def score_condition(
     )
 
 
+def simulate_routes(folder: Path, seeds: int, frames: int, sign_sizes: tuple[float, ...]) -> list[Path]:
+    """The :func:`routes` simulated into ``folder`` (true boxes, no images), their signs ``sign_sizes``."""
+    tours = []
+    for k, sim in enumerate(routes(seeds, frames)):
+        out, sim = folder / f"route{k}", dataclasses.replace(sim, sign_sizes=sign_sizes)
+        try:
+            simulate_tour(out, sim)
+        except GeosignsError as exc:  # a short real ride: as many frames as it lasts
+            print(f"note: {exc}; using 290 frames", file=sys.stderr)
+            simulate_tour(out, dataclasses.replace(sim, n_frames=290), force=True)
+        tours.append(out)
+    return tours
+
+
 def simulate_and_score(
     seeds: int, frames: int, raw_cfg: LocalizeConfig, n_rides: int, workers: int
 ) -> tuple[dict[str, pd.DataFrame], dict[str, pd.DataFrame], dict[str, list[float]], int]:
     """Per condition, the scored signs of every route re-noised that way (one ride), of ``n_rides`` of
     it fused, and the repeat-pass factors; and the number of routes."""
     with tempfile.TemporaryDirectory() as tmp:
-        worlds: dict[tuple[float, ...], list[Path]] = {}
-        for w, sizes in enumerate(dict.fromkeys(c.sign_sizes for c in CONDITIONS)):
-            worlds[sizes] = []
-            for k, sim in enumerate(routes(seeds, frames)):
-                out, sim = Path(tmp) / f"world{w}-route{k}", dataclasses.replace(sim, sign_sizes=sizes)
-                try:
-                    simulate_tour(out, sim)
-                except GeosignsError as exc:  # a short real ride: as many frames as it lasts
-                    print(f"note: {exc}; using 290 frames", file=sys.stderr)
-                    simulate_tour(out, dataclasses.replace(sim, n_frames=290), force=True)
-                worlds[sizes].append(out)
+        worlds = {
+            sizes: simulate_routes(Path(tmp) / f"world{w}", seeds, frames, sizes)
+            for w, sizes in enumerate(dict.fromkeys(c.sign_sizes for c in CONDITIONS))
+        }
         with ProcessPoolExecutor(max_workers=workers) as pool:
             futures = [
                 pool.submit(score_condition, c, worlds, Path(tmp), raw_cfg, n_rides)

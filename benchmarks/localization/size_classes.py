@@ -25,12 +25,10 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
-from accuracy import routes, score_tour
+from accuracy import routes, score_tour, simulate_routes
 
 from geosigns.config import LocalizeConfig
-from geosigns.errors import GeosignsError
 from geosigns.provenance import git_revision
-from geosigns.simulate import simulate_tour
 
 HERE = Path(__file__).resolve().parent
 WORLDS = {
@@ -57,15 +55,7 @@ def main() -> int:
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
         for w, (world, sizes) in enumerate(WORLDS.items()):
-            tours = []
-            for k, sim in enumerate(routes(args.seeds, args.frames)):
-                out, sim = Path(tmp) / f"w{w}-r{k}", dataclasses.replace(sim, sign_sizes=sizes)
-                try:
-                    simulate_tour(out, sim)
-                except GeosignsError as exc:  # a short real ride: as many frames as it lasts
-                    print(f"note: {exc}; using 290 frames", file=sys.stderr)
-                    simulate_tour(out, dataclasses.replace(sim, n_frames=290), force=True)
-                tours.append(out)
+            tours = simulate_routes(Path(tmp) / f"world{w}", args.seeds, args.frames, sizes)
             for name, cfg in settings.items():
                 per_sign = pd.concat([score_tour([t], cfg)[0] for t in tours], ignore_index=True)
                 rows.append(
