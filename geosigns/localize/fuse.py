@@ -15,7 +15,9 @@
    with the offsets tied to zero by the reported accuracy. Residuals are each ray's perpendicular
    miss and each distance estimate's mismatch. Because a pass's sightings share one offset, its GPS
    error is never averaged away within the pass; the covariance therefore keeps a GPS floor that does
-   not shrink with more frames and shrinks as 1/√N over N independent passes.
+   not shrink with more frames and shrinks as 1/√N over N independent passes. The sign's size class
+   (VwV-StVO: 0.7×, 1× or 1.25× the catalogue's) is a hypothesis of its own: each is fitted, the most
+   probable one gives the position and the three fits' mixture the covariance (:func:`fit_sign`).
 3. **Attributes.** ``first_seen`` / ``last_seen`` (ISO 8601 UTC) and ``frames`` (the image files that
    show the sign, in time order; ``<tour>/<file>`` when several tours are fused) let a mapper find its
    photos; ``accuracy_m`` is the 68 % radius of that covariance (× ``accuracy_scale``,
