@@ -247,10 +247,22 @@ def processed(tour: Path, out: Path, cfg: SimulationConfig) -> bool:
     return written == {k: v for k, v in wanted.items() if k != "n_frames"}
 
 
-def relocalize(tour: Path, out: Path) -> None:
-    """``geosigns localize`` on a processed tour's detections, replacing its observations and signs."""
+def relocalize(tour: Path, out: Path, settings: dict[str, str] | None = None) -> None:
+    """``geosigns localize`` on a processed tour's detections, replacing its observations and signs;
+    ``settings`` (``[localize]`` keys, TOML values) go into the tour's tour.toml for that run only."""
+    toml = tour / "tour.toml"
+    original = toml.read_text(encoding="utf-8") if toml.exists() else None
+    if settings:
+        extra = "".join(f"{key} = {value}\n" for key, value in settings.items())
+        toml.write_text((original or "") + f"\n[localize]\n{extra}", encoding="utf-8")
     cmd = ["geosigns", "-q", "localize", str(tour), "--detections", str(out / "detections.csv")]
-    run = subprocess.run([*cmd, "-o", str(out), "--force"], capture_output=True, text=True)
+    try:
+        run = subprocess.run([*cmd, "-o", str(out), "--force"], capture_output=True, text=True)
+    finally:
+        if settings and original is not None:
+            toml.write_text(original, encoding="utf-8")
+        elif settings:
+            toml.unlink()
     if run.returncode != 0:
         raise SystemExit(f"geosigns localize {tour} failed:\n{run.stderr}")
 
@@ -297,7 +309,19 @@ def main() -> int:
     parser.add_argument(
         "--rescore", type=Path, help="score the tours a --keep run left in this folder again (no processing)"
     )
+    parser.add_argument(
+        "--localize",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help="with --relocalize: a [localize] setting for that run (TOML value, e.g. other_size_share=0); "
+        "repeatable",
+    )
     args = parser.parse_args()
+    if args.localize and not args.relocalize:
+        parser.error("--localize needs --rescore DIR --relocalize")
+    if any("=" not in item for item in args.localize):
+        parser.error("--localize takes KEY=VALUE, e.g. other_size_share=0")
     tours: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
         work = args.rescore or args.keep or Path(tmp)
@@ -316,7 +340,7 @@ def main() -> int:
                 print(f"note: {out} has no signs.geojson: left out", file=sys.stderr)
                 continue
             elif args.relocalize:
-                relocalize(tour, out)
+                relocalize(tour, out, dict(item.split("=", 1) for item in args.localize))
             tours.append(entry(name, tour, out))
             row = tours[-1]
             print(f"{name}: recall {row['recall']}, precision {row['precision']}", file=sys.stderr)
