@@ -142,7 +142,13 @@ _SUMMARY_KEYS = {
     "ingest": ("frames", "gps_fixes"),
     "filter": ("frames", "kept"),
     "detect": ("frames", "detections", "frames_from_cache"),
-    "localize": ("observations", "signs", "signs_seen_once", "signs_merged_from_several_classes"),
+    "localize": (
+        "observations",
+        "signs",
+        "signs_seen_once",
+        "signs_merged_from_several_classes",
+        "signs_of_another_size_class",
+    ),
     "export": ("files",),
 }
 

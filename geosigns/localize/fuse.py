@@ -83,6 +83,7 @@ class _Fit:
     xy: np.ndarray
     cov: np.ndarray
     n_passes: int
+    size_factor: float = 1.0  # the most probable size class, on the catalogue's
 
 
 @dataclass(frozen=True)
@@ -108,6 +109,7 @@ class _Group:
     n_passes: int
     is_plate: bool
     top_y_px: float  # mean top edge of the boxes: orders the plates on a post
+    size_factor: float
 
 
 @dataclass(frozen=True)
@@ -394,7 +396,8 @@ def fit_sign(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> _Fit:
     best = fits[int(np.argmax(weight))]  # one class's position: a blend of two would fit neither
     spread = [f.cov + np.outer(f.xy - best.xy, f.xy - best.xy) for f in fits]
     cov = np.einsum("k,kij->ij", weight, np.array(spread))
-    return _Fit(xy=best.xy, cov=cov, n_passes=best.n_passes)
+    factor = classes[int(np.argmax(weight))][0]
+    return _Fit(xy=best.xy, cov=cov, n_passes=best.n_passes, size_factor=factor)
 
 
 def _fit_at_size(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig, size: float) -> tuple[_Fit, float]:
@@ -724,6 +727,7 @@ def fuse(
                 n_passes=fit.n_passes,
                 is_plate=code in catalogue and catalogue[code].kind == "plate",
                 top_y_px=float(s.box_xyxy[idx, 1].mean()),
+                size_factor=fit.size_factor,
             )
         )
     owner = _attach_plates(groups, cfg)
@@ -731,7 +735,7 @@ def fuse(
     several_tours = "tour" in obs and obs["tour"].nunique() > 1
     rows: list[dict[str, object]] = []
     sign_of_group = np.full(len(groups), -1, dtype=int)
-    n_unconfirmed = n_lone_plates = 0
+    n_unconfirmed = n_lone_plates = n_other_size = 0
     for main in (g for g in groups if owner[g.label] == g.label):
         members = [g for g in groups if owner[g.label] == main.label]
         plates = sorted((g for g in members if g is not main), key=lambda g: g.top_y_px)
@@ -744,6 +748,7 @@ def fuse(
             n_lone_plates += 1  # a plate says nothing without its sign (and is mostly a false box)
             continue
         sign_of_group[member_labels] = len(rows)
+        n_other_size += main.size_factor != 1.0
         seen = obs.loc[np.isin(labels, member_labels)].sort_values("time_s", kind="stable")
         lon, lat = transformer.transform(main.xy[0], main.xy[1], direction="INVERSE")
         rows.append(
@@ -763,6 +768,7 @@ def fuse(
         )
     signs = gpd.GeoDataFrame(rows, columns=[*SIGN_COLUMNS, "geometry"], geometry="geometry", crs=CRS)
     signs.attrs["accuracy_check"] = dataclasses.asdict(check)
+    signs.attrs["other_size_class"] = n_other_size
     obs["sign_id"] = sign_of_group[labels]
     log.info(
         "fused %d observations into %d signs (not mapped: %d seen once below min_single_view_score %.2f, "
@@ -779,8 +785,9 @@ def fuse(
 def fusion_counts(observations: gpd.GeoDataFrame, signs: gpd.GeoDataFrame) -> dict[str, int | float]:
     """What fusion did, for the stage report: signs seen in one frame, signs whose sightings carried
     several classes (class flips and composite/part boxes merged into one sign), observations left
-    unmapped (a weak sign seen once, a plate without its main sign), and the repeat-pass accuracy
-    check (``signs`` straight from :func:`fuse`, which keeps it in ``signs.attrs``)."""
+    unmapped (a weak sign seen once, a plate without its main sign), signs placed at another size
+    class, and the repeat-pass accuracy check (``signs`` straight from :func:`fuse`, which keeps the
+    last two in ``signs.attrs``)."""
     mapped = observations.loc[observations["sign_id"] >= 0]
     classes = mapped.groupby("sign_id")["traffic_sign"].nunique()
     check = signs.attrs.get("accuracy_check", {})
@@ -788,6 +795,8 @@ def fusion_counts(observations: gpd.GeoDataFrame, signs: gpd.GeoDataFrame) -> di
         "signs_seen_once": int((signs["n_observations"] == 1).sum()) if len(signs) else 0,
         "signs_merged_from_several_classes": int((classes > 1).sum()),
         "observations_not_mapped": int((observations["sign_id"] < 0).sum()),
+        # placed as a sign of another size class than the catalogue's (fit_sign): worth a look on the photos
+        "signs_of_another_size_class": int(signs.attrs.get("other_size_class", 0)),
         "repeat_pass_pairs": int(check.get("pairs", 0)),
         "independent_pairs": float(check.get("independent_pairs", 0.0)),
         "accuracy_factor": float(check.get("factor", 1.0)),

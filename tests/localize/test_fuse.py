@@ -63,11 +63,13 @@ def test_a_sign_of_another_size_class_is_placed_by_its_bearings(width_m: float, 
     sign = TrueSign("DE:240", 100.0, 4.0, width_m=width_m, height_m=width_m)
     obs, truth = _observe([sign], gps_offset_m=(1.0, -2.0))
     floor_m = np.hypot(1.0, -2.0)
-    _, fixed = fuse(obs, CAT, dataclasses.replace(CFG, other_size_share=0.0))
-    _, signs = fuse(obs, CAT, CFG)
+    fixed_obs, fixed = fuse(obs, CAT, dataclasses.replace(CFG, other_size_share=0.0))
+    obs_out, signs = fuse(obs, CAT, CFG)
     assert _errors(fixed, truth)[0] > floor_m + miss_m  # the size taken as known: off along the rays
     assert _errors(signs, truth)[0] < floor_m + 0.1
     assert signs["accuracy_m"].iat[0] > fixed["accuracy_m"].iat[0]
+    assert fusion_counts(obs_out, signs)["signs_of_another_size_class"] == 1
+    assert fusion_counts(fixed_obs, fixed)["signs_of_another_size_class"] == 0
 
 
 def test_nearby_signs_of_one_class_stay_apart() -> None:
@@ -241,6 +243,7 @@ def test_a_composite_box_around_its_part_is_the_same_sign() -> None:
         "signs_seen_once": 0,
         "signs_merged_from_several_classes": 1,
         "observations_not_mapped": 0,
+        "signs_of_another_size_class": 0,
         "repeat_pass_pairs": 0,
         "independent_pairs": 0.0,
         "accuracy_factor": 1.0,
