@@ -279,6 +279,7 @@ def entry(name: str, tour: Path, out: Path) -> dict[str, Any]:
         "process_wall_s": float(wall.read_text()) if wall.exists() else None,
         "stages_wall_s": round(sum(float(r.get("wall_s", 0.0)) for r in reports.values()), 1),
         "detections": reports["detect"]["detections"],
+        "signs_of_another_size_class": reports["localize"].get("signs_of_another_size_class"),
         **score(tour, out),
         "false_signs": false_signs(tour, out),
         "by_min_single_view_score": {
@@ -395,6 +396,19 @@ def pooled(tours: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def _size_class_line(tours: list[dict[str, Any]]) -> list[str]:
+    """How many fused signs localize placed at another size class (every simulated sign is class 2)."""
+    counts = [t.get("signs_of_another_size_class") for t in tours]
+    if any(c is None for c in counts):
+        return []
+    fused = sum(t["fused_signs"] for t in tours)
+    return [
+        f"Fused signs placed at another size class than the catalogue's (localize report; every simulated"
+        f" sign is the catalogue's size): {sum(counts)} of {fused}.",
+        "",
+    ]
+
+
 def markdown(r: dict[str, Any]) -> str:
     p = r["pooled"]
     lines = [
@@ -411,6 +425,7 @@ def markdown(r: dict[str, Any]) -> str:
         f" / its floor {p.get('median_sign_error_per_floor')}), {p['in_accuracy_m']} inside"
         " accuracy_m. Goals (issue #14): recall and precision ≥ 0.9, median ≤ 1.1 × floor.",
         "",
+        *_size_class_line(r["tours"]),
         "| tour | frames | kept | true signs | in kept frames | fused | recall | precision | median err [m] |"
         " floor [m] | in accuracy_m | process [s] | stages [s] |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
