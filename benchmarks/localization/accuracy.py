@@ -92,6 +92,7 @@ class Noise:
         return self.declared or self.logger_kind == "radius68"
 
 
+URBAN_MIX = Noise("urban mix", sigma_m=4.0, tau_s=90.0, drift_mps=0.1, burst_rate=0.005, report_ratio=0.8)
 CONDITIONS = (
     Noise("simulator-like (τ 30 s)"),
     Noise("short correlation (τ 5 s)", tau_s=5.0),
@@ -105,18 +106,10 @@ CONDITIONS = (
     Noise("phone over-reports ×1.4", report_ratio=1.4),
     Noise("poor GPS (5 m, τ 60 s)", sigma_m=5.0, tau_s=60.0),
     Noise("good GPS (1.5 m, τ 60 s)", sigma_m=1.5, tau_s=60.0),
-    Noise("urban mix", sigma_m=4.0, tau_s=90.0, drift_mps=0.1, burst_rate=0.005, report_ratio=0.8),
+    URBAN_MIX,
     Noise("signs of size classes 1-3 (1:3:1)", sign_sizes=SIZE_CLASSES),
     Noise("every sign size class 1 (420 mm)", sign_sizes=(0.7,)),
-    Noise(
-        "urban mix, size classes 1-3",
-        sigma_m=4.0,
-        tau_s=90.0,
-        drift_mps=0.1,
-        burst_rate=0.005,
-        report_ratio=0.8,
-        sign_sizes=SIZE_CLASSES,
-    ),
+    dataclasses.replace(URBAN_MIX, name="urban mix, size classes 1-3", sign_sizes=SIZE_CLASSES),
     Noise("logger writes 1 σ per axis, undeclared", logger_kind="sigma", declared=False),
     Noise("logger writes CEP, undeclared", logger_kind="cep", declared=False),
     Noise("logger writes 1 σ per axis, accuracy_kind = sigma", logger_kind="sigma"),

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
-from accuracy import routes, score_tour, simulate_routes
+from accuracy import SIZE_CLASSES, routes, score_tour, simulate_routes
 
 from geosigns.config import LocalizeConfig
 from geosigns.provenance import git_revision
@@ -33,7 +33,7 @@ from geosigns.provenance import git_revision
 HERE = Path(__file__).resolve().parent
 WORLDS = {
     "catalogue size (class 2)": (1.0,),
-    "classes 1-3 at 1:3:1": (0.7, 1.0, 1.0, 1.0, 1.25),
+    "classes 1-3 at 1:3:1": SIZE_CLASSES,
     "every sign class 1 (420 mm)": (0.7,),
     "every sign class 3 (750 mm)": (1.25,),
 }

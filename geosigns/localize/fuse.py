@@ -393,11 +393,10 @@ def fit_sign(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> _Fit:
         log_posterior.append(np.log(prior) - cost)  # cost: ½ Σ robust squared residuals, i.e. −log L
     weight = np.exp(np.array(log_posterior) - max(log_posterior))
     weight /= weight.sum()
-    best = fits[int(np.argmax(weight))]  # one class's position: a blend of two would fit neither
-    spread = [f.cov + np.outer(f.xy - best.xy, f.xy - best.xy) for f in fits]
+    k = int(np.argmax(weight))  # one class's position: a blend of two would fit neither
+    spread = [f.cov + np.outer(f.xy - fits[k].xy, f.xy - fits[k].xy) for f in fits]
     cov = np.einsum("k,kij->ij", weight, np.array(spread))
-    factor = classes[int(np.argmax(weight))][0]
-    return _Fit(xy=best.xy, cov=cov, n_passes=best.n_passes, size_factor=factor)
+    return dataclasses.replace(fits[k], cov=cov, size_factor=classes[k][0])
 
 
 def _fit_at_size(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig, size: float) -> tuple[_Fit, float]:
@@ -748,7 +747,7 @@ def fuse(
             n_lone_plates += 1  # a plate says nothing without its sign (and is mostly a false box)
             continue
         sign_of_group[member_labels] = len(rows)
-        n_other_size += main.size_factor != 1.0
+        n_other_size += int(main.size_factor != 1.0)
         seen = obs.loc[np.isin(labels, member_labels)].sort_values("time_s", kind="stable")
         lon, lat = transformer.transform(main.xy[0], main.xy[1], direction="INVERSE")
         rows.append(

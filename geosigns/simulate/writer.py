@@ -226,7 +226,7 @@ def simulate_tour(out_dir: Path, cfg: SimulationConfig, force: bool = False) -> 
         posts = mapillary_posts(traj, seen, cfg.mapillary, catalogue, cfg, sign_rng)
     else:
         posts = place_signs_along(traj, seen, catalogue, cfg, sign_rng)
-    if len(set(cfg.sign_sizes)) > 1 or cfg.sign_sizes[0] != 1.0:  # a stream of its own: the rest unchanged
+    if set(cfg.sign_sizes) != {1.0}:  # a random stream of its own: the rest of the tour unchanged
         size_rng = np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(len(rngs),)))
         sizes = size_rng.choice(np.asarray(cfg.sign_sizes, dtype=float), len(posts))
         posts = [dataclasses.replace(p, size_factor=float(f)) for p, f in zip(posts, sizes, strict=True)]
