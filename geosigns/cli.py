@@ -735,6 +735,14 @@ def _sign_sizes(ctx: click.Context, param: click.Parameter, value: str) -> tuple
     help="Each post's size on the catalogue's, drawn per post from these factors, e.g. 0.7,1,1,1,1.25 "
     "(VwV-StVO size classes 1-3 at 1:3:1).",
 )
+@click.option(
+    "--backdrops",
+    "backdrop_dir",
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    default=None,
+    help="A folder of street photos (JPEG/PNG) to stand the posts in front of, one per frame, instead of "
+    "the drawn scenery; they must show none of the catalogue's signs.",
+)
 @click.option("--no-images", is_flag=True, help="Write 1x1 placeholder JPEGs (fast; truth unchanged).")
 @force_opt
 @fail_cleanly
@@ -753,6 +761,7 @@ def simulate(
     gps_sigma_m: float,
     gps_tau_s: float,
     sign_sizes: tuple[float, ...],
+    backdrop_dir: Path | None,
     no_images: bool,
     force: bool,
 ) -> None:
@@ -764,6 +773,13 @@ def simulate(
 
     if synthetic and ride is not None:
         raise click.UsageError("--synthetic and --ride exclude each other")
+    backdrops: tuple[Path, ...] = ()
+    if backdrop_dir is not None:
+        backdrops = tuple(
+            sorted(p for p in backdrop_dir.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
+        )
+        if not backdrops:
+            raise click.BadParameter(f"{backdrop_dir} holds no .jpg or .png photo", param_hint="--backdrops")
     cfg = SimulationConfig(
         seed=seed,
         noise_seed=noise_seed,
@@ -778,6 +794,7 @@ def simulate(
         gps_sigma_m=gps_sigma_m,
         gps_tau_s=gps_tau_s,
         sign_sizes=sign_sizes,
+        backdrops=backdrops,
         render=not no_images,
     )
     result = simulate_tour(out_dir, cfg, force=force)

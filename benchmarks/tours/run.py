@@ -2,9 +2,11 @@
 
 Tours are simulated along the real SimRa rides in ../shared/data/rides/simra with the real sign
 positions of ../shared/data/mapillary (read-only shared data; without it, synthetic routes only) and
-on synthetic routes, rendered at 1280×720. Each is processed with the shipped model (or ``--model``) and
-default settings, exactly as a user runs it (`geosigns process TOUR -o OUT`, a new process per tour).
-Per tour:
+on synthetic routes, rendered at 1280×720 — the posts in front of real street photos (``--backdrop
+photos``, the default: GTSDB test frames 500–599 without a catalogue sign, never trained on, read from
+../shared/data/gtsdb) or of the simulator's drawn façades and road (``--backdrop drawn``). Each is
+processed with the shipped model (or ``--model``) and default settings, exactly as a user runs it
+(`geosigns process TOUR -o OUT`, a new process per tour). Per tour:
 
 - recall: true main signs (seen in at least one frame) with a fused sign of the same main class
   within 15 m (one-to-one, nearest first); precision: fused signs that matched;
@@ -46,6 +48,8 @@ HERE = Path(__file__).resolve().parent
 SHARED = HERE.parents[1] / ".." / "shared" / "data"
 RIDES = SHARED / "rides" / "simra"
 MAPILLARY = SHARED / "mapillary" / "berlin-signs-237-240-241.geojson"
+GTSDB = SHARED / "gtsdb"
+TEST_FRAMES = range(500, 600)  # the shipped model trained on 0-399 and was validated on 400-499
 MATCH_M = 15.0
 THRESHOLDS = (0.0, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0)  # 1.0: every sign seen once dropped
 
@@ -73,8 +77,18 @@ def busiest_start_s(ride: Path, frames: int, step_s: float = 20.0) -> float:
     return best
 
 
-def tour_configs(frames: int, synthetic: int) -> list[tuple[str, SimulationConfig]]:
-    size = {"image_width_px": 1280, "image_height_px": 720}
+def street_photos() -> tuple[Path, ...]:
+    """GTSDB test frames that show no catalogue sign (other signs, cars and walls stay: street clutter)."""
+    from geosigns.train.default_model import SharedData, sign_free_frames
+
+    frames = sign_free_frames(SharedData(SHARED.parent), TEST_FRAMES, other_signs=True)
+    return tuple(Path(f.path).resolve() for f in frames if f.path is not None)
+
+
+def tour_configs(
+    frames: int, synthetic: int, backdrops: tuple[Path, ...] = ()
+) -> list[tuple[str, SimulationConfig]]:
+    size: dict[str, Any] = {"image_width_px": 1280, "image_height_px": 720, "backdrops": backdrops}
     out = [
         (f"synthetic-{s}", SimulationConfig(seed=100 + s, n_frames=frames, **size)) for s in range(synthetic)
     ]
@@ -302,6 +316,13 @@ def main() -> int:
     )
     parser.add_argument("--model", type=Path, help="detector model (default: the shipped one)")
     parser.add_argument(
+        "--backdrop",
+        choices=("photos", "drawn"),
+        default="photos",
+        help="behind the posts: GTSDB street photos 500-599 without a catalogue sign (default), or the "
+        "simulator's drawn façades and road",
+    )
+    parser.add_argument(
         "--relocalize",
         action="store_true",
         help="with --rescore: map the kept detections again first (`geosigns localize --force`, today's "
@@ -319,6 +340,12 @@ def main() -> int:
         "repeatable",
     )
     args = parser.parse_args()
+    backdrops: tuple[Path, ...] = ()
+    if args.backdrop == "photos" and not (GTSDB / "gt.txt").is_file():
+        print(f"note: {GTSDB} missing: the simulator's drawn scenery, not street photos", file=sys.stderr)
+        args.backdrop = "drawn"
+    if args.backdrop == "photos":
+        backdrops = street_photos()
     if args.localize and not args.relocalize:
         parser.error("--localize needs --rescore DIR --relocalize")
     if any("=" not in item for item in args.localize):
@@ -326,7 +353,7 @@ def main() -> int:
     tours: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
         work = args.rescore or args.keep or Path(tmp)
-        for name, cfg in tour_configs(args.frames, args.synthetic):
+        for name, cfg in tour_configs(args.frames, args.synthetic, backdrops):
             tour, out = work / name, work / f"{name}-out"
             if args.rescore is None and processed(tour, out, cfg):
                 print(f"note: {name} was simulated and processed in {work} already: reused", file=sys.stderr)
@@ -348,6 +375,8 @@ def main() -> int:
     result = {
         "command": "python benchmarks/tours/run.py " + " ".join(sys.argv[1:]),
         "git_revision": git_revision(),
+        "backdrop": args.backdrop,
+        "n_backdrops": len(backdrops),
         "tours": tours,
         "pooled": pooled(tours),
         "pooled_by_min_single_view_score": {
@@ -409,14 +438,25 @@ def _size_class_line(tours: list[dict[str, Any]]) -> list[str]:
     ]
 
 
+def _backdrop_words(r: dict[str, Any]) -> str:
+    if r.get("backdrop", "drawn") == "drawn":
+        return "the posts in front of the simulator's drawn façades and road"
+    return (
+        f"the posts in front of {r['n_backdrops']} real street photos, GTSDB test frames 500–599 without a"
+        " catalogue sign, one per frame"
+    )
+
+
 def markdown(r: dict[str, Any]) -> str:
     p = r["pooled"]
     lines = [
         "# End to end: fused signs per tour (`geosigns process`, shipped model, defaults)",
         "",
         f"`{r['command']}` at git {r['git_revision']}. Simulated tours (rendered 1280×720, along the real"
-        " SimRa rides with Mapillary sign positions, and synthetic routes); a true sign counts when it is in"
-        " at least one frame; a fused sign matches a true main sign of the same class within 15 m.",
+        " SimRa rides with Mapillary sign positions, and synthetic routes; "
+        + _backdrop_words(r)
+        + "); a true sign counts when it is in at least one frame; a fused sign matches a true main sign of"
+        " the same class within 15 m.",
         "",
         f"Pooled: recall **{p['recall']}** ({p['matched']} of {p['true_signs']}), "
         f"precision **{p['precision']}**"

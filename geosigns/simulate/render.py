@@ -125,19 +125,44 @@ def _draw_facade(
     _paste(img, facade.texture[:, round(s0 * tw) : max(round(s1 * tw), round(s0 * tw) + 1)], px)
 
 
+def fit_backdrop(photo: np.ndarray, camera: PinholeCamera) -> np.ndarray:
+    """A BGR photo cut to the frame's aspect about its centre and resized to the frame."""
+    h, w = photo.shape[:2]
+    aspect = camera.width_px / camera.height_px
+    cw, ch = (w, round(w / aspect)) if w / h < aspect else (round(h * aspect), h)
+    x0, y0 = (w - cw) // 2, (h - ch) // 2
+    crop = photo[y0 : y0 + ch, x0 : x0 + cw]
+    shrink = cw > camera.width_px
+    return cv2.resize(
+        crop,
+        (camera.width_px, camera.height_px),
+        interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR,
+    )
+
+
 def render_frame(
-    camera: PinholeCamera, pose: tuple[float, float, float], scene: Scene, rng: np.random.Generator
+    camera: PinholeCamera,
+    pose: tuple[float, float, float],
+    scene: Scene,
+    rng: np.random.Generator,
+    backdrop: np.ndarray | None = None,
 ) -> np.ndarray:
-    """One BGR frame seen from ``pose`` (east_m, north_m, heading_deg), with sensor-like blur and noise."""
+    """One BGR frame seen from ``pose`` (east_m, north_m, heading_deg), with sensor-like blur and noise.
+
+    ``backdrop`` (a frame-sized BGR photo, :func:`fit_backdrop`) replaces the drawn sky, road and
+    façades: the posts stand in front of a real street, whose clutter the drawn scenery lacks."""
     e, n, h = pose
-    img = _sky_and_ground(camera).copy()
-    _draw_road(img, camera, pose, scene.road)
-    depth = [
-        float(camera.project(np.array([[*f.start_enu_m, 0.0], [*f.end_enu_m, 0.0]]), e, n, h)[1].mean())
-        for f in scene.facades
-    ]
-    for i in np.argsort(depth)[::-1]:
-        _draw_facade(img, camera, pose, scene.facades[i])
+    if backdrop is not None:
+        img = backdrop.copy()
+    else:
+        img = _sky_and_ground(camera).copy()
+        _draw_road(img, camera, pose, scene.road)
+        depth = [
+            float(camera.project(np.array([[*f.start_enu_m, 0.0], [*f.end_enu_m, 0.0]]), e, n, h)[1].mean())
+            for f in scene.facades
+        ]
+        for i in np.argsort(depth)[::-1]:
+            _draw_facade(img, camera, pose, scene.facades[i])
     pz = [float(camera.project(p.centre_enu_m[None], e, n, h)[1][0]) for p in scene.panels]
     for i in np.argsort(pz)[::-1]:
         panel = scene.panels[i]

@@ -3,7 +3,8 @@
 A tour is a ground-truth trajectory (``trajectory``: synthetic, or a smoothed real SimRa ride), sign
 posts beside it (``scene``: the signs of the catalogue in ``SimulationConfig.catalogue``, placed along
 the route, or the real Mapillary layout near a ride), a level pinhole camera looking along the
-direction of travel at 1 fps (``render``), and phone-like sensor series derived from the same motion
+direction of travel at 1 fps (``render``; drawn sky, road and façades, or street photos behind the
+posts, ``SimulationConfig.backdrops``), and phone-like sensor series derived from the same motion
 (``sensors``):
 
 * GPS at 1 Hz with Gauss–Markov (first-order autoregressive) error per axis — time-correlated like a
@@ -46,7 +47,7 @@ from geosigns.catalogue import load_catalogue
 from geosigns.errors import GeosignsError, OutputExistsError
 from geosigns.geometry import LocalFrame
 from geosigns.records import DETECTION_COLUMNS
-from geosigns.simulate.render import PinholeCamera, render_frame, truth_boxes
+from geosigns.simulate.render import PinholeCamera, fit_backdrop, render_frame, truth_boxes
 from geosigns.simulate.scene import (
     Panel,
     Scene,
@@ -110,6 +111,10 @@ class SimulationConfig:
     gps_speed_sigma_mps: float = 0.3
     # inertial sensors
     imu_rate_hz: float = 10.0
+    # street photos (JPEG/PNG) behind the posts instead of the drawn scenery, one per frame in a seeded
+    # order (cut to the frame's aspect and resized): a real street's clutter, whose false boxes the drawn
+    # scenery never provokes; photos must show none of the catalogue's signs (those have no truth)
+    backdrops: tuple[Path, ...] = ()
     # output
     render: bool = True  # False: 1x1 placeholder JPEGs (fast benchmarks; truth and sensors unchanged)
     jpeg_quality: int = 85
@@ -191,6 +196,7 @@ def _staging(out_dir: Path, force: bool) -> Iterator[Path]:
 def simulation_record(cfg: SimulationConfig) -> dict[str, Any]:
     """The configuration as written to simulation.json; ``catalogue`` only when not the built-in one."""
     values = {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(cfg).items()}
+    values["backdrops"] = [str(p) for p in cfg.backdrops]
     if cfg.catalogue is None:
         del values["catalogue"]
     return {"geosigns_version": __version__, **values}
@@ -249,8 +255,10 @@ def simulate_tour(out_dir: Path, cfg: SimulationConfig, force: bool = False) -> 
         truth = pd.DataFrame(rows, columns=[*DETECTION_COLUMNS, "sign_id"])
         if cfg.render:
             scene = Scene(panels, facades(traj, scene_rng), road_edges(traj, seen))
-            for file, pose in zip(files, poses, strict=True):
-                img = render_frame(camera, pose, scene, render_rng)
+            backdrops = _backdrop_order(cfg, len(rngs) + 1)
+            for k, (file, pose) in enumerate(zip(files, poses, strict=True)):
+                backdrop = _backdrop(backdrops[k % len(backdrops)], camera) if backdrops else None
+                img = render_frame(camera, pose, scene, render_rng, backdrop)
                 ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
                 if not ok:
                     raise GeosignsError(f"could not encode {file} as JPEG")
@@ -301,6 +309,21 @@ def simulate_tour(out_dir: Path, cfg: SimulationConfig, force: bool = False) -> 
     return SimulationResult(
         out_dir, cfg.n_frames, len(posts), len(panels), len(truth), rms, int(gps_jumps.sum()), cfg.render
     )
+
+
+def _backdrop_order(cfg: SimulationConfig, stream: int) -> list[Path]:
+    """The backdrop photos in a seeded order of their own random stream (the tour is otherwise the same)."""
+    if not cfg.backdrops:
+        return []
+    rng = np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(stream,)))
+    return [cfg.backdrops[i] for i in rng.permutation(len(cfg.backdrops))]
+
+
+def _backdrop(path: Path, camera: PinholeCamera) -> np.ndarray:
+    photo = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if photo is None:
+        raise GeosignsError(f"cannot read the backdrop photo {path}; pass JPEG or PNG street photos")
+    return fit_backdrop(photo, camera)
 
 
 def _write_ground_truth(path: Path, panels: list[Panel], frame: LocalFrame) -> None:

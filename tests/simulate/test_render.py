@@ -7,7 +7,7 @@ import pytest
 
 from geosigns.catalogue import load_catalogue
 from geosigns.simulate import SimulationConfig
-from geosigns.simulate.render import render_frame, truth_boxes
+from geosigns.simulate.render import fit_backdrop, render_frame, truth_boxes
 from geosigns.simulate.scene import Scene, SignPost, build_panels
 
 CATALOGUE = load_catalogue()
@@ -95,3 +95,14 @@ def test_rendered_sign_fills_its_true_box() -> None:
     assert drawn[bar].mean() > 200  # the white bar across the middle
     outside = (slice(round(y1) - 8, round(y1) - 3), slice(round(x1) - 8, round(x2) + 8))
     assert np.abs(empty[outside].astype(int) - drawn[outside]).max() < 10
+
+
+@pytest.mark.parametrize("wide", [True, False])
+def test_backdrop_is_cut_about_its_centre_to_the_frames_aspect(wide: bool) -> None:
+    thirds = np.zeros((90, 270, 3), np.uint8)
+    thirds[:, :90], thirds[:, 90:180], thirds[:, 180:] = (255, 0, 0), (0, 255, 0), (0, 0, 255)
+    photo = thirds if wide else np.ascontiguousarray(thirds.transpose(1, 0, 2))
+    camera = SimulationConfig(image_width_px=64, image_height_px=64).camera
+    fitted = fit_backdrop(photo, camera)
+    assert fitted.shape == (64, 64, 3)
+    assert (fitted[2:-2, 2:-2] == (0, 255, 0)).all()  # the middle third only

@@ -273,3 +273,65 @@ def test_cli_simulates_with_a_catalogue(tmp_path: Path) -> None:
 def test_the_built_in_catalogue_is_not_named_in_simulation_json(tmp_path: Path) -> None:
     root = simulate_tour(tmp_path / "t", SimulationConfig(n_frames=2, render=False)).out_dir
     assert "catalogue" not in json.loads((root / "simulation.json").read_text())
+
+
+# --- street photos behind the posts ---------------------------------------------------------------
+
+
+def _photos(
+    folder: Path, colours: list[tuple[int, int, int]], size: tuple[int, int] = (400, 200)
+) -> list[Path]:
+    """Plain photos of one BGR colour each (another aspect than the frame's: cut, then resized)."""
+    folder.mkdir()
+    paths = []
+    for k, colour in enumerate(colours):
+        path = folder / f"street_{k}.png"
+        cv2.imwrite(str(path), np.full((size[1], size[0], 3), colour, np.uint8))
+        paths.append(path)
+    return paths
+
+
+def test_backdrops_replace_the_drawn_scenery_and_keep_the_truth(tmp_path: Path) -> None:
+    colours = [(20, 200, 20), (200, 20, 200)]
+    photos = _photos(tmp_path / "photos", colours)
+    drawn = simulate_tour(tmp_path / "drawn", SMALL).out_dir
+    street = simulate_tour(tmp_path / "street", dataclasses.replace(SMALL, backdrops=tuple(photos))).out_dir
+    for name in ("gps.csv", "truth_detections.csv", "truth_track.csv", "ground_truth.geojson"):
+        assert (drawn / name).read_bytes() == (street / name).read_bytes()
+    corners = []
+    for k in range(SMALL.n_frames):
+        img = cv2.imread(str(street / "images" / f"frame_{k:05d}.jpg"))
+        assert img.shape == (SMALL.image_height_px, SMALL.image_width_px, 3)
+        corners.append(img[:8, :8].reshape(-1, 3).mean(axis=0))  # no sign in the top-left corner
+    nearest = [int(np.argmin([np.abs(c - col).sum() for col in colours])) for c in corners]
+    assert all(np.abs(c - colours[i]).max() < 25 for c, i in zip(corners, nearest, strict=True))
+    assert set(nearest) == {0, 1}  # both photos are used
+    # the signs are still drawn on them: the true boxes differ from the plain photo
+    boxes = pd.read_csv(street / "truth_detections.csv")
+    big = boxes.assign(w=boxes.x2 - boxes.x1).sort_values("w").iloc[-1]
+    img = cv2.imread(str(street / "images" / big["file"])).astype(float)
+    inside = img[int(big.y1) + 2 : int(big.y2) - 2, int(big.x1) + 2 : int(big.x2) - 2].reshape(-1, 3)
+    assert min(np.abs(inside - col).sum(axis=1).mean() for col in colours) > 60
+    record = json.loads((street / "simulation.json").read_text())
+    assert record["backdrops"] == [str(p) for p in photos]
+
+
+def test_an_unreadable_backdrop_is_a_clear_error_and_writes_nothing(tmp_path: Path) -> None:
+    bad = tmp_path / "broken.jpg"
+    bad.write_bytes(b"not a jpeg")
+    with pytest.raises(GeosignsError, match=r"cannot read the backdrop photo .*broken\.jpg"):
+        simulate_tour(tmp_path / "t", dataclasses.replace(SMALL, backdrops=(bad,)))
+    assert not (tmp_path / "t").exists()
+
+
+def test_cli_takes_a_folder_of_backdrops(tmp_path: Path) -> None:
+    _photos(tmp_path / "photos", [(90, 90, 200)])
+    (tmp_path / "photos" / "notes.txt").write_text("not a photo")
+    args = ["simulate", "-o", str(tmp_path / "t"), "--frames", "3", "--image-size", "96x54"]
+    result = CliRunner().invoke(cli, [*args, "--backdrops", str(tmp_path / "photos")])
+    assert result.exit_code == 0, result.output
+    record = json.loads((tmp_path / "t" / "simulation.json").read_text())
+    assert [Path(p).name for p in record["backdrops"]] == ["street_0.png"]
+    (tmp_path / "empty").mkdir()
+    result = CliRunner().invoke(cli, [*args, "--force", "--backdrops", str(tmp_path / "empty")])
+    assert result.exit_code == 2 and "holds no .jpg or .png photo" in result.output
