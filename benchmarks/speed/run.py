@@ -4,7 +4,10 @@ Machines differ from session to session (one had AMX, another plain AVX-512), so
 given as a ratio to ``../shared/tools/ref_pyramid.py`` (a plain fp32 5-convolution pyramid, 8 scales, over
 one 1080×1920 image), which is run at the start and at the end of this script.
 
-What it measures, on frames of a simulated 1920×1080 tour (written under --work):
+What it measures, on frames of a simulated 1920×1080 tour (written under --work), the posts in front of
+the simulator's drawn façades (``--backdrop drawn``, the default) or of real street photos
+(``--backdrop photos``: GTSDB test frames 500–599 without a catalogue sign, from ../shared/data/gtsdb,
+upscaled; the window gate passes more windows on a real street's clutter; outputs results-photos.*):
 
 * per step (resize + normalise, window gate, CNN^F, colour cells, forest, head, boxes) for the shipped
   model (with its window gate, and exact: every window) and for the paper's path (forest only, relu3
@@ -20,6 +23,7 @@ Reads ``../shared/tools/ref_pyramid.py`` and ``benchmarks/gtsdb10/model-paper`` 
 with a message when the reference is missing. Writes results.json and results.md beside this script.
 
     python benchmarks/speed/run.py            # about 25 min on a 2-core machine
+    python benchmarks/speed/run.py --backdrop photos --frames 8 --no-process
 """
 
 from __future__ import annotations
@@ -49,6 +53,7 @@ from geosigns.provenance import git_revision
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
 REF = REPO / ".." / "shared" / "tools" / "ref_pyramid.py"
+GTSDB = REPO / ".." / "shared" / "data" / "gtsdb"
 PAPER_MODEL = REPO / "benchmarks" / "gtsdb10" / "model-paper"
 STEPS = ("resize", "gate", "cnn", "colour", "forest", "head", "boxes")
 COLUMNS = ("shipped", "shipped_exact", "paper")
@@ -176,15 +181,32 @@ def main() -> int:
     parser.add_argument("--tour-frames", type=int, default=200)
     parser.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "geosigns-speed")
     parser.add_argument("--no-process", action="store_true", help="skip the `geosigns process` run")
+    parser.add_argument(
+        "--backdrop",
+        choices=("drawn", "photos"),
+        default="drawn",
+        help="behind the posts: the simulator's drawn scenery, or GTSDB street photos 500-599",
+    )
     args = parser.parse_args()
     if not REF.exists():
         print(f"skip: reference workload {REF} not found (../shared beside the repository)")
         return 0
+    if args.backdrop == "photos" and not (GTSDB / "gt.txt").is_file():
+        print(f"skip: street photos {GTSDB} not found (../shared beside the repository)")
+        return 0
     from geosigns.simulate import SimulationConfig, simulate_tour
 
-    tour = args.work / "tour-1080p"
+    backdrops: tuple[Path, ...] = ()
+    if args.backdrop == "photos":
+        from geosigns.train.default_model import SharedData, sign_free_frames
+
+        street = sign_free_frames(SharedData(REPO / ".." / "shared"), range(500, 600), other_signs=True)
+        backdrops = tuple(Path(f.path).resolve() for f in street if f.path is not None)
+    tour = args.work / ("tour-1080p" if args.backdrop == "drawn" else "tour-1080p-photos")
     if not (tour / "frames.csv").exists():
-        cfg = SimulationConfig(seed=0, n_frames=args.tour_frames, image_width_px=1920, image_height_px=1080)
+        cfg = SimulationConfig(
+            seed=0, n_frames=args.tour_frames, image_width_px=1920, image_height_px=1080, backdrops=backdrops
+        )
         simulate_tour(tour, cfg, force=True)
     frames = sorted((tour / "images").glob("*.jpg"))[:: max(1, args.tour_frames // args.frames)][
         : args.frames
@@ -200,6 +222,7 @@ def main() -> int:
             "torch": torch.__version__,
         },
         "frame_px": list(read_image(frames[0]).shape[:2]),
+        "backdrop": args.backdrop,
     }
     ref_start = reference_s()
     results["shipped"] = step_times(None, frames)
@@ -216,8 +239,9 @@ def main() -> int:
         if results[name] is not None:
             results[name]["ratio_to_reference"] = round(results[name]["median_s"]["total"] / ref, 2)
     results["patchwise"]["ratio_to_reference"] = round(results["patchwise"]["extrapolated_s"] / ref, 1)
-    (HERE / "results.json").write_text(json.dumps(results, indent=2) + "\n")
-    (HERE / "results.md").write_text(markdown(results))
+    stem = "results" if args.backdrop == "drawn" else "results-photos"
+    (HERE / f"{stem}.json").write_text(json.dumps(results, indent=2) + "\n")
+    (HERE / f"{stem}.md").write_text(markdown(results))
     print(markdown(results))
     return 0
 
@@ -229,7 +253,8 @@ def markdown(r: dict[str, Any]) -> str:
         "",
         f"`{r['command']}` at {r['git_revision']}; {r['machine']['cores']} threads, CPU flags "
         f"{', '.join(r['machine']['flags']) or 'n/a'}; torch {r['machine']['torch']}; frames "
-        f"{r['frame_px'][1]}×{r['frame_px'][0]} of a simulated tour.",
+        f"{r['frame_px'][1]}×{r['frame_px'][0]} of a simulated tour"
+        + (", the posts in front of GTSDB street photos." if r.get("backdrop") == "photos" else "."),
         "",
         f"Reference pyramid (`../shared/tools/ref_pyramid.py`, same run): **{ref:.2f} s** "
         f"(start {r['reference_s']['start']:.2f}, end {r['reference_s']['end']:.2f}).",
