@@ -51,7 +51,7 @@ MAPILLARY = SHARED / "mapillary" / "berlin-signs-237-240-241.geojson"
 GTSDB = SHARED / "gtsdb"
 TEST_FRAMES = range(500, 600)  # the shipped model trained on 0-399 and was validated on 400-499
 MATCH_M = 15.0
-THRESHOLDS = (0.0, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0)  # 1.0: every sign seen once dropped
+THRESHOLDS = (0.0, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 1.0)  # 1.0: every sign seen once dropped
 
 
 def busiest_start_s(ride: Path, frames: int, step_s: float = 20.0) -> float:
