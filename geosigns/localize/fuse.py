@@ -20,7 +20,8 @@
    probable one gives the position and the three fits' mixture the covariance (:func:`fit_sign`).
 3. **Attributes.** ``first_seen`` / ``last_seen`` (ISO 8601 UTC) and ``frames`` (the image files that
    show the sign, in time order; ``<tour>/<file>`` when several tours are fused) let a mapper find its
-   photos; ``accuracy_m`` is the 68 % radius of that covariance (× ``accuracy_scale``,
+   photos; ``accuracy_m`` is the radius about the position that holds 68 % of its distribution — the
+   size classes' mixture, 1.51 σ of the covariance where one class is certain (× ``accuracy_scale``,
    calibrated in ``benchmarks/localization``); ``direction`` is the circular mean of the camera
    headings + 180° (the sign faces the approaching rider); plates (catalogue kind ``plate``) close to
    a main sign that faces the same way join its ``traffic_sign`` value, e.g. ``DE:239,1022-10``.
@@ -42,6 +43,7 @@ from scipy.optimize import brentq, least_squares
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
+from scipy.stats import ncx2
 from shapely.geometry import Point
 
 from geosigns.catalogue import Catalogue, join_codes
@@ -84,6 +86,14 @@ class _Fit:
     cov: np.ndarray
     n_passes: int
     size_factor: float = 1.0  # the most probable size class, on the catalogue's
+    # the radius about xy holding 68 % of the position's distribution (None: the covariance's, 1.51 σ)
+    radius_68_m: float | None = None
+
+    @property
+    def accuracy_radius_m(self) -> float:
+        if self.radius_68_m is not None:
+            return self.radius_68_m
+        return RADIUS_68_PER_SIGMA * float(np.sqrt(np.trace(self.cov) / 2.0))
 
 
 @dataclass(frozen=True)
@@ -396,7 +406,31 @@ def fit_sign(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> _Fit:
     k = int(np.argmax(weight))  # one class's position: a blend of two would fit neither
     spread = [f.cov + np.outer(f.xy - fits[k].xy, f.xy - fits[k].xy) for f in fits]
     cov = np.einsum("k,kij->ij", weight, np.array(spread))
-    return dataclasses.replace(fits[k], cov=cov, size_factor=classes[k][0])
+    radius = mixture_radius_m(
+        weight,
+        np.array([np.linalg.norm(f.xy - fits[k].xy) for f in fits]),
+        np.array([np.sqrt(np.trace(f.cov) / 2.0) for f in fits]),
+    )
+    return dataclasses.replace(fits[k], cov=cov, size_factor=classes[k][0], radius_68_m=radius)
+
+
+def mixture_radius_m(
+    weights: np.ndarray, offsets_m: np.ndarray, sigmas_m: np.ndarray, held: float = 0.68
+) -> float:
+    """The radius about the chosen position that holds ``held`` of a mixture of isotropic normals
+    (component k: weight, distance of its centre, σ per axis).
+
+    The 1.51 σ of the mixture's covariance would overstate it: a far class of small weight adds its
+    squared distance to the covariance in full, but only its weight to what a circle holds. Each
+    component's share inside radius r is a non-central χ² (2 degrees of freedom) at (r / σ_k)²."""
+    sigmas = np.maximum(np.asarray(sigmas_m, dtype=float), 1e-6)
+    noncentral = (np.asarray(offsets_m, dtype=float) / sigmas) ** 2
+
+    def excess(r: float) -> float:
+        return float(np.dot(weights, ncx2.cdf((r / sigmas) ** 2, 2, noncentral))) - held
+
+    upper = float(np.max(np.asarray(offsets_m) + 5.0 * sigmas))
+    return float(brentq(excess, 0.0, upper, xtol=1e-4))
 
 
 def _fit_at_size(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig, size: float) -> tuple[_Fit, float]:
@@ -720,7 +754,7 @@ def fuse(
                 label=label,
                 code=code,
                 xy=fit.xy,
-                accuracy_m=cfg.accuracy_scale * RADIUS_68_PER_SIGMA * float(np.sqrt(np.trace(fit.cov) / 2.0)),
+                accuracy_m=cfg.accuracy_scale * fit.accuracy_radius_m,
                 direction_deg=(circular_mean_deg(s.heading_deg[idx]) + 180.0) % 360.0,
                 score=float(scores[idx].mean()),
                 n_passes=fit.n_passes,
