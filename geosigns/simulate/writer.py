@@ -63,6 +63,8 @@ from geosigns.simulate.trajectory import ride_trajectory, synthetic_trajectory
 log = logging.getLogger(__name__)
 
 TIME_ZONE = timezone(timedelta(hours=2))  # written times carry a Berlin summer offset
+STREAMS = 6  # route, signs, scenery, GPS, IMU, render: spawned from the seed
+SIZE_STREAM, BACKDROP_STREAM = STREAMS, STREAMS + 1  # own streams: drawing them changes nothing else
 
 
 @dataclass(frozen=True)
@@ -207,7 +209,7 @@ def simulate_tour(out_dir: Path, cfg: SimulationConfig, force: bool = False) -> 
     out_dir = Path(out_dir)
     catalogue = load_catalogue(cfg.catalogue)
     template_dir = Path(cfg.catalogue).parent if cfg.catalogue is not None else None
-    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(cfg.seed).spawn(6)]
+    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(cfg.seed).spawn(STREAMS)]
     traj_rng, sign_rng, scene_rng, gps_rng, imu_rng, render_rng = rngs
     if cfg.noise_seed is not None:
         noise = np.random.SeedSequence((cfg.seed, cfg.noise_seed)).spawn(3)
@@ -233,7 +235,7 @@ def simulate_tour(out_dir: Path, cfg: SimulationConfig, force: bool = False) -> 
     else:
         posts = place_signs_along(traj, seen, catalogue, cfg, sign_rng)
     if set(cfg.sign_sizes) != {1.0}:  # a random stream of its own: the rest of the tour unchanged
-        size_rng = np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(len(rngs),)))
+        size_rng = np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(SIZE_STREAM,)))
         sizes = size_rng.choice(np.asarray(cfg.sign_sizes, dtype=float), len(posts))
         posts = [dataclasses.replace(p, size_factor=float(f)) for p, f in zip(posts, sizes, strict=True)]
     panels = build_panels(posts, catalogue, cfg, sign_rng, template_dir)
@@ -255,7 +257,7 @@ def simulate_tour(out_dir: Path, cfg: SimulationConfig, force: bool = False) -> 
         truth = pd.DataFrame(rows, columns=[*DETECTION_COLUMNS, "sign_id"])
         if cfg.render:
             scene = Scene(panels, facades(traj, scene_rng), road_edges(traj, seen))
-            backdrops = _backdrop_order(cfg, len(rngs) + 1)
+            backdrops = _backdrop_order(cfg)
             for k, (file, pose) in enumerate(zip(files, poses, strict=True)):
                 backdrop = _backdrop(backdrops[k % len(backdrops)], camera) if backdrops else None
                 img = render_frame(camera, pose, scene, render_rng, backdrop)
@@ -311,11 +313,11 @@ def simulate_tour(out_dir: Path, cfg: SimulationConfig, force: bool = False) -> 
     )
 
 
-def _backdrop_order(cfg: SimulationConfig, stream: int) -> list[Path]:
+def _backdrop_order(cfg: SimulationConfig) -> list[Path]:
     """The backdrop photos in a seeded order of their own random stream (the tour is otherwise the same)."""
     if not cfg.backdrops:
         return []
-    rng = np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(stream,)))
+    rng = np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(BACKDROP_STREAM,)))
     return [cfg.backdrops[i] for i in rng.permutation(len(cfg.backdrops))]
 
 
