@@ -198,10 +198,9 @@ def main() -> int:
 
     backdrops: tuple[Path, ...] = ()
     if args.backdrop == "photos":
-        from geosigns.train.default_model import SharedData, sign_free_frames
+        from geosigns.train.default_model import SharedData, street_photos
 
-        street = sign_free_frames(SharedData(REPO / ".." / "shared"), range(500, 600), other_signs=True)
-        backdrops = tuple(Path(f.path).resolve() for f in street if f.path is not None)
+        backdrops = street_photos(SharedData(REPO / ".." / "shared"))
     tour = args.work / ("tour-1080p" if args.backdrop == "drawn" else "tour-1080p-photos")
     if not (tour / "frames.csv").exists():
         cfg = SimulationConfig(

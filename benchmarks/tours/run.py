@@ -49,7 +49,6 @@ SHARED = HERE.parents[1] / ".." / "shared" / "data"
 RIDES = SHARED / "rides" / "simra"
 MAPILLARY = SHARED / "mapillary" / "berlin-signs-237-240-241.geojson"
 GTSDB = SHARED / "gtsdb"
-TEST_FRAMES = range(500, 600)  # the shipped model trained on 0-399 and was validated on 400-499
 MATCH_M = 15.0
 THRESHOLDS = (0.0, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 1.0)  # 1.0: every sign seen once dropped
 
@@ -75,14 +74,6 @@ def busiest_start_s(ride: Path, frames: int, step_s: float = 20.0) -> float:
         if n > best_n:
             best, best_n = float(start), n
     return best
-
-
-def street_photos() -> tuple[Path, ...]:
-    """GTSDB test frames that show no catalogue sign (other signs, cars and walls stay: street clutter)."""
-    from geosigns.train.default_model import SharedData, sign_free_frames
-
-    frames = sign_free_frames(SharedData(SHARED.parent), TEST_FRAMES, other_signs=True)
-    return tuple(Path(f.path).resolve() for f in frames if f.path is not None)
 
 
 def tour_configs(
@@ -344,8 +335,10 @@ def main() -> int:
     if args.backdrop == "photos" and not (GTSDB / "gt.txt").is_file():
         print(f"note: {GTSDB} missing: the simulator's drawn scenery, not street photos", file=sys.stderr)
         args.backdrop = "drawn"
-    if args.backdrop == "photos":
-        backdrops = street_photos()
+    if args.backdrop == "photos":  # the shipped model trained on GTSDB 0-399, was validated on 400-499
+        from geosigns.train.default_model import SharedData, street_photos
+
+        backdrops = street_photos(SharedData(SHARED.parent))
     if args.localize and not args.relocalize:
         parser.error("--localize needs --rescore DIR --relocalize")
     if any("=" not in item for item in args.localize):

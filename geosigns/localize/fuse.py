@@ -86,13 +86,15 @@ class _Fit:
     cov: np.ndarray
     n_passes: int
     size_factor: float = 1.0  # the most probable size class, on the catalogue's
-    # the radius about xy holding 68 % of the position's distribution (None: the covariance's, 1.51 σ)
-    radius_68_m: float | None = None
+    # the size classes' posterior weights, centres' distances from xy (m) and σ per axis (m); None: one class
+    size_mixture: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @property
-    def accuracy_radius_m(self) -> float:
-        if self.radius_68_m is not None:
-            return self.radius_68_m
+    def radius_68_m(self) -> float:
+        """The radius about xy holding 68 % of the position's distribution (only the final fits need
+        it: grouping refits a sign many times)."""
+        if self.size_mixture is not None:
+            return mixture_radius_m(*self.size_mixture)
         return RADIUS_68_PER_SIGMA * float(np.sqrt(np.trace(self.cov) / 2.0))
 
 
@@ -406,12 +408,12 @@ def fit_sign(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> _Fit:
     k = int(np.argmax(weight))  # one class's position: a blend of two would fit neither
     spread = [f.cov + np.outer(f.xy - fits[k].xy, f.xy - fits[k].xy) for f in fits]
     cov = np.einsum("k,kij->ij", weight, np.array(spread))
-    radius = mixture_radius_m(
+    mixture = (
         weight,
         np.array([np.linalg.norm(f.xy - fits[k].xy) for f in fits]),
         np.array([np.sqrt(np.trace(f.cov) / 2.0) for f in fits]),
     )
-    return dataclasses.replace(fits[k], cov=cov, size_factor=classes[k][0], radius_68_m=radius)
+    return dataclasses.replace(fits[k], cov=cov, size_factor=classes[k][0], size_mixture=mixture)
 
 
 def mixture_radius_m(
@@ -754,7 +756,7 @@ def fuse(
                 label=label,
                 code=code,
                 xy=fit.xy,
-                accuracy_m=cfg.accuracy_scale * fit.accuracy_radius_m,
+                accuracy_m=cfg.accuracy_scale * fit.radius_68_m,
                 direction_deg=(circular_mean_deg(s.heading_deg[idx]) + 180.0) % 360.0,
                 score=float(scores[idx].mean()),
                 n_passes=fit.n_passes,

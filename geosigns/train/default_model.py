@@ -417,6 +417,13 @@ def frame_windows(backgrounds: Sequence[synth.Background], per_frame: int, seed:
     return ExampleSet.concat(parts)
 
 
+def street_photos(shared: SharedData, numbers: range = TEST_FRAMES) -> tuple[Path, ...]:
+    """GTSDB frames that show no catalogue sign, as photos to stand simulated posts in front of (other
+    signs, cars and walls stay: a street's clutter); by default the test frames, never trained on."""
+    frames = sign_free_frames(shared, numbers, other_signs=True)
+    return tuple(Path(f.path).resolve() for f in frames if f.path is not None)
+
+
 def sign_free_frames(
     shared: SharedData,
     numbers: range,
