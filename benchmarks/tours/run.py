@@ -43,6 +43,7 @@ from geosigns.localize.project import geodesic_distance_m
 from geosigns.provenance import git_revision
 from geosigns.simulate import SimulationConfig, simulate_tour, simulation_record
 from geosigns.simulate.trajectory import ride_trajectory
+from geosigns.simulate.writer import backdrop_order
 
 HERE = Path(__file__).resolve().parent
 SHARED = HERE.parents[1] / ".." / "shared" / "data"
@@ -182,13 +183,8 @@ def score(tour: Path, out: Path, min_single_view_score: float = 0.0) -> dict[str
     }
 
 
-def false_signs(tour: Path, out: Path) -> dict[str, int]:
-    """The unmatched fused signs by what the nearest true sign (any kind, within 2 × MATCH_M) is: the
-    pictogram of a composite sign found as its part class (239 in 240), a composite sign on its part
-    (244.1 on a 237), the same class (a duplicate, or too far off), another class, or nothing near."""
-    from geosigns.catalogue import load_catalogue
-
-    parts = {s.code: set(s.parts) for s in load_catalogue().signs}
+def _matched(tour: Path, out: Path) -> tuple[gpd.GeoDataFrame, gpd.GeoDataFrame, set[int]]:
+    """The tour's truth, its fused signs and the rows of those that matched a visible true main sign."""
     truth = gpd.read_file(tour / "ground_truth.geojson")
     boxes = pd.read_csv(tour / "truth_detections.csv")
     signs = gpd.read_file(out / "signs.geojson")
@@ -196,6 +192,33 @@ def false_signs(tour: Path, out: Path) -> dict[str, int]:
     if not truth.empty:
         visible = truth.loc[(truth["kind"] == "main") & truth["sign_id"].isin(set(boxes["sign_id"]))]
         matched = {j for _, j, _ in match(visible.reset_index(drop=True), signs)}
+    return truth, signs, matched
+
+
+def false_sign_photos(tour: Path, out: Path, cfg: SimulationConfig) -> dict[str, int]:
+    """The unmatched fused signs by the backdrop photo(s) their frames show (one false box on one photo
+    recurs wherever the photo does)."""
+    if not cfg.backdrops:
+        return {}
+    order = backdrop_order(cfg)
+    index = {f: k for k, f in enumerate(pd.read_csv(tour / "frames.csv")["file"])}
+    _, signs, matched = _matched(tour, out)
+    counts: dict[str, int] = {}
+    for j, sign in signs.iterrows():
+        if j not in matched:
+            photos = sorted({order[index[f] % len(order)].name for f in sign["frames"] if f in index})
+            counts["+".join(photos)] = counts.get("+".join(photos), 0) + 1
+    return counts
+
+
+def false_signs(tour: Path, out: Path) -> dict[str, int]:
+    """The unmatched fused signs by what the nearest true sign (any kind, within 2 × MATCH_M) is: the
+    pictogram of a composite sign found as its part class (239 in 240), a composite sign on its part
+    (244.1 on a 237), the same class (a duplicate, or too far off), another class, or nothing near."""
+    from geosigns.catalogue import load_catalogue
+
+    parts = {s.code: set(s.parts) for s in load_catalogue().signs}
+    truth, signs, matched = _matched(tour, out)
     kinds = {"part of a nearby sign": 0, "composite on its part": 0, "same class": 0, "other class": 0}
     kinds["nothing near"] = 0
     kinds["seen in one frame"] = 0
@@ -272,7 +295,7 @@ def relocalize(tour: Path, out: Path, settings: dict[str, str] | None = None) ->
         raise SystemExit(f"geosigns localize {tour} failed:\n{run.stderr}")
 
 
-def entry(name: str, tour: Path, out: Path) -> dict[str, Any]:
+def entry(name: str, tour: Path, out: Path, cfg: SimulationConfig) -> dict[str, Any]:
     """One tour's row, from its folders (``process`` has run)."""
     reports = {p.stem: json.loads(p.read_text()) for p in (out / "reports").glob("*.json")}
     wall = out / "process_wall_s.txt"
@@ -287,6 +310,7 @@ def entry(name: str, tour: Path, out: Path) -> dict[str, Any]:
         "signs_of_another_size_class": reports["localize"].get("signs_of_another_size_class"),
         **score(tour, out),
         "false_signs": false_signs(tour, out),
+        "false_sign_photos": false_sign_photos(tour, out, cfg),
         "by_min_single_view_score": {
             str(t): {k: v for k, v in score(tour, out, t).items() if k != "per_sign"} for t in THRESHOLDS
         },
@@ -362,7 +386,7 @@ def main() -> int:
                 continue
             elif args.relocalize:
                 relocalize(tour, out, dict(item.split("=", 1) for item in args.localize))
-            tours.append(entry(name, tour, out))
+            tours.append(entry(name, tour, out, cfg))
             row = tours[-1]
             print(f"{name}: recall {row['recall']}, precision {row['precision']}", file=sys.stderr)
     result = {
@@ -431,6 +455,18 @@ def _size_class_line(tours: list[dict[str, Any]]) -> list[str]:
     ]
 
 
+def _photo_line(tours: list[dict[str, Any]]) -> list[str]:
+    """The unmatched fused signs of all tours by the backdrop photo their frames show."""
+    counts: dict[str, int] = {}
+    for t in tours:
+        for photo, n in t.get("false_sign_photos", {}).items():
+            counts[photo] = counts.get(photo, 0) + n
+    if not counts:
+        return []
+    ranked = sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))
+    return ["", "By the street photo their frames show: " + ", ".join(f"{p} {n}" for p, n in ranked) + "."]
+
+
 def _backdrop_words(r: dict[str, Any]) -> str:
     if r.get("backdrop", "drawn") == "drawn":
         return "the posts in front of the simulator's drawn façades and road"
@@ -480,6 +516,7 @@ def markdown(r: dict[str, Any]) -> str:
     ]
     for t in r["tours"]:
         lines.append(f"| {t['tour']} | " + " | ".join(str(t["false_signs"][k]) for k in kinds) + " |")
+    lines += _photo_line(r["tours"])
     lines += [
         "",
         "`[localize] min_single_view_score` (signs seen in one frame below it are not mapped), pooled:",

@@ -257,7 +257,7 @@ def simulate_tour(out_dir: Path, cfg: SimulationConfig, force: bool = False) -> 
         truth = pd.DataFrame(rows, columns=[*DETECTION_COLUMNS, "sign_id"])
         if cfg.render:
             scene = Scene(panels, facades(traj, scene_rng), road_edges(traj, seen))
-            backdrops = _backdrop_order(cfg)
+            backdrops = backdrop_order(cfg)
             for k, (file, pose) in enumerate(zip(files, poses, strict=True)):
                 backdrop = _backdrop(backdrops[k % len(backdrops)], camera) if backdrops else None
                 img = render_frame(camera, pose, scene, render_rng, backdrop)
@@ -313,8 +313,9 @@ def simulate_tour(out_dir: Path, cfg: SimulationConfig, force: bool = False) -> 
     )
 
 
-def _backdrop_order(cfg: SimulationConfig) -> list[Path]:
-    """The backdrop photos in a seeded order of their own random stream (the tour is otherwise the same)."""
+def backdrop_order(cfg: SimulationConfig) -> list[Path]:
+    """The backdrop photos in a seeded order of their own random stream (the tour is otherwise the same):
+    frame k shows photo k modulo their number."""
     if not cfg.backdrops:
         return []
     rng = np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(BACKDROP_STREAM,)))
