@@ -93,8 +93,11 @@ def build(
     recipe: FinetuneRecipe,
     command: str,
     started: float,
+    start: DetectorModel | None = None,
 ) -> DetectorModel:
-    """The data of the module docstring through :func:`train_finetuned`; GTSRB accuracy recorded."""
+    """The data of the module docstring through :func:`train_finetuned`; GTSRB accuracy recorded.
+    ``start`` (a model this script built with the same data options) skips the first round and mines
+    once more, on ``--mine-more`` other frames too."""
     feature_net, feature_info = load_feature_net()
     train_numbers = SHARED.split(dm.TRAIN_FRAMES, args.train_frames)
     train_bg = synth.gtsdb_backgrounds(SHARED.gtsdb, train_numbers)
@@ -108,24 +111,39 @@ def build(
     native = train_numbers[::step][: args.mine_frames]
     mining = dm.real_sign_frames(SHARED, native)
     native_n = len(mining)
+    taken = set(native)
     if args.mine_full_hd:  # other training frames, upscaled as a phone's frames are (halfway between)
-        taken = set(native)
         others = [n for n in train_numbers[step // 2 :: step] if n not in taken]
-        mining += dm.resized_frames(dm.real_sign_frames(SHARED, others[: args.mine_full_hd]), FULL_HD)
+        full_hd = others[: args.mine_full_hd]
+        taken |= set(full_hd)
+        mining += dm.resized_frames(dm.real_sign_frames(SHARED, full_hd), FULL_HD)
+    first_round_n = len(mining)
+    if start is not None and args.mine_more:  # the continued round also mines frames no round saw
+        unseen = [n for n in train_numbers if n not in taken]
+        rest = unseen[:: max(1, len(unseen) // args.mine_more)][: args.mine_more]
+        mining += dm.real_sign_frames(SHARED, rest[0::2])
+        mining += dm.resized_frames(dm.real_sign_frames(SHARED, rest[1::2]), FULL_HD)
     data_line = (
         f"../shared: {args.per_class} rendered images per class on {len(train_bg)} GTSDB training frames "
         f"(data/signs/DE-png and geosigns.simulate.drawings), {args.gtsrb_267} GTSRB-17 crops as DE:267, "
         f"{args.gtsrb_other} GTSRB crops per other class as other, {args.frame_windows} windows per "
         f"training frame, {len(joint.class_ids)} GTSRB crops for the 43-class head; hard negatives mined on "
         f"{native_n} whole training frames"
-        + (f" and {len(mining) - native_n} more at full HD" if len(mining) > native_n else "")
+        + (f" and {first_round_n - native_n} more at full HD" if first_round_n > native_n else "")
+        + (
+            f"; continued from {start.provenance.get('command')!r} with one more round of hard negatives "
+            f"mined by that model on the same frames and {len(mining) - first_round_n} others (half at "
+            "full HD)"
+            if start is not None
+            else ""
+        )
         + f"; {validation_line(validation)}"
     )
     record = {"summary": data_line, "counts": windows.counts()}
     data = FinetuneData(windows, validation, mining, joint, record)
     provenance = {"command": command, "data": data_line}
     model = train_finetuned(
-        data, catalogue, feature_net, feature_info, dm.SCALES, baseline.gate, recipe, provenance
+        data, catalogue, feature_net, feature_info, dm.SCALES, baseline.gate, recipe, provenance, start
     )
     gtsrb_eval = evaluate_feature_net(model.feature_net, model.feature_info, SHARED.gtsrb)
     model = replace(
@@ -232,6 +250,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         "boxes are not those of GTSDB's 1360x800)",
     )
     parser.add_argument("--mine-limit", type=int, default=4000)
+    parser.add_argument(
+        "--continue-from",
+        type=Path,
+        default=None,
+        help="a model this script built with the same data options: skip its first round and mine once "
+        "more with it (on the first round's frames and --mine-more others), then train --mine-epochs more",
+    )
+    parser.add_argument(
+        "--mine-more",
+        type=int,
+        default=120,
+        help="with --continue-from: other training frames to mine on, half of them at full HD",
+    )
     parser.add_argument("--mine-epochs", type=int, default=2)
     parser.add_argument("--val-scenes", type=int, default=40)
     parser.add_argument(
@@ -323,7 +354,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.retune is not None:
         model = retune(load_model(args.retune), catalogue, validation, command, args.keep_box_rules, recipe)
     else:
-        model = build(args, catalogue, baseline, validation, recipe, command, started)
+        start = None if args.continue_from is None else load_model(args.continue_from)
+        model = build(args, catalogue, baseline, validation, recipe, command, started, start)
     build_s = round(time.time() - started)
     finetune_record = model.provenance["finetune"]
     validation_map = model.provenance["metrics"]["validation"]["map"]

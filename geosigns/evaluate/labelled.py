@@ -238,11 +238,11 @@ def score_table(
     sizes: dict[str, dict[str, int]], results: dict[str, dict[str, Any]], models: Sequence[str]
 ) -> list[str]:
     """Markdown rows of :func:`score_sets` results per set and model (``results[model][set]``), the models
-    in the given order; a model without results is left out."""
+    in the given order; a model without results, or a set it has none for (an empty set), is left out."""
     lines = list(SCORE_TABLE_HEADER)
     for name, size in sizes.items():
         for who in models:
-            if who not in results:
+            if name not in results.get(who, {}):
                 continue
             r = results[who][name]
             lines.append(

@@ -257,8 +257,13 @@ def train_finetuned(
     gate: WindowGate | None,
     recipe: FinetuneRecipe = FinetuneRecipe(),
     provenance: dict[str, Any] | None = None,
+    start: DetectorModel | None = None,
 ) -> DetectorModel:
-    """Fine-tune, mine on ``data.mining``, fine-tune on everything, tune t_c on ``data.validation``."""
+    """Fine-tune, mine on ``data.mining``, fine-tune on everything, tune t_c on ``data.validation``.
+
+    ``start``, a model this recipe built on the same windows, skips the first round: it is the model
+    that mines (one more round of hard negatives, as bootstrapping repeats it), and its rounds stay in
+    the record before the new one."""
     if not data.validation or not any(len(im.truth) for im in data.validation):
         raise DatasetError(
             "fine-tuning tunes t_c on validation frames: give a validation box CSV with boxes of the "
@@ -267,6 +272,15 @@ def train_finetuned(
     revision = git_revision()
     classes = class_list(catalogue, data.windows.labels.astype(str).tolist())
     config = recipe.finetune
+    earlier: dict[str, Any] = {}
+    first: Finetuned | None = None
+    if start is not None:
+        if start.head is None or list(start.classes) != list(classes):
+            raise ValueError(
+                f"the model to continue must be one this recipe built over the classes {list(classes)}"
+            )
+        earlier = dict(start.provenance.get("finetune", {}))
+        first = Finetuned(start.feature_net, start.head, {"continued": start.provenance.get("command")})
 
     def as_model(tuned: Finetuned, thresholds: dict[str, float]) -> DetectorModel:
         return DetectorModel(
@@ -282,7 +296,8 @@ def train_finetuned(
             gate=gate,
         )
 
-    first = finetune(feature_net, feature_info.class_ids, data.windows, classes, data.gtsrb, config)
+    if first is None:
+        first = finetune(feature_net, feature_info.class_ids, data.windows, classes, data.gtsrb, config)
     default_t = {c: recipe.default_threshold for c in catalogue.codes}
     windows, mined_n, false_n, tuned = data.windows, 0, 0, first
     if data.mining:
@@ -304,10 +319,12 @@ def train_finetuned(
     record = {
         "recipe": asdict(recipe),
         "data": data.record,
-        "rounds": [first.record] + ([tuned.record] if tuned is not first else []),
+        "rounds": (earlier.get("rounds", []) if start is not None else [first.record])
+        + ([tuned.record] if tuned is not first else []),
         "mined": mined_n,
         "mining_false_boxes": false_n,
         "mining_frames": len(data.mining),
+        **({"continued_from": _continued(start, earlier)} if start is not None else {}),
         "validation_images": len(data.validation),
         "thresholds": thresholds.record(),
         "box_rules": rules,
@@ -331,6 +348,16 @@ def train_finetuned(
             }
         ),
     )
+
+
+def _continued(start: DetectorModel, earlier: dict[str, Any]) -> dict[str, Any]:
+    """What a continued model keeps of the model it started from (its own mining and revision)."""
+    return {
+        "command": start.provenance.get("command"),
+        "git_revision": start.provenance.get("git_revision"),
+        "data": start.provenance.get("data"),
+        **{k: earlier.get(k) for k in ("mined", "mining_false_boxes", "mining_frames", "recipe")},
+    }
 
 
 # ---- geosigns train finetune: the recipe from files -----------------------------------------------------

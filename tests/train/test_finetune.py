@@ -2,13 +2,26 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
+from recipe_fixtures import BLUE, RED, training_files
 
-from geosigns.detect.features import preprocess
+from geosigns.catalogue import load_catalogue
+from geosigns.detect.features import load_feature_net, preprocess
+from geosigns.detect.model import ScaleConfig
 from geosigns.train.examples import ExampleSet
-from geosigns.train.finetune import FinetuneConfig, finetune
+from geosigns.train.finetune import (
+    FinetuneConfig,
+    FinetuneFiles,
+    FinetuneRecipe,
+    finetune,
+    finetune_data_from_files,
+    train_finetuned,
+)
 from geosigns.train.gtsrb import GtsrbCrops
 from tests.detector_fixtures import coloured_patches, random_feature_net
 
@@ -77,3 +90,32 @@ def test_finetune_refuses_labels_outside_the_classes() -> None:
         finetune(net, info.class_ids, toy_windows(4, 0), ("DE:237", "background"), None)
     with pytest.raises(ValueError, match="no training windows"):
         finetune(net, info.class_ids, ExampleSet.empty(), CLASSES, None)
+
+
+def test_train_finetuned_continues_a_model_with_one_more_round_of_mining(tmp_path: Path) -> None:
+    files = training_files(tmp_path, {"DE:237": RED, "DE:240": BLUE})
+    catalogue = load_catalogue()
+    net, info = load_feature_net(files["features"])
+    data = finetune_data_from_files(
+        FinetuneFiles(
+            files["boxes.csv"], files["validation.csv"], background_dir=files["streets"], mine_frames=2
+        ),
+        catalogue,
+        seed=0,
+    )
+    recipe = FinetuneRecipe(finetune=FinetuneConfig(epochs=1, batch_size=32, n_threads=1), mine_epochs=1)
+    scales = ScaleConfig(first_scale=1.0, n_scales=2)
+    built = train_finetuned(data, catalogue, net, info, scales, None, recipe, {"command": "first build"})
+    more = train_finetuned(data, catalogue, net, info, scales, None, recipe, {"command": "more"}, built)
+    record = more.provenance["finetune"]
+    assert len(built.provenance["finetune"]["rounds"]) == 2
+    assert len(record["rounds"]) == 3  # the first build's two rounds, then the continued one
+    assert record["rounds"][:2] == built.provenance["finetune"]["rounds"]
+    assert record["continued_from"]["command"] == "first build"
+    assert record["continued_from"]["mined"] == built.provenance["finetune"]["mined"]
+    assert record["mining_frames"] == 2 and record["mined"] <= record["mining_false_boxes"]
+    assert more.head is not None and built.head is not None
+    assert not np.array_equal(more.head.weight, built.head.weight)  # it trained further
+    with pytest.raises(ValueError, match="over the classes"):  # a model of other classes cannot go on
+        other = replace(built, classes=("DE:237", "background"))
+        train_finetuned(data, catalogue, net, info, scales, None, recipe, None, other)
