@@ -267,8 +267,14 @@ def process_tour(tour: Path, out: Path, model: Path | None = None) -> tuple[dict
 def processed(tour: Path, out: Path, cfg: SimulationConfig) -> bool:
     """A --keep folder already holds this tour, simulated from ``cfg`` (or its 290-frame cut) and processed
     to the end: an interrupted or extended run goes on from there."""
+    return simulated(tour, cfg) and (out / "process_wall_s.txt").exists()
+
+
+def simulated(tour: Path, cfg: SimulationConfig) -> bool:
+    """The folder holds this tour, simulated from ``cfg`` (or its 290-frame cut): e.g. a copy of a --keep
+    folder's tours without their outputs, to process with another --model."""
     record = tour / "simulation.json"
-    if not (record.exists() and (out / "process_wall_s.txt").exists()):
+    if not record.exists():
         return False
     written = {k: v for k, v in json.loads(record.read_text()).items() if k != "n_frames"}
     wanted = json.loads(json.dumps(simulation_record(cfg), default=str))
@@ -375,11 +381,15 @@ def main() -> int:
             if args.rescore is None and processed(tour, out, cfg):
                 print(f"note: {name} was simulated and processed in {work} already: reused", file=sys.stderr)
             elif args.rescore is None:
-                try:
-                    simulate_tour(tour, cfg)
-                except GeosignsError as exc:  # a short real ride: as many frames as it lasts
-                    print(f"note: {exc}; using 290 frames", file=sys.stderr)
-                    simulate_tour(tour, SimulationConfig(**{**cfg.__dict__, "n_frames": 290}), force=True)
+                if simulated(tour, cfg):
+                    print(f"note: {name} was simulated in {work} already: processed", file=sys.stderr)
+                else:
+                    try:
+                        simulate_tour(tour, cfg)
+                    except GeosignsError as exc:  # a short real ride: as many frames as it lasts
+                        print(f"note: {exc}; using 290 frames", file=sys.stderr)
+                        cut = SimulationConfig(**{**cfg.__dict__, "n_frames": 290})
+                        simulate_tour(tour, cut, force=True)
                 process_tour(tour, out, args.model)
             elif not (out / "signs.geojson").exists():
                 print(f"note: {out} has no signs.geojson: left out", file=sys.stderr)

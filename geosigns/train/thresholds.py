@@ -166,6 +166,16 @@ def tune_on_detections(
     return thresholds_from_ranked(ranked, "validation", default, shrink_boxes)
 
 
+def mean_average_precision(
+    detections: Sequence[Boxes], truths: Sequence[Boxes], codes: Sequence[str]
+) -> float:
+    """Mean AP over the classes with truth (NaN when none has), as :attr:`Thresholds.mean_ap` of
+    :func:`tune_on_detections` but without choosing t_c: what the box rules are chosen by."""
+    aps = [average_precision(rank_class(detections, truths, code)) for code in codes]
+    finite = [a for a in aps if np.isfinite(a)]
+    return float(np.mean(finite)) if finite else float("nan")
+
+
 FALSE_BOX_BUDGET = 0.05
 """False boxes per sign-free validation frame that t_c may leave, all classes together. Best F1
 prices a false box like a missed sign of its own class, one class at a time; a ride is mostly frames
@@ -343,7 +353,7 @@ def tune_box_rules(
         rules = model.with_net(part_suppression=suppression, part_bonus=bonus)
         boxes = [select(rules, replace(cfg, nms_iou=overlap), c, False) for c in found]
         per_group = {
-            name: tune_on_detections([boxes[i] for i in rows], [truths[i] for i in rows], codes).mean_ap
+            name: mean_average_precision([boxes[i] for i in rows], [truths[i] for i in rows], codes)
             for name, rows in groups.items()
         }
         scored = [v for v in per_group.values() if np.isfinite(v)]

@@ -20,6 +20,7 @@ from geosigns.train.thresholds import (
     SHRINK_BOXES,
     cap_false_boxes,
     holdout_split,
+    mean_average_precision,
     sign_free_indices,
     thresholds_from_ranked,
     tune_box_fit,
@@ -75,6 +76,10 @@ def test_f1_on_validation_gives_the_expected_cuts_and_the_fallback() -> None:
     assert t.source["C"].startswith(FALLBACK_MEDIAN) and "never scored correctly" in t.source["C"]
     assert t.source["D"].startswith(FALLBACK_MEDIAN) and "no truth" in t.source["D"]
     assert np.isnan(t.ap["D"]) and t.mean_ap == pytest.approx(np.mean([t.ap[c] for c in "ABC"]))
+    # the box rules' score: the same mean AP without choosing t_c; NaN on frames without truth
+    assert mean_average_precision(detections, truths, list("ABCD")) == pytest.approx(t.mean_ap)
+    assert 0 < t.mean_ap < 1
+    assert np.isnan(mean_average_precision(detections[:1], [_truth([])], list("ABCD")))
     record = t.record()
     assert record["A"] == {"t_c": 0.7, "f1": 0.8, "ap": round(t.ap["A"], 4), "source": "validation"}
     assert record["D"]["f1"] is None
