@@ -489,6 +489,13 @@ def train_forest_command(
 @click.option("--mine-max", type=click.IntRange(min=1), default=4000, show_default=True)
 @click.option("--mine-epochs", type=click.IntRange(min=1), default=2, show_default=True)
 @click.option(
+    "--continue-from",
+    "start_path",
+    type=click.Path(exists=True, path_type=Path),
+    help="A model this command built from the same files: skip its first round, mine once more with it "
+    "(--mine-frames) and train --mine-epochs further; its rounds stay in the new model's record.",
+)
+@click.option(
     "--false-box-budget",
     type=click.FloatRange(min=0),
     default=0.05,  # geosigns.train.thresholds.FALSE_BOX_BUDGET (the CLI does not import training)
@@ -526,6 +533,7 @@ def train_finetune_command(
     mine_frames: int,
     mine_max: int,
     mine_epochs: int,
+    start_path: Path | None,
     false_box_budget: float,
     shrink_boxes: float,
     part_bonus: str,
@@ -560,7 +568,10 @@ def train_finetune_command(
     )
     command = "geosigns " + shlex.join(sys.argv[1:])
     base = load_model(base_path)
-    model = finetune_from_files(files, recipe, base, catalogue_path, features_path, {"command": command})
+    start = None if start_path is None else load_model(start_path)
+    model = finetune_from_files(
+        files, recipe, base, catalogue_path, features_path, {"command": command}, start
+    )
     target = save_model(model, out_path)
     record = model.provenance["finetune"]
     click.echo(

@@ -33,7 +33,7 @@ from geosigns.detect.fcn import LinearHead
 from geosigns.detect.features import FEATURE_DIM, FeatureNet, FeatureNetInfo
 from geosigns.detect.gate import WindowGate
 from geosigns.detect.model import OTHER, DetectorModel, ScaleConfig
-from geosigns.errors import DatasetError
+from geosigns.errors import DatasetError, ModelFileError
 from geosigns.evaluate.detection import truth_boxes
 from geosigns.evaluate.labelled import LabelledImage, read_labelled_csv
 from geosigns.provenance import finite, git_revision
@@ -276,8 +276,10 @@ def train_finetuned(
     first: Finetuned | None = None
     if start is not None:
         if start.head is None or list(start.classes) != list(classes):
-            raise ValueError(
-                f"the model to continue must be one this recipe built over the classes {list(classes)}"
+            raise ModelFileError(
+                f"the model to continue has classes {list(start.classes)}"
+                + ("" if start.head is not None else " and no linear head")
+                + f"; continue a model this recipe built from the same data (classes {list(classes)})"
             )
         earlier = dict(start.provenance.get("finetune", {}))
         first = Finetuned(start.feature_net, start.head, {"continued": start.provenance.get("command")})
@@ -450,9 +452,11 @@ def finetune_from_files(
     catalogue_path: Path | None = None,
     features_path: Path | None = None,
     provenance: dict[str, Any] | None = None,
+    start: DetectorModel | None = None,
 ) -> DetectorModel:
     """``geosigns train finetune``: the catalogue, CNN^F and data from files; pyramid and window gate from
-    ``base`` (a model whose gate was trained on true sign windows, e.g. the shipped one)."""
+    ``base`` (a model whose gate was trained on true sign windows, e.g. the shipped one); ``start``: one
+    more round of mining for a model built from the same files (:func:`train_finetuned`)."""
     from geosigns.catalogue import load_catalogue
     from geosigns.detect.features import load_feature_net
 
@@ -464,4 +468,6 @@ def finetune_from_files(
         "features": str(features_path) if features_path else "built-in",
         **(provenance or {}),
     }
-    return train_finetuned(data, catalogue, feature_net, feature_info, base.scales, base.gate, recipe, record)
+    return train_finetuned(
+        data, catalogue, feature_net, feature_info, base.scales, base.gate, recipe, record, start
+    )

@@ -13,6 +13,7 @@ from recipe_fixtures import BLUE, RED, training_files
 from geosigns.catalogue import load_catalogue
 from geosigns.detect.features import load_feature_net, preprocess
 from geosigns.detect.model import ScaleConfig
+from geosigns.errors import ModelFileError
 from geosigns.train.examples import ExampleSet
 from geosigns.train.finetune import (
     FinetuneConfig,
@@ -116,6 +117,6 @@ def test_train_finetuned_continues_a_model_with_one_more_round_of_mining(tmp_pat
     assert record["mining_frames"] == 2 and record["mined"] <= record["mining_false_boxes"]
     assert more.head is not None and built.head is not None
     assert not np.array_equal(more.head.weight, built.head.weight)  # it trained further
-    with pytest.raises(ValueError, match="over the classes"):  # a model of other classes cannot go on
+    with pytest.raises(ModelFileError, match="same data"):  # a model of other classes cannot go on
         other = replace(built, classes=("DE:237", "background"))
         train_finetuned(data, catalogue, net, info, scales, None, recipe, None, other)

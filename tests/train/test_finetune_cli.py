@@ -9,9 +9,11 @@ from click.testing import CliRunner
 from recipe_fixtures import BLUE, RED, training_files
 
 from geosigns.cli import cli
-from geosigns.detect.model import load_model
+from geosigns.detect.model import default_model_path, load_model
 from geosigns.train.finetune import FinetuneRecipe
 from geosigns.train.thresholds import FALSE_BOX_BUDGET, NMS_CHOICES, PART_BONUS_CHOICES, SHRINK_BOXES
+
+SHIPPED = default_model_path()
 
 
 def _args(files: dict[str, Path], out: Path) -> list[str]:
@@ -67,6 +69,16 @@ def test_cli_train_finetune_writes_a_head_model_with_its_recipe(tmp_path: Path) 
     assert model.feature_info.metadata["fine_tuned"]["thresholds"].keys() == record["thresholds"].keys()
     again = CliRunner().invoke(cli, _args(files, out))
     assert again.exit_code == 1 and "--force" in again.output  # never overwrites silently
+    # one more round of mining for the model just built; its two rounds stay in the record
+    more = CliRunner().invoke(cli, [*_args(files, tmp_path / "more"), "--continue-from", str(out)])
+    assert more.exit_code == 0, more.output
+    continued = load_model(tmp_path / "more").provenance["finetune"]
+    assert len(continued["rounds"]) == 3 and continued["rounds"][:2] == record["rounds"]
+    assert continued["continued_from"]["command"] == model.provenance["command"]
+    # a model of other classes (the shipped one) cannot go on with these files: one line, nothing written
+    shipped = CliRunner().invoke(cli, [*_args(files, tmp_path / "m"), "--continue-from", str(SHIPPED)])
+    assert shipped.exit_code == 1 and len(shipped.output.strip().splitlines()) == 1
+    assert "same data" in shipped.output and not (tmp_path / "m").exists()
 
 
 def test_cli_train_finetune_bad_inputs_give_one_line(tmp_path: Path) -> None:
