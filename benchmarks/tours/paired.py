@@ -1,8 +1,9 @@
 """Two runs of the tours benchmark on the same tours, compared sign by sign.
 
 The pooled median error / pooled median floor of ``run.py`` moves when the set of matched signs moves
-(one sign more or fewer shifts both medians). This pairs the signs both runs matched — same true sign,
-a fused sign of its main class within 15 m in each — and reports the ratio of their errors.
+(one sign more or fewer shifts both medians). This pairs the signs both runs matched — the same visible
+true sign matched in each, as ``run.py`` matches (its :func:`run.sign_errors_m`) — and reports the
+ratio of their errors.
 It reads two folders of processed tours (``run.py --keep``: ``NAME/`` with ``ground_truth.geojson``
 and ``NAME-out/signs.geojson``), nothing from ../shared.
 
@@ -16,35 +17,8 @@ import json
 import sys
 from pathlib import Path
 
-import geopandas as gpd
 import numpy as np
-
-MATCH_M = 15.0
-
-
-def sign_errors(tour: Path, out: Path) -> dict[str, float]:
-    """Each true main sign's distance to the nearest fused sign of its main class, if within MATCH_M."""
-    truth = gpd.read_file(tour / "ground_truth.geojson")
-    signs_path = out / "signs.geojson"
-    if truth.empty or not signs_path.exists():  # a stretch without signs: its file has no columns
-        return {}
-    truth = truth[truth["kind"] == "main"]
-    if truth.empty:
-        return {}
-    signs = gpd.read_file(signs_path)
-    if signs.empty:
-        return {}
-    crs = truth.estimate_utm_crs()
-    truth, signs = truth.to_crs(crs), signs.to_crs(crs)
-    main = signs["traffic_sign"].str.split(",").str[0]
-    errors = {}
-    for _, row in truth.iterrows():
-        same = signs[main == str(row["traffic_sign"]).split(",")[0]]
-        if len(same):
-            d = float(same.distance(row.geometry).min())
-            if d < MATCH_M:
-                errors[str(row["sign_id"])] = d
-    return errors
+from run import MATCH_M, sign_errors_m  # run.py beside this script: the benchmark's own matching
 
 
 def main() -> int:
@@ -58,8 +32,8 @@ def main() -> int:
     for tour in sorted(p for p in args.old.iterdir() if p.is_dir() and not p.name.endswith("-out")):
         if not (args.new / tour.name).is_dir():
             continue
-        old = sign_errors(tour, args.old / f"{tour.name}-out")
-        new = sign_errors(args.new / tour.name, args.new / f"{tour.name}-out")
+        old = sign_errors_m(tour, args.old / f"{tour.name}-out")
+        new = sign_errors_m(args.new / tour.name, args.new / f"{tour.name}-out")
         common = sorted(set(old) & set(new))
         per_tour[tour.name] = {"old": len(old), "new": len(new), "both": len(common)}
         ratios += [new[k] / old[k] for k in common if old[k] > 0]

@@ -183,16 +183,31 @@ def score(tour: Path, out: Path, min_single_view_score: float = 0.0) -> dict[str
     }
 
 
-def _matched(tour: Path, out: Path) -> tuple[gpd.GeoDataFrame, gpd.GeoDataFrame, set[int]]:
-    """The tour's truth, its fused signs and the rows of those that matched a visible true main sign."""
+def sign_errors_m(tour: Path, out: Path) -> dict[str, float]:
+    """The error of each visible true main sign a fused sign matched, by the true sign's id (what
+    ``paired.py`` compares between two runs)."""
+    _, visible, _, pairs = _pairs(tour, out)
+    return {str(visible.loc[i, "sign_id"]): d for i, _, d in pairs}
+
+
+def _pairs(
+    tour: Path, out: Path
+) -> tuple[gpd.GeoDataFrame, gpd.GeoDataFrame, gpd.GeoDataFrame, list[tuple[int, int, float]]]:
+    """The tour's truth, its visible true main signs, its fused signs and their :func:`match` pairs."""
     truth = gpd.read_file(tour / "ground_truth.geojson")
     boxes = pd.read_csv(tour / "truth_detections.csv")
     signs = gpd.read_file(out / "signs.geojson")
-    matched: set[int] = set()
-    if not truth.empty:
-        visible = truth.loc[(truth["kind"] == "main") & truth["sign_id"].isin(set(boxes["sign_id"]))]
-        matched = {j for _, j, _ in match(visible.reset_index(drop=True), signs)}
-    return truth, signs, matched
+    if truth.empty:  # no sign near this stretch of the route: the file has no columns
+        return truth, truth, signs, []
+    visible = truth.loc[(truth["kind"] == "main") & truth["sign_id"].isin(set(boxes["sign_id"]))]
+    visible = visible.reset_index(drop=True)
+    return truth, visible, signs, match(visible, signs)
+
+
+def _matched(tour: Path, out: Path) -> tuple[gpd.GeoDataFrame, gpd.GeoDataFrame, set[int]]:
+    """The tour's truth, its fused signs and the rows of those that matched a visible true main sign."""
+    truth, _, signs, pairs = _pairs(tour, out)
+    return truth, signs, {j for _, j, _ in pairs}
 
 
 def false_sign_photos(tour: Path, out: Path, cfg: SimulationConfig) -> dict[str, int]:

@@ -282,7 +282,7 @@ def train_finetuned(
                 + f"; continue a model this recipe built from the same data (classes {list(classes)})"
             )
         earlier = dict(start.provenance.get("finetune", {}))
-        first = Finetuned(start.feature_net, start.head, {"continued": start.provenance.get("command")})
+        first = Finetuned(start.feature_net, start.head, {})  # its rounds are in ``earlier``
 
     def as_model(tuned: Finetuned, thresholds: dict[str, float]) -> DetectorModel:
         return DetectorModel(

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import itertools
 import logging
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -62,8 +62,7 @@ class Thresholds:
     @property
     def mean_ap(self) -> float:
         """Mean AP over the classes with truth in the split (NaN when none has)."""
-        aps = [a for a in self.ap.values() if np.isfinite(a)]
-        return float(np.mean(aps)) if aps else float("nan")
+        return _finite_mean(self.ap.values())
 
     @staticmethod
     def table(record: Mapping[str, Mapping[str, Any]]) -> list[str]:
@@ -171,8 +170,12 @@ def mean_average_precision(
 ) -> float:
     """Mean AP over the classes with truth (NaN when none has), as :attr:`Thresholds.mean_ap` of
     :func:`tune_on_detections` but without choosing t_c: what the box rules are chosen by."""
-    aps = [average_precision(rank_class(detections, truths, code)) for code in codes]
-    finite = [a for a in aps if np.isfinite(a)]
+    return _finite_mean(average_precision(rank_class(detections, truths, code)) for code in codes)
+
+
+def _finite_mean(values: Iterable[float]) -> float:
+    """The mean of the finite values (an AP is NaN for a class without truth); NaN when none is."""
+    finite = [v for v in values if np.isfinite(v)]
     return float(np.mean(finite)) if finite else float("nan")
 
 
