@@ -585,6 +585,54 @@ def train_finetune_command(
     )
 
 
+@train.command("box-regression")
+@click.option(
+    "--boxes",
+    "box_csv",
+    required=True,
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="CSV image,x1,y1,x2,y2,class (as for train finetune) of signs with exact, tight boxes, e.g. "
+    "rendered ones; boxes under 12 px are left out.",
+)
+@images_opt
+@model_opt
+@click.option(
+    "--per-box", type=click.IntRange(min=1), default=12, show_default=True, help="Windows per sign."
+)
+@click.option("--seed", type=int, default=0, show_default=True)
+@model_output_opt
+@force_opt
+@fail_cleanly
+def train_box_regression_command(
+    box_csv: Path,
+    image_root: Path | None,
+    model_path: Path | None,
+    per_box: int,
+    seed: int,
+    out_path: Path,
+    force: bool,
+) -> None:
+    """Fit a model's box regression: each final box moved onto its sign (sizes are distances), learnt
+    from jittered windows of the boxes in --boxes; the network and its scores stay as they are."""
+    from geosigns.detect import load_model, save_model
+    from geosigns.evaluate.labelled import read_labelled_csv
+    from geosigns.train.box_regression import add_box_regression
+
+    if out_path.exists() and not force:
+        raise OutputExistsError(f"{out_path} exists; pass --force to overwrite it")
+    model = load_model(model_path)
+    frames = read_labelled_csv(box_csv, image_root=image_root)
+    command = "geosigns " + shlex.join(sys.argv[1:])
+    model = add_box_regression(model, frames, per_box, seed, {"command": command, "boxes": str(box_csv)})
+    target = save_model(model, out_path)
+    record = model.provenance["box_regression"]
+    before, after = record["held_out_sd_before"][0], record["held_out_sd_after"][0]
+    click.echo(
+        f"wrote {target}: {record['examples']} windows of {record['frames']} frames; held-out size error "
+        f"{100 * before:.1f} % -> {100 * after:.1f} %"
+    )
+
+
 @cli.command("detect")
 @click.argument("images", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
 @model_opt

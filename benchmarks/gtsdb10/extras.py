@@ -35,11 +35,12 @@ def main() -> int:
         print("skip: needs ../shared and the models of benchmarks/gtsdb10/run.py")
         return 0
     torch.set_num_threads(2)
+    from geosigns.detect.crops import crop_window
     from geosigns.detect.fcn import feature_maps
     from geosigns.detect.features import PATCH_PX, SIGN_FRACTION
     from geosigns.detect.model import load_model
     from geosigns.train.detector import patch_features
-    from geosigns.train.examples import crop_window, read_image, sample_background
+    from geosigns.train.examples import read_image, sample_background
     from geosigns.train.gtsrb import crop_sign
 
     results = json.loads((HERE / "results.json").read_text())

@@ -109,9 +109,9 @@ def patchwise_s(frame: Path, windows: int) -> dict[str, Any]:
     """Per-window cost of the patch-wise classifier, extrapolated to ``windows`` windows."""
     from sklearn.ensemble import RandomForestClassifier
 
+    from geosigns.detect.crops import crop_window
     from geosigns.detect.fcn import FcnFeatures
     from geosigns.detect.features import preprocess
-    from geosigns.train.examples import crop_window
 
     model = load_model(None)
     image = read_image(frame)

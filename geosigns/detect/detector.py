@@ -14,6 +14,7 @@ from geosigns.config import DetectConfig
 from geosigns.detect.boxes import Boxes, candidates, select_boxes
 from geosigns.detect.fcn import Floor, Timings, probability_maps, scale_factors
 from geosigns.detect.model import DetectorModel
+from geosigns.detect.refine import regress_boxes
 from geosigns.errors import DatasetError
 from geosigns.images import read_image
 from geosigns.records import DETECTION_COLUMNS
@@ -49,6 +50,13 @@ def select(model: DetectorModel, cfg: DetectConfig, candidate_boxes: Boxes, appl
     )
 
 
+def refine(model: DetectorModel, image_rgb: np.ndarray, boxes: Boxes) -> Boxes:
+    """The final boxes moved onto their signs by the model's box regression, where it has one."""
+    if model.box_regressor is None:
+        return boxes
+    return regress_boxes(boxes, image_rgb, model.net.features, model.box_regressor)
+
+
 def candidate_boxes(
     model: DetectorModel, image_rgb: np.ndarray, cfg: DetectConfig, timings: Timings | None = None
 ) -> Boxes:
@@ -70,7 +78,7 @@ def detect_image(
     ``timings`` collects the seconds of each step (resize, gate, cnn, colour, forest, head, boxes)."""
     found = candidate_boxes(model, image_rgb, cfg, timings)
     started = time.perf_counter()
-    boxes = select(model, cfg, found, apply_thresholds)
+    boxes = refine(model, image_rgb, select(model, cfg, found, apply_thresholds))
     if timings is not None:
         timings["boxes"] = timings.get("boxes", 0.0) + time.perf_counter() - started
     return boxes

@@ -27,6 +27,7 @@ from geosigns.detect.features import FeatureNet, FeatureNetInfo, read_safetensor
 from geosigns.detect.forest import ForestArrays
 from geosigns.detect.gate import WindowGate
 from geosigns.detect.memory import keep_freed_memory
+from geosigns.detect.refine import BoxRegressor, grid_side
 from geosigns.errors import GeosignsError, ModelFileError
 from geosigns.provenance import finite
 
@@ -107,6 +108,8 @@ class DetectorModel:
     """Whether the colour-layout features (:mod:`geosigns.detect.colour`) follow relu3 in the input."""
     gate: WindowGate | None = None
     """The cascade's first stage (:mod:`geosigns.detect.gate`); None: every window is scored."""
+    box_regressor: BoxRegressor | None = None
+    """Moves each final box onto its sign (:mod:`geosigns.detect.refine`); None: the rules' boxes."""
     device: str = "cpu"
     """Where the network runs (a torch device name); not part of the file."""
 
@@ -153,6 +156,13 @@ def save_model(model: DetectorModel, path: Path) -> Path:
             tensors[f"forest.{name}"] = torch.from_numpy(np.ascontiguousarray(array))
     if model.gate is not None:
         tensors.update(model.gate.to_tensors())
+    if model.box_regressor is not None:
+        tensors["box_regression.weight"] = torch.from_numpy(
+            np.ascontiguousarray(model.box_regressor.weight, dtype=np.float32)
+        )
+        tensors["box_regression.bias"] = torch.from_numpy(
+            np.ascontiguousarray(model.box_regressor.bias, dtype=np.float32)
+        )
     if model.head is not None:
         tensors["head.weight"] = torch.from_numpy(np.ascontiguousarray(model.head.weight, dtype=np.float32))
         tensors["head.bias"] = torch.from_numpy(np.ascontiguousarray(model.head.bias, dtype=np.float32))
@@ -172,6 +182,9 @@ def save_model(model: DetectorModel, path: Path) -> Path:
         "box_scales": model.box_scales,
         "colour_cells": model.colour_cells,
         "gate": None if model.gate is None else model.gate.to_document(),
+        "box_regression": None
+        if model.box_regressor is None
+        else {"canvas_px": model.box_regressor.canvas_px},
         "provenance": finite(model.provenance),  # records: NaN would make the README non-JSON
     }
     text = json.dumps(document, sort_keys=True, default=_json_default)
@@ -283,8 +296,22 @@ def _from_parts(doc: dict[str, Any], tensors: dict[str, torch.Tensor]) -> Detect
     if head is not None and head.weight.shape[1] != dim:
         raise ValueError(f"the head reads {head.weight.shape[1]} features, the feature layers give {dim}")
     gate = WindowGate.from_parts(doc["gate"], tensors) if doc.get("gate") else None  # older files: none
+    regressor = None
+    if doc.get("box_regression"):  # older files: none
+        regressor = BoxRegressor(
+            tensors["box_regression.weight"].numpy(),
+            tensors["box_regression.bias"].numpy(),
+            int(doc["box_regression"]["canvas_px"]),
+        )
+        expected = dim * grid_side(regressor.canvas_px) ** 2
+        if regressor.weight.shape[1] != expected:
+            raise ValueError(
+                f"the box regression reads {regressor.weight.shape[1]} features, "
+                f"the feature layers give {expected}"
+            )
     return DetectorModel(
         gate=gate,
+        box_regressor=regressor,
         feature_net=feature_net,
         feature_info=info,
         classes=classes,

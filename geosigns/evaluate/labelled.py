@@ -20,7 +20,7 @@ import torch
 
 from geosigns.config import DetectConfig
 from geosigns.detect import boxes as bx
-from geosigns.detect.detector import candidate_boxes, model_scales, select
+from geosigns.detect.detector import candidate_boxes, model_scales, refine, select
 from geosigns.detect.fcn import COMBINE_MODES, ScaleMap, combine_probabilities, resize_image
 from geosigns.detect.features import PATCH_PX, preprocess
 from geosigns.detect.gate import pass_mask
@@ -168,7 +168,8 @@ def detect_variants(
                     values[background, ~keep] = 1.0
                 maps[v].append(ScaleMap(values, sx, sy))
         for v in wanted:
-            out[v].append(select(model, cfg, bx.candidates(maps[v], model.sign_columns, cfg.t_min), False))
+            found = select(model, cfg, bx.candidates(maps[v], model.sign_columns, cfg.t_min), False)
+            out[v].append(refine(model, rgb, found))
     return out
 
 

@@ -377,8 +377,8 @@ def rendered_windows(
 def gtsrb_windows(shared: SharedData, n_267: int, n_other_per_class: int, seed: int = SEED) -> ExampleSet:
     """Real GTSRB training crops as windows: class 17 as DE:267 (one per track while tracks last), every
     other class as ``other`` (the real signs a rider passes most)."""
+    from geosigns.detect.crops import crop_canvas
     from geosigns.train import windows
-    from geosigns.train.examples import crop_canvas
     from geosigns.train.gtsrb import read_index
 
     index = read_index(shared.gtsrb, "train")

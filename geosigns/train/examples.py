@@ -16,6 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from geosigns.detect.crops import crop_window, interpolation
 from geosigns.detect.features import PATCH_PX, SIGN_FRACTION
 from geosigns.errors import DatasetError
 from geosigns.evaluate.labelled import read_box_rows
@@ -65,28 +66,6 @@ class ExampleSet:
         return dict(zip(codes.tolist(), n.tolist(), strict=True))
 
 
-def crop_window(image_rgb: np.ndarray, window_xyxy: Sequence[float], out_px: int = PATCH_PX) -> np.ndarray:
-    """Cut a (possibly partly outside) window, to the nearest pixel, and resize it to out_px²; pixels
-    outside the image repeat its border."""
-    height, width = image_rgb.shape[:2]
-    x1, y1, x2, y2 = (round(v) for v in window_xyxy)
-    x2, y2 = max(x2, x1 + 1), max(y2, y1 + 1)
-    pad = max(0, -x1, -y1, x2 - width, y2 - height)
-    if pad:
-        image_rgb = cv2.copyMakeBorder(image_rgb, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
-    region = image_rgb[y1 + pad : y2 + pad, x1 + pad : x2 + pad]
-    return cv2.resize(region, (out_px, out_px), interpolation=_interp(region))
-
-
-def crop_canvas(image_rgb: np.ndarray, window_xyxy: Sequence[float], canvas_px: int = PATCH_PX) -> np.ndarray:
-    """The window with some context, resized so that the window spans the central PATCH_PX of a
-    ``canvas_px`` square (room for a trainer's shifts); ``canvas_px == PATCH_PX`` is :func:`crop_window`."""
-    x1, y1, x2, y2 = (float(v) for v in window_xyxy)
-    cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
-    half_w, half_h = (x2 - x1) * canvas_px / PATCH_PX / 2, (y2 - y1) * canvas_px / PATCH_PX / 2
-    return crop_window(image_rgb, (cx - half_w, cy - half_h, cx + half_w, cy + half_h), canvas_px)
-
-
 def _folder_code(name: str, known: Mapping[str, str]) -> str | None:
     return known.get(name) or known.get(name.replace("_", ":", 1))
 
@@ -108,7 +87,7 @@ def read_crop_folder(root: Path, codes: Sequence[str]) -> ExampleSet:
             if file.suffix.lower() not in IMAGE_SUFFIXES:
                 continue
             image = read_image(file)
-            patches.append(cv2.resize(image, (PATCH_PX, PATCH_PX), interpolation=_interp(image)))
+            patches.append(cv2.resize(image, (PATCH_PX, PATCH_PX), interpolation=interpolation(image)))
             labels.append(code)
             sources.append(str(file))
     if unknown:
@@ -119,10 +98,6 @@ def read_crop_folder(root: Path, codes: Sequence[str]) -> ExampleSet:
     if not patches:
         raise DatasetError(f"{root} holds no .jpg/.png crops in <class code>/ sub-folders")
     return ExampleSet(np.stack(patches), np.array(labels, object), np.array(sources, object))
-
-
-def _interp(image: np.ndarray) -> int:
-    return cv2.INTER_AREA if min(image.shape[:2]) > PATCH_PX else cv2.INTER_LINEAR
 
 
 def _parse_box(csv_path: Path, line: int, row: dict[str, str]) -> list[float]:

@@ -18,26 +18,13 @@ import numpy as np
 
 from geosigns.config import DetectConfig
 from geosigns.detect.boxes import iou_matrix
-from geosigns.detect.features import PATCH_PX, SIGN_FRACTION
+from geosigns.detect.crops import crop_canvas, sign_window
+from geosigns.detect.features import PATCH_PX
 from geosigns.detect.model import BACKGROUND, DetectorModel
 from geosigns.evaluate.labelled import LabelledImage, detect_variants
-from geosigns.train.examples import ExampleSet, crop_canvas
+from geosigns.train.examples import ExampleSet
 
 log = logging.getLogger(__name__)
-
-
-def sign_window(box_xyxy: Sequence[float] | np.ndarray) -> tuple[float, float, float, float]:
-    """The detection window around a box: the box is its central SIGN_FRACTION (crop convention)."""
-    x1, y1, x2, y2 = (float(v) for v in box_xyxy)
-    cx, cy, half = (x1 + x2) / 2, (y1 + y2) / 2, max(x2 - x1, y2 - y1) / SIGN_FRACTION / 2
-    return cx - half, cy - half, cx + half, cy + half
-
-
-def window_box(window_xyxy: Sequence[float]) -> np.ndarray:
-    """The box a detection window reports: its central SIGN_FRACTION (the inverse of :func:`sign_window`)."""
-    x1, y1, x2, y2 = (float(v) for v in window_xyxy)
-    cx, cy, half = (x1 + x2) / 2, (y1 + y2) / 2, (x2 - x1) * SIGN_FRACTION / 2
-    return np.array([cx - half, cy - half, cx + half, cy + half])
 
 
 def mine_hard_negatives(
@@ -48,7 +35,7 @@ def mine_hard_negatives(
     canvas_px: int = PATCH_PX,
 ) -> tuple[ExampleSet, int]:
     """Up to ``limit`` false-positive windows of ``model`` on ``frames`` as background examples (cut as
-    ``canvas_px`` canvases, :func:`~geosigns.train.examples.crop_canvas`), and how many false boxes
+    ``canvas_px`` canvases, :func:`~geosigns.detect.crops.crop_canvas`), and how many false boxes
     there were to choose from (what a model record keeps of the mining)."""
     cfg = DetectConfig() if cfg is None else cfg
     candidates: list[tuple[float, str, tuple[float, float, float, float]]] = []

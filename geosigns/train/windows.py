@@ -20,10 +20,10 @@ from typing import NamedTuple
 import numpy as np
 
 from geosigns.detect.boxes import iou_matrix
+from geosigns.detect.crops import crop_canvas, sign_window, window_box
 from geosigns.detect.features import PATCH_PX
 from geosigns.detect.model import BACKGROUND
-from geosigns.train.examples import ExampleSet, crop_canvas
-from geosigns.train.mining import sign_window, window_box
+from geosigns.train.examples import ExampleSet
 
 SIZE_JITTER = 1.3**0.5
 """Positive windows are up to half a pyramid step (factor 1.3) larger or smaller than the sign's window."""
@@ -143,7 +143,7 @@ def image_windows(
 ) -> ExampleSet:
     """Windows of one image with every sign on it boxed: ``per_box`` positives of each box's label,
     ``near_misses`` per box and ``backgrounds`` per image as background, cut as ``canvas_px`` canvases
-    (:func:`~geosigns.train.examples.crop_canvas`)."""
+    (:func:`~geosigns.detect.crops.crop_canvas`)."""
     boxes = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
     windows: list[Window] = []
     names: list[str] = []

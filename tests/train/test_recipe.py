@@ -16,6 +16,7 @@ from geosigns.catalogue import load_catalogue
 from geosigns.cli import cli
 from geosigns.config import DetectConfig
 from geosigns.detect.boxes import Boxes, iou_matrix
+from geosigns.detect.crops import sign_window
 from geosigns.detect.forest import ForestConfig
 from geosigns.detect.model import ScaleConfig, load_model
 from geosigns.errors import DatasetError
@@ -24,7 +25,7 @@ from geosigns.evaluate.labelled import LabelledImage, read_labelled_csv
 from geosigns.train import recipe
 from geosigns.train.detector import TrainConfig, train_detector
 from geosigns.train.examples import ExampleSet
-from geosigns.train.mining import mine_hard_negatives, sign_window
+from geosigns.train.mining import mine_hard_negatives
 from geosigns.train.recipe import RecipeConfig, RecipeData, train_recipe
 from geosigns.train.thresholds import SHRINK_BOXES
 

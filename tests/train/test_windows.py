@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 
 from geosigns.detect.boxes import iou_matrix
+from geosigns.detect.crops import crop_canvas, crop_window, sign_window, window_box
 from geosigns.train import windows as win
-from geosigns.train.examples import crop_canvas, crop_window
-from geosigns.train.mining import sign_window, window_box
 
 BOX = (100.0, 80.0, 130.0, 110.0)
 

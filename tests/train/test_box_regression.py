@@ -1,0 +1,131 @@
+"""Training the box regression: examples carry the offsets back to their boxes, and the fit learns them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from detector_fixtures import random_feature_net, tiny_catalogue
+
+from geosigns.cli import cli
+from geosigns.detect.boxes import Boxes
+from geosigns.detect.fcn import LinearHead, feature_dim
+from geosigns.detect.model import DetectorModel, load_model, save_model
+from geosigns.detect.refine import apply_offsets, box_windows
+from geosigns.errors import DatasetError
+from geosigns.evaluate.detection import truth_boxes
+from geosigns.evaluate.labelled import LabelledImage
+from geosigns.train.box_regression import fit_box_regressor, regression_examples
+
+
+def _model() -> DetectorModel:
+    net, info = random_feature_net()
+    head = LinearHead(np.zeros((3, feature_dim(False)), np.float32), np.zeros(3, np.float32))
+    return DetectorModel(
+        feature_net=net,
+        feature_info=info,
+        classes=("background", "DE:237", "DE:240"),
+        catalogue=tiny_catalogue(),
+        forest=None,
+        head=head,
+        combine="head",
+    )
+
+
+def _frames(n: int, seed: int = 0) -> list[LabelledImage]:
+    """Noisy grey frames with two discs each (a blue sign with a white rim) at known boxes."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(n):
+        image = rng.integers(90, 140, (160, 240, 3), dtype=np.uint8)
+        items = []
+        for cx in (60.0, 170.0):
+            r = float(rng.uniform(9, 26))
+            cy = float(rng.uniform(40, 120))
+            cv2.circle(
+                image, (round(cx * 16), round(cy * 16)), round(r * 16), (240, 240, 240), -1, cv2.LINE_AA, 4
+            )
+            cv2.circle(
+                image,
+                (round(cx * 16), round(cy * 16)),
+                round(0.85 * r * 16),
+                (20, 60, 200),
+                -1,
+                cv2.LINE_AA,
+                4,
+            )
+            items.append(((cx - r, cy - r, cx + r, cy + r), "DE:237"))
+        out.append(LabelledImage(f"f{k}", truth_boxes(items), pixels=image))
+    return out
+
+
+def test_each_example_offset_leads_back_to_its_box() -> None:
+    frames = _frames(2)
+    x, y, frame_of = regression_examples(_model(), frames, 3, np.random.default_rng(0))
+    assert x.shape[0] == y.shape[0] == 12 and list(frame_of) == [0] * 6 + [1] * 6
+    assert np.abs(y[:, 0]).max() <= 0.5 * np.log(1.3) + 1e-9  # the jitter: half a pyramid step
+    assert np.abs(y[:, 0]).max() > 0.02  # ... and not none
+
+
+def test_the_fit_learns_sizes_from_the_pixels() -> None:
+    regressor, record = fit_box_regressor(_model(), _frames(100), per_box=4)
+    before, after = record["held_out_sd_before"], record["held_out_sd_after"]
+    assert after[0] < 0.9 * before[0]  # size: what a box distance reads
+    assert record["examples"] == 100 * 2 * 4 and record["held_out_frames"] == 20
+    # applied to a box 10 % too large around a new sign, the regression shrinks it
+    frame = _frames(1, seed=9)[0]
+    truth = frame.truth.xyxy[:1]
+    centre, half = (truth[:, :2] + truth[:, 2:]) / 2, (truth[:, 2:] - truth[:, :2]) / 2 * 1.1
+    large = np.concatenate([centre - half, centre + half], axis=1)
+    from geosigns.detect.refine import canvas_features
+
+    model = _model()
+    offsets = regressor.predict(canvas_features(model.net.features, frame.rgb(), box_windows(large), 48))
+    moved = apply_offsets(large, offsets)
+    assert abs(np.log((moved[0, 2] - moved[0, 0]) / (truth[0, 2] - truth[0, 0]))) < np.log(1.1)
+
+
+def test_frames_without_usable_boxes_are_a_clear_error() -> None:
+    tiny = LabelledImage(
+        "t", truth_boxes([((10.0, 10.0, 15.0, 15.0), "DE:237")]), pixels=np.zeros((40, 40, 3), np.uint8)
+    )
+    empty = LabelledImage("e", Boxes.empty(), pixels=np.zeros((40, 40, 3), np.uint8))
+    with pytest.raises(DatasetError, match="none of the 2 frames has a true box of 12 px"):
+        regression_examples(_model(), [tiny, empty], 2, np.random.default_rng(0))
+    with pytest.raises(DatasetError, match="too few to hold some out"):
+        fit_box_regressor(_model(), _frames(2), held_out=0.1)
+
+
+def test_cli_adds_the_regression_and_never_overwrites(tmp_path: Path) -> None:
+    save_model(_model(), tmp_path / "model")
+    rows = ["image,x1,y1,x2,y2,class"]
+    for frame in _frames(30):
+        cv2.imwrite(str(tmp_path / f"{frame.name}.png"), cv2.cvtColor(frame.rgb(), cv2.COLOR_RGB2BGR))
+        rows += [f"{frame.name}.png," + ",".join(f"{v:.2f}" for v in b) + ",DE:237" for b in frame.truth.xyxy]
+    (tmp_path / "boxes.csv").write_text("\n".join(rows) + "\n", encoding="utf-8")
+    args = [
+        "train",
+        "box-regression",
+        "--boxes",
+        str(tmp_path / "boxes.csv"),
+        "--model",
+        str(tmp_path / "model"),
+    ]
+    run = CliRunner().invoke(cli, [*args, "--per-box", "2", "-o", str(tmp_path / "out")])
+    assert run.exit_code == 0, run.output
+    assert "held-out size error" in run.output
+    model = load_model(tmp_path / "out")
+    assert model.box_regressor is not None
+    assert model.provenance["box_regression"]["frames"] == 30
+    assert model.provenance["box_regression"]["boxes"] == str(tmp_path / "boxes.csv")
+    again = CliRunner().invoke(cli, [*args, "-o", str(tmp_path / "out")])
+    assert again.exit_code == 1 and "exists; pass --force" in again.output
+    (tmp_path / "bad.csv").write_text("image,x1,y1\n", encoding="utf-8")
+    bad = CliRunner().invoke(
+        cli, ["train", "box-regression", "--boxes", str(tmp_path / "bad.csv"), "-o", str(tmp_path / "b")]
+    )
+    assert bad.exit_code == 1 and "lacks column(s)" in bad.output and "Traceback" not in bad.output
+    assert not (tmp_path / "b").exists()
