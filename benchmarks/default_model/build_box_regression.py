@@ -134,7 +134,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     frames = [f for tour in tours for f in dm.tour_frames(tour, args.step)]
     data = (
         f"{len(tours)} simulated tours (seeds {FIRST_SEED}-{FIRST_SEED + len(tours) - 1}, "
-        f"{args.frames} frames at 1280x720, every {args.step}th; odd seeds before GTSDB 0-399 photos "
+        f"{args.frames} frames at 1280x720, one frame in {args.step}; odd seeds before GTSDB 0-399 photos "
         "without a catalogue sign, even ones before the drawn scenery)"
     )
     model = add_box_regression(
