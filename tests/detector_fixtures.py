@@ -6,7 +6,10 @@ import numpy as np
 import torch
 
 from geosigns.catalogue import Catalogue, SignClass
+from geosigns.detect.fcn import LinearHead, feature_dim
 from geosigns.detect.features import FeatureNet, FeatureNetInfo
+from geosigns.detect.model import DetectorModel
+from geosigns.detect.refine import BoxRegressor
 
 torch.set_num_threads(1)
 
@@ -41,3 +44,20 @@ def coloured_patches(n: int, colour: tuple[int, int, int], rng: np.random.Genera
     out = rng.integers(60, 120, (n, 32, 32, 3)).astype(np.uint8)
     out[:, disc] = np.clip(np.array(colour) + rng.integers(-20, 20, (n, 1, 3)), 0, 255).astype(np.uint8)
     return out
+
+
+def head_model(regressor: BoxRegressor | None = None) -> DetectorModel:
+    """A detector of the tiny catalogue on the random feature net, with a zero linear head (every window
+    scores alike): enough for what reads features, e.g. the box regression."""
+    net, info = random_feature_net()
+    head = LinearHead(np.zeros((3, feature_dim(False)), np.float32), np.zeros(3, np.float32))
+    return DetectorModel(
+        feature_net=net,
+        feature_info=info,
+        classes=("background", "DE:237", "DE:240"),
+        catalogue=tiny_catalogue(),
+        forest=None,
+        head=head,
+        combine="head",
+        box_regressor=regressor,
+    )

@@ -6,12 +6,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from detector_fixtures import random_feature_net, tiny_catalogue
+from detector_fixtures import head_model
 from safetensors import safe_open
 from safetensors.torch import save_file
 
 from geosigns.detect.boxes import Boxes
-from geosigns.detect.fcn import LinearHead, feature_dim
+from geosigns.detect.fcn import feature_dim
 from geosigns.detect.model import MODEL_FILE, DetectorModel, load_model, save_model
 from geosigns.detect.refine import (
     CANVAS_PX,
@@ -24,23 +24,6 @@ from geosigns.detect.refine import (
 )
 from geosigns.errors import ModelFileError
 from geosigns.train.box_regression import offsets_to
-
-
-def _model(regressor: BoxRegressor | None) -> DetectorModel:
-    net, info = random_feature_net()
-    classes = ("background", "DE:237", "DE:240")
-    dim = feature_dim(False)
-    head = LinearHead(np.zeros((3, dim), np.float32), np.zeros(3, np.float32))
-    return DetectorModel(
-        feature_net=net,
-        feature_info=info,
-        classes=classes,
-        catalogue=tiny_catalogue(),
-        forest=None,
-        head=head,
-        combine="head",
-        box_regressor=regressor,
-    )
 
 
 def _regressor(bias: tuple[float, float, float]) -> BoxRegressor:
@@ -75,7 +58,7 @@ def test_predictions_are_clipped_to_one_pyramid_step() -> None:
 
 
 def test_regress_boxes_applies_the_regression_and_keeps_scores() -> None:
-    model = _model(_regressor((np.log(1.2), 0.1, 0.0)))
+    model = head_model(_regressor((np.log(1.2), 0.1, 0.0)))
     assert model.box_regressor is not None
     image = np.random.default_rng(0).integers(0, 255, (120, 160, 3), dtype=np.uint8)
     boxes = Boxes(
@@ -90,13 +73,13 @@ def test_regress_boxes_applies_the_regression_and_keeps_scores() -> None:
 
 
 def test_model_file_keeps_the_regression(tmp_path: Path) -> None:
-    model = _model(_regressor((0.05, 0.01, -0.02)))
+    model = head_model(_regressor((0.05, 0.01, -0.02)))
     save_model(model, tmp_path / "m")
     back = load_model(tmp_path / "m")
     assert back.box_regressor is not None
     assert back.box_regressor.canvas_px == CANVAS_PX
     assert np.allclose(back.box_regressor.bias, [0.05, 0.01, -0.02])
-    assert load_model(_save(_model(None), tmp_path / "plain")).box_regressor is None
+    assert load_model(_save(head_model(None), tmp_path / "plain")).box_regressor is None
 
 
 def _save(model: DetectorModel, path: Path) -> Path:
@@ -104,8 +87,8 @@ def _save(model: DetectorModel, path: Path) -> Path:
     return path
 
 
-def test_a_regression_of_the_wrong_width_is_a_damaged_model(tmp_path: Path) -> None:
-    save_model(_model(_regressor((0.0, 0.0, 0.0))), tmp_path / "m")
+def test_a_regression_of_the_wrong_width_is_a_damagedhead_model(tmp_path: Path) -> None:
+    save_model(head_model(_regressor((0.0, 0.0, 0.0))), tmp_path / "m")
     target = tmp_path / "m" / MODEL_FILE
     with safe_open(str(target), framework="pt") as f:
         metadata = f.metadata()
@@ -126,6 +109,6 @@ def test_the_detector_refines_only_with_a_regression() -> None:
 
     image = np.zeros((100, 100, 3), np.uint8)
     boxes = Boxes(np.array([[30.0, 30.0, 60.0, 60.0]]), np.array([0.9]), np.array(["DE:237"], object))
-    assert refine(_model(None), image, boxes) is boxes
-    moved = refine(_model(_regressor((0.0, 0.0, 0.1))), image, boxes)
+    assert refine(head_model(None), image, boxes) is boxes
+    moved = refine(head_model(_regressor((0.0, 0.0, 0.1))), image, boxes)
     assert np.allclose(moved.xyxy, [[30.0, 34.0, 60.0, 64.0]])

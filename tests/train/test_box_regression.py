@@ -8,31 +8,16 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from detector_fixtures import random_feature_net, tiny_catalogue
+from detector_fixtures import head_model
 
 from geosigns.cli import cli
 from geosigns.detect.boxes import Boxes
-from geosigns.detect.fcn import LinearHead, feature_dim
-from geosigns.detect.model import DetectorModel, load_model, save_model
+from geosigns.detect.model import load_model, save_model
 from geosigns.detect.refine import apply_offsets, box_windows
 from geosigns.errors import DatasetError
 from geosigns.evaluate.detection import truth_boxes
 from geosigns.evaluate.labelled import LabelledImage
 from geosigns.train.box_regression import fit_box_regressor, regression_examples
-
-
-def _model() -> DetectorModel:
-    net, info = random_feature_net()
-    head = LinearHead(np.zeros((3, feature_dim(False)), np.float32), np.zeros(3, np.float32))
-    return DetectorModel(
-        feature_net=net,
-        feature_info=info,
-        classes=("background", "DE:237", "DE:240"),
-        catalogue=tiny_catalogue(),
-        forest=None,
-        head=head,
-        combine="head",
-    )
 
 
 def _frames(n: int, seed: int = 0) -> list[LabelledImage]:
@@ -64,14 +49,14 @@ def _frames(n: int, seed: int = 0) -> list[LabelledImage]:
 
 def test_each_example_offset_leads_back_to_its_box() -> None:
     frames = _frames(2)
-    x, y, frame_of = regression_examples(_model(), frames, 3, np.random.default_rng(0))
+    x, y, frame_of = regression_examples(head_model(), frames, 3, np.random.default_rng(0))
     assert x.shape[0] == y.shape[0] == 12 and list(frame_of) == [0] * 6 + [1] * 6
     assert np.abs(y[:, 0]).max() <= 0.5 * np.log(1.3) + 1e-9  # the jitter: half a pyramid step
     assert np.abs(y[:, 0]).max() > 0.02  # ... and not none
 
 
 def test_the_fit_learns_sizes_from_the_pixels() -> None:
-    regressor, record = fit_box_regressor(_model(), _frames(100), per_box=4)
+    regressor, record = fit_box_regressor(head_model(), _frames(100), per_box=4)
     before, after = record["held_out_sd_before"], record["held_out_sd_after"]
     assert after[0] < 0.9 * before[0]  # size: what a box distance reads
     assert record["examples"] == 100 * 2 * 4 and record["held_out_frames"] == 20
@@ -82,7 +67,7 @@ def test_the_fit_learns_sizes_from_the_pixels() -> None:
     large = np.concatenate([centre - half, centre + half], axis=1)
     from geosigns.detect.refine import canvas_features
 
-    model = _model()
+    model = head_model()
     offsets = regressor.predict(canvas_features(model.net.features, frame.rgb(), box_windows(large), 48))
     moved = apply_offsets(large, offsets)
     assert abs(np.log((moved[0, 2] - moved[0, 0]) / (truth[0, 2] - truth[0, 0]))) < np.log(1.1)
@@ -94,13 +79,13 @@ def test_frames_without_usable_boxes_are_a_clear_error() -> None:
     )
     empty = LabelledImage("e", Boxes.empty(), pixels=np.zeros((40, 40, 3), np.uint8))
     with pytest.raises(DatasetError, match="none of the 2 frames has a true box of 12 px"):
-        regression_examples(_model(), [tiny, empty], 2, np.random.default_rng(0))
+        regression_examples(head_model(), [tiny, empty], 2, np.random.default_rng(0))
     with pytest.raises(DatasetError, match="too few to hold some out"):
-        fit_box_regressor(_model(), _frames(2), held_out=0.1)
+        fit_box_regressor(head_model(), _frames(2), held_out=0.1)
 
 
 def test_cli_adds_the_regression_and_never_overwrites(tmp_path: Path) -> None:
-    save_model(_model(), tmp_path / "model")
+    save_model(head_model(), tmp_path / "model")
     rows = ["image,x1,y1,x2,y2,class"]
     for frame in _frames(30):
         cv2.imwrite(str(tmp_path / f"{frame.name}.png"), cv2.cvtColor(frame.rgb(), cv2.COLOR_RGB2BGR))
