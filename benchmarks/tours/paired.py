@@ -30,7 +30,9 @@ def main() -> int:
     ratios: list[float] = []
     per_tour = {}
     for tour in sorted(p for p in args.old.iterdir() if p.is_dir() and not p.name.endswith("-out")):
-        if not (args.new / tour.name).is_dir():
+        processed = [d / f"{tour.name}-out" / "signs.geojson" for d in (args.old, args.new)]
+        if not all(p.is_file() for p in processed):
+            print(f"note: {tour.name} is not processed in both folders: left out", file=sys.stderr)
             continue
         old = sign_errors_m(tour, args.old / f"{tour.name}-out")
         new = sign_errors_m(args.new / tour.name, args.new / f"{tour.name}-out")
