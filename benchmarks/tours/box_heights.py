@@ -26,7 +26,7 @@ XYXY = ["x1", "y1", "x2", "y2"]
 
 
 def paired_heights(work: Path) -> pd.DataFrame:
-    """One row per detection matched to a true box: class, true height [px], log height ratio."""
+    """One row per detection matched to a true box: class, true height [px], log height and width ratios."""
     rows = []
     for out in sorted(work.glob("*-out")):
         tour = work / out.name[: -len("-out")]
@@ -43,15 +43,17 @@ def paired_heights(work: Path) -> pd.DataFrame:
                 if iou[k, j] < MIN_IOU or match["class"] != box["class"]:
                     continue
                 height_px = float(match["y2"] - match["y1"])
+                width_px = float(match["x2"] - match["x1"])
                 rows.append(
                     {
                         "tour": tour.name,
                         "class": box["class"],
                         "true_height_px": height_px,
                         "log_ratio": float(np.log((box["y2"] - box["y1"]) / height_px)),
+                        "log_width_ratio": float(np.log((box["x2"] - box["x1"]) / width_px)),
                     }
                 )
-    return pd.DataFrame(rows, columns=["tour", "class", "true_height_px", "log_ratio"])
+    return pd.DataFrame(rows, columns=["tour", "class", "true_height_px", "log_ratio", "log_width_ratio"])
 
 
 def table(groups: pd.core.groupby.SeriesGroupBy, title: str) -> list[str]:
@@ -87,6 +89,11 @@ def main() -> int:
         *table(df.groupby("size")["log_ratio"], "true height [px]"),
         "",
         *table(df.groupby("class")["log_ratio"], "class"),
+        "",
+        "Widths, log(detected / true width), by class (a sign turned away from the camera looks narrower, "
+        "not lower; localization reads the less shrunk side):",
+        "",
+        *table(df.groupby("class")["log_width_ratio"], "class"),
     ]
     args.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
