@@ -32,14 +32,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from geosigns.catalogue import load_catalogue
 from geosigns.config import DetectConfig
-from geosigns.detect.boxes import iou_matrix
-from geosigns.detect.model import DetectorModel, default_model_path, load_model, save_model
-from geosigns.evaluate.labelled import LabelledImage, Sets, detect_labelled, score_sets, score_table
+from geosigns.detect.model import default_model_path, load_model, save_model
+from geosigns.evaluate.labelled import Sets, score_sets, score_table
 from geosigns.provenance import finite, git_revision
 from geosigns.simulate import SimulationConfig, simulate_tour
 from geosigns.train import default_model as dm
@@ -52,7 +50,6 @@ SHARED = dm.SharedData(REPO / ".." / "shared")
 SHIP_DIR = REPO / "geosigns" / "data" / "models"
 SAMPLE_TOUR = REPO / "sample_tours" / "synthetic-ride"
 FIRST_SEED = 701
-MATCH_IOU = 0.5
 
 log = logging.getLogger("build_box_regression")
 
@@ -74,33 +71,6 @@ def training_tours(work: Path, n_tours: int, n_frames: int) -> list[Path]:
             simulate_tour(tour, cfg, force=True)
         tours.append(tour)
     return tours
-
-
-def height_errors(model: DetectorModel, images: Sequence[LabelledImage], cfg: DetectConfig) -> dict[str, Any]:
-    """log(detected / true height) of the model's boxes at t_c that match a true box of their class."""
-    ratios = []
-    for image, boxes in zip(images, detect_labelled(model, images, cfg), strict=True):
-        keep = np.array(
-            [boxes.scores[k] >= model.thresholds.get(str(c), np.inf) for k, c in enumerate(boxes.labels)]
-        )
-        truth = image.truth
-        if len(truth) == 0 or not keep.any():
-            continue
-        xyxy, labels = boxes.xyxy[keep], boxes.labels[keep]
-        iou = iou_matrix(xyxy, truth.xyxy)
-        for k in range(len(xyxy)):
-            j = int(iou[k].argmax())
-            if iou[k, j] > MATCH_IOU and truth.labels[j] == labels[k]:
-                ratios.append(np.log((xyxy[k, 3] - xyxy[k, 1]) / (truth.xyxy[j, 3] - truth.xyxy[j, 1])))
-    r = np.array(ratios)
-    if len(r) == 0:
-        return {"boxes": 0}
-    return {
-        "boxes": len(r),
-        "bias": float(r.mean()),
-        "spread": float(r.std()),
-        "rms": float(np.sqrt((r**2).mean())),
-    }
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -156,10 +126,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         "sample_tour": (dm.tour_frames(SAMPLE_TOUR), DetectConfig()),
     }
     results = {"new": score_sets(model, sets), "baseline": score_sets(baseline, sets)}
-    heights = {
-        name: {"new": height_errors(model, images, cfg), "baseline": height_errors(baseline, images, cfg)}
-        for name, (images, cfg) in sets.items()
-    }
     report = finite(
         {
             "command": command,
@@ -174,7 +140,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                 for name, (images, _) in sets.items()
             },
             "results": results,
-            "heights": heights,
         }
     )
     if args.ship:
@@ -225,9 +190,9 @@ def markdown(report: dict[str, Any]) -> str:
         "| set | model | boxes | bias | spread | rms |",
         "|---|---|---|---|---|---|",
     ]
-    for name, pair in report["heights"].items():
+    for name in report["sets"]:
         for which in ("baseline", "new"):
-            h = pair[which]
+            h = report["results"][which][name]["box_height"]
             lines.append(
                 f"| {name} | {which} | {h['boxes']} | {_signed(h.get('bias'))} | {_pct(h.get('spread'))} | "
                 f"{_pct(h.get('rms'))} |"

@@ -23,11 +23,11 @@ from safetensors.torch import save_file
 from geosigns.atomic import atomic_path
 from geosigns.catalogue import Catalogue
 from geosigns.detect.fcn import COMBINE_MODES, DetectorNet, LinearHead, feature_dim
-from geosigns.detect.features import FeatureNet, FeatureNetInfo, read_safetensors
+from geosigns.detect.features import FeatureNet, FeatureNetInfo, output_size, read_safetensors
 from geosigns.detect.forest import ForestArrays
 from geosigns.detect.gate import WindowGate
 from geosigns.detect.memory import keep_freed_memory
-from geosigns.detect.refine import BoxRegressor, grid_side
+from geosigns.detect.refine import BoxRegressor
 from geosigns.errors import GeosignsError, ModelFileError
 from geosigns.provenance import finite
 
@@ -303,7 +303,7 @@ def _from_parts(doc: dict[str, Any], tensors: dict[str, torch.Tensor]) -> Detect
             tensors["box_regression.bias"].numpy(),
             int(doc["box_regression"]["canvas_px"]),
         )
-        expected = dim * grid_side(regressor.canvas_px) ** 2
+        expected = dim * output_size(regressor.canvas_px) ** 2
         if regressor.weight.shape[1] != expected:
             raise ValueError(
                 f"the box regression reads {regressor.weight.shape[1]} features, "

@@ -16,12 +16,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from geosigns.detect.boxes import Boxes
 from geosigns.detect.crops import crop_canvas, sign_window
 from geosigns.detect.fcn import FcnFeatures
-from geosigns.detect.features import PATCH_PX, STRIDE_PX, normalize
+from geosigns.detect.features import preprocess
 
 CANVAS_PX = 48
 """Canvas side: the 32-px window in the middle of 8 px of context a side (relu3 on it: a 5×5 grid)."""
@@ -31,16 +30,11 @@ box the regression would move further is not one of the windows it learnt from."
 MAX_SHIFT = 0.25
 
 
-def grid_side(canvas_px: int = CANVAS_PX) -> int:
-    """relu3 positions along one side of a canvas (valid convolutions, stride STRIDE_PX)."""
-    return (canvas_px - PATCH_PX) // STRIDE_PX + 1
-
-
 @dataclass(frozen=True)
 class BoxRegressor:
     """``offset = weight @ features + bias``: the sign's log size ratio and centre, in window units."""
 
-    weight: np.ndarray  # (3, D·g²) float32, D the feature channels, g = grid_side(canvas_px)
+    weight: np.ndarray  # (3, D·g²) float32, D the feature channels, g = features.output_size(canvas_px)
     bias: np.ndarray  # (3,) float32
     canvas_px: int = CANVAS_PX
 
@@ -75,10 +69,7 @@ def canvas_features(
 
 def canvas_batch_features(features: FcnFeatures, canvases: np.ndarray) -> np.ndarray:
     """Flattened features (N, D·g²) of uint8 RGB canvases (N, c, c, 3)."""
-    device = next(features.parameters()).device
-    batch = torch.from_numpy(np.ascontiguousarray(canvases)).to(device).permute(0, 3, 1, 2).float() / 255.0
-    with torch.no_grad():
-        out = features(normalize(batch))
+    out = features(preprocess(canvases).to(next(features.parameters()).device))  # FcnFeatures: no_grad
     return out.reshape(len(canvases), -1).cpu().numpy().astype(np.float64)
 
 

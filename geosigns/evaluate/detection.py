@@ -180,6 +180,27 @@ def box_fit(detections: Sequence[Boxes], truths: Sequence[Boxes], iou: float = 0
     return BoxFit(len(all_ious), float(all_ious.mean()), np.concatenate(ratios), np.concatenate(labels))
 
 
+def height_error(
+    detections: Sequence[Boxes], truths: Sequence[Boxes], thresholds: Mapping[str, float], iou: float = 0.5
+) -> dict[str, float | int | None]:
+    """log(detected / true height) of the boxes at or above their class's t_c that match a true box of their
+    class (IoU > ``iou``, as AP matches): count, mean (bias), standard deviation (spread), root mean square.
+    A box's height is its sign's distance."""
+    kept = [
+        d.take(np.flatnonzero(d.scores >= np.array([thresholds.get(str(c), np.inf) for c in d.labels])))
+        for d in detections
+    ]
+    ratios = -box_fit(kept, truths, iou).log_side_ratio[:, 1]
+    if len(ratios) == 0:
+        return {"boxes": 0, "bias": None, "spread": None, "rms": None}
+    return {
+        "boxes": len(ratios),
+        "bias": round(float(ratios.mean()), 4),
+        "spread": round(float(ratios.std()), 4),
+        "rms": round(float(np.sqrt((ratios**2).mean())), 4),
+    }
+
+
 def boxes_to_json(boxes: Boxes) -> dict[str, list[Any]]:
     return {"xyxy": boxes.xyxy.tolist(), "scores": boxes.scores.tolist(), "labels": boxes.labels.tolist()}
 

@@ -26,7 +26,13 @@ from geosigns.detect.features import PATCH_PX, preprocess
 from geosigns.detect.gate import pass_mask
 from geosigns.detect.model import BACKGROUND, DetectorModel
 from geosigns.errors import DatasetError
-from geosigns.evaluate.detection import all_false_positives, fmt, score_detections, truth_boxes
+from geosigns.evaluate.detection import (
+    all_false_positives,
+    fmt,
+    height_error,
+    score_detections,
+    truth_boxes,
+)
 from geosigns.images import read_image
 
 log = logging.getLogger(__name__)
@@ -199,8 +205,9 @@ Sets = dict[str, tuple[list[LabelledImage], DetectConfig]]
 
 def score_sets(model: DetectorModel, sets: Sets) -> dict[str, Any]:
     """Scores of one model on every evaluation set at its own t_c: mAP over all candidates, precision /
-    recall of its classes, false boxes of any class (also of classes without truth there), seconds. An
-    empty set is left out."""
+    recall of its classes, false boxes of any class (also of classes without truth there), seconds, the
+    height error of the boxes at t_c (:func:`~geosigns.evaluate.detection.height_error`). An empty set is
+    left out."""
     codes = list(model.sign_columns.values())
     out: dict[str, Any] = {}
     for name, (images, cfg) in sets.items():
@@ -220,6 +227,7 @@ def score_sets(model: DetectorModel, sets: Sets) -> dict[str, Any]:
         kept = hits + false_boxes
         scored["precision_all_classes"] = round(hits / kept, 4) if kept else None
         scored["seconds_per_image"] = round(seconds / len(images), 2)
+        scored["box_height"] = height_error(found, truths, model.thresholds)
         out[name] = scored
         log.info("%s: mAP %s, false boxes %d", name, scored["map"], false_boxes)
     return out

@@ -12,6 +12,7 @@ from safetensors.torch import save_file
 
 from geosigns.detect.boxes import Boxes
 from geosigns.detect.fcn import feature_dim
+from geosigns.detect.features import output_size
 from geosigns.detect.model import MODEL_FILE, DetectorModel, load_model, save_model
 from geosigns.detect.refine import (
     CANVAS_PX,
@@ -19,7 +20,6 @@ from geosigns.detect.refine import (
     BoxRegressor,
     apply_offsets,
     box_windows,
-    grid_side,
     regress_boxes,
 )
 from geosigns.errors import ModelFileError
@@ -27,7 +27,7 @@ from geosigns.train.box_regression import offsets_to
 
 
 def _regressor(bias: tuple[float, float, float]) -> BoxRegressor:
-    width = feature_dim(False) * grid_side() ** 2
+    width = feature_dim(False) * output_size(CANVAS_PX) ** 2
     return BoxRegressor(np.zeros((3, width), np.float32), np.array(bias, np.float32))
 
 
@@ -51,7 +51,9 @@ def test_a_plate_keeps_its_aspect() -> None:
 
 
 def test_predictions_are_clipped_to_one_pyramid_step() -> None:
-    far = _regressor((2.0, -1.0, 1.0)).predict(np.zeros((1, feature_dim(False) * grid_side() ** 2)))
+    far = _regressor((2.0, -1.0, 1.0)).predict(
+        np.zeros((1, feature_dim(False) * output_size(CANVAS_PX) ** 2))
+    )
     assert far[0, 0] == pytest.approx(MAX_LOG_STEP)
     assert far[0, 1] == pytest.approx(-0.25)
     assert far[0, 2] == pytest.approx(0.25)

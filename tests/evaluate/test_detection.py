@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from geosigns.detect.boxes import Boxes
-from geosigns.evaluate.detection import average_precision, best_f1_threshold, rank_class
+from geosigns.evaluate.detection import (
+    average_precision,
+    best_f1_threshold,
+    height_error,
+    rank_class,
+    truth_boxes,
+)
 
 
 def _boxes(rows: list[tuple[float, float, float, float, float, str]]) -> Boxes:
@@ -36,3 +42,19 @@ def test_ap_and_best_f1_threshold_on_a_known_ranking() -> None:
     threshold, f1 = best_f1_threshold(ranked)
     assert threshold == pytest.approx(0.7) and f1 == pytest.approx(0.8)
     assert np.isnan(average_precision(rank_class(det, [Boxes.empty()], "c")))
+
+
+def test_height_error_scores_the_boxes_at_t_c_that_match_their_class() -> None:
+    truth = truth_boxes([((0.0, 0.0, 20.0, 20.0), "A"), ((50.0, 0.0, 70.0, 20.0), "B")])
+    found = Boxes(
+        np.array(
+            [[0.0, 0.0, 20.0, 22.0], [50.0, 0.0, 70.0, 18.0], [50.0, 0.0, 70.0, 20.0], [0, 0, 20, 20.0]]
+        ),
+        np.array([0.9, 0.9, 0.3, 0.9]),
+        np.array(["A", "B", "B", "B"], dtype=object),  # the last: class B on the A sign, matches nothing
+    )
+    out = height_error([found], [truth], {"A": 0.5, "B": 0.5})  # the 0.3 box is below t_c
+    assert out["boxes"] == 2
+    assert out["bias"] == pytest.approx(round((np.log(1.1) + np.log(0.9)) / 2, 4))
+    assert out["rms"] == pytest.approx(round(float(np.sqrt((np.log(1.1) ** 2 + np.log(0.9) ** 2) / 2)), 4))
+    assert height_error([found], [truth], {}) == {"boxes": 0, "bias": None, "spread": None, "rms": None}

@@ -15,6 +15,7 @@ def test_score_sets_leaves_an_empty_set_out(model_path: Path) -> None:
     assert list(scores) == ["blank"]
     assert scores["blank"]["false_boxes_per_image"] == scores["blank"]["false_boxes_all_classes"]
     assert scores["blank"]["seconds_per_image"] >= 0
+    assert scores["blank"]["box_height"]["boxes"] == 0  # no true box to match
     # the report's table leaves the empty set out too, for every model (it used to raise KeyError)
     sizes = {"empty": {"images": 0, "boxes": 0}, "blank": {"images": 1, "boxes": 0}}
     rows = score_table(sizes, {"new": scores, "baseline": scores}, ("baseline", "new", "absent"))
