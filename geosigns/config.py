@@ -240,6 +240,12 @@ class LocalizeConfig(_Validated):
     # a plate this close to a main sign facing the same way joins it; >= 0
     plate_merge_radius_m: float = field(default=2.5, metadata=allowed(ge=0))
     robust_scale: float = field(default=2.0, metadata=allowed(gt=0))  # Cauchy loss scale, in σ; > 0
+    # degrees of freedom the sightings' misfit must hold before it rescales bearing_sigma_deg and
+    # distance_sigma_rel for the tour (fuse.ray_noise_check); >= 0 (0: never, the configured noise)
+    min_ray_residuals: int = field(default=30, metadata=allowed(ge=0))
+    # signs a tour must hold before their size classes set its size-class prior (fuse.size_class_shares);
+    # >= 0 (0: never, other_size_share as configured)
+    min_size_class_signs: int = field(default=20, metadata=allowed(ge=0))
     # main-sign groups of two classes this close, facing the same way and never in one frame: one sign
     # the detector named twice; >= 0 (0: off)
     same_post_radius_m: float = field(default=2.0, metadata=allowed(ge=0))

@@ -43,7 +43,7 @@ from scipy.optimize import brentq, least_squares
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
-from scipy.stats import ncx2
+from scipy.stats import chi2, ncx2
 from shapely.geometry import Point
 
 from geosigns.catalogue import Catalogue, join_codes
@@ -58,6 +58,16 @@ CHI2_2_CAPPED_MEAN = 2.0 * (1.0 - 1e-3)  # E[min(χ²(2), CHI2_2_CAP)]
 CHECK_ROUNDS = 3
 """Regroupings with the measured accuracy: a phone that under-reports kept some passes of a sign apart."""
 MAX_ACCURACY_FACTOR = 3.0
+MAX_RAY_FACTOR = 3.0
+MIN_RAY_FACTOR = 0.5
+"""Measured ray-noise factors are clipped to [MIN_RAY_FACTOR, MAX_RAY_FACTOR]: a sign's misfit cannot see
+the errors its sightings share (a sign a few % off its size class, a heading bias over an approach), so
+it may halve the configured noise at most."""
+MIN_FREEDOM = 0.1
+"""Residuals their fit absorbed more of (1 − leverage below this) say nothing of the noise."""
+CHI2_1_MEDIAN = float(chi2.ppf(0.5, 1))  # 0.455
+MIN_SIZE_SHARE = 0.02
+"""The least prior share of a size class a tour's own signs can set (size_class_shares)."""
 """A repeat-pass factor beyond this (or below its inverse) is clipped: wrong merges, not a phone."""
 SIZE_CLASS_FACTORS = (420.0 / 600.0, 750.0 / 600.0)
 """A sign's sizes besides the catalogue's: VwV-StVO size classes 1 and 3 of a round sign, on class 2."""
@@ -88,6 +98,12 @@ class _Fit:
     size_factor: float = 1.0  # the most probable size class, on the catalogue's
     # the size classes' posterior weights, centres' distances from xy (m) and σ per axis (m); None: one class
     size_mixture: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    # the sightings' normalized residuals (perpendicular misses, then distance mismatches) and their
+    # leverages (what the fit's own unknowns absorb of each): what ray_noise_check measures
+    residuals: np.ndarray | None = None
+    leverage: np.ndarray | None = None
+    # every size class's fit and cost (catalogue's, then SIZE_CLASS_FACTORS); None: one class fitted
+    classes: tuple[tuple[_Fit, ...], np.ndarray] | None = None
 
     @property
     def radius_68_m(self) -> float:
@@ -105,6 +121,16 @@ class AccuracyCheck:
     pairs: int  # pass pairs of one sign with independent GPS errors
     independent_pairs: float  # what they are worth, their correlation along the rides counted
     factor: float  # the real GPS accuracy / the reported one (fuse applies it when > 1)
+    applied: bool
+
+
+@dataclass(frozen=True)
+class RayNoiseCheck:
+    """What the sightings' own residuals said of the configured ray noise (:func:`ray_noise_check`)."""
+
+    residuals: float  # the residuals' degrees of freedom: sightings beyond what the fits absorbed
+    bearing_factor: float  # the measured perpendicular-miss noise / the configured one
+    distance_factor: float  # the measured distance-mismatch noise / the configured one
     applied: bool
 
 
@@ -139,6 +165,8 @@ class _Sightings:
     box_xyxy: np.ndarray  # (n, 4)
     class_code: np.ndarray  # integer codes into ``classes``
     classes: tuple[str, ...]
+    # multipliers on the configured perpendicular-miss and distance noise (ray_noise_check)
+    ray_factors: tuple[float, float] = (1.0, 1.0)
 
 
 def circular_mean_deg(angles_deg: np.ndarray) -> float:
@@ -390,20 +418,27 @@ def fit_sign(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> _Fit:
     Real signs come in size classes (VwV-StVO: a round sign 420, 600 or 750 mm; the catalogue holds
     class 2), and a class-1 sign read as class 2 puts every one of its box distances 43 % too far: one
     error its sightings share, which more frames never average away. The sign is therefore fitted at
-    each class (:data:`SIZE_CLASS_FACTORS`, prior ``other_size_share`` split evenly); the changing
-    bearings of an approach tell the classes apart where their geometry can. The position is the most
-    probable class's, the covariance the classes' mixture around it: a sign whose class its sightings
-    cannot tell (seen once or twice from afar) gets the radius of that doubt."""
+    each class (:data:`SIZE_CLASS_FACTORS`, prior ``other_size_share`` split evenly, or the tour's own
+    shares, :func:`size_class_shares`); the changing bearings of an approach tell the classes apart where
+    their geometry can. The position is the most probable class's, the covariance the classes' mixture
+    around it: a sign whose class its sightings cannot tell (seen once or twice from afar) gets the
+    radius of that doubt."""
     share = cfg.other_size_share
     if share == 0.0:
         return _fit_at_size(s, idx, cfg, 1.0)[0]
-    classes = [(1.0, 1.0 - share)] + [(f, share / len(SIZE_CLASS_FACTORS)) for f in SIZE_CLASS_FACTORS]
-    fits, log_posterior = [], []
-    for factor, prior in classes:
-        fit, cost = _fit_at_size(s, idx, cfg, factor)
-        fits.append(fit)
-        log_posterior.append(np.log(prior) - cost)  # cost: ½ Σ robust squared residuals, i.e. −log L
-    weight = np.exp(np.array(log_posterior) - max(log_posterior))
+    fits, costs = zip(*(_fit_at_size(s, idx, cfg, f) for f in (1.0, *SIZE_CLASS_FACTORS)), strict=True)
+    prior = np.array([1.0 - share] + [share / len(SIZE_CLASS_FACTORS)] * len(SIZE_CLASS_FACTORS))
+    return with_size_prior(dataclasses.replace(fits[0], classes=(tuple(fits), np.array(costs))), prior)
+
+
+def with_size_prior(fit: _Fit, prior: np.ndarray) -> _Fit:
+    """The sign at its most probable size class under ``prior`` (catalogue's, then SIZE_CLASS_FACTORS),
+    with the classes' mixture as covariance; a fit of one class only is returned as it is."""
+    if fit.classes is None:
+        return fit
+    fits, costs = fit.classes
+    log_posterior = np.log(prior) - costs  # cost: ½ Σ robust squared residuals, i.e. −log L
+    weight = np.exp(log_posterior - log_posterior.max())
     weight /= weight.sum()
     k = int(np.argmax(weight))  # one class's position: a blend of two would fit neither
     spread = [f.cov + np.outer(f.xy - fits[k].xy, f.xy - fits[k].xy) for f in fits]
@@ -413,7 +448,45 @@ def fit_sign(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> _Fit:
         np.array([np.linalg.norm(f.xy - fits[k].xy) for f in fits]),
         np.array([np.sqrt(np.trace(f.cov) / 2.0) for f in fits]),
     )
-    return dataclasses.replace(fits[k], cov=cov, size_factor=classes[k][0], size_mixture=mixture)
+    factor = (1.0, *SIZE_CLASS_FACTORS)[k]
+    return dataclasses.replace(
+        fits[k], cov=cov, size_factor=factor, size_mixture=mixture, classes=fit.classes
+    )
+
+
+def size_class_shares(fits: list[_Fit], cfg: LocalizeConfig) -> np.ndarray | None:
+    """The tour's share of signs in each size class (catalogue's, then SIZE_CLASS_FACTORS), or None.
+
+    ``other_size_share`` is a prior for signs in general; how many of this tour's signs are another
+    size shows in the signs whose approach told their class. The maximum-likelihood mixing shares
+    over the tour's signs (EM on the classes' likelihoods, from the configured prior; signs that
+    cannot tell their class leave the shares where they are) become every sign's prior, each class
+    kept at ``MIN_SIZE_SHARE`` at least: a tour of catalogue-size signs stops paying the radius of a
+    doubt its signs do not share, a cycle route of small signs places more of them at their size.
+    Measured when the tour holds ``min_size_class_signs`` signs."""
+    decisive = [f.classes[1] for f in fits if f.classes is not None]
+    share = cfg.other_size_share
+    if share == 0.0 or cfg.min_size_class_signs == 0 or len(decisive) < cfg.min_size_class_signs:
+        return None
+    log_lik = -np.array(decisive)
+    prior = np.array([1.0 - share] + [share / len(SIZE_CLASS_FACTORS)] * len(SIZE_CLASS_FACTORS))
+    for _ in range(200):
+        post = np.log(prior) + log_lik
+        post = np.exp(post - post.max(axis=1, keepdims=True))
+        post /= post.sum(axis=1, keepdims=True)
+        new = np.maximum(post.mean(axis=0), MIN_SIZE_SHARE)
+        new /= new.sum()
+        if np.abs(new - prior).max() < 1e-5:
+            prior = new
+            break
+        prior = new
+    log.info(
+        "size classes of %d signs: shares %s (catalogue's, then %s)",
+        len(decisive),
+        ", ".join(f"{p:.3f}" for p in prior),
+        ", ".join(f"{f:.2f}×" for f in SIZE_CLASS_FACTORS),
+    )
+    return prior
 
 
 def mixture_radius_m(
@@ -483,7 +556,19 @@ def _fit_at_size(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig, size: floa
     x0 = np.concatenate([np.median(cam + unit * dist[:, None], axis=0), np.zeros(2 * n_passes)])
     loss = _cauchy_then_linear(2 * n, cfg.robust_scale)
     fit = least_squares(residuals, x0, jac=jacobian, loss=loss)
-    sign = _Fit(xy=fit.x[:2], cov=np.linalg.pinv(fit.jac.T @ fit.jac)[:2, :2], n_passes=n_passes)
+    inverse = np.linalg.pinv(fit.jac.T @ fit.jac)
+    leverage = np.einsum("ij,jk,ik->i", fit.jac[: 2 * n], inverse, fit.jac[: 2 * n])
+    # the fit weighs its sightings by the configured noise; its covariance under the noise the tour
+    # measured (ray_noise_check) is the sandwich A⁻¹ Jᵀ D J A⁻¹, D the measured / configured variances
+    noise_var = np.concatenate([np.repeat(np.square(s.ray_factors), n), np.ones(2 * n_passes)])
+    cov = inverse @ (fit.jac.T * noise_var) @ fit.jac @ inverse
+    sign = _Fit(
+        xy=fit.x[:2],
+        cov=cov[:2, :2],
+        n_passes=n_passes,
+        residuals=fit.fun[: 2 * n],
+        leverage=np.clip(leverage, 0.0, 1.0),
+    )
     return sign, float(fit.cost)
 
 
@@ -563,6 +648,53 @@ def repeat_pass_check(s: _Sightings, labels: np.ndarray, cfg: LocalizeConfig) ->
     )
     return AccuracyCheck(
         pairs=len(d), independent_pairs=round(n_eff, 1), factor=round(factor, 3), applied=True
+    )
+
+
+def ray_noise_check(fits: list[_Fit], cfg: LocalizeConfig) -> RayNoiseCheck:
+    """Measure the tour's ray noise (heading and box-size errors) from the misfit of its signs' sightings.
+
+    ``bearing_sigma_deg`` and ``distance_sigma_rel`` are priors for a phone and a detector in general;
+    a sign seen in several frames shows what they are on this tour: each sighting's perpendicular miss
+    and distance mismatch after the fit, normalized by its configured σ, is N(0, k (1 − h)) with h its
+    leverage (what the sign's position and GPS offsets absorbed of it) and k the squared factor on the
+    configured σ. The median of r² / (1 − h) over χ²(1)'s median is k, robust to the wrong sightings the
+    Cauchy loss set aside. Errors a sign's sightings share (a sign a few % off its size class, a GPS
+    offset) do not show in its misfit: they stay with the GPS prior and the size classes. Applied
+    when the tour holds ``min_ray_residuals`` degrees of freedom of each kind, clipped to
+    [MIN_RAY_FACTOR, MAX_RAY_FACTOR], to the covariances only (:func:`_fit_at_size`): the fits keep
+    weighing by the configured noise, whose softer size-class posteriors the measured one would sharpen
+    into wrong sizes (sharper weights placed 9 of 256 simulated signs at another size class, 1 before)."""
+    perp: list[np.ndarray] = []
+    along: list[np.ndarray] = []
+    for fit in fits:
+        if fit.residuals is None or fit.leverage is None:
+            continue
+        n = len(fit.residuals) // 2
+        for out, rows in ((perp, slice(0, n)), (along, slice(n, 2 * n))):
+            free = 1.0 - fit.leverage[rows]
+            usable = free >= MIN_FREEDOM
+            out.append(np.column_stack([fit.residuals[rows][usable] ** 2, free[usable]]))
+    if not perp:
+        return RayNoiseCheck(residuals=0.0, bearing_factor=1.0, distance_factor=1.0, applied=False)
+    factors, dof = [], []
+    for part in (np.vstack(perp), np.vstack(along)):
+        dof.append(float(part[:, 1].sum()))
+        k = float(np.median(part[:, 0] / part[:, 1])) / CHI2_1_MEDIAN if len(part) else 1.0
+        factors.append(float(np.clip(np.sqrt(k), MIN_RAY_FACTOR, MAX_RAY_FACTOR)))
+    applied = cfg.min_ray_residuals > 0 and min(dof) >= cfg.min_ray_residuals
+    log.info(
+        "sightings' misfit, %.0f / %.0f degrees of freedom: bearing noise %.2f×, distance noise %.2f× the "
+        "configured%s",
+        *dof,
+        *factors,
+        "" if applied else f" (< min_ray_residuals {cfg.min_ray_residuals}: not applied)",
+    )
+    return RayNoiseCheck(
+        residuals=round(min(dof), 1),
+        bearing_factor=round(factors[0], 3),
+        distance_factor=round(factors[1], 3),
+        applied=applied,
     )
 
 
@@ -728,8 +860,12 @@ def fuse(
         """Widen only: passes that agree better than reported may share errors (repeat_pass_check)."""
         return max(1.0, _clip_factor(factor * check.factor)) if check.applied else factor
 
+    labels, fits = group_and_fit(reported)
+    noise = ray_noise_check(list(fits.values()), cfg)
+    if noise.applied:  # every fit from here on weighs bearings and distances as this tour measured them
+        reported = dataclasses.replace(reported, ray_factors=(noise.bearing_factor, noise.distance_factor))
+        fits = {label: fit_sign(reported, np.flatnonzero(labels == label), cfg) for label in fits}
     s, factor = reported, 1.0
-    labels, fits = group_and_fit(s)
     check = repeat_pass_check(s, labels, cfg)
     for _ in range(CHECK_ROUNDS):  # regroup: passes the reported accuracy kept apart may be one sign
         if widened(factor, check) < 1.05 * factor:
@@ -743,6 +879,9 @@ def fuse(
         s = measured(factor)
         fits = {label: fit_sign(s, np.flatnonzero(labels == label), cfg) for label in fits}
     check = dataclasses.replace(check, factor=round(factor, 3), applied=factor != 1.0)
+    shares = size_class_shares(list(fits.values()), cfg)
+    if shares is not None:
+        fits = {label: with_size_prior(fit, shares) for label, fit in fits.items()}
 
     groups = []
     for label in range(len(fits)):
@@ -803,6 +942,8 @@ def fuse(
         )
     signs = gpd.GeoDataFrame(rows, columns=[*SIGN_COLUMNS, "geometry"], geometry="geometry", crs=CRS)
     signs.attrs["accuracy_check"] = dataclasses.asdict(check)
+    signs.attrs["ray_noise_check"] = dataclasses.asdict(noise)
+    signs.attrs["size_class_shares"] = None if shares is None else [round(float(x), 3) for x in shares]
     signs.attrs["other_size_class"] = n_other_size
     obs["sign_id"] = sign_of_group[labels]
     log.info(
@@ -817,7 +958,9 @@ def fuse(
     return obs, signs
 
 
-def fusion_counts(observations: gpd.GeoDataFrame, signs: gpd.GeoDataFrame) -> dict[str, int | float]:
+def fusion_counts(
+    observations: gpd.GeoDataFrame, signs: gpd.GeoDataFrame
+) -> dict[str, int | float | list[float] | None]:
     """What fusion did, for the stage report: signs seen in one frame, signs whose sightings carried
     several classes (class flips and composite/part boxes merged into one sign), observations left
     unmapped (a weak sign seen once, a plate without its main sign), signs placed at another size
@@ -826,6 +969,7 @@ def fusion_counts(observations: gpd.GeoDataFrame, signs: gpd.GeoDataFrame) -> di
     mapped = observations.loc[observations["sign_id"] >= 0]
     classes = mapped.groupby("sign_id")["traffic_sign"].nunique()
     check = signs.attrs.get("accuracy_check", {})
+    noise = signs.attrs.get("ray_noise_check", {})
     return {
         "signs_seen_once": int((signs["n_observations"] == 1).sum()) if len(signs) else 0,
         "signs_merged_from_several_classes": int((classes > 1).sum()),
@@ -835,6 +979,11 @@ def fusion_counts(observations: gpd.GeoDataFrame, signs: gpd.GeoDataFrame) -> di
         "repeat_pass_pairs": int(check.get("pairs", 0)),
         "independent_pairs": float(check.get("independent_pairs", 0.0)),
         "accuracy_factor": float(check.get("factor", 1.0)),
+        # the tour's bearing / distance noise as its sightings' misfit measured it (1: not applied)
+        "bearing_noise_factor": float(noise.get("bearing_factor", 1.0)) if noise.get("applied") else 1.0,
+        "distance_noise_factor": float(noise.get("distance_factor", 1.0)) if noise.get("applied") else 1.0,
+        # the tour's own size-class prior (catalogue's, 0.7×, 1.25×; size_class_shares); null: configured
+        "size_class_shares": signs.attrs.get("size_class_shares"),
     }
 
 

@@ -264,6 +264,9 @@ def test_a_composite_box_around_its_part_is_the_same_sign() -> None:
         "repeat_pass_pairs": 0,
         "independent_pairs": 0.0,
         "accuracy_factor": 1.0,
+        "bearing_noise_factor": 1.0,  # one sign: too few residuals to measure the noise
+        "distance_noise_factor": 1.0,
+        "size_class_shares": None,
     }
     # the same boxes beside each other (not nested) are two signs on one post
     beside = around.assign(x1=around["x1"] + 3 * half, x2=around["x2"] + 3 * half)
@@ -364,3 +367,75 @@ def test_one_tour_passing_its_signs_again_later_measures_too() -> None:
         loop.loc[second, "tour"] = "tour0"
         loop.loc[second, "time_s"] += gap_s
         assert fusion_counts(*fuse(loop, CAT, CFG))["repeat_pass_pairs"] == pairs
+
+
+def _held(signs: gpd.GeoDataFrame, truth: pd.DataFrame) -> float:
+    """The share of true signs inside the radius of their nearest fused sign."""
+    inside = []
+    for t in truth.itertuples():
+        d = geodesic_distance_m(t.lat, t.lon, signs.geometry.y, signs.geometry.x)
+        inside.append(d.min() <= signs["accuracy_m"].iloc[int(np.argmin(d))])
+    return float(np.mean(inside))
+
+
+def _noisy_ride(
+    heading_sd_deg: float, size_sd: float, n_signs: int = 30, seed: int = 0, **sign_kwargs: float
+) -> tuple[gpd.GeoDataFrame, pd.DataFrame]:
+    """One ride past ``n_signs`` posts 60 m apart, each seen in ~7 frames; every frame's heading and every
+    box's size off by the given noise (the configured noise is 3° and 10 %)."""
+    rng = np.random.default_rng(seed)
+    signs = [TrueSign("DE:240", 50.0 + 60.0 * k, 4.0, **sign_kwargs) for k in range(n_signs)]  # type: ignore[arg-type]
+    frames, detections, truth = ride(signs, length_m=60.0 * n_signs + 50.0)
+    frames["heading_deg"] += rng.normal(0.0, heading_sd_deg, len(frames))
+    grow = np.exp(rng.normal(0.0, size_sd, len(detections)))
+    cx, cy = (detections["x1"] + detections["x2"]) / 2, (detections["y1"] + detections["y2"]) / 2
+    half_w, half_h = grow * (detections["x2"] - cx), grow * (detections["y2"] - cy)
+    detections = detections.assign(x1=cx - half_w, x2=cx + half_w, y1=cy - half_h, y2=cy + half_h)
+    return project_detections(frames, detections, CAT, CAMERA), truth
+
+
+def test_the_sightings_misfit_measures_the_tours_ray_noise() -> None:
+    obs, truth = _noisy_ride(heading_sd_deg=6.0, size_sd=0.2)
+    obs_out, signs = fuse(obs, CAT, CFG)
+    counts = fusion_counts(obs_out, signs)
+    # twice the configured noise, measured lower: the configured σ also holds the GPS drift between
+    # frames, which this ride lacks
+    assert 1.2 < counts["bearing_noise_factor"] < 2.6 and 1.2 < counts["distance_noise_factor"] < 2.6
+    _, configured = fuse(obs, CAT, dataclasses.replace(CFG, min_ray_residuals=0))
+    assert configured["accuracy_m"].median() * 1.05 < signs["accuracy_m"].median()
+    # the radius now holds what it promises (68 %) where the configured noise held too few
+    held = _held(signs, truth)
+    assert held > _held(configured, truth) and held > 0.55
+
+
+def test_quiet_sightings_narrow_the_radius_but_never_move_a_sign() -> None:
+    obs, _ = _noisy_ride(heading_sd_deg=0.3, size_sd=0.01)
+    obs_out, signs = fuse(obs, CAT, CFG)
+    _, configured = fuse(obs, CAT, dataclasses.replace(CFG, min_ray_residuals=0))
+    counts = fusion_counts(obs_out, signs)
+    # far below the configured noise: narrowed by half at most (errors the sightings share stay unseen)
+    assert counts["bearing_noise_factor"] == counts["distance_noise_factor"] == 0.5
+    assert (signs["accuracy_m"] < configured["accuracy_m"]).all()
+    np.testing.assert_allclose(signs.geometry.x, configured.geometry.x, atol=1e-9)  # weights as configured
+    np.testing.assert_allclose(signs.geometry.y, configured.geometry.y, atol=1e-9)
+
+
+def test_a_short_tour_keeps_the_configured_ray_noise() -> None:
+    obs, _ = _noisy_ride(heading_sd_deg=6.0, size_sd=0.2, n_signs=3)
+    counts = fusion_counts(*fuse(obs, CAT, CFG))
+    assert counts["bearing_noise_factor"] == counts["distance_noise_factor"] == 1.0
+
+
+def test_a_tours_size_classes_become_its_prior() -> None:
+    # every sign the catalogue's size: the doubt about the size class leaves the radii
+    obs, truth = _noisy_ride(heading_sd_deg=1.0, size_sd=0.03)
+    _, signs = fuse(obs, CAT, CFG)
+    _, general = fuse(obs, CAT, dataclasses.replace(CFG, min_size_class_signs=0))
+    assert signs.attrs["size_class_shares"][0] > 0.9
+    assert (signs["accuracy_m"] < general["accuracy_m"]).all()
+    # a route of small (size-class-1, 420 mm) signs: placed at their size
+    obs, truth = _noisy_ride(heading_sd_deg=1.0, size_sd=0.03, width_m=0.42, height_m=0.42)
+    obs_out, signs = fuse(obs, CAT, CFG)
+    assert signs.attrs["size_class_shares"][1] > 0.8
+    assert fusion_counts(obs_out, signs)["signs_of_another_size_class"] >= 28
+    assert np.median(_errors(signs, truth)) < 0.5
