@@ -9,10 +9,11 @@ errors, and loggers that write another figure than the 68 % radius (1 σ per axi
 without tour.toml ``[gps] accuracy_kind`` saying so; and routes whose signs are not all the catalogue's
 size (VwV-StVO size classes 1–3, ``SimulationConfig.sign_sizes``). Every condition's tours are projected
 and fused with the default LocalizeConfig at ``accuracy_scale = 1``; per true main sign the nearest
-fused sign of its class within 15 m gives the error and the raw radius. The largest scale that keeps the
-pooled mix at most 75 % is the calibration (a logger left undeclared is a setting to fix, not a phone to
-calibrate for: those conditions are shown, not pooled); the table shows what each condition holds at the
-shipped scale. A single ride cannot tell its GPS offset from the sign's position, so a phone that
+fused sign of its class within 15 m gives the error and the raw radius. The smallest scale at which
+the pooled mix holds 68 % (what ``accuracy_m`` promises) is the calibration (a logger left undeclared is
+a setting to fix, not a phone to calibrate for: those conditions are shown, not pooled); the table
+shows what each condition holds at the shipped scale. A single ride cannot tell its GPS offset from the
+sign's position, so a phone that
 misreports its accuracy gets radii off by its ratio; each route is therefore also re-noised ``--rides``
 times and the rides fused, with and without the repeat-pass check that measures the real accuracy from
 the passes of each sign. The rides share their true boxes, so their measurement errors are the same in
@@ -211,13 +212,15 @@ def routes(seeds: int, frames: int) -> list[SimulationConfig]:
     return base
 
 
-def choose_scale(pooled: pd.DataFrame, high: float = 0.75) -> float:
-    """The largest scale at which the pooled mix holds at most ``high`` (the top of the 60–75 % goal):
-    the radius can only be as honest as the phone's reported accuracy, so leaning to the top of the
-    band costs the phones that under-report least."""
+def choose_scale(pooled: pd.DataFrame, held: float = 0.68) -> float:
+    """The smallest scale at which the pooled mix holds ``held``, what ``accuracy_m`` promises.
+
+    Sessions 10–18 took the largest scale holding at most 75 % (the top of the 60–75 % goal), which
+    leaned on radii made too wide by the configured ray noise; with the noise each tour measures
+    (``fuse.ray_noise_check``) that rule put the mix at the band's edge, 3 conditions of 17 inside."""
     scales = np.round(np.arange(0.70, 1.801, 0.01), 2)
-    fits = [float(x) for x in scales if coverage(pooled, float(x)) <= high]
-    return max(fits) if fits else float(scales[0])
+    fits = [float(x) for x in scales if coverage(pooled, float(x)) >= held]
+    return min(fits) if fits else float(scales[-1])
 
 
 def coverage(per_sign: pd.DataFrame, scale: float) -> float:
@@ -404,7 +407,7 @@ def markdown(r: dict[str, Any]) -> str:
         " (synthetic + the real SimRa rides with Mapillary sign positions), true boxes, each route re-noised"
         " per condition; default LocalizeConfig.",
         "",
-        f"Calibrated `accuracy_scale` (the largest with the pooled mix at most 75 %): "
+        f"Calibrated `accuracy_scale` (the smallest at which the pooled mix holds 68 %): "
         f"**{r['calibrated_accuracy_scale']}** — {r['conditions_inside_60_75_at_calibrated_scale']} of "
         f"{r['conditions_in_mix']} conditions of the mix inside, "
         f"pooled {r['pooled_held_at_calibrated_scale']:.0%}. "

@@ -7,7 +7,8 @@ no images, true boxes, the simulator's GPS) are made four times over the same wo
 catalogue's size, every sign of class 1 (0.7×), every sign of class 3 (1.25×), and classes 1–3 at 1:3:1
 (``SimulationConfig.sign_sizes``). Each is localized with the default LocalizeConfig and with
 ``other_size_share = 0`` (the size taken as the catalogue's); per true main sign the nearest fused sign
-of its class within 15 m gives the error and whether ``accuracy_m`` holds it.
+of its class within 15 m gives the error and whether ``accuracy_m`` holds it; and with the size-class
+prior left at ``other_size_share`` (``min_size_class_signs = 0``: no shares measured over the tour).
 
     python benchmarks/localization/size_classes.py [--seeds 4] [--frames 600] [--out benchmarks/localization]
 
@@ -50,6 +51,7 @@ def main() -> int:
     fitted = LocalizeConfig()
     settings = {
         "size class fitted (default)": fitted,
+        "fitted, the prior only (no tour shares)": dataclasses.replace(fitted, min_size_class_signs=0),
         "catalogue size assumed": dataclasses.replace(fitted, other_size_share=0.0),
     }
     rows: list[dict[str, Any]] = []
@@ -93,7 +95,8 @@ def markdown(r: dict[str, Any]) -> str:
         " (synthetic + the real SimRa rides with Mapillary sign positions), true boxes, the simulator's GPS"
         " (3 m RMS, τ 30 s, outliers); each world is the same routes and posts with the signs scaled."
         f" Default fit: the size class fitted (`other_size_share` {r['other_size_share']});"
-        " against it the size taken as the catalogue's (`other_size_share = 0`).",
+        " the prior only: the shares not measured over each tour (`min_size_class_signs = 0`);"
+        " the size taken as the catalogue's (`other_size_share = 0`).",
         "",
         "| world | fit | signs | median error [m] | p90 error [m] | median accuracy_m [m] "
         "| inside accuracy_m |",

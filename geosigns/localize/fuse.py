@@ -21,10 +21,12 @@
 3. **Attributes.** ``first_seen`` / ``last_seen`` (ISO 8601 UTC) and ``frames`` (the image files that
    show the sign, in time order; ``<tour>/<file>`` when several tours are fused) let a mapper find its
    photos; ``accuracy_m`` is the radius about the position that holds 68 % of its distribution — the
-   size classes' mixture, 1.51 σ of the covariance where one class is certain (× ``accuracy_scale``,
-   calibrated in ``benchmarks/localization``); ``direction`` is the circular mean of the camera
-   headings + 180° (the sign faces the approaching rider); plates (catalogue kind ``plate``) close to
-   a main sign that faces the same way join its ``traffic_sign`` value, e.g. ``DE:239,1022-10``.
+   size classes' mixture (at the tour's own size-class shares, :func:`size_class_shares`), 1.51 σ of the
+   covariance where one class is certain, with the ray noise the tour's sightings measured
+   (:func:`ray_noise_check`) (× ``accuracy_scale``, calibrated in ``benchmarks/localization``);
+   ``direction`` is the circular mean of the camera headings + 180° (the sign faces the approaching
+   rider); plates (catalogue kind ``plate``) close to a main sign that faces the same way join its
+   ``traffic_sign`` value, e.g. ``DE:239,1022-10``.
 """
 
 from __future__ import annotations
@@ -67,7 +69,7 @@ MIN_FREEDOM = 0.1
 """Residuals their fit absorbed more of (1 − leverage below this) say nothing of the noise."""
 CHI2_1_MEDIAN = float(chi2.ppf(0.5, 1))  # 0.455
 MIN_SIZE_SHARE = 0.02
-"""The least prior share of a size class a tour's own signs can set (size_class_shares)."""
+"""The least share of a size class in a tour's EM (size_class_shares): no class is ruled out."""
 """A repeat-pass factor beyond this (or below its inverse) is clipped: wrong merges, not a phone."""
 SIZE_CLASS_FACTORS = (420.0 / 600.0, 750.0 / 600.0)
 """A sign's sizes besides the catalogue's: VwV-StVO size classes 1 and 3 of a round sign, on class 2."""
@@ -455,21 +457,23 @@ def with_size_prior(fit: _Fit, prior: np.ndarray) -> _Fit:
 
 
 def size_class_shares(fits: list[_Fit], cfg: LocalizeConfig) -> np.ndarray | None:
-    """The tour's share of signs in each size class (catalogue's, then SIZE_CLASS_FACTORS), or None.
+    """The tour's prior share of signs in each size class (catalogue's, then SIZE_CLASS_FACTORS), or None.
 
-    ``other_size_share`` is a prior for signs in general; how many of this tour's signs are another
-    size shows in the signs whose approach told their class. The maximum-likelihood mixing shares
-    over the tour's signs (EM on the classes' likelihoods, from the configured prior; signs that
-    cannot tell their class leave the shares where they are) become every sign's prior, each class
-    kept at ``MIN_SIZE_SHARE`` at least: a tour of catalogue-size signs stops paying the radius of a
-    doubt its signs do not share, a cycle route of small signs places more of them at their size.
-    Measured when the tour holds ``min_size_class_signs`` signs."""
+    ``other_size_share`` is a prior for signs in general; a cycle route of 420 mm signs shows more of
+    them in the signs whose approach told their class. The maximum-likelihood mixing shares over the
+    tour's signs (EM on the classes' likelihoods, from the configured prior; signs that cannot tell
+    their class leave the shares where they are) raise a class's prior where they exceed it, never
+    lower it: the fits weigh by the configured noise, wider than a tour's (:func:`ray_noise_check`),
+    and their soft likelihoods under-count the small class (on simulated routes of classes 1–3 at
+    1:3:1 EM found 2–9 % of 420 mm signs, not 20 %; lowering the prior to it placed more of them 43 %
+    too far). Measured when the tour holds ``min_size_class_signs`` signs."""
     decisive = [f.classes[1] for f in fits if f.classes is not None]
     share = cfg.other_size_share
     if share == 0.0 or cfg.min_size_class_signs == 0 or len(decisive) < cfg.min_size_class_signs:
         return None
     log_lik = -np.array(decisive)
-    prior = np.array([1.0 - share] + [share / len(SIZE_CLASS_FACTORS)] * len(SIZE_CLASS_FACTORS))
+    configured = np.array([1.0 - share] + [share / len(SIZE_CLASS_FACTORS)] * len(SIZE_CLASS_FACTORS))
+    prior = configured
     for _ in range(200):
         post = np.log(prior) + log_lik
         post = np.exp(post - post.max(axis=1, keepdims=True))
@@ -480,6 +484,9 @@ def size_class_shares(fits: list[_Fit], cfg: LocalizeConfig) -> np.ndarray | Non
             prior = new
             break
         prior = new
+    others = np.maximum(prior[1:], configured[1:])
+    prior = np.concatenate([[max(MIN_SIZE_SHARE, 1.0 - others.sum())], others])
+    prior /= prior.sum()
     log.info(
         "size classes of %d signs: shares %s (catalogue's, then %s)",
         len(decisive),

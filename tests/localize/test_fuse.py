@@ -426,16 +426,16 @@ def test_a_short_tour_keeps_the_configured_ray_noise() -> None:
     assert counts["bearing_noise_factor"] == counts["distance_noise_factor"] == 1.0
 
 
-def test_a_tours_size_classes_become_its_prior() -> None:
-    # every sign the catalogue's size: the doubt about the size class leaves the radii
+def test_a_tour_of_small_signs_raises_their_prior_and_others_keep_it() -> None:
+    # every sign the catalogue's size: the prior stays (the fits' soft likelihoods under-count small signs)
     obs, truth = _noisy_ride(heading_sd_deg=1.0, size_sd=0.03)
     _, signs = fuse(obs, CAT, CFG)
-    _, general = fuse(obs, CAT, dataclasses.replace(CFG, min_size_class_signs=0))
-    assert signs.attrs["size_class_shares"][0] > 0.9
-    assert (signs["accuracy_m"] < general["accuracy_m"]).all()
-    # a route of small (size-class-1, 420 mm) signs: placed at their size
+    np.testing.assert_allclose(signs.attrs["size_class_shares"], [0.6, 0.2, 0.2], atol=1e-3)
+    # a route of small (size-class-1, 420 mm) signs: its share raised, the signs placed at their size
     obs, truth = _noisy_ride(heading_sd_deg=1.0, size_sd=0.03, width_m=0.42, height_m=0.42)
     obs_out, signs = fuse(obs, CAT, CFG)
-    assert signs.attrs["size_class_shares"][1] > 0.8
+    _, general = fuse(obs, CAT, dataclasses.replace(CFG, min_size_class_signs=0))
+    assert signs.attrs["size_class_shares"][1] > 0.7 and general.attrs["size_class_shares"] is None
     assert fusion_counts(obs_out, signs)["signs_of_another_size_class"] >= 28
     assert np.median(_errors(signs, truth)) < 0.5
+    assert signs["accuracy_m"].median() < general["accuracy_m"].median()
