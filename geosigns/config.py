@@ -256,8 +256,9 @@ class LocalizeConfig(_Validated):
     # a plate (catalogue kind "plate") with no main sign near it is mapped on its own; false: not mapped
     # (a lone DE:1022-10 cannot be tagged, and most are false boxes)
     map_lone_plates: bool = False
-    # factor on the 68 % radius (benchmarks/localization/accuracy.md); > 0
-    accuracy_scale: float = field(default=1.0, metadata=allowed(gt=0))
+    # factor on the 68 % radius: the scale at which 16 GPS error models pooled hold 68 % (true boxes;
+    # benchmarks/localization/accuracy.md, session 19); > 0
+    accuracy_scale: float = field(default=0.93, metadata=allowed(gt=0))
     # two passes of one sign this far apart in time (or on different tours) have independent GPS errors, and
     # their disagreement measures the phone's real accuracy (fuse.repeat_pass_check); > 0
     repeat_gap_s: float = field(default=600.0, metadata=allowed(gt=0))

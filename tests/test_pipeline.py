@@ -22,6 +22,7 @@ from pipeline_fixtures import STAGES, Run, recording
 
 import geosigns.cluster as cluster
 from geosigns.cli import cli
+from geosigns.config import LocalizeConfig
 from geosigns.errors import OutputExistsError
 from geosigns.pipeline import TOUR_OUTPUTS, ProcessResult, process
 
@@ -179,9 +180,10 @@ def test_several_tours_fuse_with_their_own_localize_settings(
         mixed = fused((2.0, 1.0))
     assert "differ in accuracy_scale" in caplog.text
     # both tours ask for radii twice as wide: the joint fusion follows them; when they disagree it falls
-    # back to the run's settings (1.0)
+    # back to the run's settings (the default scale)
     assert len(alike) == len(mixed) > 0 and detect_calls == []
-    np.testing.assert_allclose(alike["accuracy_m"], 2.0 * mixed["accuracy_m"], rtol=0.01)
+    default = LocalizeConfig().accuracy_scale
+    np.testing.assert_allclose(alike["accuracy_m"], 2.0 / default * mixed["accuracy_m"], rtol=0.01)
 
 
 def test_a_tour_without_observations_joins_the_joint_fusion() -> None:

@@ -403,9 +403,7 @@ def test_the_sightings_misfit_measures_the_tours_ray_noise() -> None:
     assert 1.2 < counts["bearing_noise_factor"] < 2.6 and 1.2 < counts["distance_noise_factor"] < 2.6
     _, configured = fuse(obs, CAT, dataclasses.replace(CFG, min_ray_residuals=0))
     assert configured["accuracy_m"].median() * 1.05 < signs["accuracy_m"].median()
-    # the radius now holds what it promises (68 %) where the configured noise held too few
-    held = _held(signs, truth)
-    assert held > _held(configured, truth) and held > 0.55
+    assert _held(signs, truth) >= 0.68  # the noisy sightings' signs inside their widened radii
 
 
 def test_quiet_sightings_narrow_the_radius_but_never_move_a_sign() -> None:
