@@ -60,6 +60,7 @@ CHI2_2_CAPPED_MEAN = 2.0 * (1.0 - 1e-3)  # E[min(χ²(2), CHI2_2_CAP)]
 CHECK_ROUNDS = 3
 """Regroupings with the measured accuracy: a phone that under-reports kept some passes of a sign apart."""
 MAX_ACCURACY_FACTOR = 3.0
+"""A repeat-pass factor beyond this (or below its inverse) is clipped: wrong merges, not a phone."""
 MAX_RAY_FACTOR = 3.0
 MIN_RAY_FACTOR = 0.5
 """Measured ray-noise factors are clipped to [MIN_RAY_FACTOR, MAX_RAY_FACTOR]: a sign's misfit cannot see
@@ -70,7 +71,6 @@ MIN_FREEDOM = 0.1
 CHI2_1_MEDIAN = float(chi2.ppf(0.5, 1))  # 0.455
 MIN_SIZE_SHARE = 0.02
 """The least share of a size class in a tour's EM (size_class_shares): no class is ruled out."""
-"""A repeat-pass factor beyond this (or below its inverse) is clipped: wrong merges, not a phone."""
 SIZE_CLASS_FACTORS = (420.0 / 600.0, 750.0 / 600.0)
 """A sign's sizes besides the catalogue's: VwV-StVO size classes 1 and 3 of a round sign, on class 2."""
 SIGN_COLUMNS = (
@@ -429,8 +429,14 @@ def fit_sign(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> _Fit:
     if share == 0.0:
         return _fit_at_size(s, idx, cfg, 1.0)[0]
     fits, costs = zip(*(_fit_at_size(s, idx, cfg, f) for f in (1.0, *SIZE_CLASS_FACTORS)), strict=True)
-    prior = np.array([1.0 - share] + [share / len(SIZE_CLASS_FACTORS)] * len(SIZE_CLASS_FACTORS))
-    return with_size_prior(dataclasses.replace(fits[0], classes=(tuple(fits), np.array(costs))), prior)
+    classes = (tuple(fits), np.array(costs))
+    return with_size_prior(dataclasses.replace(fits[0], classes=classes), _size_prior(share))
+
+
+def _size_prior(other_size_share: float) -> np.ndarray:
+    """The configured prior of the size classes (catalogue's, then SIZE_CLASS_FACTORS, split evenly)."""
+    n = len(SIZE_CLASS_FACTORS)
+    return np.array([1.0 - other_size_share] + [other_size_share / n] * n)
 
 
 def with_size_prior(fit: _Fit, prior: np.ndarray) -> _Fit:
@@ -467,12 +473,12 @@ def size_class_shares(fits: list[_Fit], cfg: LocalizeConfig) -> np.ndarray | Non
     and their soft likelihoods under-count the small class (on simulated routes of classes 1–3 at
     1:3:1 EM found 2–9 % of 420 mm signs, not 20 %; lowering the prior to it placed more of them 43 %
     too far). Measured when the tour holds ``min_size_class_signs`` signs."""
-    decisive = [f.classes[1] for f in fits if f.classes is not None]
+    costs = [f.classes[1] for f in fits if f.classes is not None]
     share = cfg.other_size_share
-    if share == 0.0 or cfg.min_size_class_signs == 0 or len(decisive) < cfg.min_size_class_signs:
+    if share == 0.0 or cfg.min_size_class_signs == 0 or len(costs) < cfg.min_size_class_signs:
         return None
-    log_lik = -np.array(decisive)
-    configured = np.array([1.0 - share] + [share / len(SIZE_CLASS_FACTORS)] * len(SIZE_CLASS_FACTORS))
+    log_lik = -np.array(costs)
+    configured = _size_prior(share)
     prior = configured
     for _ in range(200):
         post = np.log(prior) + log_lik
@@ -489,7 +495,7 @@ def size_class_shares(fits: list[_Fit], cfg: LocalizeConfig) -> np.ndarray | Non
     prior /= prior.sum()
     log.info(
         "size classes of %d signs: shares %s (catalogue's, then %s)",
-        len(decisive),
+        len(costs),
         ", ".join(f"{p:.3f}" for p in prior),
         ", ".join(f"{f:.2f}×" for f in SIZE_CLASS_FACTORS),
     )
