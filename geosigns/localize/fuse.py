@@ -130,7 +130,7 @@ class AccuracyCheck:
 class RayNoiseCheck:
     """What the sightings' own residuals said of the configured ray noise (:func:`ray_noise_check`)."""
 
-    residuals: float  # the residuals' degrees of freedom: sightings beyond what the fits absorbed
+    degrees_of_freedom: float  # of the fewer kind of residual: sightings beyond what the fits absorbed
     bearing_factor: float  # the measured perpendicular-miss noise / the configured one
     distance_factor: float  # the measured distance-mismatch noise / the configured one
     applied: bool
@@ -470,9 +470,10 @@ def size_class_shares(fits: list[_Fit], cfg: LocalizeConfig) -> np.ndarray | Non
     tour's signs (EM on the classes' likelihoods, from the configured prior; signs that cannot tell
     their class leave the shares where they are) raise a class's prior where they exceed it, never
     lower it: the fits weigh by the configured noise, wider than a tour's (:func:`ray_noise_check`),
-    and their soft likelihoods under-count the small class (on simulated routes of classes 1–3 at
-    1:3:1 EM found 2–9 % of 420 mm signs, not 20 %; lowering the prior to it placed more of them 43 %
-    too far). Measured when the tour holds ``min_size_class_signs`` signs."""
+    and their soft likelihoods under-count the small class (a scratch run of session 19 on
+    ``benchmarks/localization/size_classes.py``'s routes of classes 1–3 at 1:3:1: EM found 2–9 % of
+    420 mm signs, not 20 %, and lowering the prior to it placed more of them 43 % too far). Measured
+    when the tour holds ``min_size_class_signs`` signs."""
     costs = [f.classes[1] for f in fits if f.classes is not None]
     share = cfg.other_size_share
     if share == 0.0 or cfg.min_size_class_signs == 0 or len(costs) < cfg.min_size_class_signs:
@@ -486,10 +487,10 @@ def size_class_shares(fits: list[_Fit], cfg: LocalizeConfig) -> np.ndarray | Non
         post /= post.sum(axis=1, keepdims=True)
         new = np.maximum(post.mean(axis=0), MIN_SIZE_SHARE)
         new /= new.sum()
-        if np.abs(new - prior).max() < 1e-5:
-            prior = new
-            break
+        converged = np.abs(new - prior).max() < 1e-5
         prior = new
+        if converged:
+            break
     others = np.maximum(prior[1:], configured[1:])
     prior = np.concatenate([[max(MIN_SIZE_SHARE, 1.0 - others.sum())], others])
     prior /= prior.sum()
@@ -677,7 +678,8 @@ def ray_noise_check(fits: list[_Fit], cfg: LocalizeConfig) -> RayNoiseCheck:
     when the tour holds ``min_ray_residuals`` degrees of freedom of each kind, clipped to
     [MIN_RAY_FACTOR, MAX_RAY_FACTOR], to the covariances only (:func:`_fit_at_size`): the fits keep
     weighing by the configured noise, whose softer size-class posteriors the measured one would sharpen
-    into wrong sizes (sharper weights placed 9 of 256 simulated signs at another size class, 1 before)."""
+    into wrong sizes (a scratch run of session 19, the street-photo tours of ``benchmarks/tours``
+    re-fused: 9 of 256 signs at another size class, 1 before)."""
     perp: list[np.ndarray] = []
     along: list[np.ndarray] = []
     for fit in fits:
@@ -689,7 +691,7 @@ def ray_noise_check(fits: list[_Fit], cfg: LocalizeConfig) -> RayNoiseCheck:
             usable = free >= MIN_FREEDOM
             out.append(np.column_stack([fit.residuals[rows][usable] ** 2, free[usable]]))
     if not perp:
-        return RayNoiseCheck(residuals=0.0, bearing_factor=1.0, distance_factor=1.0, applied=False)
+        return RayNoiseCheck(degrees_of_freedom=0.0, bearing_factor=1.0, distance_factor=1.0, applied=False)
     factors, dof = [], []
     for part in (np.vstack(perp), np.vstack(along)):
         dof.append(float(part[:, 1].sum()))
@@ -704,7 +706,7 @@ def ray_noise_check(fits: list[_Fit], cfg: LocalizeConfig) -> RayNoiseCheck:
         "" if applied else f" (< min_ray_residuals {cfg.min_ray_residuals}: not applied)",
     )
     return RayNoiseCheck(
-        residuals=round(min(dof), 1),
+        degrees_of_freedom=round(min(dof), 1),
         bearing_factor=round(factors[0], 3),
         distance_factor=round(factors[1], 3),
         applied=applied,
@@ -875,7 +877,7 @@ def fuse(
 
     labels, fits = group_and_fit(reported)
     noise = ray_noise_check(list(fits.values()), cfg)
-    if noise.applied:  # every fit from here on weighs bearings and distances as this tour measured them
+    if noise.applied:  # every covariance from here on holds the noise this tour measured (positions stay)
         reported = dataclasses.replace(reported, ray_factors=(noise.bearing_factor, noise.distance_factor))
         fits = {label: fit_sign(reported, np.flatnonzero(labels == label), cfg) for label in fits}
     s, factor = reported, 1.0
