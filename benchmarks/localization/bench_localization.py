@@ -106,9 +106,9 @@ def link_boxes(tour_dir: Path, tour: Tour, truth: gpd.GeoDataFrame, catalogue: C
     return pd.DataFrame(exact[[*KEY, "panel", "gps_err_e_m", "gps_err_n_m"]])
 
 
-def make_tour(root: Path, seed: int, n_frames: int, catalogue: Catalogue) -> SimTour:
-    out = root / f"seed{seed}"
-    simulate_tour(out, SimulationConfig(seed=seed, n_frames=n_frames, render=False), force=True)
+def make_tour(root: Path, seed: int, n_frames: int, catalogue: Catalogue, **simulation: Any) -> SimTour:
+    out = root / f"seed{seed}{'-' if simulation else ''}{'-'.join(map(str, simulation.values()))}"
+    simulate_tour(out, SimulationConfig(seed=seed, n_frames=n_frames, render=False, **simulation), force=True)
     tour = load_tour(out)
     truth = gpd.read_file(out / "ground_truth.geojson")
     return SimTour(tour, truth, link_boxes(out, tour, truth, catalogue), out)
@@ -348,6 +348,17 @@ def main() -> int:
         result["fused_with_gps_filter"] = {
             k: with_filter[k] for k in ("fused", "gps_floor_of_found", "inside_accuracy_share", "recall")
         }
+        # exact GPS: what the fused signs still miss by is the error no frame or pass averages away
+        exact = [
+            make_tour(root, seed, args.frames, catalogue, gps_sigma_m=0.05, gps_outlier_rate=0.0)
+            for seed in seeds
+        ]
+        found = evaluate(exact, catalogue, cfg)[2].query("found")
+        result["exact_gps"] = {
+            "fused": quantiles(found["error_m"]),
+            "rms_per_axis_m": round(float(np.sqrt(np.mean(found["error_m"] ** 2) / 2.0)), 3),
+            "inside_accuracy_share": round(float((found["error_m"] <= found["accuracy_m"]).mean()), 3),
+        }
         routes = [
             [sims[r]]
             + [
@@ -438,6 +449,18 @@ def markdown(r: dict[str, Any]) -> str:
         f"- traffic_sign exactly as on the post (main + plates): {r['traffic_sign_exact_share']:.1%}; "
         f"main class right: {r['main_class_share']:.1%}; median sightings per sign "
         f"{r['median_n_observations']:.0f}",
+        *(
+            [
+                f"- with exact GPS (σ 0.05 m, no outliers) the fused signs still miss by "
+                f"{r['exact_gps']['fused']['median_m']:.2f} m median, "
+                f"**{r['exact_gps']['rms_per_axis_m']:.2f} m rms per axis**: what the track's geometry, "
+                "the headings and box sizes leave, shared by every pass; `shared_error_m` "
+                f"({s['localize_config']['shared_error_m']}) holds it in accuracy_m, "
+                "so fusing more passes keeps the radius honest (below)"
+            ]
+            if "exact_gps" in r
+            else []
+        ),
         "",
         "## N passes of the same route (independent GPS noise), fused",
         "",

@@ -276,6 +276,7 @@ def process_tour(tour: Path, out: Path, model: Path | None = None) -> tuple[dict
     if run.returncode != 0:
         raise SystemExit(f"geosigns process {tour} failed:\n{run.stderr}")
     (out / "process_wall_s.txt").write_text(f"{wall_s:.1f}\n")
+    (out / "stages_wall_s.txt").write_text(f"{_stages_wall_s(out):.1f}\n")  # --relocalize rewrites reports
     return json.loads(run.stdout)["tours"][tour.name], wall_s
 
 
@@ -316,6 +317,19 @@ def relocalize(tour: Path, out: Path, settings: dict[str, str] | None = None) ->
         raise SystemExit(f"geosigns localize {tour} failed:\n{run.stderr}")
 
 
+def _stages_wall_s(out: Path) -> float:
+    return sum(float(json.loads(p.read_text()).get("wall_s", 0.0)) for p in (out / "reports").glob("*.json"))
+
+
+def _process_stages_wall_s(out: Path, reports: dict[str, Any]) -> float | None:
+    """The stages' wall time of the ``process`` run; None where --relocalize replaced the detect report
+    of a folder kept before stages_wall_s.txt was written (its detection time is gone)."""
+    kept = out / "stages_wall_s.txt"
+    if kept.exists():
+        return float(kept.read_text())
+    return None if "source" in reports["detect"] else round(_stages_wall_s(out), 1)
+
+
 def entry(name: str, tour: Path, out: Path, cfg: SimulationConfig) -> dict[str, Any]:
     """One tour's row, from its folders (``process`` has run)."""
     reports = {p.stem: json.loads(p.read_text()) for p in (out / "reports").glob("*.json")}
@@ -326,7 +340,7 @@ def entry(name: str, tour: Path, out: Path, cfg: SimulationConfig) -> dict[str, 
         "kept_frames": reports["filter"]["kept"],
         "filter": {k: reports["filter"][k] for k in ("mode", "cues") if k in reports["filter"]},
         "process_wall_s": float(wall.read_text()) if wall.exists() else None,
-        "stages_wall_s": round(sum(float(r.get("wall_s", 0.0)) for r in reports.values()), 1),
+        "stages_wall_s": _process_stages_wall_s(out, reports),
         "detections": reports["detect"]["detections"],
         "signs_of_another_size_class": reports["localize"].get("signs_of_another_size_class"),
         **score(tour, out),
@@ -531,6 +545,12 @@ def markdown(r: dict[str, Any]) -> str:
             f" {t['median_error_m']} | {t['median_floor_m']} |"
             f" {t['in_accuracy_m']} | {t['process_wall_s']} | {t['stages_wall_s']} |"
         )
+    if any(t["stages_wall_s"] is None for t in r["tours"]):
+        lines += [
+            "",
+            "`stages [s]` None: the folder was kept before run.py recorded the stages' time of `process`, and"
+            " --relocalize replaced its detect report (`process [s]` is that run's wall time).",
+        ]
     kinds = list(r["tours"][0]["false_signs"]) if r["tours"] else []
     lines += [
         "",

@@ -23,7 +23,9 @@
    photos; ``accuracy_m`` is the radius about the position that holds 68 % of its distribution — the
    size classes' mixture (at the tour's own size-class shares, :func:`size_class_shares`), 1.51 σ of the
    covariance where one class is certain, with the ray noise the tour's sightings measured
-   (:func:`ray_noise_check`) (× ``accuracy_scale``, calibrated in ``benchmarks/localization``);
+   (:func:`ray_noise_check`) and, in quadrature, the error every pass shares (``shared_error_m``: what
+   neither check can see, which more passes never average away) (× ``accuracy_scale``, calibrated in
+   ``benchmarks/localization``);
    ``direction`` is the circular mean of the camera headings + 180° (the sign faces the approaching
    rider); plates (catalogue kind ``plate``) close to a main sign that faces the same way join its
    ``traffic_sign`` value, e.g. ``DE:239,1022-10``.
@@ -107,13 +109,14 @@ class _Fit:
     # every size class's fit and cost (catalogue's, then SIZE_CLASS_FACTORS); None: one class fitted
     classes: tuple[tuple[_Fit, ...], np.ndarray] | None = None
 
-    @property
-    def radius_68_m(self) -> float:
-        """The radius about xy holding 68 % of the position's distribution (only the final fits need
-        it: grouping refits a sign many times)."""
+    def radius_68_m(self, shared_sigma_m: float = 0.0) -> float:
+        """The radius about xy holding 68 % of the position's distribution, with an isotropic error of
+        ``shared_sigma_m`` per axis that no sighting or pass measures (only the final fits need it:
+        grouping refits a sign many times)."""
         if self.size_mixture is not None:
-            return mixture_radius_m(*self.size_mixture)
-        return RADIUS_68_PER_SIGMA * float(np.sqrt(np.trace(self.cov) / 2.0))
+            weights, offsets_m, sigmas_m = self.size_mixture
+            return mixture_radius_m(weights, offsets_m, np.hypot(sigmas_m, shared_sigma_m))
+        return RADIUS_68_PER_SIGMA * float(np.sqrt(np.trace(self.cov) / 2.0 + shared_sigma_m**2))
 
 
 @dataclass(frozen=True)
@@ -910,7 +913,7 @@ def fuse(
                 label=label,
                 code=code,
                 xy=fit.xy,
-                accuracy_m=cfg.accuracy_scale * fit.radius_68_m,
+                accuracy_m=cfg.accuracy_scale * fit.radius_68_m(cfg.shared_error_m),
                 direction_deg=(circular_mean_deg(s.heading_deg[idx]) + 180.0) % 360.0,
                 score=float(scores[idx].mean()),
                 n_passes=fit.n_passes,

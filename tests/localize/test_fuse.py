@@ -134,13 +134,36 @@ def test_passes_of_several_tours_fuse_and_shrink_the_error_and_radius() -> None:
     for k, off in enumerate(offsets):
         obs, truth = _observe([TrueSign("DE:240", 80.0, 4.0)], gps_offset_m=off, prefix=f"t{k}-")
         parts.append(obs.assign(tour=f"tour{k}"))
-    one = fuse(parts[0], CAT, CFG)[1]
-    _, fused = fuse(pd.concat(parts, ignore_index=True), CAT, CFG)
+    cfg = dataclasses.replace(CFG, shared_error_m=0.0)  # what the passes measure: it shrinks as 1/√N
+    one = fuse(parts[0], CAT, cfg)[1]
+    _, fused = fuse(pd.concat(parts, ignore_index=True), CAT, cfg)
     assert len(fused) == 1 and fused["n_passes"].iloc[0] == 4
     mean_offset = np.mean(offsets, axis=0)
     assert _errors(fused, truth)[0] == pytest.approx(np.hypot(*mean_offset), abs=0.1)
     assert fused["accuracy_m"].iloc[0] == pytest.approx(one["accuracy_m"].iloc[0] / 2.0, rel=0.1)
     assert fused["n_observations"].iloc[0] == sum(len(p) for p in parts)
+
+
+def test_the_error_every_pass_shares_stays_in_the_radius_of_many_passes() -> None:
+    parts = []
+    for k in range(16):
+        obs, _ = _observe([TrueSign("DE:240", 80.0, 4.0)], gps_offset_m=(0.0, 0.0), prefix=f"t{k}-")
+        parts.append(obs.assign(tour=f"tour{k}"))
+    obs = pd.concat(parts, ignore_index=True)
+    one_class = dataclasses.replace(CFG, other_size_share=0.0)
+    without = fuse(obs, CAT, dataclasses.replace(one_class, shared_error_m=0.0))[1]
+    shared = fuse(obs, CAT, dataclasses.replace(one_class, shared_error_m=1.0))[1]
+    assert len(without) == len(shared) == 1 and shared["n_passes"].iloc[0] == 16
+    assert shared.geometry.iloc[0].equals(without.geometry.iloc[0])  # a radius, not a position
+    # 16 passes shrink the rest to a quarter; the shared metre stays, in quadrature
+
+    def per_axis(signs: gpd.GeoDataFrame) -> float:
+        return float(signs["accuracy_m"].iloc[0]) / (CFG.accuracy_scale * RADIUS_68_PER_SIGMA)
+
+    assert per_axis(without) < 0.6
+    assert per_axis(shared) ** 2 == pytest.approx(per_axis(without) ** 2 + 1.0, abs=0.02)
+    mixed = fuse(obs, CAT, dataclasses.replace(CFG, shared_error_m=1.0))[1]  # size classes: the mixture's σ
+    assert mixed["accuracy_m"].iloc[0] > CFG.accuracy_scale * RADIUS_68_PER_SIGMA * 1.0
 
 
 def test_no_observations_give_no_signs() -> None:
