@@ -257,12 +257,13 @@ class LocalizeConfig(_Validated):
     # (a lone DE:1022-10 cannot be tagged, and most are false boxes)
     map_lone_plates: bool = False
     # factor on the 68 % radius: the scale at which 16 GPS error models pooled hold 68 % (true boxes;
-    # benchmarks/localization/accuracy.md, session 20: with shared_error_m); > 0
-    accuracy_scale: float = field(default=0.91, metadata=allowed(gt=0))
+    # benchmarks/localization/accuracy.md, session 20: with shared_error_m and the size classes weighed
+    # under the measured noise); > 0
+    accuracy_scale: float = field(default=0.95, metadata=allowed(gt=0))
     # error per axis that every pass of a sign shares and no number of frames or passes averages away
     # (the track's geometry, camera pose and sign size): accuracy_m holds it in quadrature, so fusing many
     # rides keeps an honest radius; 0.4: about the simulator's fused error with exact GPS (0.36 m rms per
-    # axis, benchmarks/localization/README.md), at which 1-8 passes hold 63-76 %; >= 0
+    # axis, benchmarks/localization/README.md), at which 1-8 passes hold 65-75 %; >= 0
     shared_error_m: float = field(default=0.4, metadata=allowed(ge=0))
     # two passes of one sign this far apart in time (or on different tours) have independent GPS errors, and
     # their disagreement measures the phone's real accuracy (fuse.repeat_pass_check); > 0

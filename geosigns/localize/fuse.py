@@ -106,8 +106,9 @@ class _Fit:
     # leverages (what the fit's own unknowns absorb of each): what ray_noise_check measures
     residuals: np.ndarray | None = None
     leverage: np.ndarray | None = None
-    # every size class's fit and cost (catalogue's, then SIZE_CLASS_FACTORS); None: one class fitted
-    classes: tuple[tuple[_Fit, ...], np.ndarray] | None = None
+    # every size class's fit and cost (catalogue's, then SIZE_CLASS_FACTORS), under the configured
+    # noise and under the noise the tour measured (ray_noise_check); None: one class fitted
+    classes: tuple[tuple[_Fit, ...], np.ndarray, np.ndarray] | None = None
 
     def radius_68_m(self, shared_sigma_m: float = 0.0) -> float:
         """The radius about xy holding 68 % of the position's distribution, with an isotropic error of
@@ -431,8 +432,10 @@ def fit_sign(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig) -> _Fit:
     share = cfg.other_size_share
     if share == 0.0:
         return _fit_at_size(s, idx, cfg, 1.0)[0]
-    fits, costs = zip(*(_fit_at_size(s, idx, cfg, f) for f in (1.0, *SIZE_CLASS_FACTORS)), strict=True)
-    classes = (tuple(fits), np.array(costs))
+    fits, costs, measured = zip(
+        *(_fit_at_size(s, idx, cfg, f) for f in (1.0, *SIZE_CLASS_FACTORS)), strict=True
+    )
+    classes = (tuple(fits), np.array(costs), np.array(measured))
     return with_size_prior(dataclasses.replace(fits[0], classes=classes), _size_prior(share))
 
 
@@ -442,16 +445,29 @@ def _size_prior(other_size_share: float) -> np.ndarray:
     return np.array([1.0 - other_size_share] + [other_size_share / n] * n)
 
 
-def with_size_prior(fit: _Fit, prior: np.ndarray) -> _Fit:
-    """The sign at its most probable size class under ``prior`` (catalogue's, then SIZE_CLASS_FACTORS),
-    with the classes' mixture as covariance; a fit of one class only is returned as it is."""
-    if fit.classes is None:
-        return fit
-    fits, costs = fit.classes
+def _posterior(prior: np.ndarray, costs: np.ndarray) -> np.ndarray:
     log_posterior = np.log(prior) - costs  # cost: ½ Σ robust squared residuals, i.e. −log L
     weight = np.exp(log_posterior - log_posterior.max())
-    weight /= weight.sum()
-    k = int(np.argmax(weight))  # one class's position: a blend of two would fit neither
+    return weight / weight.sum()
+
+
+def with_size_prior(fit: _Fit, prior: np.ndarray) -> _Fit:
+    """The sign at its most probable size class under ``prior`` (catalogue's, then SIZE_CLASS_FACTORS),
+    with the classes' mixture as covariance; a fit of one class only is returned as it is.
+
+    The class is chosen under the configured noise, the mixture weighs the classes by their posterior
+    under the noise the tour measured (:func:`ray_noise_check`; the same where it measured none). The
+    configured σ is a prior for phones in general, mostly wider than a tour's; its soft posteriors kept
+    too much weight on the other classes and the radii too wide (``benchmarks/tours``' catalogue-size
+    tours at scale 0.91: 80 % inside ``accuracy_m``, 68 % with the size assumed; docs/localization.md,
+    fusion item 2).
+    The pick stays the configured noise's: fits weighed by the measured noise put 9 of those tours' 256
+    signs at a wrong size (a scratch run of session 19)."""
+    if fit.classes is None:
+        return fit
+    fits, costs, measured = fit.classes
+    k = int(np.argmax(_posterior(prior, costs)))  # one class's position: a blend of two would fit neither
+    weight = _posterior(prior, measured)
     spread = [f.cov + np.outer(f.xy - fits[k].xy, f.xy - fits[k].xy) for f in fits]
     cov = np.einsum("k,kij->ij", weight, np.array(spread))
     mixture = (
@@ -525,9 +541,12 @@ def mixture_radius_m(
     return float(brentq(excess, 0.0, upper, xtol=1e-4))
 
 
-def _fit_at_size(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig, size: float) -> tuple[_Fit, float]:
-    """The fit of a sign ``size`` × the catalogue's, and its cost; unknowns: the position and one GPS
-    offset per pass."""
+def _fit_at_size(
+    s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig, size: float
+) -> tuple[_Fit, float, float]:
+    """The fit of a sign ``size`` × the catalogue's, and its cost under the configured and under the
+    measured ray noise (``s.ray_factors``; at the configured-noise fit); unknowns: the position and one
+    GPS offset per pass."""
     cam = s.camera_xy[idx]
     ray = s.point_xy[idx] - cam
     dist = size * np.linalg.norm(ray, axis=1)  # a box's distance scales with the sign's real size
@@ -586,7 +605,7 @@ def _fit_at_size(s: _Sightings, idx: np.ndarray, cfg: LocalizeConfig, size: floa
         residuals=fit.fun[: 2 * n],
         leverage=np.clip(leverage, 0.0, 1.0),
     )
-    return sign, float(fit.cost)
+    return sign, float(fit.cost), float(0.5 * loss(fit.fun**2 / noise_var)[0].sum())
 
 
 def repeat_pass_check(s: _Sightings, labels: np.ndarray, cfg: LocalizeConfig) -> AccuracyCheck:

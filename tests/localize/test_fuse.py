@@ -459,4 +459,15 @@ def test_a_tour_of_small_signs_raises_their_prior_and_others_keep_it() -> None:
     assert signs.attrs["size_class_shares"][1] > 0.7 and general.attrs["size_class_shares"] is None
     assert fusion_counts(obs_out, signs)["signs_of_another_size_class"] >= 28
     assert np.median(_errors(signs, truth)) < 0.5
-    assert signs["accuracy_m"].median() < general["accuracy_m"].median()
+    assert signs["accuracy_m"].median() <= general["accuracy_m"].median()
+
+
+def test_sightings_that_tell_the_size_class_apart_leave_no_size_doubt_in_the_radius() -> None:
+    # quiet sightings (1°, 3 % against the configured 3°, 10 %): their measured noise says the class
+    # is certain, so the radius is the one-class radius; the configured noise's posterior kept 4 % more
+    obs, truth = _noisy_ride(heading_sd_deg=1.0, size_sd=0.03)
+    _, signs = fuse(obs, CAT, CFG)
+    _, one_class = fuse(obs, CAT, dataclasses.replace(CFG, other_size_share=0.0))
+    assert signs.attrs["ray_noise_check"]["applied"]
+    assert signs["accuracy_m"].median() == pytest.approx(one_class["accuracy_m"].median(), rel=0.01)
+    np.testing.assert_allclose(_errors(signs, truth), _errors(one_class, truth), atol=1e-6)
