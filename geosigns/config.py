@@ -256,7 +256,7 @@ class LocalizeConfig(_Validated):
     # a plate (catalogue kind "plate") with no main sign near it is mapped on its own; false: not mapped
     # (a lone DE:1022-10 cannot be tagged, and most are false boxes)
     map_lone_plates: bool = False
-    # factor on the 68 % radius: the scale at which 16 GPS error models pooled hold 68 % (true boxes;
+    # factor on the 68 % radius: the scale at which the 17 GPS error conditions pooled hold 68 % (true boxes;
     # benchmarks/localization/accuracy.md, session 20: with shared_error_m and the size classes weighed
     # under the measured noise); > 0
     accuracy_scale: float = field(default=0.95, metadata=allowed(gt=0))

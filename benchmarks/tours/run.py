@@ -276,7 +276,9 @@ def process_tour(tour: Path, out: Path, model: Path | None = None) -> tuple[dict
     if run.returncode != 0:
         raise SystemExit(f"geosigns process {tour} failed:\n{run.stderr}")
     (out / "process_wall_s.txt").write_text(f"{wall_s:.1f}\n")
-    (out / "stages_wall_s.txt").write_text(f"{_stages_wall_s(out):.1f}\n")  # --relocalize rewrites reports
+    (out / "stages_wall_s.txt").write_text(
+        f"{_stages_wall_s(_reports(out)):.1f}\n"
+    )  # --relocalize rewrites reports
     return json.loads(run.stdout)["tours"][tour.name], wall_s
 
 
@@ -317,8 +319,12 @@ def relocalize(tour: Path, out: Path, settings: dict[str, str] | None = None) ->
         raise SystemExit(f"geosigns localize {tour} failed:\n{run.stderr}")
 
 
-def _stages_wall_s(out: Path) -> float:
-    return sum(float(json.loads(p.read_text()).get("wall_s", 0.0)) for p in (out / "reports").glob("*.json"))
+def _reports(out: Path) -> dict[str, Any]:
+    return {p.stem: json.loads(p.read_text()) for p in (out / "reports").glob("*.json")}
+
+
+def _stages_wall_s(reports: dict[str, Any]) -> float:
+    return sum(float(r.get("wall_s", 0.0)) for r in reports.values())
 
 
 def _process_stages_wall_s(out: Path, reports: dict[str, Any]) -> float | None:
@@ -327,12 +333,12 @@ def _process_stages_wall_s(out: Path, reports: dict[str, Any]) -> float | None:
     kept = out / "stages_wall_s.txt"
     if kept.exists():
         return float(kept.read_text())
-    return None if "source" in reports["detect"] else round(_stages_wall_s(out), 1)
+    return None if "source" in reports["detect"] else round(_stages_wall_s(reports), 1)
 
 
 def entry(name: str, tour: Path, out: Path, cfg: SimulationConfig) -> dict[str, Any]:
     """One tour's row, from its folders (``process`` has run)."""
-    reports = {p.stem: json.loads(p.read_text()) for p in (out / "reports").glob("*.json")}
+    reports = _reports(out)
     wall = out / "process_wall_s.txt"
     return {
         "tour": name,

@@ -110,7 +110,7 @@ class _Fit:
     # noise and under the noise the tour measured (ray_noise_check); None: one class fitted
     classes: tuple[tuple[_Fit, ...], np.ndarray, np.ndarray] | None = None
 
-    def radius_68_m(self, shared_sigma_m: float = 0.0) -> float:
+    def radius_68_m(self, shared_sigma_m: float) -> float:
         """The radius about xy holding 68 % of the position's distribution, with an isotropic error of
         ``shared_sigma_m`` per axis that no sighting or pass measures (only the final fits need it:
         grouping refits a sign many times)."""
@@ -446,9 +446,10 @@ def _size_prior(other_size_share: float) -> np.ndarray:
 
 
 def _posterior(prior: np.ndarray, costs: np.ndarray) -> np.ndarray:
+    """The size classes' posterior weights (last axis: one sign's classes, or a row per sign)."""
     log_posterior = np.log(prior) - costs  # cost: ½ Σ robust squared residuals, i.e. −log L
-    weight = np.exp(log_posterior - log_posterior.max())
-    return weight / weight.sum()
+    weight = np.exp(log_posterior - log_posterior.max(axis=-1, keepdims=True))
+    return weight / weight.sum(axis=-1, keepdims=True)
 
 
 def with_size_prior(fit: _Fit, prior: np.ndarray) -> _Fit:
@@ -497,14 +498,10 @@ def size_class_shares(fits: list[_Fit], cfg: LocalizeConfig) -> np.ndarray | Non
     share = cfg.other_size_share
     if share == 0.0 or cfg.min_size_class_signs == 0 or len(costs) < cfg.min_size_class_signs:
         return None
-    log_lik = -np.array(costs)
     configured = _size_prior(share)
     prior = configured
     for _ in range(200):
-        post = np.log(prior) + log_lik
-        post = np.exp(post - post.max(axis=1, keepdims=True))
-        post /= post.sum(axis=1, keepdims=True)
-        new = np.maximum(post.mean(axis=0), MIN_SIZE_SHARE)
+        new = np.maximum(_posterior(prior, np.array(costs)).mean(axis=0), MIN_SIZE_SHARE)
         new /= new.sum()
         converged = np.abs(new - prior).max() < 1e-5
         prior = new
