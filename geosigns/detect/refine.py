@@ -8,7 +8,9 @@ al. 2014, bounding-box regression): a linear map from the features of the detect
 offset. Here the features are relu3 over a canvas 1.5× the window (a 5×5 grid of patch features, which sees
 where the sign's rim falls, where one relu3 vector of the window alone is trained to be blind to it), and
 the offset is the log ratio of the sign's longer side to the window's box and the centre shift in window
-sides. Trained by :func:`geosigns.train.box_regression.fit_box_regressor` on jittered windows of true boxes.
+sides — the longer side as the sign's height implies it (its height × its aspect), which a sign turned
+about its post keeps, where its width does not. Trained by
+:func:`geosigns.train.box_regression.fit_box_regressor` on jittered windows of true boxes.
 """
 
 from __future__ import annotations

@@ -10,7 +10,11 @@ Two projection models:
     The exact rectilinear-camera form: Δt_h = atan((b_x/i_w − 0.5)·2·tan(hfov/2)), and t_d is the
     *depth* along the optical axis, so the ground range is t_d / cos Δt_h. The depth comes from the
     box side that is less shrunk relative to the sign's size: a sign turned away from the rider (seen
-    obliquely, beyond a bend) has a narrower box but not a lower one. Phone cameras are
+    obliquely, beyond a bend) has a narrower box but not a lower one. The width is first multiplied
+    by cos Δt_h: a vertical sign off-axis and turned *toward* the camera shows up to 1 / cos Δt_h of
+    its straight-on width (the near edge is closer), where its height stays f·t_h/depth — read raw,
+    the width won on such boxes and put true boxes 1.4 % short on average, 0.6 % with the factor
+    (scratch, the tours benchmark's true boxes). Phone cameras are
     rectilinear; for a 60° lens the linear form is off by up to 1.1° (at 28 % of the width from
     the centre) and the depth-as-range shortcut is 4 % short at 16° off-axis, 15 % at the edge.
     Both errors are systematic (alike for every sighting of a sign), so fusion cannot average
@@ -189,10 +193,12 @@ def project_detections(
     if projection == "paper":
         distance_m = distance_from_size_m(box_width_px, width_m, camera.image_width_px, camera.hfov_deg)
     else:
-        # a sign turned away from the camera looks narrower but not lower: take the less shrunk side
-        use_height = box_height_px / height_m > box_width_px / width_m
+        # a sign turned away from the camera looks narrower but not lower: take the less shrunk side,
+        # the width at most what a sign turned toward the camera shows (module docstring)
+        width_seen_px = box_width_px * np.cos(np.radians(rel_deg))
+        use_height = box_height_px / height_m >= width_seen_px / width_m
         distance_m = distance_from_size_m(
-            np.where(use_height, box_height_px, box_width_px),
+            np.where(use_height, box_height_px, width_seen_px),
             np.where(use_height, height_m, width_m),
             camera.image_width_px,
             camera.hfov_deg,

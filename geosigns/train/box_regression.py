@@ -10,7 +10,7 @@ the features the detector computes anyway.
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -31,8 +31,9 @@ MIN_SIDE_PX = 12.0
 
 
 def offsets_to(boxes_xyxy: np.ndarray, windows_xyxy: np.ndarray) -> np.ndarray:
-    """The offsets (N, 3) that take each window's box to its true box: log of the true longer side over the
-    window's box side, and the centre shift in window sides (the inverse of ``refine.apply_offsets``)."""
+    """The offsets (N, 3) that take each window's box to its target box: log of the target's longer side
+    over the window's box side, and the centre shift in window sides (the inverse of
+    ``refine.apply_offsets``)."""
     boxes = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
     windows = np.asarray(windows_xyxy, dtype=np.float64).reshape(-1, 4)
     side = windows[:, 2] - windows[:, 0]
@@ -42,6 +43,21 @@ def offsets_to(boxes_xyxy: np.ndarray, windows_xyxy: np.ndarray) -> np.ndarray:
     return np.column_stack([log_size, shift])
 
 
+def upright_boxes(boxes_xyxy: np.ndarray, labels: Sequence[str], aspects: Mapping[str, float]) -> np.ndarray:
+    """Each true box with its width replaced by its height × the class's aspect (width / height; missing: 1).
+
+    A vertical sign turned about its post keeps its height in the image but not its width: narrower when
+    turned away, and up to 1 / cos of its off-axis angle *wider* when turned toward the camera (the
+    simulator's signs face the road ± 8°). A longer side read off the box's width put round signs' boxes
+    0.8 % too large on the tours benchmark (`benchmarks/tours/box_heights.md`), every sighting's distance
+    as much too short; localization reads the height (:mod:`geosigns.localize.project`), so the regression
+    learns the height."""
+    xyxy = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
+    aspect = np.array([aspects.get(str(code), 1.0) for code in labels], dtype=np.float64)
+    cx, half_w = (xyxy[:, 0] + xyxy[:, 2]) / 2, (xyxy[:, 3] - xyxy[:, 1]) / 2 * aspect
+    return np.column_stack([cx - half_w, xyxy[:, 1], cx + half_w, xyxy[:, 3]])
+
+
 def regression_examples(
     model: DetectorModel,
     frames: Sequence[LabelledImage],
@@ -49,18 +65,22 @@ def regression_examples(
     rng: np.random.Generator,
     canvas_px: int = CANVAS_PX,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Features (N, D·g²), offsets (N, 3) and frame index (N,) of ``per_box`` jittered windows a true box."""
+    """Features (N, D·g²), offsets (N, 3) and frame index (N,) of ``per_box`` jittered windows a true box;
+    the offsets lead to the box's :func:`upright_boxes` (the windows jitter about the box as seen)."""
+    aspects = {s.code: s.width_mm / s.height_mm for s in model.catalogue.signs}
     features, targets, frame_of = [], [], []
     for k, frame in enumerate(frames):
         xyxy = np.asarray(frame.truth.xyxy, dtype=np.float64).reshape(-1, 4)
-        xyxy = xyxy[(xyxy[:, 2:] - xyxy[:, :2]).max(axis=1) >= MIN_SIDE_PX]
+        usable = (xyxy[:, 2:] - xyxy[:, :2]).max(axis=1) >= MIN_SIDE_PX
+        xyxy = xyxy[usable]
         if len(xyxy) == 0:
             continue
+        upright = upright_boxes(xyxy, [str(c) for c in np.asarray(frame.truth.labels)[usable]], aspects)
         rgb = frame.rgb()
         windows = np.array([w for box in xyxy for w in jittered_windows(box, per_box, rng)])
         canvases = np.stack([crop_canvas(rgb, w, canvas_px) for w in windows])
         features.append(canvas_batch_features(model.net.features, canvases))
-        targets.append(offsets_to(np.repeat(xyxy, per_box, axis=0), windows))
+        targets.append(offsets_to(np.repeat(upright, per_box, axis=0), windows))
         frame_of.append(np.full(len(windows), k))
     if not features:
         raise DatasetError(f"none of the {len(frames)} frames has a true box of {MIN_SIDE_PX:g} px or more")

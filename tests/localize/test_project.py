@@ -115,3 +115,18 @@ def test_a_sign_turned_away_is_ranged_by_its_height() -> None:
     assert error.max() < 0.05
     paper = project_detections(frames, turned, CAT, CAMERA, projection="paper")
     assert (paper["distance_m"] > 1.4 * obs["distance_m"]).all()  # width alone: 1/cos 50° too far
+
+
+def test_a_sign_turned_toward_the_camera_off_axis_is_ranged_by_its_height() -> None:
+    """Its near edge is closer: the box is up to 1 / cos(off-axis angle) wider, not higher."""
+    frames, detections, _ = ride([TrueSign("DE:240", 80.0, 4.0)])
+    obs = project_detections(frames, detections, CAT, CAMERA)
+    off_axis = np.radians(np.abs(((obs["bearing_deg"] - obs["camera_heading_deg"] + 180) % 360) - 180))
+    assert off_axis.max() > np.radians(5.0)  # the test needs signs seen off-axis
+    centre = (detections["x1"] + detections["x2"]) / 2
+    half = (detections["x2"] - detections["x1"]) / 2 / np.cos(off_axis)  # turned to face the camera
+    facing = detections.assign(x1=centre - half, x2=centre + half)
+    faced = project_detections(frames, facing, CAT, CAMERA)
+    np.testing.assert_allclose(faced["distance_m"], obs["distance_m"], rtol=1e-6)
+    wider = detections.assign(x1=centre - 1.05 * half, x2=centre + 1.05 * half)  # wider than any turn
+    assert (project_detections(frames, wider, CAT, CAMERA)["distance_m"] < obs["distance_m"]).all()

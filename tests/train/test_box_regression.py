@@ -17,7 +17,7 @@ from geosigns.detect.refine import apply_offsets, box_windows
 from geosigns.errors import DatasetError
 from geosigns.evaluate.detection import truth_boxes
 from geosigns.evaluate.labelled import LabelledImage
-from geosigns.train.box_regression import fit_box_regressor, regression_examples
+from geosigns.train.box_regression import fit_box_regressor, regression_examples, upright_boxes
 
 
 def _frames(n: int, seed: int = 0) -> list[LabelledImage]:
@@ -53,6 +53,25 @@ def test_each_example_offset_leads_back_to_its_box() -> None:
     assert x.shape[0] == y.shape[0] == 12 and list(frame_of) == [0] * 6 + [1] * 6
     assert np.abs(y[:, 0]).max() <= 0.5 * np.log(1.3) + 1e-9  # the jitter: half a pyramid step
     assert np.abs(y[:, 0]).max() > 0.02  # ... and not none
+
+
+def test_the_target_is_the_height_a_turned_sign_keeps() -> None:
+    """A sign turned toward the camera shows a wider box, not a higher one: the target reads the height."""
+    wide = np.array([[100.0, 50.0, 133.0, 80.0], [10.0, 10.0, 94.0, 40.0]])  # a disc 10 % wide, a plate
+    upright = upright_boxes(wide, ["DE:237", "DE:1000-32"], {"DE:1000-32": 2.5})
+    np.testing.assert_allclose(upright, [[101.5, 50.0, 131.5, 80.0], [14.5, 10.0, 89.5, 40.0]])
+    frame = _frames(1)[0]
+    centre = (frame.truth.xyxy[:, :2] + frame.truth.xyxy[:, 2:]) / 2
+    half = (frame.truth.xyxy[:, 2:] - frame.truth.xyxy[:, :2]) / 2 * [1.1, 1.0]
+    widened = LabelledImage(
+        "w",
+        Boxes(np.hstack([centre - half, centre + half]), frame.truth.scores, frame.truth.labels),
+        pixels=frame.rgb(),
+    )
+    _, y_true, _ = regression_examples(head_model(), [frame], 3, np.random.default_rng(0))
+    _, y_wide, _ = regression_examples(head_model(), [widened], 3, np.random.default_rng(0))
+    # the windows jitter about the wider box, 10 % larger: the offsets back to the same height 10 % lower
+    np.testing.assert_allclose(y_wide[:, 0], y_true[:, 0] - np.log(1.1), atol=1e-9)
 
 
 def test_the_fit_learns_sizes_from_the_pixels() -> None:
