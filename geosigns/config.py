@@ -257,14 +257,14 @@ class LocalizeConfig(_Validated):
     # (a lone DE:1022-10 cannot be tagged, and most are false boxes)
     map_lone_plates: bool = False
     # factor on the 68 % radius: the scale at which the 17 GPS error conditions pooled hold 68 % (true boxes;
-    # benchmarks/localization/accuracy.md, session 20: with shared_error_m and the size classes weighed
-    # under the measured noise); > 0
-    accuracy_scale: float = field(default=0.95, metadata=allowed(gt=0))
+    # benchmarks/localization/accuracy.md, session 21: with the box-width rule, shared_error_m 0.25 and
+    # the size-class mixture's own shares); > 0
+    accuracy_scale: float = field(default=0.97, metadata=allowed(gt=0))
     # error per axis that every pass of a sign shares and no number of frames or passes averages away
     # (the track's geometry, camera pose and sign size): accuracy_m holds it in quadrature, so fusing many
-    # rides keeps an honest radius; 0.4: about the simulator's fused error with exact GPS (0.36 m rms per
-    # axis, benchmarks/localization/README.md), at which 1-8 passes hold 65-75 %; >= 0
-    shared_error_m: float = field(default=0.4, metadata=allowed(ge=0))
+    # rides keeps an honest radius; 0.25: about the simulator's fused error with exact GPS (0.22 m rms per
+    # axis since session 21's box-width rule, 0.36 m before; benchmarks/localization/README.md); >= 0
+    shared_error_m: float = field(default=0.25, metadata=allowed(ge=0))
     # two passes of one sign this far apart in time (or on different tours) have independent GPS errors, and
     # their disagreement measures the phone's real accuracy (fuse.repeat_pass_check); > 0
     repeat_gap_s: float = field(default=600.0, metadata=allowed(gt=0))

@@ -452,7 +452,7 @@ def _posterior(prior: np.ndarray, costs: np.ndarray) -> np.ndarray:
     return weight / weight.sum(axis=-1, keepdims=True)
 
 
-def with_size_prior(fit: _Fit, prior: np.ndarray) -> _Fit:
+def with_size_prior(fit: _Fit, prior: np.ndarray, mixture_prior: np.ndarray | None = None) -> _Fit:
     """The sign at its most probable size class under ``prior`` (catalogue's, then SIZE_CLASS_FACTORS),
     with the classes' mixture as covariance; a fit of one class only is returned as it is.
 
@@ -463,12 +463,13 @@ def with_size_prior(fit: _Fit, prior: np.ndarray) -> _Fit:
     tours at scale 0.91: 80 % inside ``accuracy_m``, 68 % with the size assumed; docs/localization.md,
     fusion item 2).
     The pick stays the configured noise's: fits weighed by the measured noise put 9 of those tours' 256
-    signs at a wrong size (a scratch run of session 19)."""
+    signs at a wrong size (a scratch run of session 19). ``mixture_prior`` (default ``prior``): the
+    shares the mixture's posterior starts from (:func:`size_class_shares`)."""
     if fit.classes is None:
         return fit
     fits, costs, measured = fit.classes
     k = int(np.argmax(_posterior(prior, costs)))  # one class's position: a blend of two would fit neither
-    weight = _posterior(prior, measured)
+    weight = _posterior(prior if mixture_prior is None else mixture_prior, measured)
     spread = [f.cov + np.outer(f.xy - fits[k].xy, f.xy - fits[k].xy) for f in fits]
     cov = np.einsum("k,kij->ij", weight, np.array(spread))
     mixture = (
@@ -482,40 +483,53 @@ def with_size_prior(fit: _Fit, prior: np.ndarray) -> _Fit:
     )
 
 
-def size_class_shares(fits: list[_Fit], cfg: LocalizeConfig) -> np.ndarray | None:
-    """The tour's prior share of signs in each size class (catalogue's, then SIZE_CLASS_FACTORS), or None.
+def size_class_shares(fits: list[_Fit], cfg: LocalizeConfig) -> tuple[np.ndarray, np.ndarray] | None:
+    """The tour's prior shares of signs in each size class (catalogue's, then SIZE_CLASS_FACTORS): the
+    class pick's and the radius mixture's, or None.
 
     ``other_size_share`` is a prior for signs in general; a cycle route of 420 mm signs shows more of
     them in the signs whose approach told their class. The maximum-likelihood mixing shares over the
     tour's signs (EM on the classes' likelihoods, from the configured prior; signs that cannot tell
-    their class leave the shares where they are) raise a class's prior where they exceed it, never
-    lower it: the fits weigh by the configured noise, wider than a tour's (:func:`ray_noise_check`),
-    and their soft likelihoods under-count the small class (a scratch run of session 19 on
-    ``benchmarks/localization/size_classes.py``'s routes of classes 1–3 at 1:3:1: EM found 2–9 % of
-    420 mm signs, not 20 %, and lowering the prior to it placed more of them 43 % too far). Measured
-    when the tour holds ``min_size_class_signs`` signs."""
-    costs = [f.classes[1] for f in fits if f.classes is not None]
+    their class leave the shares where they are). For the pick they raise a class's prior where they
+    exceed it, never lower it: the pick weighs by the configured noise, wider than a tour's
+    (:func:`ray_noise_check`), and its soft likelihoods under-count the small class (a scratch run of
+    session 19 on ``benchmarks/localization/size_classes.py``'s routes of classes 1–3 at 1:3:1: EM found
+    2–9 % of 420 mm signs, not 20 %, and lowering the prior to it placed more of them 43 % too far). The
+    mixture behind the radius weighs by the noise the tour measured (:func:`with_size_prior`), and its
+    shares come from EM on those likelihoods, free to fall below the configured prior: a tour of
+    catalogue-size signs then holds no size doubt its signs do not show. Measured when the tour holds
+    ``min_size_class_signs`` signs."""
+    classes = [f.classes for f in fits if f.classes is not None]
     share = cfg.other_size_share
-    if share == 0.0 or cfg.min_size_class_signs == 0 or len(costs) < cfg.min_size_class_signs:
+    if share == 0.0 or cfg.min_size_class_signs == 0 or len(classes) < cfg.min_size_class_signs:
         return None
     configured = _size_prior(share)
-    prior = configured
+    em = _em_shares(np.array([c[1] for c in classes]), configured)
+    others = np.maximum(em[1:], configured[1:])
+    pick = np.concatenate([[max(MIN_SIZE_SHARE, 1.0 - others.sum())], others])
+    pick /= pick.sum()
+    mixture = _em_shares(np.array([c[2] for c in classes]), configured)
+    log.info(
+        "size classes of %d signs: shares %s for the pick, %s for the radius (catalogue's, then %s)",
+        len(classes),
+        ", ".join(f"{p:.3f}" for p in pick),
+        ", ".join(f"{p:.3f}" for p in mixture),
+        ", ".join(f"{f:.2f}×" for f in SIZE_CLASS_FACTORS),
+    )
+    return pick, mixture
+
+
+def _em_shares(costs: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """The mixing shares (at least MIN_SIZE_SHARE each) that maximize the likelihood of the signs'
+    class costs (a row per sign), by EM from ``start``."""
+    prior = start
     for _ in range(200):
-        new = np.maximum(_posterior(prior, np.array(costs)).mean(axis=0), MIN_SIZE_SHARE)
+        new = np.maximum(_posterior(prior, costs).mean(axis=0), MIN_SIZE_SHARE)
         new /= new.sum()
         converged = np.abs(new - prior).max() < 1e-5
         prior = new
         if converged:
             break
-    others = np.maximum(prior[1:], configured[1:])
-    prior = np.concatenate([[max(MIN_SIZE_SHARE, 1.0 - others.sum())], others])
-    prior /= prior.sum()
-    log.info(
-        "size classes of %d signs: shares %s (catalogue's, then %s)",
-        len(costs),
-        ", ".join(f"{p:.3f}" for p in prior),
-        ", ".join(f"{f:.2f}×" for f in SIZE_CLASS_FACTORS),
-    )
     return prior
 
 
@@ -915,7 +929,7 @@ def fuse(
     check = dataclasses.replace(check, factor=round(factor, 3), applied=factor != 1.0)
     shares = size_class_shares(list(fits.values()), cfg)
     if shares is not None:
-        fits = {label: with_size_prior(fit, shares) for label, fit in fits.items()}
+        fits = {label: with_size_prior(fit, *shares) for label, fit in fits.items()}
 
     groups = []
     for label in range(len(fits)):
@@ -977,7 +991,10 @@ def fuse(
     signs = gpd.GeoDataFrame(rows, columns=[*SIGN_COLUMNS, "geometry"], geometry="geometry", crs=CRS)
     signs.attrs["accuracy_check"] = dataclasses.asdict(check)
     signs.attrs["ray_noise_check"] = dataclasses.asdict(noise)
-    signs.attrs["size_class_shares"] = None if shares is None else [round(float(x), 3) for x in shares]
+    signs.attrs["size_class_shares"] = None if shares is None else [round(float(x), 3) for x in shares[0]]
+    signs.attrs["size_class_mixture_shares"] = (
+        None if shares is None else [round(float(x), 3) for x in shares[1]]
+    )
     signs.attrs["other_size_class"] = n_other_size
     obs["sign_id"] = sign_of_group[labels]
     log.info(
@@ -1018,6 +1035,8 @@ def fusion_counts(
         "distance_noise_factor": float(noise.get("distance_factor", 1.0)) if noise.get("applied") else 1.0,
         # the tour's own size-class prior (catalogue's, 0.7×, 1.25×; size_class_shares); null: configured
         "size_class_shares": signs.attrs.get("size_class_shares"),
+        # ... and the shares behind accuracy_m's size doubt (EM under the measured noise)
+        "size_class_mixture_shares": signs.attrs.get("size_class_mixture_shares"),
     }
 
 

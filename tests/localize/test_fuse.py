@@ -290,6 +290,7 @@ def test_a_composite_box_around_its_part_is_the_same_sign() -> None:
         "bearing_noise_factor": 1.0,  # one sign: too few residuals to measure the noise
         "distance_noise_factor": 1.0,
         "size_class_shares": None,
+        "size_class_mixture_shares": None,
     }
     # the same boxes beside each other (not nested) are two signs on one post
     beside = around.assign(x1=around["x1"] + 3 * half, x2=around["x2"] + 3 * half)
@@ -448,15 +449,18 @@ def test_a_short_tour_keeps_the_configured_ray_noise() -> None:
 
 
 def test_a_tour_of_small_signs_raises_their_prior_and_others_keep_it() -> None:
-    # every sign the catalogue's size: the prior stays (the fits' soft likelihoods under-count small signs)
+    # every sign the catalogue's size: the pick's prior stays (its soft likelihoods under-count small signs)
     obs, truth = _noisy_ride(heading_sd_deg=1.0, size_sd=0.03)
     _, signs = fuse(obs, CAT, CFG)
     np.testing.assert_allclose(signs.attrs["size_class_shares"], [0.6, 0.2, 0.2], atol=1e-3)
+    # ... while the radius's shares, under the noise the tour measured, find the sizes as they are
+    assert signs.attrs["size_class_mixture_shares"][0] > 0.9
     # a route of small (size-class-1, 420 mm) signs: its share raised, the signs placed at their size
     obs, truth = _noisy_ride(heading_sd_deg=1.0, size_sd=0.03, width_m=0.42, height_m=0.42)
     obs_out, signs = fuse(obs, CAT, CFG)
     _, general = fuse(obs, CAT, dataclasses.replace(CFG, min_size_class_signs=0))
     assert signs.attrs["size_class_shares"][1] > 0.7 and general.attrs["size_class_shares"] is None
+    assert signs.attrs["size_class_mixture_shares"][1] > 0.9
     assert fusion_counts(obs_out, signs)["signs_of_another_size_class"] >= 28
     assert np.median(_errors(signs, truth)) < 0.5
     assert signs["accuracy_m"].median() <= general["accuracy_m"].median()
