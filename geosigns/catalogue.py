@@ -70,6 +70,11 @@ class SignClass:
         return self.width_mm / 1000.0
 
     @property
+    def aspect(self) -> float:
+        """Width / height of the face."""
+        return self.width_mm / self.height_mm
+
+    @property
     def osm_value(self) -> str:
         """The value for OSM's traffic_sign=* (the code itself, e.g. ``DE:240``)."""
         return self.code

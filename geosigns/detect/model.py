@@ -101,7 +101,7 @@ class DetectorModel:
         """Width / height of each class's sign where not square, when ``box_aspect`` is on."""
         if not self.box_aspect:
             return {}
-        return {s.code: s.width_mm / s.height_mm for s in self.catalogue.signs if s.width_mm != s.height_mm}
+        return {s.code: s.aspect for s in self.catalogue.signs if s.width_mm != s.height_mm}
 
     provenance: dict[str, Any] = field(default_factory=dict)
     colour_cells: bool = False

@@ -43,15 +43,17 @@ def offsets_to(boxes_xyxy: np.ndarray, windows_xyxy: np.ndarray) -> np.ndarray:
     return np.column_stack([log_size, shift])
 
 
-def upright_boxes(boxes_xyxy: np.ndarray, labels: Sequence[str], aspects: Mapping[str, float]) -> np.ndarray:
+def upright_boxes(
+    boxes_xyxy: np.ndarray, labels: Sequence[str] | np.ndarray, aspects: Mapping[str, float]
+) -> np.ndarray:
     """Each true box with its width replaced by its height × the class's aspect (width / height; missing: 1).
 
     A vertical sign turned about its post keeps its height in the image but not its width: narrower when
     turned away, and up to 1 / cos of its off-axis angle *wider* when turned toward the camera (the
     simulator's signs face the road ± 8°). A longer side read off the box's width put round signs' boxes
-    0.8 % too large on the tours benchmark (`benchmarks/tours/box_heights.md`), every sighting's distance
-    as much too short; localization reads the height (:mod:`geosigns.localize.project`), so the regression
-    learns the height."""
+    up to 1.3 % high on the tours benchmark (median per class, `benchmarks/tours/box_heights-session18-
+    model.md`), every sighting's distance as much too short; localization reads the height
+    (:mod:`geosigns.localize.project`), so the regression learns the height."""
     xyxy = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
     aspect = np.array([aspects.get(str(code), 1.0) for code in labels], dtype=np.float64)
     cx, half_w = (xyxy[:, 0] + xyxy[:, 2]) / 2, (xyxy[:, 3] - xyxy[:, 1]) / 2 * aspect
@@ -67,7 +69,7 @@ def regression_examples(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Features (N, D·g²), offsets (N, 3) and frame index (N,) of ``per_box`` jittered windows a true box;
     the offsets lead to the box's :func:`upright_boxes` (the windows jitter about the box as seen)."""
-    aspects = {s.code: s.width_mm / s.height_mm for s in model.catalogue.signs}
+    aspects = {s.code: s.aspect for s in model.catalogue.signs}
     features, targets, frame_of = [], [], []
     for k, frame in enumerate(frames):
         xyxy = np.asarray(frame.truth.xyxy, dtype=np.float64).reshape(-1, 4)
@@ -75,7 +77,7 @@ def regression_examples(
         xyxy = xyxy[usable]
         if len(xyxy) == 0:
             continue
-        upright = upright_boxes(xyxy, [str(c) for c in np.asarray(frame.truth.labels)[usable]], aspects)
+        upright = upright_boxes(xyxy, np.asarray(frame.truth.labels)[usable], aspects)
         rgb = frame.rgb()
         windows = np.array([w for box in xyxy for w in jittered_windows(box, per_box, rng)])
         canvases = np.stack([crop_canvas(rgb, w, canvas_px) for w in windows])
