@@ -253,6 +253,18 @@ class LocalizeConfig(_Validated):
     # 0.7 lifted the precision of fused signs 0.23 -> 0.32 for one sign of 66 (benchmarks/tours); in [0, 1]
     # (0: map every sign)
     min_single_view_score: float = field(default=0.7, metadata=allowed(ge=0, le=1))
+    # a sign whose centre its boxes put lower below the camera or higher above it (m, the tour's camera
+    # pitch taken out) is not mapped: a false box below the horizon, which its small size puts far
+    # away, would hang metres under the road. A sign's centre is >= ~0.6 m above the road, a camera
+    # rides 0.8-1.8 m high, and 40 m on a 3 % grade is 1.2 m: -2.5 m; overhead gantries aside,
+    # +5 m. (-inf / inf: no check; fuse.sign_heights)
+    min_sign_height_m: float = field(default=-2.5, metadata=allowed(le=0))
+    max_sign_height_m: float = field(default=5.0, metadata=allowed(ge=0))
+    # signs seen at several distances a tour needs before its camera pitch is measured from them (the
+    # vertical drift of their boxes as the rider nears); fewer: the pitch may be +-unknown_pitch_deg and the
+    # height check allows for it; >= 1
+    min_pitch_signs: int = field(default=3, metadata=allowed(ge=1))
+    unknown_pitch_deg: float = field(default=10.0, metadata=allowed(ge=0, lt=90))
     # a plate (catalogue kind "plate") with no main sign near it is mapped on its own; false: not mapped
     # (a lone DE:1022-10 cannot be tagged, and most are false boxes)
     map_lone_plates: bool = False

@@ -148,6 +148,7 @@ _SUMMARY_KEYS = {
         "signs_seen_once",
         "signs_merged_from_several_classes",
         "signs_of_another_size_class",
+        "signs_at_implausible_height",
     ),
     "export": ("files",),
 }

@@ -16,7 +16,10 @@ processed with the shipped model (or ``--model``) and default settings, exactly 
 - what ``[localize] min_single_view_score`` would do, by re-scoring the same signs without those seen
   in one frame below each threshold.
 
-    python benchmarks/tours/run.py [--frames 300] [--synthetic 2] [--out benchmarks/tours]
+    python benchmarks/tours/run.py [--frames 300] [--synthetic 2] [--pitch DEG] [--out benchmarks/tours]
+
+``--pitch`` tilts the simulated camera up (a phone on a handlebar is rarely level): localize measures the
+tilt from its signs' boxes before its height check (docs/localization.md, *Fusion* 8).
 
 Writes results.md and results.json. About 10 minutes on 2 cores.
 """
@@ -78,9 +81,14 @@ def busiest_start_s(ride: Path, frames: int, step_s: float = 20.0) -> float:
 
 
 def tour_configs(
-    frames: int, synthetic: int, backdrops: tuple[Path, ...] = ()
+    frames: int, synthetic: int, backdrops: tuple[Path, ...] = (), pitch_deg: float = 0.0
 ) -> list[tuple[str, SimulationConfig]]:
-    size: dict[str, Any] = {"image_width_px": 1280, "image_height_px": 720, "backdrops": backdrops}
+    size: dict[str, Any] = {
+        "image_width_px": 1280,
+        "image_height_px": 720,
+        "backdrops": backdrops,
+        "camera_pitch_deg": pitch_deg,
+    }
     out = [
         (f"synthetic-{s}", SimulationConfig(seed=100 + s, n_frames=frames, **size)) for s in range(synthetic)
     ]
@@ -349,6 +357,11 @@ def entry(name: str, tour: Path, out: Path, cfg: SimulationConfig) -> dict[str, 
         "stages_wall_s": _process_stages_wall_s(out, reports),
         "detections": reports["detect"]["detections"],
         "signs_of_another_size_class": reports["localize"].get("signs_of_another_size_class"),
+        "signs_at_implausible_height": reports["localize"].get("signs_at_implausible_height"),
+        "camera_pitch_deg": {
+            "simulated": cfg.camera_pitch_deg,
+            "measured": reports["localize"].get("camera_pitch_deg"),
+        },
         **score(tour, out),
         "false_signs": false_signs(tour, out),
         "false_sign_photos": false_sign_photos(tour, out, cfg),
@@ -371,6 +384,9 @@ def main() -> int:
         help="keep the tours and their outputs in this folder (tours it holds already processed are reused)",
     )
     parser.add_argument("--model", type=Path, help="detector model (default: the shipped one)")
+    parser.add_argument(
+        "--pitch", type=float, default=0.0, help="the simulated camera's tilt, degrees up (default: level)"
+    )
     parser.add_argument(
         "--backdrop",
         choices=("photos", "drawn"),
@@ -411,7 +427,7 @@ def main() -> int:
     tours: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
         work = args.rescore or args.keep or Path(tmp)
-        for name, cfg in tour_configs(args.frames, args.synthetic, backdrops):
+        for name, cfg in tour_configs(args.frames, args.synthetic, backdrops, args.pitch):
             tour, out = work / name, work / f"{name}-out"
             if args.rescore is None and processed(tour, out, cfg):
                 print(f"note: {name} was simulated and processed in {work} already: reused", file=sys.stderr)
@@ -500,6 +516,24 @@ def _size_class_line(tours: list[dict[str, Any]]) -> list[str]:
     ]
 
 
+def _height_line(tours: list[dict[str, Any]]) -> list[str]:
+    """What the height check dropped and the camera pitch each tour's signs measured (localize report)."""
+    dropped = [t.get("signs_at_implausible_height") for t in tours]
+    if any(d is None for d in dropped):
+        return []
+    measured = [(t["camera_pitch_deg"]["measured"] or [None])[0] for t in tours]
+    known = [m for m in measured if m is not None]
+    simulated = sorted({t["camera_pitch_deg"]["simulated"] for t in tours})
+    spread = f"{min(known):+.2f}° to {max(known):+.2f}°" if known else "none"
+    return [
+        "Not mapped for a height no sign hangs at (`min_sign_height_m` / `max_sign_height_m`):"
+        f" {sum(dropped)}."
+        f" Camera pitch simulated {', '.join(f'{p:+.1f}°' for p in simulated)}, measured by localize"
+        f" {spread} ({len(known)} of {len(tours)} tours had the signs to measure it).",
+        "",
+    ]
+
+
 def _photo_line(tours: list[dict[str, Any]]) -> list[str]:
     """The unmatched fused signs of all tours by the backdrop photo their frames show."""
     counts: dict[str, int] = {}
@@ -540,6 +574,7 @@ def markdown(r: dict[str, Any]) -> str:
         " accuracy_m. Goals (issue #14): recall and precision ≥ 0.9, median ≤ 1.1 × floor.",
         "",
         *_size_class_line(r["tours"]),
+        *_height_line(r["tours"]),
         "| tour | frames | kept | true signs | in kept frames | fused | recall | precision | median err [m] |"
         " floor [m] | in accuracy_m | process [s] | stages [s] |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",

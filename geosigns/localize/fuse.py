@@ -60,6 +60,8 @@ log = logging.getLogger(__name__)
 CHI2_2_CAP = float(-2.0 * np.log(1e-3))  # χ²(2)'s 99.9th percentile: a wrong merge counts no more
 CHI2_2_CAPPED_MEAN = 2.0 * (1.0 - 1e-3)  # E[min(χ²(2), CHI2_2_CAP)]
 CHECK_ROUNDS = 3
+MIN_DEPTH_RATIO = 1.25  # a sign's nearest and farthest sightings this far apart in depth tell the pitch
+MAX_PITCH_TAN = float(np.tan(np.radians(25.0)))  # a steeper line is a wrong group, not a mount
 """Regroupings with the measured accuracy: a phone that under-reports kept some passes of a sign apart."""
 MAX_ACCURACY_FACTOR = 3.0
 """A repeat-pass factor beyond this (or below its inverse) is clipped: wrong merges, not a phone."""
@@ -154,6 +156,8 @@ class _Group:
     is_plate: bool
     top_y_px: float  # mean top edge of the boxes: orders the plates on a post
     size_factor: float
+    height_m: float  # the sign centre's height above the camera, the tour's pitch out (NaN: unknown)
+    height_slack_m: float  # what an unmeasured pitch may add or take (unknown_pitch_deg)
 
 
 @dataclass(frozen=True)
@@ -171,6 +175,8 @@ class _Sightings:
     box_xyxy: np.ndarray  # (n, 4)
     class_code: np.ndarray  # integer codes into ``classes``
     classes: tuple[str, ...]
+    depth_m: np.ndarray  # along the camera axis
+    above_camera_m: np.ndarray  # the box centre's height above a level camera (NaN: unknown)
     # multipliers on the configured perpendicular-miss and distance noise (ray_noise_check)
     ray_factors: tuple[float, float] = (1.0, 1.0)
 
@@ -746,6 +752,55 @@ def ray_noise_check(fits: list[_Fit], cfg: LocalizeConfig) -> RayNoiseCheck:
     )
 
 
+def camera_pitches(s: _Sightings, labels: np.ndarray, cfg: LocalizeConfig) -> dict[int, float | None]:
+    """Each tour's camera pitch (tan, up positive; None: fewer than ``min_pitch_signs`` signs to tell).
+
+    A sign at height h above the camera seen at depth d shows its centre at tan⁻¹(h / d) − pitch above
+    the image centre: as the rider nears, its boxes climb along a line in 1 / d whose intercept is the
+    pitch. Each sign seen at depths at least MIN_DEPTH_RATIO apart gives one line; the tour's pitch is
+    their weighted median (a wrong group or a bump weighs one sign)."""
+    slope = s.above_camera_m / s.depth_m  # tan of the angle above the image centre
+    per_tour: dict[int, tuple[list[float], list[float]]] = {int(t): ([], []) for t in np.unique(s.tour)}
+    for label in np.unique(labels):
+        for tour in np.unique(s.tour[labels == label]):
+            idx = np.flatnonzero((labels == label) & (s.tour == tour) & np.isfinite(slope))
+            depth = s.depth_m[idx]
+            if len(np.unique(s.file[idx])) < 2 or depth.max() < MIN_DEPTH_RATIO * depth.min():
+                continue
+            u = 1.0 / s.depth_m[idx]
+            spread = float(np.sum((u - u.mean()) ** 2))
+            _, intercept = np.polyfit(u, slope[idx], 1)
+            if abs(intercept) < MAX_PITCH_TAN:
+                per_tour[int(tour)][0].append(-float(intercept))
+                per_tour[int(tour)][1].append(len(idx) * spread / float(np.sum(u**2)))
+    pitches: dict[int, float | None] = {}
+    for tour, (values, weights) in per_tour.items():
+        if len(values) < cfg.min_pitch_signs:
+            pitches[tour] = None
+            continue
+        order = np.argsort(values)
+        cumulative = np.cumsum(np.asarray(weights)[order])
+        pitches[tour] = float(np.asarray(values)[order][np.searchsorted(cumulative, cumulative[-1] / 2.0)])
+    return pitches
+
+
+def sign_heights(
+    s: _Sightings, idx: np.ndarray, pitches: dict[int, float | None], cfg: LocalizeConfig
+) -> tuple[float, float]:
+    """(height of the sign's centre above the camera, the slack an unmeasured pitch leaves), medians
+    over its sightings; NaN where no sighting knows its height."""
+    known = idx[np.isfinite(s.above_camera_m[idx])]
+    if len(known) == 0:
+        return float("nan"), 0.0
+    pitch = np.array([pitches.get(int(t)) for t in s.tour[known]], dtype=object)
+    measured = np.array([p is not None for p in pitch])
+    tan_pitch = np.where(measured, [p or 0.0 for p in pitch], 0.0).astype(float)
+    unknown_tan = np.tan(np.radians(cfg.unknown_pitch_deg))
+    heights = s.above_camera_m[known] + s.depth_m[known] * tan_pitch
+    slack = np.where(measured, 0.0, s.depth_m[known] * unknown_tan)
+    return float(np.median(heights)), float(np.median(slack))
+
+
 def _independent_pairs(tours: np.ndarray, times: np.ndarray, white: np.ndarray) -> float:
     """How many independent pass differences the (n, 2) whitened ``white`` hold.
 
@@ -853,6 +908,14 @@ def _sightings(observations: gpd.GeoDataFrame, transformer: Transformer, cfg: Lo
     )
     accuracy = observations["gps_accuracy_m"].fillna(cfg.default_gps_accuracy_m).to_numpy(dtype=float)
     class_code, classes = pd.factorize(observations["traffic_sign"])
+    rel_deg = observations["bearing_deg"].to_numpy(dtype=float) - observations["camera_heading_deg"].to_numpy(
+        dtype=float
+    )
+    above = (
+        observations["above_camera_m"].to_numpy(dtype=float)
+        if "above_camera_m" in observations
+        else np.full(len(observations), np.nan)  # observations written before it was measured
+    )
     return _Sightings(
         camera_xy=np.column_stack([cam_x, cam_y]),
         point_xy=np.column_stack([pt_x, pt_y]),
@@ -865,6 +928,8 @@ def _sightings(observations: gpd.GeoDataFrame, transformer: Transformer, cfg: Lo
         box_xyxy=observations[["x1", "y1", "x2", "y2"]].to_numpy(dtype=float),
         class_code=class_code,
         classes=tuple(classes),
+        depth_m=observations["distance_m"].to_numpy(dtype=float) * np.cos(np.radians(rel_deg)),
+        above_camera_m=above,
     )
 
 
@@ -931,10 +996,12 @@ def fuse(
     if shares is not None:
         fits = {label: with_size_prior(fit, *shares) for label, fit in fits.items()}
 
+    pitches = camera_pitches(s, labels, cfg)
     groups = []
     for label in range(len(fits)):
         idx = np.flatnonzero(labels == label)
         fit = fits[label]
+        height_m, height_slack_m = sign_heights(s, idx, pitches, cfg)
         inside = (labels[nested_pairs[:, 0]] == label) & (labels[nested_pairs[:, 1]] == label)
         nested = np.isin(idx, nested_pairs[inside])
         code = _main_class([s.classes[c] for c in s.class_code[idx]], scores[idx], catalogue, nested)
@@ -950,6 +1017,8 @@ def fuse(
                 is_plate=code in catalogue and catalogue[code].kind == "plate",
                 top_y_px=float(s.box_xyxy[idx, 1].mean()),
                 size_factor=fit.size_factor,
+                height_m=height_m,
+                height_slack_m=height_slack_m,
             )
         )
     owner = _attach_plates(groups, cfg)
@@ -957,7 +1026,7 @@ def fuse(
     several_tours = "tour" in obs and obs["tour"].nunique() > 1
     rows: list[dict[str, object]] = []
     sign_of_group = np.full(len(groups), -1, dtype=int)
-    n_unconfirmed = n_lone_plates = n_other_size = 0
+    n_unconfirmed = n_implausible = n_lone_plates = n_other_size = 0
     for main in (g for g in groups if owner[g.label] == g.label):
         members = [g for g in groups if owner[g.label] == main.label]
         plates = sorted((g for g in members if g is not main), key=lambda g: g.top_y_px)
@@ -965,6 +1034,12 @@ def fuse(
         n_frames = len(np.unique(s.file[np.isin(labels, member_labels)]))
         if n_frames == 1 and main.score < cfg.min_single_view_score:
             n_unconfirmed += 1  # one frame, a weak box: not mapped; its observations keep sign_id -1
+            continue
+        if (
+            main.height_m + main.height_slack_m < cfg.min_sign_height_m
+            or main.height_m - main.height_slack_m > cfg.max_sign_height_m
+        ):
+            n_implausible += 1  # below the road or in the sky: a false box its size put far away
             continue
         if main.is_plate and not cfg.map_lone_plates:
             n_lone_plates += 1  # a plate says nothing without its sign (and is mostly a false box)
@@ -996,14 +1071,20 @@ def fuse(
         None if shares is None else [round(float(x), 3) for x in shares[1]]
     )
     signs.attrs["other_size_class"] = n_other_size
+    signs.attrs["implausible_height"] = n_implausible
+    signs.attrs["camera_pitch_deg"] = [
+        None if pitches.get(t) is None else round(float(np.degrees(np.arctan(pitches[t] or 0.0))), 2)
+        for t in range(int(s.tour.max()) + 1)
+    ]
     obs["sign_id"] = sign_of_group[labels]
     log.info(
         "fused %d observations into %d signs (not mapped: %d seen once below min_single_view_score %.2f, "
-        "%d plates without a main sign)",
+        "%d at a height no sign hangs, %d plates without a main sign)",
         len(obs),
         len(signs),
         n_unconfirmed,
         cfg.min_single_view_score,
+        n_implausible,
         n_lone_plates,
     )
     return obs, signs
@@ -1027,6 +1108,10 @@ def fusion_counts(
         "observations_not_mapped": int((observations["sign_id"] < 0).sum()),
         # placed as a sign of another size class than the catalogue's (fit_sign): worth a look on the photos
         "signs_of_another_size_class": int(signs.attrs.get("other_size_class", 0)),
+        # not mapped: its boxes put its centre below min_sign_height_m or above max_sign_height_m
+        "signs_at_implausible_height": int(signs.attrs.get("implausible_height", 0)),
+        # each tour's camera pitch as its signs' boxes measured it (camera_pitches); null: too few signs
+        "camera_pitch_deg": signs.attrs.get("camera_pitch_deg"),
         "repeat_pass_pairs": int(check.get("pairs", 0)),
         "independent_pairs": float(check.get("independent_pairs", 0.0)),
         "accuracy_factor": float(check.get("factor", 1.0)),

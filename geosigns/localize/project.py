@@ -48,6 +48,7 @@ OBSERVATION_COLUMNS = (
     "traffic_sign",
     "score",
     "distance_m",
+    "above_camera_m",
     "bearing_deg",
     "camera_lat",
     "camera_lon",
@@ -88,6 +89,17 @@ def distance_from_size_m(
     if relative_bearing is None:
         return depth_m
     return depth_m / np.cos(np.radians(relative_bearing))
+
+
+def above_camera_height_m(y_center_px: np.ndarray, depth_m: np.ndarray, camera: Camera) -> np.ndarray:
+    """How far the box centre lies above the camera at the sign's depth, the camera held level (NaN
+    where the image height is unknown): fusion corrects it by the tour's pitch and drops signs that
+    would hang below the road or in the sky (``fuse.sign_heights``)."""
+    if not camera.image_width_px or not camera.image_height_px:
+        return np.full(len(depth_m), np.nan)
+    focal_px = focal_length_px(camera.hfov_deg, camera.image_width_px)
+    offset_px = camera.image_height_px / 2.0 - np.asarray(y_center_px, dtype=float)
+    return np.asarray(depth_m, dtype=float) * offset_px / focal_px
 
 
 def read_detections(path: Path, catalogue: Catalogue) -> pd.DataFrame:
@@ -205,6 +217,10 @@ def project_detections(
             relative_bearing=rel_deg,
         )
     bearing_deg = np.mod(joined["heading_deg"].to_numpy(dtype=float) + rel_deg, 360.0)
+    depth_m = distance_m if projection == "paper" else distance_m * np.cos(np.radians(rel_deg))
+    above_camera_m = above_camera_height_m(
+        (joined["y1"].to_numpy(dtype=float) + joined["y2"].to_numpy(dtype=float)) / 2.0, depth_m, camera
+    )
     lon, lat, _ = GEOD.fwd(joined["lon"].to_numpy(), joined["lat"].to_numpy(), bearing_deg, distance_m)
 
     obs = pd.DataFrame(
@@ -213,6 +229,7 @@ def project_detections(
             "traffic_sign": joined["class"],
             "score": joined["score"].astype(float),
             "distance_m": distance_m,
+            "above_camera_m": above_camera_m,
             "bearing_deg": bearing_deg,
             "camera_lat": joined["lat"].astype(float),
             "camera_lon": joined["lon"].astype(float),

@@ -21,12 +21,14 @@ ROAD_NEAR_M = 2.0  # the ground under the first ~3 m is below the image anyway
 
 @dataclass(frozen=True)
 class PinholeCamera:
-    """A level rectilinear camera; pixel coordinates are continuous (pixel i spans [i, i+1))."""
+    """A rectilinear camera, level or tilted up by ``pitch_deg`` (a phone on a handlebar is rarely level);
+    pixel coordinates are continuous (pixel i spans [i, i+1))."""
 
     hfov_deg: float
     width_px: int
     height_px: int
     height_m: float = 1.1
+    pitch_deg: float = 0.0
 
     @property
     def focal_px(self) -> float:
@@ -39,11 +41,20 @@ class PinholeCamera:
         h = np.radians(heading_deg)
         d = np.asarray(points_enu_m, float) - np.array([east_m, north_m, self.height_m])
         x = d[:, 0] * np.cos(h) - d[:, 1] * np.sin(h)
-        z = d[:, 0] * np.sin(h) + d[:, 1] * np.cos(h)
+        ahead = d[:, 0] * np.sin(h) + d[:, 1] * np.cos(h)
+        p = np.radians(self.pitch_deg)
+        z = ahead * np.cos(p) + d[:, 2] * np.sin(p)
+        y = d[:, 2] * np.cos(p) - ahead * np.sin(p)
         with np.errstate(divide="ignore", invalid="ignore"):
             u = self.width_px / 2 + self.focal_px * x / z
-            v = self.height_px / 2 - self.focal_px * d[:, 2] / z
+            v = self.height_px / 2 - self.focal_px * y / z
         return np.column_stack([u, v]), z
+
+    @property
+    def horizon_px(self) -> int:
+        """The image row of the horizon (the middle for a level camera; lower when tilted up)."""
+        row = self.height_px / 2 + self.focal_px * np.tan(np.radians(self.pitch_deg))
+        return int(np.clip(round(row), 0, self.height_px))
 
 
 def _paste(canvas: np.ndarray, texture: np.ndarray, corners_px: np.ndarray) -> None:
@@ -80,7 +91,7 @@ def _paste(canvas: np.ndarray, texture: np.ndarray, corners_px: np.ndarray) -> N
 @functools.lru_cache(maxsize=4)
 def _sky_and_ground(camera: PinholeCamera) -> np.ndarray:
     w, h = camera.width_px, camera.height_px
-    horizon = h // 2
+    horizon = camera.horizon_px
     img = np.empty((h, w, 3), np.uint8)
     top, low = np.array([215, 170, 120.0]), np.array([240, 228, 215.0])
     mix = np.linspace(0.0, 1.0, horizon)[:, None]

@@ -101,6 +101,7 @@ class SimulationConfig:
     image_width_px: int = 960
     image_height_px: int = 540
     camera_height_m: float = 1.1
+    camera_pitch_deg: float = 0.0  # tilted up (the frames only: the phone's sensors are not tilted with it)
     max_distance_m: float = 40.0
     min_box_px: float = 10.0
     max_view_angle_deg: float = 75.0  # between the sign's face normal and the ray to the camera
@@ -134,6 +135,8 @@ class SimulationConfig:
                 problems.append(f"{name} must be positive")
         if not self.sign_sizes or min(self.sign_sizes) <= 0:
             problems.append("sign_sizes must be one or more positive factors")
+        if not -45.0 < self.camera_pitch_deg < 45.0:
+            problems.append("camera_pitch_deg must be between -45 and 45")
         if self.gps_sigma_m < 0:
             problems.append("gps_sigma_m must not be negative")
         if not 0 <= self.gps_outlier_rate <= 1:
@@ -145,7 +148,8 @@ class SimulationConfig:
 
     @property
     def camera(self) -> PinholeCamera:
-        return PinholeCamera(self.hfov_deg, self.image_width_px, self.image_height_px, self.camera_height_m)
+        size = (self.image_width_px, self.image_height_px)
+        return PinholeCamera(self.hfov_deg, *size, self.camera_height_m, self.camera_pitch_deg)
 
 
 @dataclass(frozen=True)

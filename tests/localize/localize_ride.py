@@ -22,6 +22,7 @@ class TrueSign:
     width_m: float = 0.6
     height_m: float = 0.6  # the catalogue's: 0.45 for plates
     top_m: float = 0.0  # vertical offset of the face (plates hang lower)
+    above_m: float = 1.6  # the main face's top edge above the camera
 
 
 def ride(
@@ -34,8 +35,10 @@ def ride(
     max_range_m: float = 40.0,
     prefix: str = "f",
     start: tuple[float, float] = (START_LAT, START_LON),
+    pitch_deg: float = 0.0,
 ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
-    """(frames, detections, truth) of a straight ride at 1 fps; ``gps_offset_m`` = (east, north) error."""
+    """(frames, detections, truth) of a straight ride at 1 fps; ``gps_offset_m`` = (east, north) error;
+    the camera tilted up by ``pitch_deg``."""
     n = int(length_m / speed_mps)
     along = np.arange(n) * speed_mps
     lon, lat, _ = GEOD.fwd(np.full(n, start[1]), np.full(n, start[0]), np.full(n, heading_deg), along)
@@ -63,9 +66,13 @@ def ride(
             half_w = focal_px * sign.width_m / depth / 2
             if not half_w < xc < CAMERA.image_width_px - half_w:  # type: ignore[operator]
                 continue
-            y1 = 300 + focal_px * sign.top_m / depth
-            height_px = focal_px * sign.height_m / depth
-            rows.append((files[i], sign.code, 0.9, xc - half_w, y1, xc + half_w, y1 + height_px))
+            top, bottom = sign.above_m - sign.top_m, sign.above_m - sign.top_m - sign.height_m
+            y1, y2 = (
+                CAMERA.image_height_px / 2  # type: ignore[operator]
+                - focal_px * np.tan(np.arctan(edge / depth) - np.radians(pitch_deg))
+                for edge in (top, bottom)
+            )
+            rows.append((files[i], sign.code, 0.9, xc - half_w, y1, xc + half_w, y2))
     detections = pd.DataFrame(rows, columns=["file", "class", "score", "x1", "y1", "x2", "y2"])
     truth_lon, truth_lat = [], []
     for sign in signs:

@@ -11,6 +11,7 @@ from geosigns.config import LocalizeConfig
 from geosigns.geometry import RADIUS_68_PER_SIGMA
 from geosigns.localize.fuse import angle_diff_deg, circular_mean_deg, fuse, fusion_counts, mixture_radius_m
 from geosigns.localize.project import GEOD, geodesic_distance_m, project_detections
+from geosigns.records import DETECTION_COLUMNS
 
 CAT = load_catalogue()
 CFG = LocalizeConfig()
@@ -284,6 +285,8 @@ def test_a_composite_box_around_its_part_is_the_same_sign() -> None:
         "signs_merged_from_several_classes": 1,
         "observations_not_mapped": 0,
         "signs_of_another_size_class": 0,
+        "signs_at_implausible_height": 0,
+        "camera_pitch_deg": [None],  # one sign: too few to measure the pitch
         "repeat_pass_pairs": 0,
         "independent_pairs": 0.0,
         "accuracy_factor": 1.0,
@@ -475,3 +478,50 @@ def test_sightings_that_tell_the_size_class_apart_leave_no_size_doubt_in_the_rad
     assert signs.attrs["ray_noise_check"]["applied"]
     assert signs["accuracy_m"].median() == pytest.approx(one_class["accuracy_m"].median(), rel=0.01)
     np.testing.assert_allclose(_errors(signs, truth), _errors(one_class, truth), atol=1e-6)
+
+
+def _low_false_box(frames: pd.DataFrame, file_index: int) -> pd.DataFrame:
+    """One DE:240 box 19 px high far below the image centre: 35 m away by its size, so ~7 m under a level
+    camera (a false box on the road, as on GTSDB photo 00596 in benchmarks/tours)."""
+    file = frames["file"].iloc[file_index]
+    return pd.DataFrame([(file, "DE:240", 0.95, 900.0, 570.0, 919.0, 589.0)], columns=DETECTION_COLUMNS)
+
+
+@pytest.mark.parametrize("pitch_deg", [0.0, 6.0, -4.0])
+def test_the_camera_pitch_is_measured_and_a_sign_below_the_road_is_not_mapped(pitch_deg: float) -> None:
+    signs = [TrueSign("DE:237", 50.0 + 45.0 * k, (-1) ** k * 4.0, above_m=1.2 + 0.2 * k) for k in range(4)]
+    frames, detections, _ = ride(signs, pitch_deg=pitch_deg)
+    # the tilt moves the false box too: it sits where a level camera would see it ~7 m under itself
+    false_box = _low_false_box(frames, 5)
+    shift_px = CAMERA.image_width_px / (2 * np.tan(np.radians(30.0))) * np.tan(np.radians(pitch_deg))  # type: ignore[operator]
+    false_box[["y1", "y2"]] += shift_px
+    obs = project_detections(frames, pd.concat([detections, false_box], ignore_index=True), CAT, CAMERA)
+    obs_out, fused = fuse(obs, CAT, CFG)
+    counts = fusion_counts(obs_out, fused)
+    assert counts["camera_pitch_deg"] == [pytest.approx(pitch_deg, abs=0.3)]
+    assert sorted(fused["traffic_sign"]) == ["DE:237"] * 4
+    assert counts["signs_at_implausible_height"] == 1
+    assert obs_out.loc[obs_out["traffic_sign"] == "DE:240", "sign_id"].item() == -1
+    # without the check the false box is a sign
+    _, unchecked = fuse(obs, CAT, LocalizeConfig(min_sign_height_m=-np.inf))
+    assert sorted(unchecked["traffic_sign"]) == ["DE:237"] * 4 + ["DE:240"]
+
+
+def test_an_unmeasured_pitch_keeps_a_low_sign_the_tilt_could_explain() -> None:
+    # one true sign: no pitch to measure, and a camera tilted 10 degrees down would see a sign at the
+    # camera's height where the false box is; a box lower still is dropped
+    frames, detections, _ = ride([TrueSign("DE:237", 80.0, 4.0)])
+    low = _low_false_box(frames, 5)
+    lower = _low_false_box(frames, 9).assign(y1=690.0, y2=709.0)
+    obs = project_detections(frames, pd.concat([detections, low, lower], ignore_index=True), CAT, CAMERA)
+    obs_out, fused = fuse(obs, CAT, CFG)
+    assert fusion_counts(obs_out, fused)["camera_pitch_deg"] == [None]
+    assert sorted(fused["traffic_sign"]) == ["DE:237", "DE:240"]
+    assert fusion_counts(obs_out, fused)["signs_at_implausible_height"] == 1
+
+
+def test_observations_without_heights_are_fused_without_the_check() -> None:
+    frames, detections, _ = ride([TrueSign("DE:237", 80.0, 4.0)])
+    obs = project_detections(frames, pd.concat([detections, _low_false_box(frames, 5)]), CAT, CAMERA)
+    _, fused = fuse(obs.drop(columns="above_camera_m"), CAT, CFG)  # e.g. observations of an older run
+    assert sorted(fused["traffic_sign"]) == ["DE:237", "DE:240"]

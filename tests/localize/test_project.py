@@ -53,6 +53,15 @@ def test_pinhole_projection_of_true_boxes_lands_on_the_sign() -> None:
     assert obs.crs == "EPSG:4326"
 
 
+def test_each_observation_says_how_high_above_a_level_camera_its_box_centre_is() -> None:
+    # a 0.6 m face whose top edge is 1.6 m above the camera: its centre 1.3 m, at every depth and off-axis
+    frames, detections, _ = ride([TrueSign("DE:240", 80.0, 6.0, above_m=1.6)])
+    obs = project_detections(frames, detections, CAT, CAMERA)
+    np.testing.assert_allclose(obs["above_camera_m"], 1.3, atol=0.02)
+    unknown = project_detections(frames, detections, CAT, Camera(hfov_deg=60.0, image_width_px=1280))
+    assert unknown["above_camera_m"].isna().all()  # no image height, no height
+
+
 def test_detections_of_unknown_files_are_skipped_with_a_warning(caplog: pytest.LogCaptureFixture) -> None:
     frames, detections, _ = ride([TrueSign("DE:240", 80.0, 4.0)])
     extra = detections.iloc[:1].assign(file="elsewhere.jpg")

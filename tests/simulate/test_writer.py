@@ -143,6 +143,29 @@ def test_existing_tour_is_not_overwritten_without_force(tmp_path: Path) -> None:
     assert [p.name for p in tmp_path.iterdir()] == ["tour"]  # no scratch folder left behind
 
 
+def test_a_camera_tilted_up_sees_the_signs_lower_and_localize_measures_the_tilt(tmp_path: Path) -> None:
+    cfg = SimulationConfig(seed=5, n_frames=120, render=False)
+    level = simulate_tour(tmp_path / "level", cfg).out_dir
+    tilted = simulate_tour(tmp_path / "tilted", dataclasses.replace(cfg, camera_pitch_deg=5.0)).out_dir
+    boxes = [pd.read_csv(r / "truth_detections.csv").set_index(["file", "sign_id"]) for r in (level, tilted)]
+    both = boxes[0].merge(boxes[1], left_index=True, right_index=True, suffixes=("", "_tilted"))
+    both = both.loc[(both["x2"] - both["x1"]) >= 20]
+    # a ray 5 degrees less above the axis: about f * tan 5 degrees lower in the image
+    focal_px = cfg.image_width_px / (2 * np.tan(np.radians(cfg.hfov_deg / 2)))
+    shift = ((both["y1_tilted"] + both["y2_tilted"]) - (both["y1"] + both["y2"])) / 2
+    assert shift.median() == pytest.approx(focal_px * np.tan(np.radians(5.0)), rel=0.05)
+    runner = CliRunner()
+    for root, pitch in ((level, 0.0), (tilted, 5.0)):
+        out = tmp_path / f"{root.name}-out"
+        args = ["localize", str(root), "--detections", str(root / "truth_detections.csv"), "-o", str(out)]
+        assert runner.invoke(cli, args).exit_code == 0
+        report = json.loads((out / "reports" / "localize.json").read_text())
+        assert report["camera_pitch_deg"] == [pytest.approx(pitch, abs=0.2)]
+        assert report["signs_at_implausible_height"] == 0
+    with pytest.raises(GeosignsError, match="camera_pitch_deg must be between -45 and 45"):
+        SimulationConfig(camera_pitch_deg=50.0)
+
+
 def test_bad_settings_are_clear_errors() -> None:
     with pytest.raises(GeosignsError, match="n_frames must be at least 1; hfov_deg"):
         SimulationConfig(n_frames=0, hfov_deg=0.0)
