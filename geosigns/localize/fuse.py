@@ -62,6 +62,7 @@ CHI2_2_CAPPED_MEAN = 2.0 * (1.0 - 1e-3)  # E[min(χ²(2), CHI2_2_CAP)]
 CHECK_ROUNDS = 3
 MIN_DEPTH_RATIO = 1.25  # a sign's nearest and farthest sightings this far apart in depth tell the pitch
 MAX_PITCH_TAN = float(np.tan(np.radians(25.0)))  # a steeper line is a wrong group, not a mount
+PITCH_NEIGHBOURS = 7  # signs nearest in time that set the pitch of a sighting
 """Regroupings with the measured accuracy: a phone that under-reports kept some passes of a sign apart."""
 MAX_ACCURACY_FACTOR = 3.0
 """A repeat-pass factor beyond this (or below its inverse) is clipped: wrong merges, not a phone."""
@@ -752,52 +753,77 @@ def ray_noise_check(fits: list[_Fit], cfg: LocalizeConfig) -> RayNoiseCheck:
     )
 
 
-def camera_pitches(s: _Sightings, labels: np.ndarray, cfg: LocalizeConfig) -> dict[int, float | None]:
-    """Each tour's camera pitch (tan, up positive; None: fewer than ``min_pitch_signs`` signs to tell).
+@dataclass(frozen=True)
+class _PitchSigns:
+    """One tour's signs that measured the camera pitch: their times, pitches (tan, up positive), weights."""
+
+    time_s: np.ndarray
+    tan_pitch: np.ndarray
+    weight: np.ndarray
+
+    @property
+    def tour_tan(self) -> float:
+        return _weighted_median(self.tan_pitch, self.weight)
+
+    def tan_at(self, time_s: np.ndarray) -> np.ndarray:
+        """The pitch at each time: the weighted median of the PITCH_NEIGHBOURS signs nearest in time (a
+        phone knocked in its mount mid-ride is followed, one odd sign is outvoted)."""
+        k = min(PITCH_NEIGHBOURS, len(self.time_s))
+        nearest = np.argsort(np.abs(np.asarray(time_s)[:, None] - self.time_s[None, :]), axis=1)[:, :k]
+        return np.array([_weighted_median(self.tan_pitch[n], self.weight[n]) for n in nearest])
+
+
+def _weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
+    order = np.argsort(values)
+    cumulative = np.cumsum(weights[order])
+    return float(values[order][np.searchsorted(cumulative, cumulative[-1] / 2.0)])
+
+
+def camera_pitches(s: _Sightings, labels: np.ndarray, cfg: LocalizeConfig) -> dict[int, _PitchSigns | None]:
+    """Each tour's signs that measured its camera pitch (None: fewer than ``min_pitch_signs``).
 
     A sign at height h above the camera seen at depth d shows its centre at tan⁻¹(h / d) − pitch above
     the image centre: as the rider nears, its boxes climb along a line in 1 / d whose intercept is the
-    pitch. Each sign seen at depths at least MIN_DEPTH_RATIO apart gives one line; the tour's pitch is
-    their weighted median (a wrong group or a bump weighs one sign)."""
+    pitch. Each sign seen at depths at least MIN_DEPTH_RATIO apart gives one line, weighed by how well
+    its depths pin the intercept; the pitch at a time is the weighted median of the signs near it."""
     slope = s.above_camera_m / s.depth_m  # tan of the angle above the image centre
-    per_tour: dict[int, tuple[list[float], list[float]]] = {int(t): ([], []) for t in np.unique(s.tour)}
+    found: dict[int, list[tuple[float, float, float]]] = {int(t): [] for t in np.unique(s.tour)}
     for label in np.unique(labels):
         for tour in np.unique(s.tour[labels == label]):
             idx = np.flatnonzero((labels == label) & (s.tour == tour) & np.isfinite(slope))
             depth = s.depth_m[idx]
             if len(np.unique(s.file[idx])) < 2 or depth.max() < MIN_DEPTH_RATIO * depth.min():
                 continue
-            u = 1.0 / s.depth_m[idx]
-            spread = float(np.sum((u - u.mean()) ** 2))
+            u = 1.0 / depth
             _, intercept = np.polyfit(u, slope[idx], 1)
             if abs(intercept) < MAX_PITCH_TAN:
-                per_tour[int(tour)][0].append(-float(intercept))
-                per_tour[int(tour)][1].append(len(idx) * spread / float(np.sum(u**2)))
-    pitches: dict[int, float | None] = {}
-    for tour, (values, weights) in per_tour.items():
-        if len(values) < cfg.min_pitch_signs:
-            pitches[tour] = None
-            continue
-        order = np.argsort(values)
-        cumulative = np.cumsum(np.asarray(weights)[order])
-        pitches[tour] = float(np.asarray(values)[order][np.searchsorted(cumulative, cumulative[-1] / 2.0)])
-    return pitches
+                weight = len(idx) * float(np.sum((u - u.mean()) ** 2)) / float(np.sum(u**2))
+                found[int(tour)].append((float(np.median(s.time_s[idx])), -float(intercept), weight))
+    enough = {tour: signs for tour, signs in found.items() if len(signs) >= cfg.min_pitch_signs}
+    return {
+        tour: _PitchSigns(*(np.array(column) for column in zip(*enough[tour], strict=True)))
+        if tour in enough
+        else None
+        for tour in found
+    }
 
 
 def sign_heights(
-    s: _Sightings, idx: np.ndarray, pitches: dict[int, float | None], cfg: LocalizeConfig
+    s: _Sightings, idx: np.ndarray, pitches: dict[int, _PitchSigns | None], cfg: LocalizeConfig
 ) -> tuple[float, float]:
     """(height of the sign's centre above the camera, the slack an unmeasured pitch leaves), medians
     over its sightings; NaN where no sighting knows its height."""
     known = idx[np.isfinite(s.above_camera_m[idx])]
     if len(known) == 0:
         return float("nan"), 0.0
-    pitch = np.array([pitches.get(int(t)) for t in s.tour[known]], dtype=object)
-    measured = np.array([p is not None for p in pitch])
-    tan_pitch = np.where(measured, [p or 0.0 for p in pitch], 0.0).astype(float)
-    unknown_tan = np.tan(np.radians(cfg.unknown_pitch_deg))
+    tan_pitch = np.zeros(len(known))
+    slack = s.depth_m[known] * np.tan(np.radians(cfg.unknown_pitch_deg))
+    for tour in np.unique(s.tour[known]):
+        signs, here = pitches.get(int(tour)), s.tour[known] == tour
+        if signs is not None:
+            tan_pitch[here] = signs.tan_at(s.time_s[known[here]])
+            slack[here] = 0.0
     heights = s.above_camera_m[known] + s.depth_m[known] * tan_pitch
-    slack = np.where(measured, 0.0, s.depth_m[known] * unknown_tan)
     return float(np.median(heights)), float(np.median(slack))
 
 
@@ -1073,7 +1099,7 @@ def fuse(
     signs.attrs["other_size_class"] = n_other_size
     signs.attrs["implausible_height"] = n_implausible
     signs.attrs["camera_pitch_deg"] = [
-        None if pitches.get(t) is None else round(float(np.degrees(np.arctan(pitches[t] or 0.0))), 2)
+        None if (p := pitches.get(t)) is None else round(float(np.degrees(np.arctan(p.tour_tan))), 2)
         for t in range(int(s.tour.max()) + 1)
     ]
     obs["sign_id"] = sign_of_group[labels]

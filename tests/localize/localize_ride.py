@@ -36,6 +36,7 @@ def ride(
     prefix: str = "f",
     start: tuple[float, float] = (START_LAT, START_LON),
     pitch_deg: float = 0.0,
+    start_time_s: float = 1.7e9,
 ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
     """(frames, detections, truth) of a straight ride at 1 fps; ``gps_offset_m`` = (east, north) error;
     the camera tilted up by ``pitch_deg``."""
@@ -47,7 +48,7 @@ def ride(
     frames = pd.DataFrame(
         {
             "file": files,
-            "time_s": 1.7e9 + np.arange(n, dtype=float),
+            "time_s": start_time_s + np.arange(n, dtype=float),
             "lat": lat_obs,
             "lon": lon_obs,
             "speed_mps": speed_mps,

@@ -507,6 +507,28 @@ def test_the_camera_pitch_is_measured_and_a_sign_below_the_road_is_not_mapped(pi
     assert sorted(unchecked["traffic_sign"]) == ["DE:237"] * 4 + ["DE:240"]
 
 
+def test_a_phone_knocked_in_its_mount_mid_ride_keeps_its_far_single_views() -> None:
+    # level for five signs, then tilted 9 degrees up for four more and a sign seen once at 35 m: read
+    # with the ride's pitch (level, the majority) that sign would hang 4 m under the camera
+    posts = [TrueSign("DE:237", 40.0 + 45.0 * k, 4.0) for k in range(5)]
+    level, level_boxes, _ = ride(posts, length_m=260.0)
+    later = [TrueSign("DE:237", 40.0 + 45.0 * k, 4.0) for k in range(4)] + [TrueSign("DE:240", 230.0, 4.0)]
+    start = (float(level["lat"].iloc[-1]), float(level["lon"].iloc[-1]) + 0.001)
+    tilted, tilted_boxes, _ = ride(
+        later, length_m=260.0, pitch_deg=9.0, prefix="g", start=start, start_time_s=1.7e9 + 600.0
+    )
+    once = tilted_boxes.loc[tilted_boxes["class"] == "DE:240"]
+    depth = 230.0 - 5.0 * once["file"].str[1:5].astype(int)
+    tilted_boxes = pd.concat(
+        [tilted_boxes.loc[tilted_boxes["class"] != "DE:240"], once.loc[[(depth - 35).abs().idxmin()]]]
+    )
+    frames = pd.concat([level, tilted], ignore_index=True)
+    obs = project_detections(frames, pd.concat([level_boxes, tilted_boxes], ignore_index=True), CAT, CAMERA)
+    obs_out, fused = fuse(obs, CAT, CFG)
+    assert sorted(fused["traffic_sign"]) == ["DE:237"] * 9 + ["DE:240"]
+    assert fusion_counts(obs_out, fused)["signs_at_implausible_height"] == 0
+
+
 def test_an_unmeasured_pitch_keeps_a_low_sign_the_tilt_could_explain() -> None:
     # one true sign: no pitch to measure, and a camera tilted 10 degrees down would see a sign at the
     # camera's height where the false box is; a box lower still is dropped
