@@ -521,7 +521,7 @@ def _height_line(tours: list[dict[str, Any]]) -> list[str]:
     dropped = [t.get("signs_at_implausible_height") for t in tours]
     if any(d is None for d in dropped):
         return []
-    measured = [(t["camera_pitch_deg"]["measured"] or [None])[0] for t in tours]
+    measured = [next(iter((t["camera_pitch_deg"]["measured"] or {}).values()), None) for t in tours]
     known = [m for m in measured if m is not None]
     simulated = sorted({t["camera_pitch_deg"]["simulated"] for t in tours})
     spread = f"{min(known):+.2f}° to {max(known):+.2f}°" if known else "none"

@@ -60,12 +60,12 @@ log = logging.getLogger(__name__)
 CHI2_2_CAP = float(-2.0 * np.log(1e-3))  # χ²(2)'s 99.9th percentile: a wrong merge counts no more
 CHI2_2_CAPPED_MEAN = 2.0 * (1.0 - 1e-3)  # E[min(χ²(2), CHI2_2_CAP)]
 CHECK_ROUNDS = 3
-MIN_DEPTH_RATIO = 1.25  # a sign's nearest and farthest sightings this far apart in depth tell the pitch
-MAX_PITCH_TAN = float(np.tan(np.radians(25.0)))  # a steeper line is a wrong group, not a mount
-PITCH_NEIGHBOURS = 7  # signs nearest in time that set the pitch of a sighting
 """Regroupings with the measured accuracy: a phone that under-reports kept some passes of a sign apart."""
 MAX_ACCURACY_FACTOR = 3.0
 """A repeat-pass factor beyond this (or below its inverse) is clipped: wrong merges, not a phone."""
+MIN_DEPTH_RATIO = 1.25  # a sign's nearest and farthest sightings this far apart in depth tell the pitch
+MAX_PITCH_TAN = float(np.tan(np.radians(25.0)))  # a steeper line is a wrong group, not a mount
+PITCH_NEIGHBOURS = 7  # signs nearest in time that set the pitch of a sighting
 MAX_RAY_FACTOR = 3.0
 MIN_RAY_FACTOR = 0.5
 """Measured ray-noise factors are clipped to [MIN_RAY_FACTOR, MAX_RAY_FACTOR]: a sign's misfit cannot see
@@ -773,6 +773,10 @@ class _PitchSigns:
         return np.array([_weighted_median(self.tan_pitch[n], self.weight[n]) for n in nearest])
 
 
+def _pitch_deg(signs: _PitchSigns | None) -> float | None:
+    return None if signs is None else round(float(np.degrees(np.arctan(signs.tour_tan))), 2)
+
+
 def _weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
     order = np.argsort(values)
     cumulative = np.cumsum(weights[order])
@@ -934,9 +938,8 @@ def _sightings(observations: gpd.GeoDataFrame, transformer: Transformer, cfg: Lo
     )
     accuracy = observations["gps_accuracy_m"].fillna(cfg.default_gps_accuracy_m).to_numpy(dtype=float)
     class_code, classes = pd.factorize(observations["traffic_sign"])
-    rel_deg = observations["bearing_deg"].to_numpy(dtype=float) - observations["camera_heading_deg"].to_numpy(
-        dtype=float
-    )
+    bearing_deg = observations["bearing_deg"].to_numpy(dtype=float)
+    rel_deg = bearing_deg - observations["camera_heading_deg"].to_numpy(dtype=float)
     above = (
         observations["above_camera_m"].to_numpy(dtype=float)
         if "above_camera_m" in observations
@@ -1098,10 +1101,10 @@ def fuse(
     )
     signs.attrs["other_size_class"] = n_other_size
     signs.attrs["implausible_height"] = n_implausible
-    signs.attrs["camera_pitch_deg"] = [
-        None if (p := pitches.get(t)) is None else round(float(np.degrees(np.arctan(p.tour_tan))), 2)
-        for t in range(int(s.tour.max()) + 1)
-    ]
+    tour_names = pd.factorize(obs["tour"].astype(str))[1] if "tour" in obs else pd.Index([""])
+    signs.attrs["camera_pitch_deg"] = {
+        str(name): _pitch_deg(pitches.get(t)) for t, name in enumerate(tour_names)
+    }
     obs["sign_id"] = sign_of_group[labels]
     log.info(
         "fused %d observations into %d signs (not mapped: %d seen once below min_single_view_score %.2f, "
@@ -1136,7 +1139,8 @@ def fusion_counts(
         "signs_of_another_size_class": int(signs.attrs.get("other_size_class", 0)),
         # not mapped: its boxes put its centre below min_sign_height_m or above max_sign_height_m
         "signs_at_implausible_height": int(signs.attrs.get("implausible_height", 0)),
-        # each tour's camera pitch as its signs' boxes measured it (camera_pitches); null: too few signs
+        # each tour's camera pitch (degrees up) as its signs' boxes measured it (camera_pitches), by tour
+        # name; null: too few signs
         "camera_pitch_deg": signs.attrs.get("camera_pitch_deg"),
         "repeat_pass_pairs": int(check.get("pairs", 0)),
         "independent_pairs": float(check.get("independent_pairs", 0.0)),

@@ -286,7 +286,7 @@ def test_a_composite_box_around_its_part_is_the_same_sign() -> None:
         "observations_not_mapped": 0,
         "signs_of_another_size_class": 0,
         "signs_at_implausible_height": 0,
-        "camera_pitch_deg": [None],  # one sign: too few to measure the pitch
+        "camera_pitch_deg": {"": None},  # one sign: too few to measure the pitch
         "repeat_pass_pairs": 0,
         "independent_pairs": 0.0,
         "accuracy_factor": 1.0,
@@ -498,7 +498,7 @@ def test_the_camera_pitch_is_measured_and_a_sign_below_the_road_is_not_mapped(pi
     obs = project_detections(frames, pd.concat([detections, false_box], ignore_index=True), CAT, CAMERA)
     obs_out, fused = fuse(obs, CAT, CFG)
     counts = fusion_counts(obs_out, fused)
-    assert counts["camera_pitch_deg"] == [pytest.approx(pitch_deg, abs=0.3)]
+    assert counts["camera_pitch_deg"] == {"": pytest.approx(pitch_deg, abs=0.3)}  # no tour column
     assert sorted(fused["traffic_sign"]) == ["DE:237"] * 4
     assert counts["signs_at_implausible_height"] == 1
     assert obs_out.loc[obs_out["traffic_sign"] == "DE:240", "sign_id"].item() == -1
@@ -537,7 +537,7 @@ def test_an_unmeasured_pitch_keeps_a_low_sign_the_tilt_could_explain() -> None:
     lower = _low_false_box(frames, 9).assign(y1=690.0, y2=709.0)
     obs = project_detections(frames, pd.concat([detections, low, lower], ignore_index=True), CAT, CAMERA)
     obs_out, fused = fuse(obs, CAT, CFG)
-    assert fusion_counts(obs_out, fused)["camera_pitch_deg"] == [None]
+    assert fusion_counts(obs_out, fused)["camera_pitch_deg"] == {"": None}
     assert sorted(fused["traffic_sign"]) == ["DE:237", "DE:240"]
     assert fusion_counts(obs_out, fused)["signs_at_implausible_height"] == 1
 

@@ -160,7 +160,7 @@ def test_a_camera_tilted_up_sees_the_signs_lower_and_localize_measures_the_tilt(
         args = ["localize", str(root), "--detections", str(root / "truth_detections.csv"), "-o", str(out)]
         assert runner.invoke(cli, args).exit_code == 0
         report = json.loads((out / "reports" / "localize.json").read_text())
-        assert report["camera_pitch_deg"] == [pytest.approx(pitch, abs=0.2)]
+        assert report["camera_pitch_deg"] == {root.name: pytest.approx(pitch, abs=0.2)}
         assert report["signs_at_implausible_height"] == 0
     with pytest.raises(GeosignsError, match="camera_pitch_deg must be between -45 and 45"):
         SimulationConfig(camera_pitch_deg=50.0)
