@@ -66,6 +66,9 @@ MAX_ACCURACY_FACTOR = 3.0
 MIN_DEPTH_RATIO = 1.25  # a sign's nearest and farthest sightings this far apart in depth tell the pitch
 MAX_PITCH_TAN = float(np.tan(np.radians(25.0)))  # a steeper line is a wrong group, not a mount
 PITCH_NEIGHBOURS = 7  # signs nearest in time that set the pitch of a sighting
+NOT_MAPPED = ("seen_once_low_score", "implausible_height", "lone_plate")
+"""An observation's ``not_mapped``: why its sign is not mapped (min_single_view_score, min_sign_height_m /
+max_sign_height_m, map_lone_plates); null where it is."""
 MAX_RAY_FACTOR = 3.0
 MIN_RAY_FACTOR = 0.5
 """Measured ray-noise factors are clipped to [MIN_RAY_FACTOR, MAX_RAY_FACTOR]: a sign's misfit cannot see
@@ -973,6 +976,7 @@ def fuse(
     obs = observations.reset_index(drop=True).copy()
     if obs.empty:
         obs["sign_id"] = pd.Series(dtype=int)
+        obs["not_mapped"] = pd.Series(dtype=object)
         return obs, gpd.GeoDataFrame(columns=[*SIGN_COLUMNS, "geometry"], geometry="geometry", crs=CRS)
     transformer = local_transformer(float(obs["camera_lat"].mean()), float(obs["camera_lon"].mean()))
     reported = _sightings(obs, transformer, cfg)
@@ -1055,23 +1059,16 @@ def fuse(
     several_tours = "tour" in obs and obs["tour"].nunique() > 1
     rows: list[dict[str, object]] = []
     sign_of_group = np.full(len(groups), -1, dtype=int)
-    n_unconfirmed = n_implausible = n_lone_plates = n_other_size = 0
+    reason_of_group = np.full(len(groups), None, dtype=object)
+    n_other_size = 0
     for main in (g for g in groups if owner[g.label] == g.label):
         members = [g for g in groups if owner[g.label] == main.label]
         plates = sorted((g for g in members if g is not main), key=lambda g: g.top_y_px)
         member_labels = [g.label for g in members]
         n_frames = len(np.unique(s.file[np.isin(labels, member_labels)]))
-        if n_frames == 1 and main.score < cfg.min_single_view_score:
-            n_unconfirmed += 1  # one frame, a weak box: not mapped; its observations keep sign_id -1
-            continue
-        if (
-            main.height_m + main.height_slack_m < cfg.min_sign_height_m
-            or main.height_m - main.height_slack_m > cfg.max_sign_height_m
-        ):
-            n_implausible += 1  # below the road or in the sky: a false box its size put far away
-            continue
-        if main.is_plate and not cfg.map_lone_plates:
-            n_lone_plates += 1  # a plate says nothing without its sign (and is mostly a false box)
+        reason = _not_mapped(main, n_frames, cfg)
+        if reason is not None:  # its observations keep sign_id -1 and say why
+            reason_of_group[member_labels] = reason
             continue
         sign_of_group[member_labels] = len(rows)
         n_other_size += int(main.size_factor != 1.0)
@@ -1099,6 +1096,9 @@ def fuse(
     signs.attrs["size_class_mixture_shares"] = (
         None if shares is None else [round(float(x), 3) for x in shares[1]]
     )
+    mains = [g.label for g in groups if owner[g.label] == g.label]
+    skipped = pd.Series(reason_of_group[mains], dtype=object).value_counts()
+    n_unconfirmed, n_implausible, n_lone_plates = (int(skipped.get(r, 0)) for r in NOT_MAPPED)
     signs.attrs["other_size_class"] = n_other_size
     signs.attrs["implausible_height"] = n_implausible
     tour_names = pd.factorize(obs["tour"].astype(str))[1] if "tour" in obs else pd.Index([""])
@@ -1106,6 +1106,7 @@ def fuse(
         str(name): _pitch_deg(pitches.get(t)) for t, name in enumerate(tour_names)
     }
     obs["sign_id"] = sign_of_group[labels]
+    obs["not_mapped"] = reason_of_group[labels]
     log.info(
         "fused %d observations into %d signs (not mapped: %d seen once below min_single_view_score %.2f, "
         "%d at a height no sign hangs, %d plates without a main sign)",
@@ -1219,6 +1220,20 @@ def merge_class_flips(
     for k in keys:
         lookup[k] = root(k)
     return lookup[labels]
+
+
+def _not_mapped(main: _Group, n_frames: int, cfg: LocalizeConfig) -> str | None:
+    """Why a main sign (with its plates) is not mapped, one of NOT_MAPPED; None: it is."""
+    if n_frames == 1 and main.score < cfg.min_single_view_score:
+        return NOT_MAPPED[0]  # one frame, a weak box
+    if not (
+        cfg.min_sign_height_m <= main.height_m + main.height_slack_m
+        and main.height_m - main.height_slack_m <= cfg.max_sign_height_m
+    ) and np.isfinite(main.height_m):
+        return NOT_MAPPED[1]  # below the road or in the sky: a false box its size put far away
+    if main.is_plate and not cfg.map_lone_plates:
+        return NOT_MAPPED[2]  # a plate says nothing without its sign (and is mostly a false box)
+    return None
 
 
 def _attach_plates(groups: list[_Group], cfg: LocalizeConfig) -> list[int]:

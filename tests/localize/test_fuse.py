@@ -253,6 +253,7 @@ def test_a_weak_sign_seen_in_one_frame_only_is_not_mapped() -> None:
     obs_out, confirmed = fuse(obs, CAT, CFG)
     assert list(confirmed["traffic_sign"]) == ["DE:240"]
     assert (obs_out.loc[obs_out["traffic_sign"] == "DE:267", "sign_id"] == -1).all()
+    assert obs_out.loc[obs_out["traffic_sign"] == "DE:267", "not_mapped"].item() == "seen_once_low_score"
     assert fusion_counts(obs_out, confirmed)["observations_not_mapped"] == 1
     assert set(obs_out["sign_id"]) == {-1, *confirmed["sign_id"]}
 
@@ -262,6 +263,7 @@ def test_a_plate_without_its_main_sign_is_not_mapped_unless_asked() -> None:
     obs_out, signs = fuse(obs, CAT, CFG)
     assert list(signs["traffic_sign"]) == ["DE:240"]
     assert (obs_out.loc[obs_out["traffic_sign"] == "DE:1022-10", "sign_id"] == -1).all()
+    assert (obs_out.loc[obs_out["traffic_sign"] == "DE:1022-10", "not_mapped"] == "lone_plate").all()
     _, every = fuse(obs, CAT, LocalizeConfig(map_lone_plates=True))
     assert sorted(every["traffic_sign"]) == ["DE:1022-10", "DE:240"]
 
@@ -502,6 +504,8 @@ def test_the_camera_pitch_is_measured_and_a_sign_below_the_road_is_not_mapped(pi
     assert sorted(fused["traffic_sign"]) == ["DE:237"] * 4
     assert counts["signs_at_implausible_height"] == 1
     assert obs_out.loc[obs_out["traffic_sign"] == "DE:240", "sign_id"].item() == -1
+    assert obs_out.loc[obs_out["traffic_sign"] == "DE:240", "not_mapped"].item() == "implausible_height"
+    assert obs_out.loc[obs_out["sign_id"] >= 0, "not_mapped"].isna().all()
     # without the check the false box is a sign
     _, unchecked = fuse(obs, CAT, LocalizeConfig(min_sign_height_m=-np.inf))
     assert sorted(unchecked["traffic_sign"]) == ["DE:237"] * 4 + ["DE:240"]
