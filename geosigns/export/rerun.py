@@ -19,7 +19,7 @@ Class ids come from one AnnotationContext at the root, so boxes and signs share 
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -37,6 +37,7 @@ if TYPE_CHECKING:
     from geosigns.records import Camera, Tour
 
 TIMELINE = "time"
+BOX_MATCH_PX = 0.01  # a box and the observation made from it: the same corners, up to the files' rounding
 _PALETTE = [(230, 25, 75), (60, 180, 75), (0, 130, 200), (245, 130, 48), (145, 30, 180), (70, 240, 240)]
 
 
@@ -68,12 +69,19 @@ def log_frame(rec: rr.RecordingStream, time_s: float, jpeg: bytes) -> None:
 
 
 def log_detections(
-    rec: rr.RecordingStream, time_s: float, boxes: pd.DataFrame, ids: Mapping[str, int]
+    rec: rr.RecordingStream,
+    time_s: float,
+    boxes: pd.DataFrame,
+    ids: Mapping[str, int],
+    fates: Sequence[str] | None = None,
 ) -> None:
-    """The frame's boxes; an empty table clears the previous frame's boxes."""
+    """The frame's boxes, each labelled with its class, score and what became of it (``fates``, from
+    :func:`box_fates`); an empty table clears the previous frame's boxes."""
     rec.set_time(TIMELINE, timestamp=time_s)
     xyxy = boxes[["x1", "y1", "x2", "y2"]].to_numpy(dtype=float).reshape(-1, 4)
     labels = [f"{c} {s:.2f}" for c, s in zip(boxes["class"], boxes["score"], strict=True)]
+    if fates is not None:
+        labels = [f"{label} · {fate}" for label, fate in zip(labels, fates, strict=True)]
     rec.log(
         "camera/image/detections",
         rr.Boxes2D(
@@ -84,6 +92,30 @@ def log_detections(
             show_labels=True,
         ),
     )
+
+
+def box_fates(boxes: pd.DataFrame, observations: pd.DataFrame | None) -> list[str] | None:
+    """What became of each of one frame's boxes: ``sign N``, ``not mapped: <why>`` (the observation's
+    ``not_mapped``), or ``not localized`` (no observation: beyond ``max_distance_m``, or no pose);
+    None where the observations do not carry their boxes."""
+    corners = ["x1", "y1", "x2", "y2"]
+    fates = ["not localized"] * len(boxes)
+    if observations is None or not len(observations) or not len(boxes):
+        return fates
+    if not set(corners) <= set(observations.columns):
+        return None
+    seen = observations[corners].to_numpy(dtype=float)
+    for k, box in enumerate(boxes[corners].to_numpy(dtype=float)):
+        gap = np.abs(seen - box).max(axis=1)
+        nearest = int(np.argmin(gap))
+        if gap[nearest] > BOX_MATCH_PX:
+            continue
+        row = observations.iloc[nearest]
+        sign_id = int(row.get("sign_id", -1))
+        reason = row.get("not_mapped")
+        why = reason if isinstance(reason, str) else "unknown"
+        fates[k] = f"sign {sign_id}" if sign_id >= 0 else f"not mapped: {why}"
+    return fates
 
 
 def log_track(rec: rr.RecordingStream, lat_lon: np.ndarray) -> None:
@@ -276,7 +308,8 @@ def _log_tour(
                 log_camera(rec, tour.camera, *size)
             camera_logged = True
         log_frame(rec, float(time_s), jpeg)
-        log_detections(rec, float(time_s), boxes_by_file.get(file, no_boxes), ids)
+        boxes = boxes_by_file.get(file, no_boxes)
+        log_detections(rec, float(time_s), boxes, ids, box_fates(boxes, obs_by_file.get(file)))
         if file in obs_by_file:
             log_observations(rec, float(time_s), obs_by_file[file], ids)
 

@@ -1,10 +1,11 @@
 import re
 from pathlib import Path
 
+import pandas as pd
 import pytest
 from export_tables import Tables
 
-from geosigns.export.rerun import class_ids, write_recording
+from geosigns.export.rerun import box_fates, class_ids, write_recording
 
 
 def _entities(path: Path) -> dict[str, tuple[int, bool, str]]:
@@ -64,3 +65,26 @@ def test_every_kind_of_data_lands_on_its_entity(recording: Path, tables: Tables)
 
 def test_class_ids_are_stable_and_start_at_one() -> None:
     assert class_ids(["DE:240", "DE:237", "DE:240"]) == {"DE:237": 1, "DE:240": 2}
+
+
+def test_each_box_says_what_became_of_it() -> None:
+    corners = {
+        "x1": [10.0, 50.0, 90.0],
+        "y1": [5.0, 5.0, 5.0],
+        "x2": [20.0, 60.0, 99.0],
+        "y2": [15.0, 15.0, 14.0],
+    }
+    boxes = pd.DataFrame({"class": ["DE:240", "DE:240", "DE:267"], "score": [0.9, 0.8, 0.7], **corners})
+    # the first two became observations (their corners as a CSV round trip leaves them); the third is too far
+    observations = pd.DataFrame(
+        {
+            "x1": [10.000000001, 50.0],
+            "y1": [5.0, 5.0],
+            "x2": [20.0, 60.0],
+            "y2": [15.0, 15.0],
+            "sign_id": [2, -1],
+            "not_mapped": [None, "implausible_height"],
+        }
+    )
+    assert box_fates(boxes, observations) == ["sign 2", "not mapped: implausible_height", "not localized"]
+    assert box_fates(boxes, None) == ["not localized"] * 3
