@@ -792,7 +792,9 @@ def camera_pitches(s: _Sightings, labels: np.ndarray, cfg: LocalizeConfig) -> di
     A sign at height h above the camera seen at depth d shows its centre at tan⁻¹(h / d) − pitch above
     the image centre: as the rider nears, its boxes climb along a line in 1 / d whose intercept is the
     pitch. Each sign seen at depths at least MIN_DEPTH_RATIO apart gives one line, weighed by how well
-    its depths pin the intercept; the pitch at a time is the weighted median of the signs near it."""
+    its depths pin the intercept; the pitch at a time is the weighted median of the signs near it. A
+    sign of another size than the catalogue's scales every depth alike and so only the line's slope:
+    its intercept still reads the pitch (so does any static false box seen twice)."""
     slope = s.above_camera_m / s.depth_m  # tan of the angle above the image centre
     found: dict[int, list[tuple[float, float, float]]] = {int(t): [] for t in np.unique(s.tour)}
     for label in np.unique(labels):
