@@ -125,13 +125,13 @@ def within_one_se(boxes: Sequence[Boxes], truths: Sequence[Boxes], free: list[in
 
 
 def rule(
-    shrink_boxes: float, budget: bool
+    shrink_boxes: float, budget: bool, beta: float = 1.0
 ) -> Callable[[Sequence[Boxes], Sequence[Boxes], list[int]], Thresholds]:
-    """t_c on validation: best F1 per class shrunk toward the pooled cut, optionally capped by the
-    false-box budget on the validation images without a target sign."""
+    """t_c on validation: best F1 (F-beta) per class shrunk toward the pooled cut, optionally capped by
+    the false-box budget on the validation images without a target sign."""
 
     def tune(boxes: Sequence[Boxes], truths: Sequence[Boxes], free: list[int]) -> Thresholds:
-        t = tune_on_detections(boxes, truths, list(TARGETS), shrink_boxes=shrink_boxes)
+        t = tune_on_detections(boxes, truths, list(TARGETS), shrink_boxes=shrink_boxes, beta=beta)
         return cap_false_boxes(t, boxes, truths, FALSE_BOX_BUDGET, free) if budget else t
 
     return tune
@@ -146,6 +146,9 @@ RULES = {
     "shrunk, 30 boxes": rule(30.0, False),
     f"shrunk, {SHRINK_BOXES:g} boxes + false-box budget": rule(SHRINK_BOXES, True),
     "lowest cut within 1 SE of best F1 (tried)": within_one_se,
+    # a lower cut buys final-box mAP with false boxes: what "t_c too high" would cost (session 22)
+    f"best F1.5, shrunk, {SHRINK_BOXES:g} boxes (tried)": rule(SHRINK_BOXES, False, beta=1.5),
+    f"best F2, shrunk, {SHRINK_BOXES:g} boxes (tried)": rule(SHRINK_BOXES, False, beta=2.0),
 }
 
 

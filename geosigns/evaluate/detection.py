@@ -73,12 +73,16 @@ def average_precision(ranked: Ranked) -> float:
     return float(np.sum(steps * envelope))
 
 
-def best_f1_threshold(ranked: Ranked) -> tuple[float, float]:
-    """(t_c, F1): the score cut with the best F1 (paper §VI-C); +inf when nothing is ever right."""
+def best_f1_threshold(ranked: Ranked, beta: float = 1.0) -> tuple[float, float]:
+    """(t_c, F1): the score cut with the best F1 (paper §VI-C); +inf when nothing is ever right.
+    ``beta`` > 1 weighs recall beta times as much (the F-beta score; benchmarks/gtsdb10/thresholds.md)."""
     if len(ranked.scores) == 0 or not ranked.true_positive.any():
         return float("inf"), 0.0
     precision, recall = precision_recall(ranked)
-    f1 = np.where(precision + recall > 0, 2 * precision * recall / (precision + recall + 1e-12), 0.0)
+    b2 = beta * beta
+    f1 = np.where(
+        precision + recall > 0, (1 + b2) * precision * recall / (b2 * precision + recall + 1e-12), 0.0
+    )
     # Only the last of tied scores is a reachable cut.
     last_of_tie = np.append(ranked.scores[1:] != ranked.scores[:-1], True)
     f1 = np.where(last_of_tie, f1, -1.0)

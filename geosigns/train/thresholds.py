@@ -110,11 +110,16 @@ def f1_at(r: Ranked, t: float) -> float:
 
 
 def thresholds_from_ranked(
-    ranked: Mapping[str, Ranked], tuned_on: str, default: float, shrink_boxes: float = 0.0
+    ranked: Mapping[str, Ranked],
+    tuned_on: str,
+    default: float,
+    shrink_boxes: float = 0.0,
+    beta: float = 1.0,
 ) -> Thresholds:
     """Best-F1 t_c per class from each class's ranked detections, shrunk toward the pooled best-F1 cut
-    by ``shrink_boxes`` (0: none); the fallback (module docstring) for the rest."""
-    pooled, _ = best_f1_threshold(pooled_ranking(ranked)) if shrink_boxes > 0 else (np.inf, 0.0)
+    by ``shrink_boxes`` (0: none); the fallback (module docstring) for the rest. ``beta``: best F-beta
+    instead (tried, not a default: benchmarks/gtsdb10/thresholds.md)."""
+    pooled, _ = best_f1_threshold(pooled_ranking(ranked), beta) if shrink_boxes > 0 else (np.inf, 0.0)
     values: dict[str, float] = {}
     f1: dict[str, float] = {}
     source: dict[str, str] = {}
@@ -125,7 +130,7 @@ def thresholds_from_ranked(
         if r.n_truth == 0:
             missing[code] = "no truth"
             continue
-        t, best = best_f1_threshold(r)
+        t, best = best_f1_threshold(r, beta)
         if not np.isfinite(t):
             missing[code] = "never scored correctly"
             continue
@@ -158,11 +163,12 @@ def tune_on_detections(
     codes: Sequence[str],
     default: float = 0.5,
     shrink_boxes: float = SHRINK_BOXES,
+    beta: float = 1.0,
 ) -> Thresholds:
     """t_c per class by the best F1 of its boxes on validation images (VOC matching, IoU > 0.5), shrunk
     toward the pooled best-F1 cut (:func:`thresholds_from_ranked`)."""
     ranked = {code: rank_class(detections, truths, code) for code in codes}
-    return thresholds_from_ranked(ranked, "validation", default, shrink_boxes)
+    return thresholds_from_ranked(ranked, "validation", default, shrink_boxes, beta)
 
 
 def mean_average_precision(

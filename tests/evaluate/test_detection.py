@@ -41,6 +41,9 @@ def test_ap_and_best_f1_threshold_on_a_known_ranking() -> None:
     assert average_precision(ranked) == pytest.approx(0.5 * 1 + 0.5 * 2 / 3)
     threshold, f1 = best_f1_threshold(ranked)
     assert threshold == pytest.approx(0.7) and f1 == pytest.approx(0.8)
+    # F-beta: weighing precision (beta 0.5) keeps only the sure first box; weighing recall does not move it
+    assert best_f1_threshold(ranked, beta=0.5) == (pytest.approx(0.9), pytest.approx(1.25 * 0.5 / 0.75))
+    assert best_f1_threshold(ranked, beta=3.0)[0] == pytest.approx(0.7)
     assert np.isnan(average_precision(rank_class(det, [Boxes.empty()], "c")))
 
 
