@@ -780,6 +780,13 @@ def _sign_sizes(ctx: click.Context, param: click.Parameter, value: str) -> tuple
 @click.option("--frames", "n_frames", type=click.IntRange(min=1), default=60, show_default=True)
 @click.option("--hfov-deg", type=click.FloatRange(1, 170), default=60.0, show_default=True)
 @click.option(
+    "--pitch-deg",
+    type=click.FloatRange(-45, 45, min_open=True, max_open=True),
+    default=0.0,
+    show_default=True,
+    help="The camera tilted up (negative: down); localize measures it from the signs' boxes.",
+)
+@click.option(
     "--image-size", default="960x540", show_default=True, callback=_image_size, help="WIDTHxHEIGHT."
 )
 @click.option(
@@ -816,6 +823,7 @@ def simulate(
     noise_seed: int | None,
     n_frames: int,
     hfov_deg: float,
+    pitch_deg: float,
     image_size: tuple[int, int],
     gps_sigma_m: float,
     gps_tau_s: float,
@@ -848,6 +856,7 @@ def simulate(
         mapillary=mapillary,
         catalogue=catalogue_path,
         hfov_deg=hfov_deg,
+        camera_pitch_deg=pitch_deg,
         image_width_px=image_size[0],
         image_height_px=image_size[1],
         gps_sigma_m=gps_sigma_m,
