@@ -160,8 +160,8 @@ class _Group:
     is_plate: bool
     top_y_px: float  # mean top edge of the boxes: orders the plates on a post
     size_factor: float
-    height_m: float  # the sign centre's height above the camera, the tour's pitch out (NaN: unknown)
-    height_slack_m: float  # what an unmeasured pitch may add or take (unknown_pitch_deg)
+    above_camera_m: float  # the sign centre's height above the camera, the tour's pitch out (NaN: unknown)
+    above_camera_slack_m: float  # what an unmeasured pitch may add or take (unknown_pitch_deg)
 
 
 @dataclass(frozen=True)
@@ -179,6 +179,7 @@ class _Sightings:
     box_xyxy: np.ndarray  # (n, 4)
     class_code: np.ndarray  # integer codes into ``classes``
     classes: tuple[str, ...]
+    tour_names: tuple[str, ...]  # what ``tour`` codes ("" without a tour column)
     depth_m: np.ndarray  # along the camera axis
     above_camera_m: np.ndarray  # the box centre's height above a level camera (NaN: unknown)
     # multipliers on the configured perpendicular-miss and distance noise (ray_noise_check)
@@ -797,17 +798,19 @@ def camera_pitches(s: _Sightings, labels: np.ndarray, cfg: LocalizeConfig) -> di
     its intercept still reads the pitch (so does any static false box seen twice)."""
     slope = s.above_camera_m / s.depth_m  # tan of the angle above the image centre
     found: dict[int, list[tuple[float, float, float]]] = {int(t): [] for t in np.unique(s.tour)}
-    for label in np.unique(labels):
-        for tour in np.unique(s.tour[labels == label]):
-            idx = np.flatnonzero((labels == label) & (s.tour == tour) & np.isfinite(slope))
-            depth = s.depth_m[idx]
-            if len(np.unique(s.file[idx])) < 2 or depth.max() < MIN_DEPTH_RATIO * depth.min():
-                continue
-            u = 1.0 / depth
-            _, intercept = np.polyfit(u, slope[idx], 1)
-            if abs(intercept) < MAX_PITCH_TAN:
-                weight = len(idx) * float(np.sum((u - u.mean()) ** 2)) / float(np.sum(u**2))
-                found[int(tour)].append((float(np.median(s.time_s[idx])), -float(intercept), weight))
+    known = np.flatnonzero(np.isfinite(slope))
+    groups = pd.DataFrame({"label": labels[known], "tour": s.tour[known]}).groupby(["label", "tour"]).indices
+    for key, rows in groups.items():
+        tour = int(key[1])  # type: ignore[index]  # (label, tour)
+        idx = known[rows]
+        depth = s.depth_m[idx]
+        if len(np.unique(s.file[idx])) < 2 or depth.max() < MIN_DEPTH_RATIO * depth.min():
+            continue
+        u = 1.0 / depth
+        _, intercept = np.polyfit(u, slope[idx], 1)
+        if abs(intercept) < MAX_PITCH_TAN:
+            weight = len(idx) * float(np.sum((u - u.mean()) ** 2)) / float(np.sum(u**2))
+            found[tour].append((float(np.median(s.time_s[idx])), -float(intercept), weight))
     enough = {tour: signs for tour, signs in found.items() if len(signs) >= cfg.min_pitch_signs}
     return {
         tour: _PitchSigns(*(np.array(column) for column in zip(*enough[tour], strict=True)))
@@ -943,6 +946,7 @@ def _sightings(observations: gpd.GeoDataFrame, transformer: Transformer, cfg: Lo
     )
     accuracy = observations["gps_accuracy_m"].fillna(cfg.default_gps_accuracy_m).to_numpy(dtype=float)
     class_code, classes = pd.factorize(observations["traffic_sign"])
+    tour_code, tour_names = pd.factorize(tours)
     bearing_deg = observations["bearing_deg"].to_numpy(dtype=float)
     rel_deg = bearing_deg - observations["camera_heading_deg"].to_numpy(dtype=float)
     above = (
@@ -957,11 +961,12 @@ def _sightings(observations: gpd.GeoDataFrame, transformer: Transformer, cfg: Lo
         heading_deg=observations["camera_heading_deg"].to_numpy(dtype=float),
         gps_sigma_m=accuracy / RADIUS_68_PER_SIGMA,
         time_s=observations["time_s"].to_numpy(dtype=float),
-        tour=pd.factorize(tours)[0],
+        tour=tour_code,
         file=pd.factorize(tours + "/" + observations["file"].astype(str))[0],
         box_xyxy=observations[["x1", "y1", "x2", "y2"]].to_numpy(dtype=float),
         class_code=class_code,
         classes=tuple(classes),
+        tour_names=tuple(str(name) for name in tour_names),
         depth_m=observations["distance_m"].to_numpy(dtype=float) * np.cos(np.radians(rel_deg)),
         above_camera_m=above,
     )
@@ -1036,7 +1041,7 @@ def fuse(
     for label in range(len(fits)):
         idx = np.flatnonzero(labels == label)
         fit = fits[label]
-        height_m, height_slack_m = sign_heights(s, idx, pitches, cfg)
+        above_camera_m, above_camera_slack_m = sign_heights(s, idx, pitches, cfg)
         inside = (labels[nested_pairs[:, 0]] == label) & (labels[nested_pairs[:, 1]] == label)
         nested = np.isin(idx, nested_pairs[inside])
         code = _main_class([s.classes[c] for c in s.class_code[idx]], scores[idx], catalogue, nested)
@@ -1052,8 +1057,8 @@ def fuse(
                 is_plate=code in catalogue and catalogue[code].kind == "plate",
                 top_y_px=float(s.box_xyxy[idx, 1].mean()),
                 size_factor=fit.size_factor,
-                height_m=height_m,
-                height_slack_m=height_slack_m,
+                above_camera_m=above_camera_m,
+                above_camera_slack_m=above_camera_slack_m,
             )
         )
     owner = _attach_plates(groups, cfg)
@@ -1103,9 +1108,8 @@ def fuse(
     n_unconfirmed, n_implausible, n_lone_plates = (int(skipped.get(r, 0)) for r in NOT_MAPPED)
     signs.attrs["other_size_class"] = n_other_size
     signs.attrs["implausible_height"] = n_implausible
-    tour_names = pd.factorize(obs["tour"].astype(str))[1] if "tour" in obs else pd.Index([""])
     signs.attrs["camera_pitch_deg"] = {
-        str(name): _pitch_deg(pitches.get(t)) for t, name in enumerate(tour_names)
+        name: _pitch_deg(pitches.get(t)) for t, name in enumerate(s.tour_names)
     }
     obs["sign_id"] = sign_of_group[labels]
     obs["not_mapped"] = reason_of_group[labels]
@@ -1124,7 +1128,7 @@ def fuse(
 
 def fusion_counts(
     observations: gpd.GeoDataFrame, signs: gpd.GeoDataFrame
-) -> dict[str, int | float | list[float] | None]:
+) -> dict[str, int | float | list[float] | dict[str, float | None] | None]:
     """What fusion did, for the stage report: signs seen in one frame, signs whose sightings carried
     several classes (class flips and composite/part boxes merged into one sign), observations left
     unmapped (a weak sign seen once, a plate without its main sign), signs placed at another size
@@ -1228,10 +1232,11 @@ def _not_mapped(main: _Group, n_frames: int, cfg: LocalizeConfig) -> str | None:
     """Why a main sign (with its plates) is not mapped, one of NOT_MAPPED; None: it is."""
     if n_frames == 1 and main.score < cfg.min_single_view_score:
         return NOT_MAPPED[0]  # one frame, a weak box
-    if not (
-        cfg.min_sign_height_m <= main.height_m + main.height_slack_m
-        and main.height_m - main.height_slack_m <= cfg.max_sign_height_m
-    ) and np.isfinite(main.height_m):
+    low, high = (
+        main.above_camera_m - main.above_camera_slack_m,
+        main.above_camera_m + main.above_camera_slack_m,
+    )
+    if high < cfg.min_sign_height_m or low > cfg.max_sign_height_m:  # NaN (unknown height): neither
         return NOT_MAPPED[1]  # below the road or in the sky: a false box its size put far away
     if main.is_plate and not cfg.map_lone_plates:
         return NOT_MAPPED[2]  # a plate says nothing without its sign (and is mostly a false box)
