@@ -5,11 +5,14 @@ above each class's t_c, so the mAP of its final boxes is the ranked curve cut at
 on ~7 validation boxes per class the cut is noisy and often high (an outside run: 0.851 ranked, 0.754
 final). This script runs the committed default model (``model/``) once over the validation and test
 images of ``results.json``'s split, caches the boxes, and compares t_c rules chosen on validation only:
-final-box mAP, precision and recall at t_c, and false boxes per test image without a target sign.
+final-box mAP, precision and recall at t_c, and false boxes per test image without a target sign; then
+the same rules on five other splits of those images (``fold_scores``), since one split's 100 validation
+images move the final mAP by ±0.03. ``--write-model`` stores the default rule's t_c (best F2 since
+session 23) in the model.
 
 Reads ``../shared`` beside the repository (GTSDB) and exits with a ``skip:`` line when it is missing.
 
-    python benchmarks/gtsdb10/thresholds.py [--cache /tmp/gtsdb10-thresholds]
+    python benchmarks/gtsdb10/thresholds.py [--cache /tmp/gtsdb10-thresholds] [--write-model]
 """
 
 from __future__ import annotations
@@ -137,19 +140,51 @@ def rule(
     return tune
 
 
-DEFAULT = f"shrunk, {SHRINK_BOXES:g} boxes (the default)"
+DEFAULT_BETA = 2.0
+"""The shipped model's F-beta (session 23): recall weighs twice. The boxes feed fusion, which maps a
+sign seen once only at a high score, so a missed sign costs more than a false box; best F1 left the
+final boxes' mAP at 0.70 over five splits (an outside run: 0.754 against 0.851 ranked)."""
+DEFAULT = f"best F2, shrunk, {SHRINK_BOXES:g} boxes (the default since session 23)"
 RULES = {
     "best F1 per class (the paper; the rule before session 12)": rule(0.0, False),
     "pooled: one best-F1 cut for all classes": rule(1e12, False),
     "shrunk, 10 boxes": rule(10.0, False),
-    DEFAULT: rule(SHRINK_BOXES, False),
+    f"shrunk, {SHRINK_BOXES:g} boxes (the default of sessions 12-22)": rule(SHRINK_BOXES, False),
     "shrunk, 30 boxes": rule(30.0, False),
     f"shrunk, {SHRINK_BOXES:g} boxes + false-box budget": rule(SHRINK_BOXES, True),
     "lowest cut within 1 SE of best F1 (tried)": within_one_se,
-    # a lower cut buys final-box mAP with false boxes: what "t_c too high" would cost (session 22)
-    f"best F1.5, shrunk, {SHRINK_BOXES:g} boxes (tried)": rule(SHRINK_BOXES, False, beta=1.5),
-    f"best F2, shrunk, {SHRINK_BOXES:g} boxes (tried)": rule(SHRINK_BOXES, False, beta=2.0),
+    f"best F1.5, shrunk, {SHRINK_BOXES:g} boxes": rule(SHRINK_BOXES, False, beta=1.5),
+    DEFAULT: rule(SHRINK_BOXES, False, beta=DEFAULT_BETA),
+    f"best F2, shrunk, {SHRINK_BOXES:g} boxes + false-box budget": rule(SHRINK_BOXES, True, beta=2.0),
+    "best F2 per class, no shrinking": rule(0.0, False, beta=2.0),
+    f"best F3, shrunk, {SHRINK_BOXES:g} boxes": rule(SHRINK_BOXES, False, beta=3.0),
 }
+N_FOLDS = 5
+
+
+def fold_scores(
+    boxes: Sequence[Boxes], truths: Sequence[Boxes], seed: int = 0
+) -> dict[str, dict[str, list[float]]]:
+    """Each rule tuned on one fifth of the images (validation-sized) and scored on the other four fifths,
+    for every fifth: how much of a rule's figure is its one split's luck."""
+    order = np.random.default_rng(seed).permutation(len(boxes))
+    out: dict[str, dict[str, list[float]]] = {
+        name: {"map_final": [], "precision": [], "recall": [], "false_boxes": []} for name in RULES
+    }
+    for fold in np.array_split(order, N_FOLDS):
+        rest = np.setdiff1d(order, fold)
+        tune_b, tune_t = [boxes[i] for i in fold], [truths[i] for i in fold]
+        score_b, score_t = [boxes[i] for i in rest], [truths[i] for i in rest]
+        tune_free = [j for j, t in enumerate(tune_t) if len(t) == 0]
+        score_free = [j for j, t in enumerate(score_t) if len(t) == 0]
+        for name, tune in RULES.items():
+            s = final_scores(score_b, score_t, tune(tune_b, tune_t, tune_free), score_free)
+            row = out[name]
+            row["map_final"].append(s["map_final"])
+            row["precision"].append(s["precision"])
+            row["recall"].append(s["recall"])
+            row["false_boxes"].append(s["false_boxes_per_target_free_image"])
+    return out
 
 
 def final_scores(
@@ -207,6 +242,25 @@ def report(results: dict[str, Any]) -> str:
             cells.append("–" if c is None else f"{fmt(c['recall'], 2)} / {fmt(c['ap_final'], 2)}")
         n = results["n_test_boxes_per_class"].get(code, 0)
         lines.append(f"| {code} | {n} | " + " | ".join(cells) + " |")
+    folds = results.get("folds")
+    if folds:
+        lines += [
+            "",
+            f"**{N_FOLDS} other splits**: the {results['n_val'] + results['n_test']} validation and test "
+            f"images shuffled (seed 0) into {N_FOLDS} fifths; each rule tuned on one fifth (as many images "
+            "as the validation split) and scored on the other four, for every fifth. Mean ± standard "
+            "deviation over the five (final mAP per fifth in brackets):",
+            "",
+            "| rule | final mAP | precision at t_c | recall at t_c | false boxes per target-free image |",
+            "|---|---|---|---|---|",
+        ]
+        for name, f in folds.items():
+            per = " ".join(f"{v:.3f}" for v in f["map_final"])
+            lines.append(
+                f"| {name} | {np.mean(f['map_final']):.3f} ± {np.std(f['map_final']):.3f} ({per}) | "
+                f"{np.mean(f['precision']):.3f} | {np.mean(f['recall']):.3f} | "
+                f"{np.mean(f['false_boxes']):.2f} |"
+            )
     lines += ["", f"Command: `{results['command']}`; git revision {results['git_revision']}.", ""]
     return "\n".join(lines)
 
@@ -254,14 +308,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         results["rules"][name] = final_scores(test_boxes, test_truth, t, test_free)
         if name == DEFAULT:
             chosen = t
+    results["folds"] = fold_scores(val_boxes + test_boxes, val_truth + test_truth)
     args.out.with_suffix(".json").write_text(json.dumps(results, indent=1) + "\n")
     args.out.with_suffix(".md").write_text(report(results))
     print(report(results))
     if args.write_model and chosen is not None:
         model = load_model(args.model)
         retuned = {
-            "rule": f"best F1 per class on the validation images, shrunk toward the pooled cut "
-            f"({SHRINK_BOXES:g} boxes weigh half)",
+            "rule": f"best F{DEFAULT_BETA:g} per class on the validation images (recall weighs "
+            f"{DEFAULT_BETA:g}x), shrunk toward the pooled best-F{DEFAULT_BETA:g} cut ({SHRINK_BOXES:g} "
+            "boxes weigh half)",
+            "beta": DEFAULT_BETA,
             "command": results["command"],
             "git_revision": results["git_revision"],
             "per_class": chosen.record(),
