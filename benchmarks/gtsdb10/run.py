@@ -55,6 +55,11 @@ N_VAL = 100
 OTHER_PER_CLASS = 30
 AUGMENT_COPIES = 10
 PAPER_TREES = 50  # the paper variant keeps session 1's forest size whatever the recipe says
+T_C_BETA = 2.0
+"""t_c by best F-beta on validation (recall weighs twice; the paper variant keeps best F1): the boxes feed
+fusion, which maps a sign seen once only at a high score, so a missed sign costs more than a false box.
+Best F1 left the final boxes' mAP at 0.70 over five splits (thresholds.md; an outside run: 0.754 against
+0.851 ranked). Session 23; before: best F1."""
 ALL_SCALES = [1.0 / 1.3**k for k in range(8)]  # the paper's pyramid: boxes down to 18 px (0.5 % are smaller)
 
 log = logging.getLogger("gtsdb10")
@@ -589,18 +594,22 @@ def train_variants(setup: Setup, recipe: Recipe, wanted: list[Variant], cache: P
 def tune_thresholds(
     models: dict[str, Any], wanted: list[Variant], val_boxes: dict[str, list], val_truth: list
 ) -> dict[str, Any]:
-    """Per-class t_c on validation images, by the library's rule (best F1 per class shrunk toward the
-    pooled cut, SHRINK_BOXES; the paper variant: the paper's best F1 per class); returns {variant:
-    {val_mAP, val_AP, thresholds}} and stores the thresholds in ``models``."""
+    """Per-class t_c on validation images, by the library's rule (best F-beta per class, T_C_BETA, shrunk
+    toward the pooled cut, SHRINK_BOXES; the paper variant: the paper's best F1 per class); returns
+    {variant: {val_mAP, val_AP, thresholds}} and stores the thresholds in ``models``."""
     from geosigns.train.thresholds import SHRINK_BOXES, tune_on_detections
 
     out: dict[str, Any] = {}
     for v in wanted:
         # the library's rule: a class never found on the validation images (or absent there) would get
         # t_c = inf and never be reported; it falls back to the median of the tuned thresholds
-        shrink = 0.0 if v.name == "paper" else SHRINK_BOXES
+        paper = v.name == "paper"
         tuned = tune_on_detections(
-            val_boxes[v.name], val_truth, [str(c) for c in TARGETS], shrink_boxes=shrink
+            val_boxes[v.name],
+            val_truth,
+            [str(c) for c in TARGETS],
+            shrink_boxes=0.0 if paper else SHRINK_BOXES,
+            beta=1.0 if paper else T_C_BETA,
         )
         models[v.name] = replace(models[v.name], thresholds=dict(tuned.values))
         out[v.name] = {

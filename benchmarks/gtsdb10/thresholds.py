@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from run import T_C_BETA  # this folder's run.py: the rule it builds the model with
 
 from geosigns.detect.boxes import Boxes
 from geosigns.detect.model import load_model, save_model
@@ -140,10 +141,6 @@ def rule(
     return tune
 
 
-DEFAULT_BETA = 2.0
-"""The shipped model's F-beta (session 23): recall weighs twice. The boxes feed fusion, which maps a
-sign seen once only at a high score, so a missed sign costs more than a false box; best F1 left the
-final boxes' mAP at 0.70 over five splits (an outside run: 0.754 against 0.851 ranked)."""
 DEFAULT = f"best F2, shrunk, {SHRINK_BOXES:g} boxes (the default since session 23)"
 RULES = {
     "best F1 per class (the paper; the rule before session 12)": rule(0.0, False),
@@ -154,7 +151,7 @@ RULES = {
     f"shrunk, {SHRINK_BOXES:g} boxes + false-box budget": rule(SHRINK_BOXES, True),
     "lowest cut within 1 SE of best F1 (tried)": within_one_se,
     f"best F1.5, shrunk, {SHRINK_BOXES:g} boxes": rule(SHRINK_BOXES, False, beta=1.5),
-    DEFAULT: rule(SHRINK_BOXES, False, beta=DEFAULT_BETA),
+    DEFAULT: rule(SHRINK_BOXES, False, beta=T_C_BETA),
     f"best F2, shrunk, {SHRINK_BOXES:g} boxes + false-box budget": rule(SHRINK_BOXES, True, beta=2.0),
     "best F2 per class, no shrinking": rule(0.0, False, beta=2.0),
     f"best F3, shrunk, {SHRINK_BOXES:g} boxes": rule(SHRINK_BOXES, False, beta=3.0),
@@ -315,10 +312,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.write_model and chosen is not None:
         model = load_model(args.model)
         retuned = {
-            "rule": f"best F{DEFAULT_BETA:g} per class on the validation images (recall weighs "
-            f"{DEFAULT_BETA:g}x), shrunk toward the pooled best-F{DEFAULT_BETA:g} cut ({SHRINK_BOXES:g} "
+            "rule": f"best F{T_C_BETA:g} per class on the validation images (recall weighs "
+            f"{T_C_BETA:g}x), shrunk toward the pooled best-F{T_C_BETA:g} cut ({SHRINK_BOXES:g} "
             "boxes weigh half)",
-            "beta": DEFAULT_BETA,
+            "beta": T_C_BETA,
             "command": results["command"],
             "git_revision": results["git_revision"],
             "per_class": chosen.record(),
