@@ -49,6 +49,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 from scipy.stats import chi2, ncx2
 from shapely.geometry import Point
+from threadpoolctl import threadpool_limits
 
 from geosigns.catalogue import Catalogue, join_codes
 from geosigns.config import LocalizeConfig
@@ -283,8 +284,10 @@ def _cluster(
     radius_m: float,
     distance: Callable[[np.ndarray, np.ndarray], np.ndarray],
     gate: float,
+    method: str = "complete",
 ) -> np.ndarray:
-    """Complete-linkage clusters (every pair within ``gate``) of items whose ``distance`` is gated.
+    """Complete-linkage clusters (every pair within ``gate``; ``method`` "average": the mean pair, a
+    pair at ``_NO_LINK`` still keeps two clusters apart) of items whose ``distance`` is gated.
 
     Only pairs closer than ``radius_m`` can link; clustering runs per connected group of gated pairs,
     which keeps it near-linear in the number of items.
@@ -304,7 +307,7 @@ def _cluster(
             continue
         ii, jj = np.triu_indices(len(members), k=1)
         condensed = distance(members[ii], members[jj])  # triu order = condensed order
-        sub = fcluster(linkage(condensed, method="complete"), t=gate, criterion="distance")
+        sub = fcluster(linkage(condensed, method=method), t=gate, criterion="distance")
         labels[members] = next_label + sub - 1
         next_label += int(sub.max())
     return labels
@@ -334,7 +337,10 @@ def merge_tours(
 
     Two signs of different tours link when their fitted positions agree within ``cluster_gate``
     (Mahalanobis, with both covariances — which hold each pass's GPS error), their classes are
-    compatible and they face the same way.
+    compatible and they face the same way. Clusters join by their mean pair (average linkage; two
+    signs of one tour never share a cluster): complete linkage asked every pair of a sign's tours to
+    agree, and among the 496 pairs of 32 rides some pair always lies beyond the gate — it split 6 of 63
+    signs of one route in two (benchmarks/localization/season.md).
     """
     keys = np.array(sorted(fits))
     if len(np.unique(s.tour)) < 2 or len(keys) < 2:
@@ -357,7 +363,7 @@ def merge_tours(
         return np.where(forbidden, _NO_LINK, np.sqrt(d2))
 
     max_sigma = float(np.sqrt(2.0 * np.linalg.eigvalsh(cov).max()))
-    group = _cluster(centre, cfg.cluster_gate * max_sigma, distance, cfg.cluster_gate)
+    group = _cluster(centre, cfg.cluster_gate * max_sigma, distance, cfg.cluster_gate, "average")
     lookup = np.zeros(int(labels.max()) + 1, dtype=int)
     lookup[keys] = group
     return lookup[labels]
@@ -979,7 +985,16 @@ def fuse(
 
     ``observations`` is what :func:`geosigns.localize.project.project_detections` returns; a
     ``tour`` column tells tours apart, so observations of several tours concatenated fuse together.
+    BLAS runs on one thread here: the fits are thousands of small dense problems, where a second
+    thread only waits (a sign passed 32 times fitted 3.5x slower on two; benchmarks/localization/season.md).
     """
+    with threadpool_limits(1, user_api="blas"):
+        return _fuse(observations, catalogue, cfg)
+
+
+def _fuse(
+    observations: gpd.GeoDataFrame, catalogue: Catalogue, cfg: LocalizeConfig
+) -> tuple[gpd.GeoDataFrame, gpd.GeoDataFrame]:
     obs = observations.reset_index(drop=True).copy()
     if obs.empty:
         obs["sign_id"] = pd.Series(dtype=int)
