@@ -10,26 +10,23 @@ no true sign, median error and the share inside ``accuracy_m`` (nearest fused si
 15 m), and fusion's wall time per ride as a ratio to one ride's in the same run (times are this
 machine's; the ratio is what carries).
 
-``--compare`` also fuses each N with session 22's rules, in the same process: complete linkage between
-tours (every pair of a sign's tours within the gate) and BLAS on as many threads as it has.
+The script runs on older checkouts too (it uses the library's public API only): copied into a checkout
+of session 22 (git d823b4b) it gave ``season-session22.md``.
 
     python benchmarks/localization/season.py [--seeds 3] [--frames 600] [--rides 1,2,4,8,16,32]
-        [--compare] [--out benchmarks/localization]
+        [--out benchmarks/localization] [--name season]
 
-Writes season.md and season.json. About 15 minutes on 2 cores with ``--compare`` at the defaults.
+Writes season.md and season.json (``--name``). About 8 minutes on 2 cores at the defaults.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib
 import json
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -37,13 +34,12 @@ import geopandas as gpd
 import numpy as np
 import pandas as pd
 from accuracy import CONDITIONS, renoise, routes  # accuracy.py beside this script
-from threadpoolctl import threadpool_limits
 
 from geosigns.catalogue import load_catalogue
 from geosigns.config import LocalizeConfig
 from geosigns.errors import GeosignsError
 from geosigns.ingest import load_tour
-from geosigns.localize import project_tour
+from geosigns.localize import fuse, project_tour
 from geosigns.localize.project import geodesic_distance_m
 from geosigns.provenance import git_revision
 from geosigns.records import CRS
@@ -51,34 +47,6 @@ from geosigns.simulate import simulate_tour
 
 HERE = Path(__file__).resolve().parent
 MATCH_M = 15.0
-fuse_module = importlib.import_module("geosigns.localize.fuse")
-
-
-@contextmanager
-def session22_rules() -> Iterator[None]:
-    """Complete linkage between tours and BLAS unlimited: fusion as it was before session 23."""
-    cluster = fuse_module._cluster
-
-    def complete(*args: Any) -> np.ndarray:
-        return cluster(*args[:4], "complete")
-
-    fuse_module._cluster = complete
-    try:
-        with threadpool_limits(None):
-            yield
-    finally:
-        fuse_module._cluster = cluster
-
-
-def fuse_as(rule: str) -> Callable[[gpd.GeoDataFrame, Any, LocalizeConfig], tuple[Any, Any]]:
-    if rule == "shipped":
-        return fuse_module.fuse
-
-    def old(obs: gpd.GeoDataFrame, catalogue: Any, cfg: LocalizeConfig) -> tuple[Any, Any]:
-        with session22_rules():
-            return fuse_module._fuse(obs, catalogue, cfg)
-
-    return old
 
 
 def score(signs: gpd.GeoDataFrame, truth: gpd.GeoDataFrame) -> dict[str, Any]:
@@ -108,7 +76,7 @@ def score(signs: gpd.GeoDataFrame, truth: gpd.GeoDataFrame) -> dict[str, Any]:
     }
 
 
-def run_route(k: int, route: Path, counts: list[int], rules: list[str], tmp: Path) -> list[dict[str, Any]]:
+def run_route(k: int, route: Path, counts: list[int], tmp: Path) -> list[dict[str, Any]]:
     catalogue, cfg = load_catalogue(), LocalizeConfig()
     detections = pd.read_csv(route / "truth_detections.csv", dtype={"file": str, "class": str})
     truth = gpd.read_file(route / "ground_truth.geojson")
@@ -125,68 +93,59 @@ def run_route(k: int, route: Path, counts: list[int], rules: list[str], tmp: Pat
     rows = []
     for n in counts:
         obs = gpd.GeoDataFrame(pd.concat(observations[:n], ignore_index=True), crs=CRS)
-        for rule in rules:
-            started = time.perf_counter()
-            _, signs = fuse_as(rule)(obs, catalogue, cfg)
-            wall_s = time.perf_counter() - started
-            rows.append({"route": k, "rides": n, "rule": rule, "fuse_s": wall_s, **score(signs, truth)})
-            print(f"route {k}, {n} rides, {rule}: {len(signs)} signs, {wall_s:.1f} s", file=sys.stderr)
+        started = time.perf_counter()
+        _, signs = fuse(obs, catalogue, cfg)
+        wall_s = time.perf_counter() - started
+        rows.append({"route": k, "rides": n, "fuse_s": wall_s, **score(signs, truth)})
+        print(f"route {k}, {n} rides: {len(signs)} signs, {wall_s:.1f} s", file=sys.stderr)
     return rows
 
 
-def summary(rows: list[dict[str, Any]], counts: list[int], rules: list[str]) -> list[dict[str, Any]]:
+def summary(rows: list[dict[str, Any]], counts: list[int]) -> list[dict[str, Any]]:
     table = pd.DataFrame(rows)
-    one = table.loc[table["rides"] == 1].groupby("rule")["fuse_s"].sum()
+    one_s = float(table.loc[table["rides"] == 1, "fuse_s"].sum())
     out = []
-    for rule in rules:
-        for n in counts:
-            part = table.loc[(table["rule"] == rule) & (table["rides"] == n)]
-            errors = np.concatenate([np.asarray(e, dtype=float) for e in part["errors_m"]])
-            held = np.concatenate([np.asarray(h, dtype=bool) for h in part["held"]])
-            true_signs = int(part["true_signs"].sum())
-            out.append(
-                {
-                    "rule": rule,
-                    "rides": n,
-                    "true_signs": true_signs,
-                    "found": int(part["found"].sum()),
-                    "extra": int(part["extra"].sum()),
-                    "extra_rate": round(float(part["extra"].sum()) / max(true_signs, 1), 4),
-                    "unmatched": int(part["unmatched"].sum()),
-                    "median_error_m": round(float(np.median(errors)), 3) if len(errors) else None,
-                    "held": round(float(held.mean()), 3) if len(held) else None,
-                    "fuse_s": round(float(part["fuse_s"].sum()), 2),
-                    "time_per_ride_vs_one": round(float(part["fuse_s"].sum()) / n / float(one[rule]), 2),
-                }
-            )
+    for n in counts:
+        part = table.loc[table["rides"] == n]
+        errors = np.concatenate([np.asarray(e, dtype=float) for e in part["errors_m"]])
+        held = np.concatenate([np.asarray(h, dtype=bool) for h in part["held"]])
+        true_signs = int(part["true_signs"].sum())
+        out.append(
+            {
+                "rides": n,
+                "true_signs": true_signs,
+                "found": int(part["found"].sum()),
+                "extra": int(part["extra"].sum()),
+                "extra_rate": round(float(part["extra"].sum()) / max(true_signs, 1), 4),
+                "unmatched": int(part["unmatched"].sum()),
+                "median_error_m": round(float(np.median(errors)), 3) if len(errors) else None,
+                "held": round(float(held.mean()), 3) if len(held) else None,
+                "fuse_s": round(float(part["fuse_s"].sum()), 2),
+                "time_per_ride_vs_one": round(float(part["fuse_s"].sum()) / n / one_s, 2),
+            }
+        )
     return out
 
 
 def markdown(r: dict[str, Any]) -> str:
-    names = {
-        "shipped": "shipped (average linkage between tours, BLAS on 1 thread)",
-        "session22": "session 22 (complete linkage, BLAS unlimited)",
-    }
     lines = [
         "# A season of rides of one route fused (season.py)",
         "",
         f"`{r['command']}` at git {r['git_revision']}: {r['routes']} routes × {r['frames']} frames (synthetic"
         " + the real SimRa rides with Mapillary sign positions), true boxes, each ride re-noised with the"
         " simulator-like GPS error; default LocalizeConfig. *extra*: fused signs beyond the first of a true"
-        " sign (a sign split across rides); *time per ride*: fusion's wall time / rides, as a ratio to one"
-        " ride's in the same run (one ride of all routes took "
-        + ", ".join(f"{names[k].split(' (')[0]} {v:.1f} s" for k, v in r["one_ride_s"].items())
-        + ").",
+        " sign (a sign split in two or more); *time per ride*: fusion's wall time / rides, as a ratio to one"
+        f" ride's in the same run ({r['one_ride_s']} s for one ride of every route).",
         "",
-        "| rule | rides | true signs | found | extra (rate) | fused signs of no true sign | median error [m] "
+        "| rides | true signs | found | extra (rate) | fused signs of no true sign | median error [m] "
         "| inside `accuracy_m` | fusion time [s] | time per ride vs one ride |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for row in r["rows"]:
         lines.append(
-            f"| {names[row['rule']]} | {row['rides']} | {row['true_signs']} | {row['found']} | "
-            f"{row['extra']} ({row['extra_rate']:.1%}) | {row['unmatched']} | {row['median_error_m']} | "
-            f"{row['held']:.0%} | {row['fuse_s']} | {row['time_per_ride_vs_one']}× |"
+            f"| {row['rides']} | {row['true_signs']} | {row['found']} | {row['extra']} "
+            f"({row['extra_rate']:.1%}) | {row['unmatched']} | {row['median_error_m']} | {row['held']:.0%} | "
+            f"{row['fuse_s']} | {row['time_per_ride_vs_one']}× |"
         )
     return "\n".join(lines) + "\n"
 
@@ -198,11 +157,10 @@ def main() -> int:
     parser.add_argument("--seeds", type=int, default=3, help="synthetic routes (plus each real ride)")
     parser.add_argument("--frames", type=int, default=600)
     parser.add_argument("--rides", default="1,2,4,8,16,32", help="numbers of rides fused, comma-separated")
-    parser.add_argument("--compare", action="store_true", help="also fuse with session 22's rules")
     parser.add_argument("--out", type=Path, default=HERE)
+    parser.add_argument("--name", default="season", help="file names of the outputs")
     args = parser.parse_args()
     counts = sorted({int(x) for x in args.rides.split(",")} | {1})
-    rules = ["shipped", "session22"] if args.compare else ["shipped"]
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp_dir:
         tmp = Path(tmp_dir)
@@ -213,22 +171,19 @@ def main() -> int:
             except GeosignsError as exc:  # a short real ride: as many frames as it lasts
                 print(f"note: {exc}; using 290 frames", file=sys.stderr)
                 simulate_tour(route, dataclasses.replace(sim, n_frames=290), force=True)
-            rows += run_route(k, route, counts, rules, tmp)
-    table = summary(rows, counts, rules)
+            rows += run_route(k, route, counts, tmp)
+    table = summary(rows, counts)
     result = {
         "command": "python benchmarks/localization/season.py " + " ".join(sys.argv[1:]),
         "git_revision": git_revision(),
         "routes": len({row["route"] for row in rows}),
         "frames": args.frames,
-        "one_ride_s": {
-            rule: round(sum(x["fuse_s"] for x in rows if x["rides"] == 1 and x["rule"] == rule), 2)
-            for rule in rules
-        },
+        "one_ride_s": round(sum(x["fuse_s"] for x in rows if x["rides"] == 1), 2),
         "rows": table,
     }
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "season.json").write_text(json.dumps(result, indent=2) + "\n")
-    (args.out / "season.md").write_text(markdown(result))
+    (args.out / f"{args.name}.json").write_text(json.dumps(result, indent=2) + "\n")
+    (args.out / f"{args.name}.md").write_text(markdown(result))
     print(markdown(result))
     return 0
 

@@ -173,6 +173,7 @@ class _Sightings:
     point_xy: np.ndarray  # (n, 2) single-view sign positions
     distance_m: np.ndarray
     heading_deg: np.ndarray
+    ray_deg: np.ndarray  # bearing from the camera to the single-view point
     gps_sigma_m: np.ndarray  # per-axis standard deviation
     time_s: np.ndarray
     tour: np.ndarray  # integer codes
@@ -260,7 +261,7 @@ def _pair_distance(
 ) -> np.ndarray:
     """Normalized distance between single-view points of one tour; ``_NO_LINK`` where they cannot be one sign.
 
-    Tours are kept apart here: their signs are matched afterwards by :func:`merge_tours`, on fitted
+    Tours are kept apart here: their signs are matched afterwards by :func:`merge_passes`, on fitted
     positions, where the GPS errors of whole passes can be compared.
     """
     mvar = _measurement_var(s, cfg)
@@ -269,7 +270,7 @@ def _pair_distance(
     forbidden = (
         (s.tour[i] != s.tour[j])
         | ~compatible[s.class_code[i], s.class_code[j]]
-        | (angle_diff_deg(s.heading_deg[i], s.heading_deg[j]) > cfg.max_facing_diff_deg)
+        | (angle_diff_deg(s.ray_deg[i], s.ray_deg[j]) > cfg.max_facing_diff_deg)
         | (
             (s.file[i] == s.file[j])
             & (_box_iou(s.box_xyxy[i], s.box_xyxy[j]) < 0.5)
@@ -326,37 +327,43 @@ def group_sightings(s: _Sightings, compatible: np.ndarray, cfg: LocalizeConfig) 
     )
 
 
-def merge_tours(
+def merge_passes(
     s: _Sightings,
     labels: np.ndarray,
     fits: dict[int, _Fit],
     compatible: np.ndarray,
     cfg: LocalizeConfig,
 ) -> np.ndarray:
-    """Join the per-tour signs that are one physical sign; returns new labels for the sightings.
+    """Join the signs of different passes that are one physical sign; returns new labels for the sightings.
 
-    Two signs of different tours link when their fitted positions agree within ``cluster_gate``
-    (Mahalanobis, with both covariances — which hold each pass's GPS error), their classes are
-    compatible and they face the same way. Clusters join by their mean pair (average linkage; two
-    signs of one tour never share a cluster): complete linkage asked every pair of a sign's tours to
-    agree, and among the 496 pairs of 32 rides some pair always lies beyond the gate — it split 6 of 63
-    signs of one route in two (benchmarks/localization/season.md).
+    Two signs link when their fitted positions agree within ``cluster_gate`` (Mahalanobis, with both
+    covariances — which hold each pass's GPS error), their classes are compatible, they face the same
+    way, and they were seen on different passes: on different tours, or on one tour more than
+    ``gps_correlation_s`` apart (two signs the grouping kept apart within one pass stay apart).
+    Clusters join by their mean pair (average linkage; a pair that may not link keeps two clusters
+    apart): complete linkage asked every pair of a sign's passes to agree, and among the 496 pairs of
+    32 rides some pair always lies beyond the gate — it split 6 of 63 signs of one route in two; a ride
+    that passes a sign twice split it on one ride and another way on the next, which no later tour
+    could join (benchmarks/localization/season.md).
     """
     keys = np.array(sorted(fits))
-    if len(np.unique(s.tour)) < 2 or len(keys) < 2:
+    if len(keys) < 2:
         return labels
     centre = np.array([fits[k].xy for k in keys])
     cov = np.array([fits[k].cov for k in keys])
     members = [np.flatnonzero(labels == k) for k in keys]
     tour = np.array([s.tour[m[0]] for m in members])
+    first = np.array([s.time_s[m].min() for m in members])
+    last = np.array([s.time_s[m].max() for m in members])
     code = np.array([np.bincount(s.class_code[m]).argmax() for m in members])
-    heading = np.array([circular_mean_deg(s.heading_deg[m]) for m in members])
+    heading = np.array([circular_mean_deg(s.ray_deg[m]) for m in members])
 
     def distance(i: np.ndarray, j: np.ndarray) -> np.ndarray:
         delta = centre[i] - centre[j]
         d2 = np.einsum("ni,nij,nj->n", delta, np.linalg.inv(cov[i] + cov[j]), delta)
+        gap_s = np.maximum(first[i], first[j]) - np.minimum(last[i], last[j])
         forbidden = (
-            (tour[i] == tour[j])
+            ((tour[i] == tour[j]) & (gap_s <= cfg.gps_correlation_s))
             | ~compatible[code[i], code[j]]
             | (angle_diff_deg(heading[i], heading[j]) > cfg.max_facing_diff_deg)
         )
@@ -965,6 +972,7 @@ def _sightings(observations: gpd.GeoDataFrame, transformer: Transformer, cfg: Lo
         point_xy=np.column_stack([pt_x, pt_y]),
         distance_m=np.hypot(pt_x - cam_x, pt_y - cam_y),
         heading_deg=observations["camera_heading_deg"].to_numpy(dtype=float),
+        ray_deg=bearing_deg,
         gps_sigma_m=accuracy / RADIUS_68_PER_SIGMA,
         time_s=observations["time_s"].to_numpy(dtype=float),
         tour=tour_code,
@@ -986,7 +994,7 @@ def fuse(
     ``observations`` is what :func:`geosigns.localize.project.project_detections` returns; a
     ``tour`` column tells tours apart, so observations of several tours concatenated fuse together.
     BLAS runs on one thread here: the fits are thousands of small dense problems, where a second
-    thread only waits (a sign passed 32 times fitted 3.5x slower on two; benchmarks/localization/season.md).
+    thread only waits (scratch, session 23: a sign passed 32 times fitted 3.5x slower on two).
     """
     with threadpool_limits(1, user_api="blas"):
         return _fuse(observations, catalogue, cfg)
@@ -1013,7 +1021,7 @@ def _fuse(
         fits = {k: fit_sign(s, np.flatnonzero(labels == k), cfg) for k in range(int(labels.max()) + 1)}
         for step in (
             lambda lab, f: absorb_strays(s, lab, {k: fit.xy for k, fit in f.items()}, part_of, cfg),
-            lambda lab, f: merge_tours(s, lab, f, compatible, cfg),
+            lambda lab, f: merge_passes(s, lab, f, compatible, cfg),
             lambda lab, f: merge_class_flips(s, lab, f, scores, plate, compatible, nested_pairs, cfg),
         ):
             moved = step(labels, fits)

@@ -205,6 +205,33 @@ def test_the_same_sign_from_two_tours_stays_one_sign_but_neighbours_do_not_merge
     assert _errors(signs, truth).max() < 0.6  # the two passes' GPS errors nearly cancel
 
 
+def test_a_season_of_rides_keeps_each_sign_one_sign() -> None:
+    # 24 rides of one route, honest GPS: 276 pairs of rides per sign, of which a few lie beyond the gate
+    # by chance; the mean pair decides (complete linkage split some of these signs)
+    obs = _phone(1.0, n_tours=24, n_signs=8, seed=3)
+    _, signs = fuse(obs, CAT, CFG)
+    assert len(signs) == 8 and (signs["n_passes"] == 24).all()
+
+
+def test_neighbours_seen_on_every_ride_of_a_season_stay_apart() -> None:
+    # two signs of one class 8 m apart: within the gate of each other across rides, but every ride saw
+    # both, and two signs of one ride never share a cluster
+    rng = np.random.default_rng(5)
+    parts = []
+    for k in range(12):
+        offset = rng.normal(0.0, 2.0, 2)
+        obs, truth = _observe(
+            [TrueSign("DE:240", 60.0, 4.0), TrueSign("DE:240", 68.0, 4.0)],
+            gps_offset_m=(float(offset[0]), float(offset[1])),
+            prefix=f"r{k}-",
+            start_time_s=1.7e9 + 3600.0 * k,
+        )
+        parts.append(obs.assign(tour=f"ride{k}"))
+    _, signs = fuse(gpd.GeoDataFrame(pd.concat(parts, ignore_index=True), crs=parts[0].crs), CAT, CFG)
+    assert len(signs) == 2 and (signs["n_passes"] == 12).all()
+    assert _errors(signs, truth).max() < 1.5
+
+
 def test_signs_say_when_they_were_seen_and_in_which_frames() -> None:
     obs, _ = _observe([TrueSign("DE:240", 60.0, 4.0)])
     _, signs = fuse(obs, CAT, CFG)
