@@ -1,15 +1,17 @@
 """Fusion of repeated sightings into mapped signs (the paper's future work, Mapillary-style).
 
 1. **Grouping.** Observations are compared pairwise in a local metric plane (azimuthal equidistant,
-   centred on the data): two sightings may belong to one sign when their classes are equal or one is
-   a part of the other (the bicycle of DE:237 inside DE:240), the cameras looked the same way, they are
-   not two separate boxes of one frame (a part's box nested in its sign's is not separate), and their
-   single-view points are within ``cluster_gate`` standard deviations. The deviation combines the
-   distance and bearing errors of both sightings with the GPS error *difference* between them: near
-   zero for frames a second apart (correlated Gauss–Markov error). Complete-linkage clustering inside
-   each connected group keeps every pair of a sign's sightings mutually consistent; tiny groups then
-   join the sign their rays point at or whose track they interrupt; signs of different tours are
-   matched afterwards on fitted positions.
+   centred on the data): two sightings may belong to one sign when their classes are equal or one is a
+   part of the other (the bicycle of DE:237 inside DE:240), their rays to the sign point the same way
+   (within ``max_facing_diff_deg``: a sign shows its face to one side; a rider turning at the sign changes
+   the camera heading more than the rays), they are not two separate boxes of one frame (a part's box
+   nested in its sign's is not separate), and their single-view points are within ``cluster_gate``
+   standard deviations. The deviation combines the distance and bearing errors of both sightings with the
+   GPS error *difference* between them: near zero for frames a second apart (correlated Gauss–Markov
+   error). Complete-linkage clustering inside each connected group keeps every pair of a sign's sightings
+   mutually consistent; tiny groups then join the sign their rays point at or whose track they interrupt;
+   signs of different passes (other tours, or the same tour minutes later) are matched afterwards on
+   fitted positions, by their mean pair (:func:`merge_passes`).
 2. **Position.** Each group is a small robust least-squares problem (Cauchy loss): the sign position
    plus one GPS offset per *pass* (a tour's sightings with no gap longer than the correlation time),
    with the offsets tied to zero by the reported accuracy. Residuals are each ray's perpendicular
@@ -342,9 +344,8 @@ def merge_passes(
     ``gps_correlation_s`` apart (two signs the grouping kept apart within one pass stay apart).
     Clusters join by their mean pair (average linkage; a pair that may not link keeps two clusters
     apart): complete linkage asked every pair of a sign's passes to agree, and among the 496 pairs of
-    32 rides some pair always lies beyond the gate — it split 6 of 63 signs of one route in two; a ride
-    that passes a sign twice split it on one ride and another way on the next, which no later tour
-    could join (benchmarks/localization/season.md).
+    32 rides some pair lies beyond the gate by chance — 32 rides of benchmarks/localization/season.py's
+    routes made 45 signs too many of 191, 14 now (season.md, season-session22.md).
     """
     keys = np.array(sorted(fits))
     if len(keys) < 2:

@@ -109,6 +109,16 @@ def test_signs_facing_opposite_ways_on_one_post_are_two_signs() -> None:
     assert sorted(signs["direction"].round()) == [90.0, 270.0]
 
 
+def test_a_rider_turning_at_a_sign_keeps_it_one_sign() -> None:
+    # the camera swings 70° while the sign stays where its rays point (it slides to the image's edge):
+    # the headings differ by more than max_facing_diff_deg, the rays to the sign do not
+    obs, truth = _observe([TrueSign("DE:240", 60.0, 4.0)])
+    late = obs["time_s"] >= obs["time_s"].median()
+    obs.loc[late, "camera_heading_deg"] = (obs.loc[late, "camera_heading_deg"] - 70.0) % 360.0
+    _, signs = fuse(obs, CAT, CFG)
+    assert len(signs) == 1 and _errors(signs, truth).max() < 0.1
+
+
 def test_part_detections_join_the_sign_that_contains_them() -> None:
     obs, _ = _observe([TrueSign("DE:240", 80.0, 4.0)])
     obs.loc[obs.index[::2], "traffic_sign"] = "DE:237"  # the detector sees only the bicycle at times
