@@ -56,6 +56,7 @@ from threadpoolctl import threadpool_limits
 from geosigns.catalogue import Catalogue, join_codes
 from geosigns.config import LocalizeConfig
 from geosigns.geometry import RADIUS_68_PER_SIGMA, angle_diff_deg, iso_utc_ms, local_transformer
+from geosigns.localize.project import depth_along_axis_m
 from geosigns.records import CRS
 
 log = logging.getLogger(__name__)
@@ -982,7 +983,7 @@ def _sightings(observations: gpd.GeoDataFrame, transformer: Transformer, cfg: Lo
         class_code=class_code,
         classes=tuple(classes),
         tour_names=tuple(str(name) for name in tour_names),
-        depth_m=observations["distance_m"].to_numpy(dtype=float) * np.cos(np.radians(rel_deg)),
+        depth_m=depth_along_axis_m(observations["distance_m"].to_numpy(dtype=float), rel_deg, cfg.projection),
         above_camera_m=above,
     )
 

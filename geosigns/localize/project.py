@@ -91,6 +91,15 @@ def distance_from_size_m(
     return depth_m / np.cos(np.radians(relative_bearing))
 
 
+def depth_along_axis_m(
+    distance_m: np.ndarray, relative_bearing_deg: np.ndarray, projection: str
+) -> np.ndarray:
+    """A sighting's depth along the camera axis from its ground range; the paper's range *is* its depth
+    (its depth-as-range shortcut)."""
+    distance = np.asarray(distance_m, dtype=float)
+    return distance if projection == "paper" else distance * np.cos(np.radians(relative_bearing_deg))
+
+
 def above_camera_height_m(y_center_px: np.ndarray, depth_m: np.ndarray, camera: Camera) -> np.ndarray:
     """How far the box centre lies above the camera at the sign's depth, the camera held level (NaN
     where the image height is unknown): fusion corrects it by the tour's pitch and drops signs that
@@ -217,7 +226,7 @@ def project_detections(
             relative_bearing=rel_deg,
         )
     bearing_deg = np.mod(joined["heading_deg"].to_numpy(dtype=float) + rel_deg, 360.0)
-    depth_m = distance_m if projection == "paper" else distance_m * np.cos(np.radians(rel_deg))
+    depth_m = depth_along_axis_m(distance_m, rel_deg, projection)
     above_camera_m = above_camera_height_m(
         (joined["y1"].to_numpy(dtype=float) + joined["y2"].to_numpy(dtype=float)) / 2.0, depth_m, camera
     )

@@ -548,6 +548,18 @@ def test_the_camera_pitch_is_measured_and_a_sign_below_the_road_is_not_mapped(pi
     assert sorted(unchecked["traffic_sign"]) == ["DE:237"] * 4 + ["DE:240"]
 
 
+def test_the_papers_projection_reads_the_same_pitch() -> None:
+    # its range is the depth along the axis (depth as range): fusion must not shorten it again by the
+    # cosine of the off-axis angle, or the signs' climb in the image reads another pitch
+    # (signs 10 m to the side, seen well off-axis: the double cosine read 5.65 degrees)
+    signs = [TrueSign("DE:237", 50.0 + 45.0 * k, (-1) ** k * 10.0, above_m=1.2 + 0.2 * k) for k in range(4)]
+    frames, detections, _ = ride(signs, pitch_deg=6.0)
+    paper = LocalizeConfig(projection="paper")
+    obs = project_detections(frames, detections, CAT, CAMERA, projection="paper")
+    pitch = fusion_counts(*fuse(obs, CAT, paper))["camera_pitch_deg"][""]
+    assert pitch == pytest.approx(6.0, abs=0.1)
+
+
 def test_a_phone_knocked_in_its_mount_mid_ride_keeps_its_far_single_views() -> None:
     # level for five signs, then tilted 9 degrees up for four more and a sign seen once at 35 m: read
     # with the ride's pitch (level, the majority) that sign would hang 4 m under the camera
