@@ -358,7 +358,7 @@ def merge_passes(
     first = np.array([s.time_s[m].min() for m in members])
     last = np.array([s.time_s[m].max() for m in members])
     code = np.array([np.bincount(s.class_code[m]).argmax() for m in members])
-    heading = np.array([circular_mean_deg(s.ray_deg[m]) for m in members])
+    ray = np.array([circular_mean_deg(s.ray_deg[m]) for m in members])
 
     def distance(i: np.ndarray, j: np.ndarray) -> np.ndarray:
         delta = centre[i] - centre[j]
@@ -367,7 +367,7 @@ def merge_passes(
         forbidden = (
             ((tour[i] == tour[j]) & (gap_s <= cfg.gps_correlation_s))
             | ~compatible[code[i], code[j]]
-            | (angle_diff_deg(heading[i], heading[j]) > cfg.max_facing_diff_deg)
+            | (angle_diff_deg(ray[i], ray[j]) > cfg.max_facing_diff_deg)
         )
         return np.where(forbidden, _NO_LINK, np.sqrt(d2))
 
