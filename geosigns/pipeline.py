@@ -109,7 +109,11 @@ class ProcessResult:
         if self.fused is not None:
             n_obs, n_signs = self.fused.get("observations"), self.fused.get("signs")
             n_tours, n_given = self.fused.get("tours"), len(self.tours) + len(self.failed)
-            lines.append(f"{n_tours} of {n_given} tours: {n_obs} observations fused into {n_signs} signs")
+            several = self.fused.get("signs_of_several_passes")
+            lines.append(
+                f"{n_tours} of {n_given} tours: {n_obs} observations fused into {n_signs} signs"
+                + (f", {several} of them seen on several passes" if several is not None else "")
+            )
             pairs, factor = self.fused.get("repeat_pass_pairs", 0), self.fused.get("accuracy_factor", 1.0)
             if pairs and factor != 1.0:  # the phone's accuracy measured where tours passed one sign
                 lines.append(

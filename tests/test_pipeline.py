@@ -474,3 +474,5 @@ def test_the_summary_says_when_repeat_passes_widened_the_radii(tmp_path: Path) -
     assert "observations fused into 30 signs" in plain and "accuracy_m ×" not in plain
     widened = ProcessResult(tmp_path, tours={}, fused={**fused, "accuracy_factor": 1.42}).summary()
     assert "accuracy_m × 1.42: the GPS accuracy 60 pairs of repeat passes measured" in widened
+    several = ProcessResult(tmp_path, tours={}, fused={**fused, "signs_of_several_passes": 27}).summary()
+    assert "fused into 30 signs, 27 of them seen on several passes" in several

@@ -1166,6 +1166,8 @@ def fusion_counts(
     return {
         "signs_seen_once": int((signs["n_observations"] == 1).sum()) if len(signs) else 0,
         "signs_merged_from_several_classes": int((classes > 1).sum()),
+        # seen on two or more passes (tours, or one tour minutes apart) and fused into one (merge_passes)
+        "signs_of_several_passes": int((signs["n_passes"] > 1).sum()) if len(signs) else 0,
         "observations_not_mapped": int((observations["sign_id"] < 0).sum()),
         # placed as a sign of another size class than the catalogue's (fit_sign): worth a look on the photos
         "signs_of_another_size_class": int(signs.attrs.get("other_size_class", 0)),

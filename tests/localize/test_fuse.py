@@ -219,8 +219,9 @@ def test_a_season_of_rides_keeps_each_sign_one_sign() -> None:
     # 24 rides of one route, honest GPS: 276 pairs of rides per sign, of which a few lie beyond the gate
     # by chance; the mean pair decides (complete linkage split some of these signs)
     obs = _phone(1.0, n_tours=24, n_signs=8, seed=3)
-    _, signs = fuse(obs, CAT, CFG)
+    observations, signs = fuse(obs, CAT, CFG)
     assert len(signs) == 8 and (signs["n_passes"] == 24).all()
+    assert fusion_counts(observations, signs)["signs_of_several_passes"] == 8
 
 
 def test_neighbours_seen_on_every_ride_of_a_season_stay_apart() -> None:
@@ -322,6 +323,7 @@ def test_a_composite_box_around_its_part_is_the_same_sign() -> None:
     assert fusion_counts(obs_out, signs) == {
         "signs_seen_once": 0,
         "signs_merged_from_several_classes": 1,
+        "signs_of_several_passes": 0,
         "observations_not_mapped": 0,
         "signs_of_another_size_class": 0,
         "signs_at_implausible_height": 0,
