@@ -99,9 +99,12 @@ def main() -> int:
     validation += dm.sign_free_frames(SHARED, dm.VAL_FRAMES, FULL_HD, other_signs=True)[:96]
     test_bg = synth.gtsdb_backgrounds(SHARED.gtsdb, SHARED.split(dm.TEST_FRAMES, 50))
     test = dm.eval_scenes(test_bg, catalogue, dm.TEST_SEED, args.work / "test", SHARED)
+    more_bg = synth.gtsdb_backgrounds(SHARED.gtsdb, SHARED.split(dm.TEST_FRAMES)[:90])
+    more = dm.eval_scenes(more_bg, catalogue, dm.TEST_SEED + 1, args.work / "more", SHARED)  # gate.py's
     free_sets = {name: boxes_of(model, ims, c) for name, (ims, c) in catalogue_free_sets(96).items()}
     val_boxes, test_boxes = boxes_of(model, validation, cfg), boxes_of(model, test, cfg)
     val_truth, test_truth = [im.truth for im in validation], [im.truth for im in test]
+    more_boxes, more_truth = boxes_of(model, more, cfg), [im.truth for im in more]
     val_free = sign_free_indices(validation)
 
     rules: dict[str, dict[str, float]] = {"shipped t_c": dict(model.thresholds)}
@@ -113,6 +116,7 @@ def main() -> int:
     rows = {
         name: {
             **scores(test_boxes, test_truth, codes, t),
+            "more_scenes": scores(more_boxes, more_truth, codes, t),
             **{f"false_per_frame_{k}": false_per_frame(b, t) for k, b in free_sets.items()},
             "false_per_frame_val_sign_free": false_per_frame([val_boxes[i] for i in val_free], t),
         }
@@ -124,6 +128,8 @@ def main() -> int:
         "validation_frames": len(validation),
         "test_scenes": len(test),
         "test_boxes": int(sum(len(t) for t in test_truth)),
+        "more_scenes": len(more),
+        "more_boxes": int(sum(len(t) for t in more_truth)),
         "free_frames": {k: len(v) for k, v in free_sets.items()},
         "rules": rows,
         "t_c": {name: {c: round(v, 4) for c, v in t.items()} for name, t in rules.items()},
@@ -145,14 +151,20 @@ def markdown(r: dict[str, Any]) -> str:
         "`geosigns detect` prints); *ranked*: every candidate down to t_min. The false-box budget "
         f"({FALSE_BOX_BUDGET} per frame) counts validation's sign-free frames.",
         "",
-        "| rule | final mAP | ranked mAP | precision at t_c | recall at t_c | false boxes per sign-free "
-        "frame | per frame with only other signs | per sign-free validation frame |",
-        "|---|---|---|---|---|---|---|---|",
+        f"*more scenes*: {r['more_scenes']} other scenes on those frames ({r['more_boxes']} boxes; the seed"
+        " after the test's, as `gate.py`'s), added after the rules were picked and used to pick none.",
+        "",
+        "| rule | final mAP | ranked mAP | precision at t_c | recall at t_c | more scenes: final / ranked "
+        "mAP | false boxes per sign-free frame | per frame with only other signs | per sign-free "
+        "validation frame |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for name, row in r["rules"].items():
+        more = row["more_scenes"]
         lines.append(
             f"| {name} | {row['map_final']:.3f} | {row['map_ranked']:.3f} | {row['precision']:.3f} | "
-            f"{row['recall']:.3f} | {row['false_per_frame_sign_free_full_hd']:.3f} | "
+            f"{row['recall']:.3f} | {more['map_final']:.3f} / {more['map_ranked']:.3f} | "
+            f"{row['false_per_frame_sign_free_full_hd']:.3f} | "
             f"{row['false_per_frame_other_signs_full_hd']:.3f} | {row['false_per_frame_val_sign_free']:.3f} |"
         )
     return "\n".join(lines) + "\n"
