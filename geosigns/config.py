@@ -235,7 +235,7 @@ class LocalizeConfig(_Validated):
     max_stray_size: int = field(default=2, metadata=allowed(ge=0))
     # ... if their distances are within this factor of the sign's; >= 1
     max_distance_ratio: float = field(default=1.6, metadata=allowed(ge=1))
-    # sightings whose camera headings differ more: different signs; in [0, 180]
+    # sightings whose rays to the sign (bearings from the camera) differ more: different signs; in [0, 180]
     max_facing_diff_deg: float = field(default=60.0, metadata=allowed(ge=0, le=180))
     # a plate this close to a main sign facing the same way joins it; >= 0
     plate_merge_radius_m: float = field(default=2.5, metadata=allowed(ge=0))
