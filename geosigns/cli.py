@@ -33,6 +33,7 @@ from geosigns.options import (
     images_opt,
     model_opt,
     model_output_opt,
+    t_c_beta_opt,
     t_c_shrink_opt,
     tour_dir_arg,
     validation_images_opt,
@@ -304,6 +305,7 @@ def evaluate_features(gtsrb_dir: Path, model_path: Path | None, fmt: str) -> Non
 )
 @validation_images_opt
 @t_c_shrink_opt
+@t_c_beta_opt
 @click.option(
     "--holdout",
     type=click.FloatRange(0, 1, min_open=True, max_open=True),
@@ -370,6 +372,7 @@ def train_forest_command(
     validation_csv: Path | None,
     validation_root: Path | None,
     shrink_boxes: float,
+    t_c_beta: float,
     holdout: float,
     mine_frames: int,
     mine_rounds: int,
@@ -410,6 +413,7 @@ def train_forest_command(
         mine_per_round=mine_max,
         holdout_fraction=holdout,
         shrink_boxes=shrink_boxes,
+        t_c_beta=t_c_beta,
         gate=GateTrainConfig(epochs=gate_epochs, seed=seed) if gate else None,
     )
     data = TrainingData(

@@ -63,6 +63,16 @@ t_c_shrink_opt = click.option(
     "classes pooled; a class with this many validation boxes weighs half (0: each class alone, the "
     "paper's best F1).",
 )
+t_c_beta_opt = click.option(
+    "--t-c-beta",
+    "t_c_beta",
+    type=click.FloatRange(min=0, min_open=True),
+    default=1.0,
+    show_default=True,
+    help="With validation frames: t_c by the best F-beta instead of F1; 2 weighs recall twice (the "
+    "GTSDB-10 model's rule: fusion maps a sign seen once only at a high score, so a missed sign costs "
+    "more than a false box).",
+)
 validation_images_opt = click.option(
     "--validation-images",
     "validation_root",

@@ -74,6 +74,8 @@ class RecipeConfig:
     shrink_boxes: float = SHRINK_BOXES
     """With validation frames: each class's best-F1 t_c is shrunk toward the pooled cut; a class with this
     many validation boxes weighs half (:func:`geosigns.train.thresholds.thresholds_from_ranked`)."""
+    t_c_beta: float = 1.0
+    """With validation frames: t_c by the best F-beta (1: F1, the paper's; 2: recall weighs twice)."""
     gate: GateTrainConfig | None = None
     """Train a window gate with this config (None: no gate)."""
     gate_held_out_fraction: float = 0.2
@@ -89,6 +91,8 @@ class RecipeConfig:
             raise ValueError("held-out fractions must lie in (0, 1)")
         if self.shrink_boxes < 0:
             raise ValueError(f"shrink_boxes must be >= 0, not {self.shrink_boxes}")
+        if not self.t_c_beta > 0:
+            raise ValueError(f"t_c_beta must be > 0, not {self.t_c_beta}")
 
 
 @dataclass(frozen=True)
@@ -161,7 +165,8 @@ def train_recipe(
         truths = [im.truth for im in data.validation]
         found = detect_variants(model, data.validation, config.detect, variants)
         thresholds = {
-            v: tune_on_detections(found[v], truths, codes, default, config.shrink_boxes) for v in variants
+            v: tune_on_detections(found[v], truths, codes, default, config.shrink_boxes, config.t_c_beta)
+            for v in variants
         }
         for v in variants:
             metrics[v] = score_detections(found[v], truths, codes, thresholds[v].values)

@@ -143,6 +143,8 @@ def test_recipe_input_errors() -> None:
         )
     with pytest.raises(ValueError, match="combine"):
         RecipeConfig(combine="best")
+    with pytest.raises(ValueError, match="t_c_beta"):
+        RecipeConfig(t_c_beta=0.0)
 
 
 def test_validation_csv_reader(tmp_path: Path) -> None:
@@ -210,6 +212,7 @@ def test_cli_train_forest_with_validation_records_t_c_and_the_recipe(tmp_path: P
     assert model.provenance["command"].startswith("geosigns ") and model.provenance["git_revision"]
     assert rec["data"]["validation_csv"] == str(files["validation.csv"])
     assert rec["config"]["shrink_boxes"] == SHRINK_BOXES  # the CLI's default is the library's
+    assert rec["config"]["t_c_beta"] == 1.0  # best F1 unless --t-c-beta
     readable = json.loads((out / "detector.json").read_text())
     assert readable["provenance"]["recipe"]["thresholds"].keys() == rec["thresholds"].keys()
 
@@ -230,6 +233,8 @@ def test_cli_train_forest_bad_validation_inputs(tmp_path: Path) -> None:
     assert result.exit_code == 1 and "gate needs frames" in result.output
     result = runner.invoke(cli, [*_train_args(files, tmp_path / "m5"), "--t-c-shrink", "-1"])
     assert result.exit_code == 2 and "--t-c-shrink" in result.output and not (tmp_path / "m5").exists()
+    result = runner.invoke(cli, [*_train_args(files, tmp_path / "m6"), "--t-c-beta", "0"])
+    assert result.exit_code == 2 and "--t-c-beta" in result.output and not (tmp_path / "m6").exists()
     # a class without validation truth: the documented fallback, the median of the tuned classes
     two = training_files(tmp_path / "two", {"DE:237": RED, "DE:240": BLUE})
     only_237 = two["validation.csv"].with_name("only237.csv")
