@@ -224,6 +224,32 @@ def test_a_season_of_rides_keeps_each_sign_one_sign() -> None:
     assert fusion_counts(observations, signs)["signs_of_several_passes"] == 8
 
 
+def _second_approach(
+    truth: pd.DataFrame, heading_deg: float, along_m: float, right_m: float
+) -> tuple[float, float]:
+    """The start (lat, lon) of a straight ride on ``heading_deg`` that passes the sign of ``truth`` at
+    ``along_m`` ahead and ``right_m`` to the right."""
+    lon, lat, _ = GEOD.fwd(truth.lon[0], truth.lat[0], heading_deg - 90.0, right_m)
+    lon, lat, _ = GEOD.fwd(lon, lat, heading_deg + 180.0, along_m)
+    return float(lat), float(lon)
+
+
+def test_one_tour_passing_a_sign_again_from_another_street_joins_its_passes() -> None:
+    # eastbound, then minutes later from the north-west: the rays of the two passes differ by 26-74°, so
+    # the grouping splits them; the passes' signs face alike on average (50°) and join, as two tours' would
+    first, truth = _observe([TrueSign("DE:240", 60.0, 4.0)])
+    second, _ = _observe(
+        [TrueSign("DE:240", 60.0, 4.0)],
+        heading_deg=140.0,
+        start=_second_approach(truth, 140.0, 60.0, 4.0),
+        prefix="b",
+        start_time_s=float(first["time_s"].max()) + 700.0,
+    )
+    obs = gpd.GeoDataFrame(pd.concat([first, second], ignore_index=True), crs=first.crs)
+    _, signs = fuse(obs, CAT, CFG)
+    assert len(signs) == 1 and signs["n_passes"].item() == 2 and _errors(signs, truth).max() < 0.5
+
+
 def test_neighbours_seen_on_every_ride_of_a_season_stay_apart() -> None:
     # two signs of one class 8 m apart: within the gate of each other across rides, but every ride saw
     # both, and two signs of one ride never share a cluster
