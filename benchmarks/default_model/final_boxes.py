@@ -34,7 +34,12 @@ from geosigns.config import DetectConfig
 from geosigns.detect.boxes import Boxes
 from geosigns.detect.detector import select
 from geosigns.detect.model import DetectorModel, load_model
-from geosigns.evaluate.detection import all_false_positives, average_precision, rank_class
+from geosigns.evaluate.detection import (
+    all_false_positives,
+    average_precision,
+    final_average_precision,
+    rank_class,
+)
 from geosigns.evaluate.labelled import LabelledImage, detect_candidates
 from geosigns.provenance import git_revision
 from geosigns.train import default_model as dm
@@ -64,8 +69,7 @@ def scores(
         if r.n_truth == 0:
             continue
         ranked.append(average_precision(r))
-        kept = [b.take(np.flatnonzero((b.labels != code) | (b.scores >= t_c[code]))) for b in boxes]
-        final.append(average_precision(rank_class(kept, truths, code)))
+        final.append(final_average_precision(r, t_c[code]))
         above = r.scores >= t_c[code]
         tp += int(r.true_positive[above].sum())
         fp += int((~r.true_positive[above]).sum())

@@ -34,10 +34,10 @@ from geosigns.detect.boxes import Boxes
 from geosigns.detect.model import load_model, save_model
 from geosigns.evaluate.detection import (
     all_false_positives,
-    average_precision,
     best_f1_threshold,
     boxes_from_json,
     boxes_to_json,
+    final_average_precision,
     fmt,
     rank_class,
     score_detections,
@@ -192,10 +192,9 @@ def final_scores(
     without a target sign."""
     scored = score_detections(boxes, truths, TARGETS, t.values)
     for code, row in scored["per_class"].items():
-        final = [b.take(np.flatnonzero((b.labels != code) | (b.scores >= t.values[code]))) for b in boxes]
         row.update(
             t_c=round(t.values[code], 4),
-            ap_final=round(average_precision(rank_class(final, truths, code)), 4),
+            ap_final=round(final_average_precision(rank_class(boxes, truths, code), t.values[code]), 4),
         )
     false_free = all_false_positives([boxes[i] for i in free], [truths[i] for i in free], t.values)
     return {

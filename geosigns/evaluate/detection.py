@@ -73,6 +73,13 @@ def average_precision(ranked: Ranked) -> float:
     return float(np.sum(steps * envelope))
 
 
+def final_average_precision(ranked: Ranked, t_c: float) -> float:
+    """AP of the boxes at or above ``t_c`` (what ``geosigns detect`` prints): the ranked curve cut at
+    t_c's recall. Boxes are matched best first, so dropping the lower ones leaves the others' matches."""
+    kept = ranked.scores >= t_c
+    return average_precision(Ranked(ranked.scores[kept], ranked.true_positive[kept], ranked.n_truth))
+
+
 def best_f1_threshold(ranked: Ranked, beta: float = 1.0) -> tuple[float, float]:
     """(t_c, F1): the score cut with the best F1 (paper §VI-C); +inf when nothing is ever right.
     ``beta`` > 1 weighs recall beta times as much (the F-beta score; benchmarks/gtsdb10/thresholds.md)."""

@@ -355,15 +355,15 @@ def merge_passes(
     cov = np.array([fits[k].cov for k in keys])
     members = [np.flatnonzero(labels == k) for k in keys]
     tour = np.array([s.tour[m[0]] for m in members])
-    first = np.array([s.time_s[m].min() for m in members])
-    last = np.array([s.time_s[m].max() for m in members])
+    first_s = np.array([s.time_s[m].min() for m in members])
+    last_s = np.array([s.time_s[m].max() for m in members])
     code = np.array([np.bincount(s.class_code[m]).argmax() for m in members])
     ray = np.array([circular_mean_deg(s.ray_deg[m]) for m in members])
 
     def distance(i: np.ndarray, j: np.ndarray) -> np.ndarray:
         delta = centre[i] - centre[j]
         d2 = np.einsum("ni,nij,nj->n", delta, np.linalg.inv(cov[i] + cov[j]), delta)
-        gap_s = np.maximum(first[i], first[j]) - np.minimum(last[i], last[j])
+        gap_s = np.maximum(first_s[i], first_s[j]) - np.minimum(last_s[i], last_s[j])
         forbidden = (
             ((tour[i] == tour[j]) & (gap_s <= cfg.gps_correlation_s))
             | ~compatible[code[i], code[j]]

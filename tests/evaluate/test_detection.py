@@ -9,6 +9,7 @@ from geosigns.detect.boxes import Boxes
 from geosigns.evaluate.detection import (
     average_precision,
     best_f1_threshold,
+    final_average_precision,
     height_error,
     rank_class,
     truth_boxes,
@@ -44,6 +45,13 @@ def test_ap_and_best_f1_threshold_on_a_known_ranking() -> None:
     # F-beta: weighing precision (beta 0.5) keeps only the sure first box; weighing recall does not move it
     assert best_f1_threshold(ranked, beta=0.5) == (pytest.approx(0.9), pytest.approx(1.25 * 0.5 / 0.75))
     assert best_f1_threshold(ranked, beta=3.0)[0] == pytest.approx(0.7)
+    # detect's final boxes: cut at 0.8 only the first true box is left (recall 0.5); at t_min, the curve
+    assert final_average_precision(ranked, 0.8) == pytest.approx(0.5)
+    assert final_average_precision(ranked, 0.0) == pytest.approx(average_precision(ranked))
+    kept = [d.take(np.flatnonzero(d.scores >= 0.8)) for d in det]  # the same as ranking the kept boxes
+    assert final_average_precision(ranked, 0.8) == pytest.approx(
+        average_precision(rank_class(kept, truth, "c"))
+    )
     assert np.isnan(average_precision(rank_class(det, [Boxes.empty()], "c")))
 
 
