@@ -509,6 +509,7 @@ def train_forest_command(
     "of their own: a folder without any box is what counts as sign-free.",
 )
 @t_c_shrink_opt
+@t_c_beta_opt
 @click.option(
     "--part-bonus",
     type=click.Choice(["off", "on", "auto"]),
@@ -540,6 +541,7 @@ def train_finetune_command(
     start_path: Path | None,
     false_box_budget: float,
     shrink_boxes: float,
+    t_c_beta: float,
     part_bonus: str,
     seed: int,
     out_path: Path,
@@ -568,6 +570,7 @@ def train_finetune_command(
         mine_epochs=mine_epochs,
         false_box_budget=false_box_budget,
         shrink_boxes=shrink_boxes,
+        t_c_beta=t_c_beta,
         part_bonus=part_bonus,
     )
     command = "geosigns " + shlex.join(sys.argv[1:])

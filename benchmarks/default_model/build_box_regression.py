@@ -88,9 +88,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--ship", action="store_true", help="also write the model to geosigns/data/models")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    missing = SHARED.missing()
-    if missing:
-        print(f"skip: shared data not found ({', '.join(map(str, missing))}); see ../shared/README.md")
+    if (skip := SHARED.skip_line()) is not None:
+        print(skip)
         return 0
     torch.set_num_threads(args.threads)
     started = time.time()

@@ -202,7 +202,11 @@ def retune(
     recipe = recipe or FinetuneRecipe()
     current = model.with_net(catalogue=catalogue, scales=dm.SCALES)
     finetune_record = dict(current.provenance.get("finetune", {}))
-    tuning = {"false_box_budget": recipe.false_box_budget, "shrink_boxes": recipe.shrink_boxes}
+    tuning = {
+        "false_box_budget": recipe.false_box_budget,
+        "shrink_boxes": recipe.shrink_boxes,
+        "beta": recipe.t_c_beta,
+    }
     if keep_box_rules:
         tuned, thresholds, how = tune_thresholds(current, validation, **tuning)
         rules = {
@@ -316,13 +320,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=FinetuneRecipe.false_box_budget,
         help="false boxes per sign-free validation frame that t_c may leave (the recipe's default)",
     )
+    parser.add_argument(
+        "--t-c-beta",
+        type=float,
+        default=FinetuneRecipe.t_c_beta,
+        help="t_c by the best F-beta per class before the false-box budget (the recipe's default)",
+    )
     parser.add_argument("--no-baseline", action="store_true", help="score the new model only")
     parser.add_argument("--ship", action="store_true", help="also write the model to geosigns/data/models")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    missing = SHARED.missing()
-    if missing:
-        print(f"skip: shared data not found ({', '.join(map(str, missing))}); see ../shared/README.md")
+    if (skip := SHARED.skip_line()) is not None:
+        print(skip)
         return 0
     torch.set_num_threads(args.threads)
     started = time.time()
@@ -349,6 +358,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         mine_limit=args.mine_limit,
         mine_epochs=args.mine_epochs,
         false_box_budget=args.false_box_budget,
+        t_c_beta=args.t_c_beta,
         part_bonus=args.part_bonus,
     )
     if args.retune is not None:

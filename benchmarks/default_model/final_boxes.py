@@ -90,9 +90,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "geosigns-final-boxes")
     args = parser.parse_args()
-    missing = SHARED.missing()
-    if missing:
-        print(f"skip: shared data not found ({', '.join(map(str, missing))}); see ../shared/README.md")
+    if (skip := SHARED.skip_line()) is not None:
+        print(skip)
         return 0
     torch.set_num_threads(2)
     model, catalogue, cfg = load_model(None), load_catalogue(), DetectConfig()

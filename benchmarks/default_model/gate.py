@@ -101,8 +101,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--extra-test-scenes", type=int, default=90)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    if SHARED.missing():
-        print("skip: ../shared/data/gtsdb or data/signs/DE-png not found; see ../shared/README.md")
+    if (skip := SHARED.skip_line()) is not None:
+        print(skip)
         return 0
     torch.set_num_threads(2)
     started = time.time()

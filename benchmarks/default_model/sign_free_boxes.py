@@ -35,9 +35,8 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=20)
     parser.add_argument("--model", type=Path, default=None)
     args = parser.parse_args()
-    missing = SHARED.missing()
-    if missing:
-        print(f"skip: shared data not found ({', '.join(map(str, missing))}); see ../shared/README.md")
+    if (skip := SHARED.skip_line()) is not None:
+        print(skip)
         return 0
     torch.set_num_threads(2)
     shipped = load_model(args.model or default_model_path())

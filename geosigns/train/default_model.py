@@ -90,6 +90,14 @@ class SharedData:
         needed = (self.gtsdb / "gt.txt", self.gtsrb / "Train.csv", self.signs_png)
         return [p for p in needed if not p.exists()]
 
+    def skip_line(self) -> str | None:
+        """The ``skip:`` line a script prints and exits 0 on when needed files are missing (None: all
+        present), so that a checkout without ../shared runs every benchmark to a clear message."""
+        missing = self.missing()
+        if not missing:
+            return None
+        return f"skip: shared data not found ({', '.join(map(str, missing))}); see ../shared/README.md"
+
     def frames_with_267(self) -> set[int]:
         gt = synth.read_gtsdb_boxes(self.gtsdb / "gt.txt")
         return {n for n, found in gt.items() if any(c == GTSRB_267 for _, c in found)}

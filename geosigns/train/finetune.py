@@ -219,6 +219,8 @@ class FinetuneRecipe:
     many false boxes each (:func:`geosigns.train.thresholds.cap_false_boxes`); None: the F1 rule alone."""
     shrink_boxes: float = SHRINK_BOXES
     """Each class's best-F1 t_c is shrunk toward the pooled cut; this many validation boxes weigh half."""
+    t_c_beta: float = 1.0
+    """t_c by the best F-beta per class (1: F1; 2: recall weighs twice), before the false-box budget."""
     part_bonus: str = "off"
     """The parts bonus: ``off``, ``on``, or ``auto`` (by validation mAP, like the other box rules). Off
     by default: chosen by validation mAP it won twice on per-frame boxes (test mAP 0.90 both times) and
@@ -228,6 +230,8 @@ class FinetuneRecipe:
     ``finetuned-800x8-retuned-session11.md``). A softmax head already scores a composite on its own."""
 
     def __post_init__(self) -> None:
+        if not self.t_c_beta > 0:
+            raise ValueError(f"t_c_beta must be > 0, not {self.t_c_beta}")
         if self.part_bonus not in PART_BONUS_CHOICES:
             raise ValueError(
                 f"part_bonus must be one of {', '.join(PART_BONUS_CHOICES)}, not {self.part_bonus!r}"
@@ -317,6 +321,7 @@ def train_finetuned(
         false_box_budget=recipe.false_box_budget,
         shrink_boxes=recipe.shrink_boxes,
         bonus_choices=PART_BONUS_CHOICES[recipe.part_bonus],
+        beta=recipe.t_c_beta,
     )
     record = {
         "recipe": asdict(recipe),

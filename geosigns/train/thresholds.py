@@ -328,12 +328,13 @@ def tune_box_rules(
     false_box_budget: float | None = FALSE_BOX_BUDGET,
     shrink_boxes: float = SHRINK_BOXES,
     bonus_choices: Sequence[bool] = PART_BONUS_CHOICES["auto"],
+    beta: float = 1.0,
 ) -> tuple[DetectorModel, Thresholds, dict[str, Any]]:
     """The box rules — the global NMS overlap, with or without the parts bonus (among ``bonus_choices``)
     and the parts suppression (:func:`geosigns.detect.boxes.add_part_bonus`,
     :func:`~geosigns.detect.boxes.suppress_parts`) — with the best mean validation mAP over the
     validation sources (:func:`validation_groups`), then how boxes
-    are fitted (:func:`tune_box_fit`), then t_c per class by best F1 on all of validation under them
+    are fitted (:func:`tune_box_fit`), then t_c per class by best F-``beta`` on all of validation under them
     (shrunk toward the pooled cut by ``shrink_boxes``), raised where the sign-free validation frames
     (:func:`sign_free_indices`: sources without a true box) keep more than ``false_box_budget`` false
     boxes each (:func:`cap_false_boxes`; None: the F1 cut alone).
@@ -378,7 +379,7 @@ def tune_box_rules(
     tuned = model.with_net(nms_iou=overlap, part_bonus=bonus, part_suppression=suppression)
     tuned, fit = tune_box_fit(tuned, found, truths)
     boxes = [select(tuned, cfg, c, False) for c in found]
-    thresholds = _t_c(boxes, validation, codes, default, false_box_budget, shrink_boxes)
+    thresholds = _t_c(boxes, validation, codes, default, false_box_budget, shrink_boxes, beta)
     log.info(
         "box rules by validation mAP %s: nms_iou %s, parts bonus %s, part suppression %s; box fit %s",
         tried,
@@ -394,6 +395,7 @@ def tune_box_rules(
         "part_bonus_choices": list(bonus_choices),
         "false_box_budget": false_box_budget,
         "shrink_boxes": shrink_boxes,
+        "t_c_beta": beta,
         "map_per_rule": tried,
         **fit,
     }
@@ -406,6 +408,7 @@ def tune_thresholds(
     default: float = 0.5,
     false_box_budget: float | None = FALSE_BOX_BUDGET,
     shrink_boxes: float = SHRINK_BOXES,
+    beta: float = 1.0,
 ) -> tuple[DetectorModel, Thresholds, dict[str, Any]]:
     """t_c alone, under the model's own box rules and box fit: the second half of :func:`tune_box_rules`
     for a model whose rules are kept (a new t_c rule on a shipped network); the record says how t_c
@@ -417,8 +420,8 @@ def tune_thresholds(
     cfg = DetectConfig()
     boxes = [select(model, cfg, c, False) for c in detect_candidates(model, validation, cfg)]
     codes = list(model.sign_columns.values())
-    thresholds = _t_c(boxes, validation, codes, default, false_box_budget, shrink_boxes)
-    record = {"false_box_budget": false_box_budget, "shrink_boxes": shrink_boxes}
+    thresholds = _t_c(boxes, validation, codes, default, false_box_budget, shrink_boxes, beta)
+    record = {"false_box_budget": false_box_budget, "shrink_boxes": shrink_boxes, "t_c_beta": beta}
     return model.with_net(thresholds=dict(thresholds.values)), thresholds, record
 
 
@@ -429,10 +432,12 @@ def _t_c(
     default: float,
     false_box_budget: float | None,
     shrink_boxes: float,
+    beta: float,
 ) -> Thresholds:
-    """t_c on the validation frames' boxes, then the false-box budget on their sign-free sources."""
+    """t_c by best F-beta on the validation frames' boxes, then the false-box budget on their sign-free
+    sources."""
     truths = [im.truth for im in validation]
-    thresholds = tune_on_detections(boxes, truths, codes, default, shrink_boxes)
+    thresholds = tune_on_detections(boxes, truths, codes, default, shrink_boxes, beta)
     if false_box_budget is None:
         return thresholds
     return cap_false_boxes(thresholds, boxes, truths, false_box_budget, sign_free_indices(validation))

@@ -104,6 +104,11 @@ def test_cli_train_finetune_bad_inputs_give_one_line(tmp_path: Path) -> None:
     result = CliRunner().invoke(cli, [*_args(files, tmp_path / "m5"), "--t-c-shrink", "-0.5"])
     assert result.exit_code == 2 and "--t-c-shrink" in result.output
     assert not (tmp_path / "m5").exists()
+    result = CliRunner().invoke(cli, [*_args(files, tmp_path / "m7"), "--t-c-beta", "0"])
+    assert result.exit_code == 2 and "--t-c-beta" in result.output
+    assert not (tmp_path / "m7").exists()
+    with pytest.raises(ValueError, match="t_c_beta must be > 0"):
+        FinetuneRecipe(t_c_beta=0.0)
     result = CliRunner().invoke(cli, [*_args(files, tmp_path / "m6"), "--part-bonus", "maybe"])
     assert result.exit_code == 2 and "--part-bonus" in result.output
     with pytest.raises(ValueError, match="part_bonus must be one of off, on, auto"):

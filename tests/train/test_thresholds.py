@@ -258,7 +258,7 @@ def test_tune_thresholds_keeps_the_box_rules_and_caps_false_boxes(monkeypatch: p
     ]
     monkeypatch.setattr("geosigns.evaluate.labelled.detect_candidates", lambda m, images, cfg: found)
     tuned, t, how = tune_thresholds(model, validation, false_box_budget=0.0, shrink_boxes=0.0)
-    assert how == {"false_box_budget": 0.0, "shrink_boxes": 0.0}
+    assert how == {"false_box_budget": 0.0, "shrink_boxes": 0.0, "t_c_beta": 1.0}
     assert (tuned.nms_iou, tuned.part_bonus, tuned.part_suppression) == (0.3, False, True)
     assert tuned.box_scales == {"DE:237": 1.1}
     # DE:240's cut (0.65, its true box) leaves both sign-free boxes (0.7): a budget of 0 raises it
@@ -266,6 +266,31 @@ def test_tune_thresholds_keeps_the_box_rules_and_caps_false_boxes(monkeypatch: p
     assert tuned.thresholds["DE:237"] == pytest.approx(t.values["DE:237"]) and t.values["DE:237"] <= 0.8
     free, _, _ = tune_thresholds(model, validation, false_box_budget=None, shrink_boxes=0.0)
     assert free.thresholds["DE:240"] < 0.7  # without the budget: the F1 cut
+
+
+def test_tune_thresholds_by_f2_keeps_a_sign_f1_gives_up(monkeypatch: pytest.MonkeyPatch) -> None:
+    net, info = random_feature_net()
+    classes = ("DE:237", "background")
+    head = LinearHead(np.zeros((2, 128), np.float32), np.zeros(2, np.float32))
+    model = DetectorModel(net, info, classes, tiny_catalogue(), None, head, combine="head")
+    # two DE:237, found at 0.8 and 0.5, and three false DE:237 between them: best F1 cuts above the
+    # false ones (F1 0.67 against 0.57), best F2 below the second sign (0.77 against 0.56)
+    scene = _truth([(0, 0, 20, 20, "DE:237"), (0, 50, 20, 70, "DE:237")])
+    found = [
+        _boxes(
+            [
+                (0, 0, 20, 20, 0.8, "DE:237"),
+                (0, 50, 20, 70, 0.5, "DE:237"),
+                *((40 * k, 100, 40 * k + 20, 120, 0.75 - 0.01 * k, "DE:237") for k in range(3)),
+            ]
+        )
+    ]
+    monkeypatch.setattr("geosigns.evaluate.labelled.detect_candidates", lambda m, images, cfg: found)
+    validation = [LabelledImage("val/0", scene)]
+    f1, _, _ = tune_thresholds(model, validation, false_box_budget=None, shrink_boxes=0.0)
+    f2, _, how = tune_thresholds(model, validation, false_box_budget=None, shrink_boxes=0.0, beta=2.0)
+    assert 0.75 < f1.thresholds["DE:237"] <= 0.8
+    assert f2.thresholds["DE:237"] <= 0.5 and how["t_c_beta"] == 2.0
 
 
 @pytest.mark.parametrize(("choice", "tried"), [("off", {False}), ("on", {True}), ("auto", {True, False})])
