@@ -305,7 +305,7 @@ def evaluate_features(gtsrb_dir: Path, model_path: Path | None, fmt: str) -> Non
 )
 @validation_images_opt
 @t_c_shrink_opt
-@t_c_beta_opt
+@t_c_beta_opt(1.0)
 @click.option(
     "--holdout",
     type=click.FloatRange(0, 1, min_open=True, max_open=True),
@@ -509,7 +509,7 @@ def train_forest_command(
     "of their own: a folder without any box is what counts as sign-free.",
 )
 @t_c_shrink_opt
-@t_c_beta_opt
+@t_c_beta_opt(2.0)  # geosigns.train.finetune.FinetuneRecipe.t_c_beta
 @click.option(
     "--part-bonus",
     type=click.Choice(["off", "on", "auto"]),
@@ -901,13 +901,7 @@ EXIT_SOME_TOURS_FAILED = 3
     type=click.Path(file_okay=False, path_type=Path),
     help="Output folder (several tours: one sub-folder each, plus the signs of all tours fused).",
 )
-@click.option(
-    "--model",
-    "model_path",
-    type=click.Path(exists=True, path_type=Path),
-    default=None,
-    help="Detector model file or folder (default: the model shipped with geosigns).",
-)
+@model_opt
 @force_opt
 @click.option(
     "--workers",

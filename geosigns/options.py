@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, TypeVar
 
 import click
+
+F = TypeVar("F", bound=Callable[..., Any])
 
 tour_dir_arg = click.argument(
     "tour_dir", type=click.Path(exists=True, file_okay=False, dir_okay=True, path_type=Path)
@@ -63,16 +67,22 @@ t_c_shrink_opt = click.option(
     "classes pooled; a class with this many validation boxes weighs half (0: each class alone, the "
     "paper's best F1).",
 )
-t_c_beta_opt = click.option(
-    "--t-c-beta",
-    "t_c_beta",
-    type=click.FloatRange(min=0, min_open=True),
-    default=1.0,
-    show_default=True,
-    help="With validation frames: t_c by the best F-beta instead of F1; 2 weighs recall twice (the "
-    "GTSDB-10 model's rule: fusion maps a sign seen once only at a high score, so a missed sign costs "
-    "more than a false box).",
-)
+
+
+def t_c_beta_opt(default: float) -> Callable[[F], F]:
+    """``--t-c-beta``: each training recipe has its own default (the CLI does not import training)."""
+    return click.option(
+        "--t-c-beta",
+        "t_c_beta",
+        type=click.FloatRange(min=0, min_open=True),
+        default=default,
+        show_default=True,
+        help="With validation frames: t_c by the best F-beta; 1 is best F1, 2 weighs recall twice (the "
+        "shipped and the GTSDB-10 models' rule: fusion maps a sign seen once only at a high score, so a "
+        "missed sign costs more than a false box).",
+    )
+
+
 validation_images_opt = click.option(
     "--validation-images",
     "validation_root",

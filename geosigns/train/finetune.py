@@ -219,8 +219,11 @@ class FinetuneRecipe:
     many false boxes each (:func:`geosigns.train.thresholds.cap_false_boxes`); None: the F1 rule alone."""
     shrink_boxes: float = SHRINK_BOXES
     """Each class's best-F1 t_c is shrunk toward the pooled cut; this many validation boxes weigh half."""
-    t_c_beta: float = 1.0
-    """t_c by the best F-beta per class (1: F1; 2: recall weighs twice), before the false-box budget."""
+    t_c_beta: float = 2.0
+    """t_c by the best F-beta per class, before the false-box budget: 2, recall weighing twice, as the
+    GTSDB-10 model's (the shipped model since session 24: its final boxes 0.842 → 0.852 mAP on the test
+    scenes, 0.04 → 0.07 false boxes per sign-free frame, the fused signs of ``benchmarks/tours``
+    unchanged: ``benchmarks/default_model/final_boxes.md``, ``benchmarks/tours/results.md``)."""
     part_bonus: str = "off"
     """The parts bonus: ``off``, ``on``, or ``auto`` (by validation mAP, like the other box rules). Off
     by default: chosen by validation mAP it won twice on per-frame boxes (test mAP 0.90 both times) and

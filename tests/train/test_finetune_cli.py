@@ -64,6 +64,7 @@ def test_cli_train_finetune_writes_a_head_model_with_its_recipe(tmp_path: Path) 
     # the CLI's default budget is the library's (it does not import training to read it)
     assert record["recipe"]["false_box_budget"] == rules["false_box_budget"] == FALSE_BOX_BUDGET
     assert record["recipe"]["shrink_boxes"] == rules["shrink_boxes"] == SHRINK_BOXES
+    assert record["recipe"]["t_c_beta"] == rules["t_c_beta"] == FinetuneRecipe.t_c_beta == 2.0
     assert model.provenance["command"].startswith("geosigns ")
     assert model.gate is not None  # kept from the base model (the shipped one)
     assert model.feature_info.metadata["fine_tuned"]["thresholds"].keys() == record["thresholds"].keys()
