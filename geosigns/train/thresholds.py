@@ -118,7 +118,9 @@ def thresholds_from_ranked(
 ) -> Thresholds:
     """Best-F1 t_c per class from each class's ranked detections, shrunk toward the pooled best-F1 cut
     by ``shrink_boxes`` (0: none); the fallback (module docstring) for the rest. ``beta``: best F-beta
-    instead (tried, not a default: benchmarks/gtsdb10/thresholds.md)."""
+    instead (2 for the shipped and the GTSDB-10 models: benchmarks/gtsdb10/thresholds.md,
+    benchmarks/default_model/final_boxes.md). The record keeps each class's F1 at its t_c, whatever
+    ``beta``."""
     pooled, _ = best_f1_threshold(pooled_ranking(ranked), beta) if shrink_boxes > 0 else (np.inf, 0.0)
     values: dict[str, float] = {}
     f1: dict[str, float] = {}
@@ -130,7 +132,7 @@ def thresholds_from_ranked(
         if r.n_truth == 0:
             missing[code] = "no truth"
             continue
-        t, best = best_f1_threshold(r, beta)
+        t, _ = best_f1_threshold(r, beta)
         if not np.isfinite(t):
             missing[code] = "never scored correctly"
             continue
@@ -138,9 +140,8 @@ def thresholds_from_ranked(
         if np.isfinite(pooled):
             w = r.n_truth / (r.n_truth + shrink_boxes)
             t = w * t + (1.0 - w) * float(pooled)
-            best = f1_at(r, t)
             source[code] = f"{tuned_on} (shrunk to the pooled cut, {shrink_boxes:g} boxes)"
-        values[code], f1[code] = t, best
+        values[code], f1[code] = t, f1_at(r, t)
     if np.isfinite(pooled):
         fallback, rule = float(pooled), FALLBACK_POOLED
     elif values:

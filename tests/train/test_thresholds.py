@@ -288,9 +288,11 @@ def test_tune_thresholds_by_f2_keeps_a_sign_f1_gives_up(monkeypatch: pytest.Monk
     monkeypatch.setattr("geosigns.evaluate.labelled.detect_candidates", lambda m, images, cfg: found)
     validation = [LabelledImage("val/0", scene)]
     f1, _, _ = tune_thresholds(model, validation, false_box_budget=None, shrink_boxes=0.0)
-    f2, _, how = tune_thresholds(model, validation, false_box_budget=None, shrink_boxes=0.0, beta=2.0)
+    f2, t2, how = tune_thresholds(model, validation, false_box_budget=None, shrink_boxes=0.0, beta=2.0)
     assert 0.75 < f1.thresholds["DE:237"] <= 0.8
     assert f2.thresholds["DE:237"] <= 0.5 and how["t_c_beta"] == 2.0
+    # the record's F1 is the F1 at t_c (2 of 5 boxes right, both signs found: 0.57), not the F2 it won by
+    assert t2.record()["DE:237"]["f1"] == pytest.approx(4 / 7, abs=1e-4)
 
 
 @pytest.mark.parametrize(("choice", "tried"), [("off", {False}), ("on", {True}), ("auto", {True, False})])
