@@ -28,16 +28,22 @@ def floor_mask(
     every_m: float | None,
     every_s: float | None,
 ) -> np.ndarray:
-    """Frames to add to ``kept`` so that, from the first frame on, no two consecutive kept frames are
-    more than ``every_m`` apart along the track or ``every_s`` apart in time (where one step between
-    neighbouring frames is longer than that, both sides of it are kept)."""
+    """Frames to add to ``kept`` so that the tour's first and last frames are kept and no two consecutive
+    kept frames are more than ``every_m`` apart along the track or ``every_s`` apart in time (where one
+    step between neighbouring frames is longer than that, both sides of it are kept).
+
+    The ends count: only the first frame sees the road before the floor's first frame, only the last
+    the road beyond the floor's last (benchmarks/tours before session 24: 3 of the 5 signs that no kept
+    frame showed were in frames 0-2 of their tour, and the floor's first frame was frame 3)."""
     n = len(time_s)
     add = np.zeros(n, dtype=bool)
     if n == 0 or (every_m is None and every_s is None):
         return add
     dist_limit = np.inf if every_m is None else every_m
     time_limit = np.inf if every_s is None else every_s
-    anchor = 0  # the last kept frame, or the first frame of the tour
+    if np.isfinite(dist_limit) or np.isfinite(time_limit):
+        add[[0, n - 1]] = ~kept[[0, n - 1]]
+    anchor = 0  # the last kept frame (the first frame of the tour is one)
     for i in range(n):
         if kept[i]:
             anchor = i

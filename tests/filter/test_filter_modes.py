@@ -77,7 +77,9 @@ def test_without_gps_speed_the_speed_cue_comes_from_the_positions() -> None:
 def test_without_any_cue_frames_are_kept_evenly_in_time() -> None:
     tour = _without_speed(make_tour(accelerometer=False), positions=False)
     table = filter_frames(tour, FilterConfig(target_reduction=6.0))
-    assert (table["cues"] == "none").all() and set(table.loc[table["keep"], "reasons"]) == {"time"}
+    reasons = table.loc[table["keep"], "reasons"]
+    assert (table["cues"] == "none").all() and set(reasons.iloc[1:-1]) == {"time"}
+    assert table["keep"].iat[0] and table["keep"].iat[-1] and set(reasons.iloc[[0, -1]]) == {"floor"}
     assert kept(table) == 20
     gaps = np.diff(table.loc[table["keep"], "time_s"])
     assert gaps.max() <= 7.0
@@ -98,7 +100,8 @@ def test_the_floor_bounds_the_distance_between_kept_frames() -> None:
     cfg = dataclasses.replace(NO_FLOOR, target_reduction=100.0, min_frames_every_m=20.0)
     table = filter_frames(tour, cfg)
     distance = track_distance_m(tour.frames)[table["keep"].to_numpy()]
-    assert np.diff(distance).max() <= 20.0 + 1e-6 and distance[0] <= 20.0
+    assert np.diff(distance).max() <= 20.0 + 1e-6 and distance[0] == 0.0  # the first frame is kept
+    assert table["keep"].iat[0] and table["keep"].iat[-1] and table["reasons"].iat[0] == "floor"
     assert distance[-1] >= distance.max() - 1e-9 and track_distance_m(tour.frames)[-1] - distance[-1] <= 20.0
     assert "floor" in table["reasons"].str.cat()
     # the floor wins over the budget: 120 frames / 100 = 1, but ~500 m need ~25 frames
@@ -112,11 +115,15 @@ def test_the_time_floor_bounds_the_time_between_kept_frames() -> None:
     assert np.diff(times).max() <= 10.0 and times[0] - tour.frames["time_s"].iat[0] <= 10.0
 
 
-def test_floor_mask_keeps_both_sides_of_a_jump_and_adds_nothing_when_off() -> None:
+def test_floor_mask_keeps_both_sides_of_a_jump_and_the_ends_and_adds_nothing_when_off() -> None:
     distance = np.array([0.0, 5.0, 10.0, 60.0, 65.0])
     time_s = np.arange(5.0)
     added = floor_mask(distance, time_s, np.zeros(5, dtype=bool), 20.0, None)
-    assert added.tolist() == [False, False, True, True, False]
+    assert added.tolist() == [True, False, True, True, True]
+    # ends already kept are not added again; the time floor keeps the ends too
+    ends = np.array([True, False, False, False, True])
+    assert floor_mask(distance, time_s, ends, 20.0, None).tolist() == [False, False, True, True, False]
+    assert floor_mask(distance, time_s, np.zeros(5, dtype=bool), None, 10.0).tolist() == [1, 0, 0, 0, 1]
     assert not floor_mask(distance, time_s, np.zeros(5, dtype=bool), None, None).any()
     assert not floor_mask(distance, time_s, np.zeros(5, dtype=bool), math.inf, None).any()  # tour.toml: inf
 
