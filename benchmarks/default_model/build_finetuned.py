@@ -329,6 +329,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--no-baseline", action="store_true", help="score the new model only")
     parser.add_argument("--ship", action="store_true", help="also write the model to geosigns/data/models")
     args = parser.parse_args(argv)
+    if not args.t_c_beta > 0:
+        parser.error(f"--t-c-beta must be > 0, not {args.t_c_beta}")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     if (skip := SHARED.skip_line()) is not None:
         print(skip)

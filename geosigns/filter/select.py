@@ -37,12 +37,11 @@ def floor_mask(
     frame showed were in frames 0-2 of their tour, and the floor's first frame was frame 3)."""
     n = len(time_s)
     add = np.zeros(n, dtype=bool)
-    if n == 0 or (every_m is None and every_s is None):
-        return add
     dist_limit = np.inf if every_m is None else every_m
     time_limit = np.inf if every_s is None else every_s
-    if np.isfinite(dist_limit) or np.isfinite(time_limit):
-        add[[0, n - 1]] = ~kept[[0, n - 1]]
+    if n == 0 or not (np.isfinite(dist_limit) or np.isfinite(time_limit)):  # no floor (unset or inf)
+        return add
+    add[[0, n - 1]] = ~kept[[0, n - 1]]
     anchor = 0  # the last kept frame (the first frame of the tour is one)
     for i in range(n):
         if kept[i]:

@@ -223,7 +223,7 @@ class FinetuneRecipe:
     """t_c by the best F-beta per class, before the false-box budget: 2, recall weighing twice, as the
     GTSDB-10 model's (the shipped model since session 24: its final boxes 0.842 → 0.852 mAP on the test
     scenes, 0.04 → 0.07 false boxes per sign-free frame, the fused signs of ``benchmarks/tours``
-    unchanged: ``benchmarks/default_model/final_boxes.md``, ``benchmarks/tours/results.md``)."""
+    unchanged: ``benchmarks/default_model/final_boxes.md``, ``benchmarks/tours/results-before-ends.md``)."""
     part_bonus: str = "off"
     """The parts bonus: ``off``, ``on``, or ``auto`` (by validation mAP, like the other box rules). Off
     by default: chosen by validation mAP it won twice on per-frame boxes (test mAP 0.90 both times) and

@@ -166,8 +166,8 @@ def tune_on_detections(
     shrink_boxes: float = SHRINK_BOXES,
     beta: float = 1.0,
 ) -> Thresholds:
-    """t_c per class by the best F1 of its boxes on validation images (VOC matching, IoU > 0.5), shrunk
-    toward the pooled best-F1 cut (:func:`thresholds_from_ranked`)."""
+    """t_c per class by the best F1 (F-``beta``) of its boxes on validation images (VOC matching, IoU >
+    0.5), shrunk toward the pooled cut (:func:`thresholds_from_ranked`)."""
     ranked = {code: rank_class(detections, truths, code) for code in codes}
     return thresholds_from_ranked(ranked, "validation", default, shrink_boxes, beta)
 
