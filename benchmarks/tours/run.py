@@ -27,11 +27,13 @@ Writes results.md and results.json. About 10 minutes on 2 cores.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +57,38 @@ MAPILLARY = SHARED / "mapillary" / "berlin-signs-237-240-241.geojson"
 GTSDB = SHARED / "gtsdb"
 MATCH_M = 15.0
 THRESHOLDS = (0.0, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 1.0)  # 1.0: every sign seen once dropped
+
+
+SIZE_CLASSES = (0.7, 1.0, 1.0, 1.0, 1.25)
+"""VwV-StVO size classes 1 / 2 / 3 of a round sign (420 / 600 / 750 mm) at 1:3:1 (as localization's
+accuracy.py): ``--sign-sizes classes``."""
+
+
+@dataclass(frozen=True)
+class Camera:
+    """What the tours are rendered with: the defaults are every committed run's before session 25; a
+    phone filming full HD with a wider lens (``--size 1920x1080 --hfov 70``) checks that nothing in the
+    pipeline is tuned to them."""
+
+    width_px: int = 1280
+    height_px: int = 720
+    hfov_deg: float = 60.0
+    sign_sizes: tuple[float, ...] = (1.0,)  # on the catalogue's size
+
+    def words(self) -> str:
+        sizes = "" if self.sign_sizes == (1.0,) else ", signs of VwV-StVO size classes 1-3 at 1:3:1"
+        return f"rendered {self.width_px}×{self.height_px}, {self.hfov_deg:g}° wide{sizes}"
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``WIDTHxHEIGHT`` in pixels, e.g. 1920x1080."""
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give WIDTHxHEIGHT in pixels, e.g. 1920x1080") from None
+    if width < 16 or height < 16:
+        raise argparse.ArgumentTypeError(f"{text!r}: at least 16x16 px")
+    return width, height
 
 
 def busiest_start_s(ride: Path, frames: int, step_s: float = 20.0) -> float:
@@ -81,11 +115,18 @@ def busiest_start_s(ride: Path, frames: int, step_s: float = 20.0) -> float:
 
 
 def tour_configs(
-    frames: int, synthetic: int, backdrops: tuple[Path, ...] = (), pitch_deg: float = 0.0
+    frames: int,
+    synthetic: int,
+    backdrops: tuple[Path, ...] = (),
+    pitch_deg: float = 0.0,
+    camera: Camera | None = None,
 ) -> list[tuple[str, SimulationConfig]]:
+    camera = camera or Camera()
     size: dict[str, Any] = {
-        "image_width_px": 1280,
-        "image_height_px": 720,
+        "image_width_px": camera.width_px,
+        "image_height_px": camera.height_px,
+        "hfov_deg": camera.hfov_deg,
+        "sign_sizes": camera.sign_sizes,
         "backdrops": backdrops,
         "camera_pitch_deg": pitch_deg,
     }
@@ -388,6 +429,16 @@ def main() -> int:
         "--pitch", type=float, default=0.0, help="the simulated camera's tilt, degrees up (default: level)"
     )
     parser.add_argument(
+        "--size", type=parse_size, default=(1280, 720), help="WIDTHxHEIGHT of the frames (default 1280x720)"
+    )
+    parser.add_argument("--hfov", type=float, default=60.0, help="the camera's horizontal angle of view (60)")
+    parser.add_argument(
+        "--sign-sizes",
+        choices=("catalogue", "classes"),
+        default="catalogue",
+        help="every sign the catalogue's size (default), or VwV-StVO size classes 1-3 at 1:3:1",
+    )
+    parser.add_argument(
         "--backdrop",
         choices=("photos", "drawn"),
         default="photos",
@@ -424,10 +475,14 @@ def main() -> int:
         parser.error("--localize needs --rescore DIR --relocalize")
     if any("=" not in item for item in args.localize):
         parser.error("--localize takes KEY=VALUE, e.g. other_size_share=0")
+    if not 1.0 <= args.hfov <= 170.0:
+        parser.error("--hfov must be between 1 and 170 degrees")
+    sizes = SIZE_CLASSES if args.sign_sizes == "classes" else (1.0,)
+    camera = Camera(args.size[0], args.size[1], args.hfov, sizes)
     tours: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
         work = args.rescore or args.keep or Path(tmp)
-        for name, cfg in tour_configs(args.frames, args.synthetic, backdrops, args.pitch):
+        for name, cfg in tour_configs(args.frames, args.synthetic, backdrops, args.pitch, camera):
             tour, out = work / name, work / f"{name}-out"
             if args.rescore is None and processed(tour, out, cfg):
                 print(f"note: {name} was simulated and processed in {work} already: reused", file=sys.stderr)
@@ -454,6 +509,7 @@ def main() -> int:
         "command": "python benchmarks/tours/run.py " + " ".join(sys.argv[1:]),
         "git_revision": git_revision(),
         "backdrop": args.backdrop,
+        "camera": dataclasses.asdict(camera),
         "n_backdrops": len(backdrops),
         "tours": tours,
         "pooled": pooled(tours),
@@ -503,15 +559,17 @@ def pooled(tours: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def _size_class_line(tours: list[dict[str, Any]]) -> list[str]:
-    """How many fused signs localize placed at another size class (every simulated sign is class 2)."""
-    counts = [t.get("signs_of_another_size_class") for t in tours]
+def _size_class_line(r: dict[str, Any]) -> list[str]:
+    """How many fused signs localize placed at another size class than the catalogue's."""
+    counts = [t.get("signs_of_another_size_class") for t in r["tours"]]
     if any(c is None for c in counts):
         return []
-    fused = sum(t["fused_signs"] for t in tours)
+    fused = sum(t["fused_signs"] for t in r["tours"])
+    sizes = tuple((r.get("camera") or {}).get("sign_sizes", (1.0,)))
+    truth = "every simulated sign is the catalogue's size" if sizes == (1.0,) else f"simulated sizes {sizes}"
     return [
-        f"Fused signs placed at another size class than the catalogue's (localize report; every simulated"
-        f" sign is the catalogue's size): {sum(counts)} of {fused}.",
+        f"Fused signs placed at another size class than the catalogue's (localize report; {truth}):"
+        f" {sum(counts)} of {fused}.",
         "",
     ]
 
@@ -555,12 +613,18 @@ def _backdrop_words(r: dict[str, Any]) -> str:
     )
 
 
+def _camera_words(r: dict[str, Any]) -> str:
+    """The rendering of a run (runs before session 25 recorded none: every one was Camera())."""
+    fields = r.get("camera") or {}
+    return Camera(**{**fields, "sign_sizes": tuple(fields.get("sign_sizes", (1.0,)))}).words()
+
+
 def markdown(r: dict[str, Any]) -> str:
     p = r["pooled"]
     lines = [
         "# End to end: fused signs per tour (`geosigns process`, shipped model, defaults)",
         "",
-        f"`{r['command']}` at git {r['git_revision']}. Simulated tours (rendered 1280×720, along the real"
+        f"`{r['command']}` at git {r['git_revision']}. Simulated tours ({_camera_words(r)}, along the real"
         " SimRa rides with Mapillary sign positions, and synthetic routes; "
         + _backdrop_words(r)
         + "); a true sign counts when it is in at least one frame; a fused sign matches a true main sign of"
@@ -573,7 +637,7 @@ def markdown(r: dict[str, Any]) -> str:
         f" / its floor {p.get('median_sign_error_per_floor')}), {p['in_accuracy_m']} inside"
         " accuracy_m. Goals (issue #14): recall and precision ≥ 0.9, median ≤ 1.1 × floor.",
         "",
-        *_size_class_line(r["tours"]),
+        *_size_class_line(r),
         *_height_line(r["tours"]),
         "| tour | frames | kept | true signs | in kept frames | fused | recall | precision | median err [m] |"
         " floor [m] | in accuracy_m | process [s] | stages [s] |",
