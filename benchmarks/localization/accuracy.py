@@ -53,7 +53,7 @@ from geosigns.localize import fuse, fusion_counts, project_tour
 from geosigns.localize.project import geodesic_distance_m
 from geosigns.provenance import git_revision
 from geosigns.records import CRS
-from geosigns.simulate import SimulationConfig, simulate_tour
+from geosigns.simulate import SIZE_CLASS_MIX, SimulationConfig, simulate_tour
 
 HERE = Path(__file__).resolve().parent
 SHARED = HERE.parents[1] / ".." / "shared" / "data"
@@ -62,8 +62,7 @@ MAPILLARY = SHARED / "mapillary" / "berlin-signs-237-240-241.geojson"
 MATCH_M = 15.0
 
 
-SIZE_CLASSES = (0.7, 1.0, 1.0, 1.0, 1.25)
-"""VwV-StVO size classes 1 / 2 / 3 of a round sign (420 / 600 / 750 mm) at 1:3:1, on class 2's 600 mm."""
+SIZE_CLASSES = SIZE_CLASS_MIX  # VwV-StVO size classes 1-3 at 1:3:1
 
 
 @dataclass(frozen=True)

@@ -46,7 +46,7 @@ from geosigns.errors import GeosignsError
 from geosigns.geometry import LocalFrame
 from geosigns.localize.project import geodesic_distance_m
 from geosigns.provenance import git_revision
-from geosigns.simulate import SimulationConfig, simulate_tour, simulation_record
+from geosigns.simulate import SIZE_CLASS_MIX, SimulationConfig, simulate_tour, simulation_record
 from geosigns.simulate.trajectory import ride_trajectory
 from geosigns.simulate.writer import backdrop_order
 
@@ -57,11 +57,6 @@ MAPILLARY = SHARED / "mapillary" / "berlin-signs-237-240-241.geojson"
 GTSDB = SHARED / "gtsdb"
 MATCH_M = 15.0
 THRESHOLDS = (0.0, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 1.0)  # 1.0: every sign seen once dropped
-
-
-SIZE_CLASSES = (0.7, 1.0, 1.0, 1.0, 1.25)
-"""VwV-StVO size classes 1 / 2 / 3 of a round sign (420 / 600 / 750 mm) at 1:3:1 (as localization's
-accuracy.py): ``--sign-sizes classes``."""
 
 
 @dataclass(frozen=True)
@@ -477,7 +472,7 @@ def main() -> int:
         parser.error("--localize takes KEY=VALUE, e.g. other_size_share=0")
     if not 1.0 <= args.hfov <= 170.0:
         parser.error("--hfov must be between 1 and 170 degrees")
-    sizes = SIZE_CLASSES if args.sign_sizes == "classes" else (1.0,)
+    sizes = SIZE_CLASS_MIX if args.sign_sizes == "classes" else (1.0,)
     camera = Camera(args.size[0], args.size[1], args.hfov, sizes)
     tours: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -7,6 +7,12 @@ rendered by a pinhole camera with the exact boxes (``render``), GPS and IMU get 
 (``sensors``), and ``writer`` writes it all in the canonical tour format with a ``ground_truth.geojson``.
 """
 
-from geosigns.simulate.writer import SimulationConfig, SimulationResult, simulate_tour, simulation_record
+from geosigns.simulate.writer import (
+    SIZE_CLASS_MIX,
+    SimulationConfig,
+    SimulationResult,
+    simulate_tour,
+    simulation_record,
+)
 
-__all__ = ["SimulationConfig", "SimulationResult", "simulate_tour", "simulation_record"]
+__all__ = ["SIZE_CLASS_MIX", "SimulationConfig", "SimulationResult", "simulate_tour", "simulation_record"]

@@ -67,6 +67,11 @@ STREAMS = 6  # route, signs, scenery, GPS, IMU, render: spawned from the seed
 SIZE_STREAM, BACKDROP_STREAM = STREAMS, STREAMS + 1  # own streams: drawing them changes nothing else
 
 
+SIZE_CLASS_MIX = (0.7, 1.0, 1.0, 1.0, 1.25)
+"""``SimulationConfig.sign_sizes`` for VwV-StVO size classes 1 / 2 / 3 of a round sign (420 / 600 / 750 mm)
+at 1:3:1, on class 2's 600 mm (the catalogue's)."""
+
+
 @dataclass(frozen=True)
 class SimulationConfig:
     """Everything that shapes a simulated tour; the same config and seed give the same tour."""
@@ -94,7 +99,7 @@ class SimulationConfig:
     facing_jitter_deg: float = 8.0
     sign_bottom_m: float = 2.0  # lower edge of the lowest panel above the ground
     # each post's size on the catalogue's, drawn uniformly: real signs come in VwV-StVO size classes
-    # (round: 420 / 600 / 750 mm), and (0.7, 1.0, 1.0, 1.0, 1.25) mixes classes 1-3 at 1:3:1
+    # (round: 420 / 600 / 750 mm), and SIZE_CLASS_MIX mixes classes 1-3 at 1:3:1
     sign_sizes: tuple[float, ...] = (1.0,)
     # camera
     hfov_deg: float = 60.0
