@@ -16,10 +16,15 @@ processed with the shipped model (or ``--model``) and default settings, exactly 
 - what ``[localize] min_single_view_score`` would do, by re-scoring the same signs without those seen
   in one frame below each threshold.
 
-    python benchmarks/tours/run.py [--frames 300] [--synthetic 2] [--pitch DEG] [--out benchmarks/tours]
+    python benchmarks/tours/run.py [--frames 300] [--synthetic 2] [--pitch DEG] [--size WxH] [--hfov DEG]
+        [--sign-sizes catalogue|classes] [--out benchmarks/tours]
 
 ``--pitch`` tilts the simulated camera up (a phone on a handlebar is rarely level): localize measures the
-tilt from its signs' boxes before its height check (docs/localization.md, *Fusion* 8).
+tilt from its signs' boxes before its height check (docs/localization.md, *Fusion* 8). ``--size`` and
+``--hfov`` render another camera (a phone filming full HD through a wider lens: ``--size 1920x1080
+--hfov 70``); ``--sign-sizes classes`` gives the posts VwV-StVO size classes 1-3 at 1:3:1 instead of the
+catalogue's size. The routes, posts and GPS errors stay those of the defaults (own random streams);
+the camera changes the frames and which of them show a sign.
 
 Writes results.md and results.json. About 10 minutes on 2 cores.
 """
