@@ -12,17 +12,21 @@ and ``user_version`` 10200.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+import pandas as pd
 
 from geosigns.atomic import atomic_path
 from geosigns.records import CRS
 
 if TYPE_CHECKING:
     import geopandas as gpd
+
+log = logging.getLogger(__name__)
 
 #: Geometry type per known layer; an empty layer still gets the right type so QGIS styles it.
 LAYER_GEOMETRY = {
@@ -32,6 +36,9 @@ LAYER_GEOMETRY = {
     "frames": "Point",
     "review": "Point",
 }
+TIME_COLUMNS = frozenset({"first_seen", "last_seen", "start_time", "end_time", "time"})
+"""ISO 8601 UTC text in the records, DateTime fields in the GeoPackage: what QGIS's temporal controller
+and date filters need (GeoPackage stores DateTime as the same ISO text, declared as such)."""
 GPKG_VERSION = "1.2"
 GPKG_USER_VERSION = 10200  # PRAGMA user_version of a GeoPackage 1.2 file
 
@@ -59,12 +66,18 @@ def write_gpkg(path: Path, layers: Mapping[str, gpd.GeoDataFrame]) -> Path:
 
 
 def _plain_columns(gdf: gpd.GeoDataFrame) -> gpd.GeoDataFrame:
-    """GeoPackage columns hold scalars: join list cells (e.g. a sign's frames) with ';'.
+    """GeoPackage columns hold scalars: join list cells (e.g. a sign's frames) with ';'; times become
+    DateTime (:data:`TIME_COLUMNS`; a column with text that is not a time stays text).
 
     Lists read back from GeoJSON arrive as numpy arrays; they are joined the same way."""
     out = gdf.copy()
     listy = list | tuple | np.ndarray
     for col in out.columns:
+        if col in TIME_COLUMNS and pd.api.types.is_string_dtype(out[col]):
+            try:
+                out[col] = pd.to_datetime(out[col], utc=True, format="ISO8601")
+            except (ValueError, TypeError):
+                log.warning("GeoPackage: column %s is not ISO 8601 times; written as text", col)
         if col == out.geometry.name or out[col].dtype != object:
             continue
         if out[col].map(lambda v: isinstance(v, listy)).any():

@@ -1,6 +1,7 @@
 from pathlib import Path
 
 import geopandas as gpd
+import pandas as pd
 import pyogrio
 import pytest
 from export_tables import Tables
@@ -36,7 +37,9 @@ def test_track_is_the_ride_and_frames_carry_the_filter_verdict(tables: Tables, t
     assert len(track) == 1 and track.loc[0, "n_fixes"] == 6
     # 5 steps of 0.00005° latitude ≈ 5 × 5.56 m
     assert track.loc[0, "length_m"] == pytest.approx(27.8, abs=0.2)
-    assert track.loc[0, "start_time"] == "2023-11-14T22:13:20.000Z"
+    # a DateTime field (QGIS's temporal controller and date filters need one), not the records' text
+    assert track.loc[0, "start_time"] == pd.Timestamp("2023-11-14T22:13:20Z")
+    assert pyogrio.read_info(path, layer="track")["dtypes"].tolist()[1:3] == ["datetime64[ms]"] * 2
     frames = gpd.read_file(path, layer="frames")
     assert list(frames["keep"]) == [True, False, True, False, True, False]
     assert list(frames["n_detections"]) == [1, 0, 1, 0, 0, 0]
@@ -53,6 +56,17 @@ def test_empty_layers_keep_their_type_and_lists_become_text(tmp_path: Path) -> N
     path = write_gpkg(tmp_path / "s.gpkg", {"signs": empty, "observations": listed})
     assert dict(pyogrio.list_layers(path).tolist()) == {"signs": "Point", "observations": "Point"}
     assert gpd.read_file(path, layer="observations").loc[0, "observation_files"] == "a.jpg;b.jpg"
+
+
+def test_a_time_column_that_holds_no_times_stays_text(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    layer = gpd.GeoDataFrame(
+        {"time": ["2023-11-14T22:13:20.000Z", "yesterday"]}, geometry=[Point(13.4, 52.5)] * 2, crs="EPSG:4326"
+    )
+    path = write_gpkg(tmp_path / "s.gpkg", {"frames": layer})
+    assert list(gpd.read_file(path, layer="frames")["time"]) == ["2023-11-14T22:13:20.000Z", "yesterday"]
+    assert "not ISO 8601 times" in caplog.text
 
 
 def test_a_failed_write_leaves_the_old_file_and_no_temp_files(
