@@ -482,19 +482,23 @@ def with_size_prior(fit: _Fit, prior: np.ndarray, mixture_prior: np.ndarray | No
     """The sign at its most probable size class under ``prior`` (catalogue's, then SIZE_CLASS_FACTORS),
     with the classes' mixture as covariance; a fit of one class only is returned as it is.
 
-    The class is chosen under the configured noise, the mixture weighs the classes by their posterior
-    under the noise the tour measured (:func:`ray_noise_check`; the same where it measured none). The
-    configured σ is a prior for phones in general, mostly wider than a tour's; its soft posteriors kept
-    too much weight on the other classes and the radii too wide (``benchmarks/tours``' catalogue-size
-    tours at scale 0.91: 80 % inside ``accuracy_m``, 68 % with the size assumed; docs/localization.md,
-    fusion item 2).
-    The pick stays the configured noise's: fits weighed by the measured noise put 9 of those tours' 256
-    signs at a wrong size (a scratch run of session 19). ``mixture_prior`` (default ``prior``): the
-    shares the mixture's posterior starts from (:func:`size_class_shares`)."""
+    Both the pick and the mixture weigh the classes by their likelihood under the noise the tour
+    measured (:func:`ray_noise_check`; the configured noise where it measured none). The configured σ is
+    a prior for phones in general, mostly wider than a tour's; its soft posteriors kept too much weight
+    on the other classes and the radii too wide (``benchmarks/tours``' catalogue-size tours at scale
+    0.91: 80 % inside ``accuracy_m``, 68 % with the size assumed; docs/localization.md, fusion item 2),
+    and a pick under it could not tell a 420 mm sign seen in the two or three frames the filter keeps
+    from a 600 mm one: on the tours of size classes 1-3 at 1:3:1 (``benchmarks/tours/size-classes/``) the
+    420 mm signs were placed 5.8 m off (median, 3.0× their GPS floor), 3.0 m with the measured noise's
+    pick, while the catalogue-size tours' signs moved by 1 % (6 of 259 placed at another size, was 1;
+    session 19's scratch run, with the radii of then, had put 9 of 256 there and kept the configured
+    pick). The pick's prior is ``prior``, which never ranks the small class below the configured share
+    (:func:`size_class_shares`); ``mixture_prior`` (default ``prior``): the shares the mixture's
+    posterior starts from."""
     if fit.classes is None:
         return fit
-    fits, costs, measured = fit.classes
-    k = int(np.argmax(_posterior(prior, costs)))  # one class's position: a blend of two would fit neither
+    fits, _, measured = fit.classes
+    k = int(np.argmax(_posterior(prior, measured)))  # one class's position: a blend of two fits neither
     weight = _posterior(prior if mixture_prior is None else mixture_prior, measured)
     spread = [f.cov + np.outer(f.xy - fits[k].xy, f.xy - fits[k].xy) for f in fits]
     cov = np.einsum("k,kij->ij", weight, np.array(spread))

@@ -496,7 +496,8 @@ def test_the_sightings_misfit_measures_the_tours_ray_noise() -> None:
     # frames, which this ride lacks
     assert 1.2 < counts["bearing_noise_factor"] < 2.6 and 1.2 < counts["distance_noise_factor"] < 2.6
     _, configured = fuse(obs, CAT, dataclasses.replace(CFG, min_ray_residuals=0))
-    assert configured["accuracy_m"].median() * 1.05 < signs["accuracy_m"].median()
+    # wider (1-14 % over seeds 0-3; the size pick under the measured noise narrows the classes' doubt)
+    assert configured["accuracy_m"].median() * 1.03 < signs["accuracy_m"].median()
     assert _held(signs, truth) >= 0.68  # the noisy sightings' signs inside their widened radii
 
 
@@ -516,6 +517,39 @@ def test_a_short_tour_keeps_the_configured_ray_noise() -> None:
     obs, _ = _noisy_ride(heading_sd_deg=6.0, size_sd=0.2, n_signs=3)
     counts = fusion_counts(*fuse(obs, CAT, CFG))
     assert counts["bearing_noise_factor"] == counts["distance_noise_factor"] == 1.0
+
+
+def test_a_small_sign_seen_twice_takes_its_size_from_the_noise_the_tour_measured() -> None:
+    """The filter leaves a sign two or three frames; under the configured 10 % box noise two sightings
+    cannot tell a 420 mm sign from a 600 mm one 43 % farther, under the 5 % the tour measured they can
+    (benchmarks/tours/size-classes: such signs were placed 5.8 m off with the configured noise's pick)."""
+    rng = np.random.default_rng(0)
+    small = np.arange(30) % 5 == 0
+    posts = [
+        TrueSign("DE:240", 50.0 + 60.0 * k, 4.0, 0.42 if s else 0.6, 0.42 if s else 0.6)
+        for k, s in enumerate(small)
+    ]
+    frames, detections, truth = ride(posts, length_m=60.0 * 30 + 50.0)
+    frames["heading_deg"] += rng.normal(0.0, 1.0, len(frames))
+    kept = detections[detections["file"].isin(set(frames["file"].iloc[::2]))].reset_index(drop=True)  # 10 m
+    sign_ahead = np.ceil((kept["file"].str[1:5].astype(int) * 5.0 - 50.0) / 60.0).astype(int)  # 5 m/frame
+    height = kept["y2"] - kept["y1"]
+    nearest_of_small = [g.index[height[g.index].argmax()] for k, g in kept.groupby(sign_ahead) if small[k]]
+    kept = kept.drop(index=nearest_of_small)  # the small signs: two sightings each, the others three
+    grow = np.exp(rng.normal(0.0, 0.03, len(kept)))
+    cx, cy = (kept["x1"] + kept["x2"]) / 2, (kept["y1"] + kept["y2"]) / 2
+    half_w, half_h = grow * (kept["x2"] - cx), grow * (kept["y2"] - cy)
+    kept = kept.assign(x1=cx - half_w, x2=cx + half_w, y1=cy - half_h, y2=cy + half_h)
+    obs_out, signs = fuse(project_detections(frames, kept, CAT, CAMERA), CAT, CFG)
+    assert fusion_counts(obs_out, signs)["distance_noise_factor"] == 0.5
+    error = np.array(
+        [
+            geodesic_distance_m(t.lat, t.lon, signs.geometry.y, signs.geometry.x).min()
+            for t in truth.itertuples()
+        ]
+    )
+    assert (error[small] < 2.0).sum() >= 4  # of 6 (the configured noise's pick: none, all ~10 m off)
+    assert np.median(error[~small]) < 0.5
 
 
 def test_a_tour_of_small_signs_raises_their_prior_and_others_keep_it() -> None:
