@@ -490,7 +490,7 @@ def with_size_prior(fit: _Fit, prior: np.ndarray, mixture_prior: np.ndarray | No
     and a pick under it could not tell a 420 mm sign seen in the two or three frames the filter keeps
     from a 600 mm one: on the tours of size classes 1-3 at 1:3:1 (``benchmarks/tours/size-classes/``) the
     420 mm signs were placed 5.8 m off (median, 3.0× their GPS floor), 3.0 m with the measured noise's
-    pick, while the catalogue-size tours' signs moved by 1 % (6 of 259 placed at another size, was 1;
+    pick, while the catalogue-size tours' signs moved by 2 % (6 of 259 placed at another size, was 1;
     session 19's scratch run, with the radii of then, had put 9 of 256 there and kept the configured
     pick). The pick's prior is ``prior``, which never ranks the small class below the configured share
     (:func:`size_class_shares`); ``mixture_prior`` (default ``prior``): the shares the mixture's
