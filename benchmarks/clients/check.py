@@ -293,13 +293,13 @@ def main() -> int:
         parser.error(f"{tour} has no ground_truth.geojson: give a simulated tour (geosigns simulate)")
     with tempfile.TemporaryDirectory() as tmp:
         work = args.work or Path(tmp)
-        out, review = work / "out", work / "review"
-        for cmd in (
+        out, review, extract = work / "out", work / "review", work / "extract.osm"
+        work.mkdir(parents=True, exist_ok=True)
+        expected = derived_extract(gpd.read_file(tour / "ground_truth.geojson"), extract)
+        for cmd in (  # --force: a kept --work folder holds the last run's outputs
             ["geosigns", "-q", "process", str(tour), "-o", str(out), "--force"],
-            ["geosigns", "-q", "compare", str(out), "--osm", str(work / "extract.osm"), "-o", str(review)],
+            ["geosigns", "-q", "compare", str(out), "--osm", str(extract), "-o", str(review), "--force"],
         ):
-            if cmd[2] == "compare":
-                expected = derived_extract(gpd.read_file(tour / "ground_truth.geojson"), work / "extract.osm")
             done = run(cmd, timeout_s=1800)
             if done.returncode != 0:
                 raise SystemExit(f"{' '.join(cmd)} failed:\n{done.stderr}")

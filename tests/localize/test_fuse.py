@@ -481,11 +481,15 @@ def _noisy_ride(
     signs = [TrueSign("DE:240", 50.0 + 60.0 * k, 4.0, **sign_kwargs) for k in range(n_signs)]  # type: ignore[arg-type]
     frames, detections, truth = ride(signs, length_m=60.0 * n_signs + 50.0)
     frames["heading_deg"] += rng.normal(0.0, heading_sd_deg, len(frames))
+    return project_detections(frames, _scaled_boxes(detections, size_sd, rng), CAT, CAMERA), truth
+
+
+def _scaled_boxes(detections: pd.DataFrame, size_sd: float, rng: np.random.Generator) -> pd.DataFrame:
+    """Every box scaled about its centre by exp(N(0, ``size_sd``)): a box size's error."""
     grow = np.exp(rng.normal(0.0, size_sd, len(detections)))
     cx, cy = (detections["x1"] + detections["x2"]) / 2, (detections["y1"] + detections["y2"]) / 2
     half_w, half_h = grow * (detections["x2"] - cx), grow * (detections["y2"] - cy)
-    detections = detections.assign(x1=cx - half_w, x2=cx + half_w, y1=cy - half_h, y2=cy + half_h)
-    return project_detections(frames, detections, CAT, CAMERA), truth
+    return detections.assign(x1=cx - half_w, x2=cx + half_w, y1=cy - half_h, y2=cy + half_h)
 
 
 def test_the_sightings_misfit_measures_the_tours_ray_noise() -> None:
@@ -536,11 +540,7 @@ def test_a_small_sign_seen_twice_takes_its_size_from_the_noise_the_tour_measured
     height = kept["y2"] - kept["y1"]
     nearest_of_small = [g.index[height[g.index].argmax()] for k, g in kept.groupby(sign_ahead) if small[k]]
     kept = kept.drop(index=nearest_of_small)  # the small signs: two sightings each, the others three
-    grow = np.exp(rng.normal(0.0, 0.03, len(kept)))
-    cx, cy = (kept["x1"] + kept["x2"]) / 2, (kept["y1"] + kept["y2"]) / 2
-    half_w, half_h = grow * (kept["x2"] - cx), grow * (kept["y2"] - cy)
-    kept = kept.assign(x1=cx - half_w, x2=cx + half_w, y1=cy - half_h, y2=cy + half_h)
-    obs_out, signs = fuse(project_detections(frames, kept, CAT, CAMERA), CAT, CFG)
+    obs_out, signs = fuse(project_detections(frames, _scaled_boxes(kept, 0.03, rng), CAT, CAMERA), CAT, CFG)
     assert fusion_counts(obs_out, signs)["distance_noise_factor"] == 0.5
     error = np.array(
         [
