@@ -9,7 +9,9 @@ errors, and loggers that write another figure than the 68 % radius (1 σ per axi
 without tour.toml ``[gps] accuracy_kind`` saying so; and routes whose signs are not all the catalogue's
 size (VwV-StVO size classes 1–3, ``SimulationConfig.sign_sizes``). Every condition's tours are projected
 and fused with the default LocalizeConfig at ``accuracy_scale = 1``; per true main sign the nearest
-fused sign of its class within 15 m gives the error and the raw radius. The smallest scale at which
+fused sign of its class within 15 m gives the error and the raw radius, and every fused sign is
+counted as the first of a true sign, one too many (a sign split in two; in ingest's GPS bursts, the
+fixes of a burst placed its sightings apart) or of no true sign. The smallest scale at which
 the pooled mix holds 68 % (what ``accuracy_m`` promises) is the calibration (a logger left undeclared is
 a setting to fix, not a phone to calibrate for: those conditions are shown, not pooled); the table
 shows what each condition holds at the shipped scale. A single ride cannot tell its GPS offset from the
@@ -182,13 +184,16 @@ def score_tour(tour_dirs: list[Path], cfg: LocalizeConfig) -> tuple[pd.DataFrame
         ignore_index=True,
     )
     observations, signs = fuse(gpd.GeoDataFrame(obs, crs=CRS), catalogue, cfg)
-    counts = fusion_counts(observations, signs)
+    counts: dict[str, Any] = dict(fusion_counts(observations, signs))
     truth = gpd.read_file(tour_dirs[0] / "ground_truth.geojson")
     rows: list[dict[str, float]] = []
     if truth.empty:
+        counts.update(true_signs=0, extra_signs=0, false_signs=len(signs))
         return pd.DataFrame(rows, columns=["error_m", "accuracy_m"]), counts
     seen = set(detections["sign_id"])
-    for t in truth.loc[(truth["kind"] == "main") & truth["sign_id"].isin(seen)].itertuples():
+    seen_main = truth.loc[(truth["kind"] == "main") & truth["sign_id"].isin(seen)].reset_index(drop=True)
+    counts.update(true_signs=len(seen_main), **fused_sign_counts(signs, seen_main))
+    for t in seen_main.itertuples():
         same = signs.loc[signs["traffic_sign"].str.split(",").str[0] == t.traffic_sign]
         if same.empty:
             continue
@@ -197,6 +202,26 @@ def score_tour(tour_dirs: list[Path], cfg: LocalizeConfig) -> tuple[pd.DataFrame
         if d[k] <= MATCH_M:
             rows.append({"error_m": float(d[k]), "accuracy_m": float(same.iloc[k]["accuracy_m"])})
     return pd.DataFrame(rows, columns=["error_m", "accuracy_m"]), counts
+
+
+def fused_sign_counts(signs: gpd.GeoDataFrame, truth: gpd.GeoDataFrame) -> dict[str, int]:
+    """Fused signs one too many for a true sign (the second and later of its class within 15 m of it,
+    each fused sign given to its nearest) and fused signs of no true sign."""
+    per_true = np.zeros(len(truth), dtype=int)
+    false = 0
+    for sign in signs.itertuples():
+        same = np.flatnonzero(truth["traffic_sign"].to_numpy() == str(sign.traffic_sign).split(",")[0])
+        d = geodesic_distance_m(
+            sign.geometry.y,
+            sign.geometry.x,
+            truth.geometry.y.to_numpy()[same],
+            truth.geometry.x.to_numpy()[same],
+        )
+        if len(same) and d.min() <= MATCH_M:
+            per_true[same[int(np.argmin(d))]] += 1
+        else:
+            false += 1
+    return {"extra_signs": int(np.maximum(per_true - 1, 0).sum()), "false_signs": false}
 
 
 def routes(seeds: int, frames: int) -> list[SimulationConfig]:
@@ -232,17 +257,21 @@ def coverage(per_sign: pd.DataFrame, scale: float) -> float:
 
 def score_condition(
     c: int, worlds: dict[tuple[float, ...], list[Path]], tmp: Path, raw_cfg: LocalizeConfig, n_rides: int
-) -> tuple[pd.DataFrame, pd.DataFrame, list[float]]:
+) -> tuple[pd.DataFrame, pd.DataFrame, list[float], dict[str, int]]:
     """One condition on every route: scored signs of one ride; of ``n_rides`` rides fused, with the
-    reported accuracy and with the repeat-pass check (column ``check``); the check's factor per route."""
+    reported accuracy and with the repeat-pass check (column ``check``); the check's factor per route;
+    the one ride's fused-sign counts (:func:`fused_sign_counts`)."""
     noise = CONDITIONS[c]
     unchecked = dataclasses.replace(raw_cfg, min_repeat_pairs=0)
     single, multi, factors = [], [], []
+    fused = {"true_signs": 0, "extra_signs": 0, "false_signs": 0}
     for k, base in enumerate(worlds[noise.sign_sizes]):
         rides = [tmp / f"c{c}-r{k}-{j}" for j in range(max(n_rides, 1))]
         for j, ride in enumerate(rides):
             renoise(base, ride, noise, seed=1000 * c + k + 500 * j)
-        single.append(score_tour(rides[:1], raw_cfg)[0])
+        per_sign, counts = score_tour(rides[:1], raw_cfg)
+        single.append(per_sign)
+        fused = {key: n + int(counts[key]) for key, n in fused.items()}
         if n_rides >= 2:
             measured, counts = score_tour(rides, raw_cfg)
             multi += [
@@ -257,6 +286,7 @@ def score_condition(
         pd.concat(single, ignore_index=True),
         pd.concat(multi, ignore_index=True) if multi else empty,
         factors,
+        fused,
     )
 
 
@@ -276,9 +306,11 @@ def simulate_routes(folder: Path, seeds: int, frames: int, sign_sizes: tuple[flo
 
 def simulate_and_score(
     seeds: int, frames: int, raw_cfg: LocalizeConfig, n_rides: int, workers: int
-) -> tuple[dict[str, pd.DataFrame], dict[str, pd.DataFrame], dict[str, list[float]], int]:
+) -> tuple[
+    dict[str, pd.DataFrame], dict[str, pd.DataFrame], dict[str, list[float]], dict[str, dict[str, int]], int
+]:
     """Per condition, the scored signs of every route re-noised that way (one ride), of ``n_rides`` of
-    it fused, and the repeat-pass factors; and the number of routes."""
+    it fused, the repeat-pass factors and the one ride's fused-sign counts; and the number of routes."""
     with tempfile.TemporaryDirectory() as tmp:
         worlds = {
             sizes: simulate_routes(Path(tmp) / f"world{w}", seeds, frames, sizes)
@@ -295,6 +327,7 @@ def simulate_and_score(
         {n: r[0] for n, r in zip(names, results, strict=True)},
         {n: r[1] for n, r in zip(names, results, strict=True)},
         {n: r[2] for n, r in zip(names, results, strict=True)},
+        {n: r[3] for n, r in zip(names, results, strict=True)},
         len(worlds[(1.0,)]),
     )
 
@@ -315,6 +348,7 @@ def main() -> int:
     shipped = LocalizeConfig()
     raw_cfg = dataclasses.replace(shipped, accuracy_scale=1.0)
     factors: dict[str, list[float]] = {}
+    fused: dict[str, dict[str, int]] = {}
     if args.per_sign is not None:
         saved = pd.read_csv(args.per_sign)
         names = list(dict.fromkeys(saved["condition"]))
@@ -323,7 +357,7 @@ def main() -> int:
         several = {n: saved.loc[(saved["condition"] == n) & (check != "")] for n in names}
         n_routes: int | str = "saved"
     else:
-        per_condition, several, factors, n_routes = simulate_and_score(
+        per_condition, several, factors, fused, n_routes = simulate_and_score(
             args.seeds, args.frames, raw_cfg, args.rides, args.workers
         )
     unpooled = {c.name for c in CONDITIONS if not c.in_mix}
@@ -342,6 +376,7 @@ def main() -> int:
                 "held_at_scale_1": round(coverage(per_sign, 1.0), 3),
                 "held_at_shipped_scale": round(coverage(per_sign, shipped.accuracy_scale), 3),
                 "held_at_calibrated_scale": round(coverage(per_sign, calibrated), 3),
+                **fused.get(name, {}),
                 **several_rides_row(several.get(name), factors.get(name, []), shipped.accuracy_scale),
             }
         )
@@ -398,6 +433,16 @@ def several_rides_row(per_sign: pd.DataFrame | None, factors: list[float], scale
     return row
 
 
+def fused_cell(c: dict[str, Any]) -> str:
+    if "true_signs" not in c:
+        return "—"
+    true = max(int(c["true_signs"]), 1)
+    return (
+        f"{c['extra_signs']} / {c['false_signs']} "
+        f"({c['extra_signs'] / true:.1%} / {c['false_signs'] / true:.1%} of {c['true_signs']})"
+    )
+
+
 def markdown(r: dict[str, Any]) -> str:
     lines = [
         "# accuracy_m on GPS errors that are not the simulator's",
@@ -426,8 +471,9 @@ def markdown(r: dict[str, Any]) -> str:
         " calibration and the counts.",
         "",
         "| condition | signs | median error [m] | median raw radius [m] | held, scale 1 | held, shipped "
-        "| held, calibrated | rides fused: held, reported | held, measured | factors |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| held, calibrated | fused signs: one too many / of no true sign | rides fused: held, reported "
+        "| held, measured | factors |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in r["conditions"]:
         pooled = "" if c.get("in_mix", True) else " (*not pooled*)"
@@ -435,7 +481,8 @@ def markdown(r: dict[str, Any]) -> str:
             f"| {c['condition']}{pooled} | {c['signs']} | {c['median_error_m']} | "
             f"{c['median_accuracy_m_raw']} | "
             f"{c['held_at_scale_1']:.0%} | {c['held_at_shipped_scale']:.0%} | "
-            f"{c['held_at_calibrated_scale']:.0%} | {c.get('rides_held_reported', float('nan')):.0%} | "
+            f"{c['held_at_calibrated_scale']:.0%} | {fused_cell(c)} | "
+            f"{c.get('rides_held_reported', float('nan')):.0%} | "
             f"{c.get('rides_held_measured', float('nan')):.0%} | "
             f"{' '.join(f'{f:g}' for f in c.get('factors', []))} |"
         )

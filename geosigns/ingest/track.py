@@ -12,7 +12,7 @@ import pandas as pd
 from scipy.ndimage import gaussian_filter1d
 
 from geosigns.errors import TourFormatError
-from geosigns.geometry import local_xy_m
+from geosigns.geometry import EARTH_RADIUS_M, local_xy_m
 from geosigns.ingest.heading import heading_series, interp_circular_deg
 
 VELOCITY_SMOOTH_S = 3.0  # σ of the Gaussian over the velocity from which speed and course come
@@ -22,6 +22,14 @@ SPIKE_SHARE = 0.25
 SPIKE_TURN_DEG = 100.0
 SPIKE_MAX_SPAN_S = 10.0
 """Neighbours further apart in time than this say nothing about the fix between them."""
+JUMP_MIN_M = 6.0
+"""A step between two fixes this far from the motion the phone reported (or its neighbours made) is a jump."""
+BURST_MAX_S = 30.0
+"""A jump and the jump back this far apart at most are one burst; longer offsets are the GPS's slow error."""
+BURST_RETURN_SHARE = 0.5
+"""The jump back cancels the jump out to within this share of the larger: the same offset, undone."""
+DOPPLER_MAX_JUMP_SHARE = 0.1
+"""Speeds and bearings that miss more of the steps than this are not a phone's Doppler: not used."""
 GPS_COLUMNS = ("time_s", "lat", "lon", "altitude_m", "speed_mps", "bearing_deg", "accuracy_m")
 SENSOR_COLUMNS = ("time_s", "x", "y", "z")
 
@@ -52,6 +60,15 @@ def clean_gps(gps: pd.DataFrame, source: str) -> tuple[pd.DataFrame, list[str]]:
         )
     gps, more = _sorted_unique(gps, source, "GPS")
     problems += more
+    offsets_m, n_bursts = gps_bursts(gps)
+    if n_bursts:
+        moved = np.hypot(offsets_m[:, 0], offsets_m[:, 1]) > 0
+        problems.append(
+            f"{source}: shifted {int(moved.sum())} GPS fixes of {n_bursts} bursts back onto the track (they "
+            f"jumped more than {JUMP_MIN_M:.0f} m off the reported motion and back within "
+            f"{BURST_MAX_S:.0f} s, or off the track's first or last {BURST_MAX_S:.0f} s; multipath)"
+        )
+        gps = _shifted(gps, -offsets_m)
     spikes = gps_spikes(gps)
     if spikes.any():
         problems.append(
@@ -89,6 +106,102 @@ def gps_spikes(gps: pd.DataFrame) -> np.ndarray:
         if len(bad) == 0:
             return spike
         spike[b[bad[np.argmax(off[bad] - limit[bad])]]] = True
+
+
+def gps_bursts(gps: pd.DataFrame) -> tuple[np.ndarray, int]:
+    """(N, 2) east/north offset of each fix inside a burst (zero elsewhere) and the number of bursts.
+
+    A burst is multipath's step: the fixes jump by metres between one second and the next, stay off by
+    about that much, and jump back. Each step is compared with the motion the phone reported for it
+    (Doppler speed and bearing, which multipath leaves alone) or, where it reported none, the median
+    step of its neighbours (with slack for turns); a step more than JUMP_MIN_M off is a jump. Jumps
+    within BURST_MAX_S whose sum cancels (to BURST_RETURN_SHARE of the largest) bound a burst, two
+    overlapping bursts included; the fixes between sit off by the jumps so far. A jump with no return
+    stays (a receiver's reset: which side is right is unknown) unless it cuts off less than BURST_MAX_S
+    at the track's start or end (a fix before the receiver settled, a burst the ride's end cut short):
+    the longer side is believed. One burst at a time, the earliest first, on the corrected track.
+    """
+    n = len(gps)
+    offsets = np.zeros((n, 2))
+    if n < 3:
+        return offsets, 0
+    t = gps["time_s"].to_numpy(dtype=float)
+    x, y = local_xy_m(gps["lat"].to_numpy(), gps["lon"].to_numpy(), gps["lat"].iat[0], gps["lon"].iat[0])
+    dt = np.diff(t)
+    motion = gps.reindex(columns=["speed_mps", "bearing_deg"])  # NaN where the phone reported none
+    speed = motion["speed_mps"].to_numpy(dtype=float)
+    bearing = np.radians(motion["bearing_deg"].to_numpy(dtype=float))
+    doppler = np.column_stack([speed * np.sin(bearing), speed * np.cos(bearing)])
+    doppler[np.isnan(bearing) & (speed < 1.0)] = 0.0  # phones report no course at walking pace
+    reported = (doppler[:-1] + doppler[1:]) / 2.0 * dt[:, None]
+    known = ~np.isnan(reported).any(axis=1)
+    off = np.hypot(*(np.diff(np.column_stack([x, y]), axis=0) - reported).T)[known]
+    if len(off) and (off > JUMP_MIN_M).mean() > DOPPLER_MAX_JUMP_SHARE:  # not Doppler: km/h, a compass
+        known[:] = False
+    n_bursts = 0
+    for _ in range(n):
+        step = np.diff(np.column_stack([x, y]) - offsets, axis=0)
+        neighbours = _neighbour_median_velocity(step, dt) * dt[:, None]
+        residual = step - np.where(known[:, None], reported, neighbours)
+        size = np.hypot(residual[:, 0], residual[:, 1])
+        slack = np.where(known, 0.0, 1.5 * np.hypot(neighbours[:, 0], neighbours[:, 1]))
+        jumps = np.flatnonzero((size > JUMP_MIN_M + slack) & (dt <= SPIKE_MAX_SPAN_S))
+        burst = _first_burst(t, residual, size, jumps)
+        # a jump whose neighbour steps are off too is no step: the positions drift from the Doppler
+        alone = jumps[
+            np.maximum(size[np.maximum(jumps - 1, 0)], size[np.minimum(jumps + 1, n - 2)]) < JUMP_MIN_M / 2
+        ]
+        if burst is not None:
+            for (start, stop), level in burst:
+                offsets[start + 1 : stop + 1] += level
+        elif len(alone) and t[alone[0] + 1] - t[0] <= BURST_MAX_S:  # the start sat off
+            offsets[: alone[0] + 1] -= residual[alone[0]]
+        elif len(alone) and t[-1] - t[alone[-1]] <= BURST_MAX_S:  # the end sat off
+            offsets[alone[-1] + 1 :] += residual[alone[-1]]
+        else:
+            break
+        n_bursts += 1
+    return offsets, n_bursts
+
+
+def _first_burst(
+    t: np.ndarray, residual: np.ndarray, size: np.ndarray, jumps: np.ndarray
+) -> list[tuple[tuple[int, int], np.ndarray]] | None:
+    """The earliest run of jumps (steps) that cancels: ((first step, last fix), level) per stretch."""
+    for a, i in enumerate(jumps):
+        total, largest = residual[i].copy(), size[i]
+        for b in range(a + 1, len(jumps)):
+            j = jumps[b]
+            if t[j + 1] - t[i + 1] > BURST_MAX_S:
+                break
+            total, largest = total + residual[j], max(largest, size[j])
+            if j - i >= 2 and np.hypot(*total) <= BURST_RETURN_SHARE * largest:  # one fix: a spike
+                run = jumps[a : b + 1]
+                levels = np.cumsum(residual[run[:-1]], axis=0) - total / 2.0
+                return [
+                    ((int(k), int(k2)), level) for k, k2, level in zip(run[:-1], run[1:], levels, strict=True)
+                ]
+    return None
+
+
+def _neighbour_median_velocity(step: np.ndarray, dt: np.ndarray, half_width: int = 3) -> np.ndarray:
+    """Per step, the median velocity of the ``half_width`` steps either side of it (itself left out)."""
+    velocity = step / np.maximum(dt, 1e-9)[:, None]
+    padded = np.pad(velocity, ((half_width, half_width), (0, 0)), constant_values=np.nan)
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half_width + 1, axis=0).copy()
+    windows[:, :, half_width] = np.nan  # (steps, 2, window): leave the step itself out
+    if len(step) < 2:
+        return np.zeros_like(velocity)
+    return np.nanmedian(windows, axis=2)
+
+
+def _shifted(gps: pd.DataFrame, offsets_m: np.ndarray) -> pd.DataFrame:
+    """The fixes moved by east/north ``offsets_m`` (the inverse of :func:`local_xy_m` about the first fix)."""
+    lat0 = float(gps["lat"].iat[0])
+    out = gps.copy()
+    out["lat"] = gps["lat"] + np.degrees(offsets_m[:, 1] / EARTH_RADIUS_M)
+    out["lon"] = gps["lon"] + np.degrees(offsets_m[:, 0] / (EARTH_RADIUS_M * np.cos(np.radians(lat0))))
+    return out
 
 
 def clean_sensor(series: pd.DataFrame, source: str) -> tuple[pd.DataFrame | None, list[str]]:
