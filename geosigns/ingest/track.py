@@ -115,8 +115,9 @@ def gps_bursts(gps: pd.DataFrame) -> tuple[np.ndarray, int]:
     about that much, and jump back. Each step is compared with the motion the phone reported for it
     (Doppler speed and bearing, which multipath leaves alone) or, where it reported none, the median
     step of its neighbours (with slack for turns); a step more than JUMP_MIN_M off is a jump. Jumps
-    within BURST_MAX_S whose sum cancels (to BURST_RETURN_SHARE of the largest) bound a burst, two
-    overlapping bursts included; the fixes between sit off by the jumps so far. A jump with no return
+    within BURST_MAX_S whose sum undoes the first (to BURST_RETURN_SHARE of it) bound a burst, two
+    overlapping bursts included; the fixes between sit off by the jumps so far. A fix off and back at
+    once is a spike, left to :func:`gps_spikes`. A jump with no return
     stays (a receiver's reset: which side is right is unknown) unless it cuts off less than BURST_MAX_S
     at the track's start or end (a fix before the receiver settled, a burst the ride's end cut short):
     the longer side is believed. One burst at a time, the earliest first, on the corrected track.
@@ -146,6 +147,11 @@ def gps_bursts(gps: pd.DataFrame) -> tuple[np.ndarray, int]:
         size = np.hypot(residual[:, 0], residual[:, 1])
         slack = np.where(known, 0.0, 1.5 * np.hypot(neighbours[:, 0], neighbours[:, 1]))
         jumps = np.flatnonzero((size > JUMP_MIN_M + slack) & (dt <= SPIKE_MAX_SPAN_S))
+        back = np.flatnonzero(np.diff(jumps) == 1)  # a jump and the next step's: one fix off and back?
+        spike = np.hypot(
+            *(residual[jumps[back]] + residual[jumps[back + 1]]).T
+        ) <= BURST_RETURN_SHARE * np.maximum(size[jumps[back]], size[jumps[back + 1]])
+        jumps = np.setdiff1d(jumps, np.r_[jumps[back[spike]], jumps[back[spike] + 1]])  # gps_spikes' to drop
         burst = _first_burst(t, residual, size, jumps)
         # a jump whose neighbour steps are off too is no step: the positions drift from the Doppler
         alone = jumps[
@@ -167,20 +173,24 @@ def gps_bursts(gps: pd.DataFrame) -> tuple[np.ndarray, int]:
 def _first_burst(
     t: np.ndarray, residual: np.ndarray, size: np.ndarray, jumps: np.ndarray
 ) -> list[tuple[tuple[int, int], np.ndarray]] | None:
-    """The earliest run of jumps (steps) that cancels: ((first step, last fix), level) per stretch."""
+    """The earliest run of jumps (steps) that undoes its first, at its first return to the track:
+    ((first step, last fix), level) per stretch between its jumps."""
     for a, i in enumerate(jumps):
-        total, largest = residual[i].copy(), size[i]
+        total = residual[i].copy()
         for b in range(a + 1, len(jumps)):
             j = jumps[b]
             if t[j + 1] - t[i + 1] > BURST_MAX_S:
                 break
-            total, largest = total + residual[j], max(largest, size[j])
-            if j - i >= 2 and np.hypot(*total) <= BURST_RETURN_SHARE * largest:  # one fix: a spike
-                run = jumps[a : b + 1]
-                levels = np.cumsum(residual[run[:-1]], axis=0) - total / 2.0
-                return [
-                    ((int(k), int(k2)), level) for k, k2, level in zip(run[:-1], run[1:], levels, strict=True)
-                ]
+            total += residual[j]
+            if np.hypot(*total) > BURST_RETURN_SHARE * size[i]:  # the jump out is not undone yet
+                continue
+            if j - i < 2:  # one fix off and back: a spike (gps_spikes drops it)
+                break
+            run = jumps[a : b + 1]
+            levels = np.cumsum(residual[run[:-1]], axis=0) - total / 2.0
+            return [
+                ((int(k), int(k2)), level) for k, k2, level in zip(run[:-1], run[1:], levels, strict=True)
+            ]
     return None
 
 

@@ -123,6 +123,12 @@ def test_turns_drift_and_positions_that_lag_the_doppler_are_no_burst() -> None:
     lag = clean.copy()
     lag[:6] += np.linspace(-35.0, 0.0, 6)[:, None] * [1.0, 0.0]
     assert gps_bursts(_fixes(lag[:, 0], lag[:, 1], velocity_mps=velocity))[1] == 0
+    # single fixes that jump away and back (spikes, for gps_spikes), 13 and 17 s apart: no burst between
+    spiky = clean.copy()
+    spiky[[30, 43, 60]] += [[-1.6, 11.8], [10.7, -7.4], [22.5, -6.9]]
+    assert gps_bursts(_fixes(spiky[:, 0], spiky[:, 1], velocity_mps=velocity))[1] == 0
+    cleaned, problems = clean_gps(_fixes(spiky[:, 0], spiky[:, 1], velocity_mps=velocity), "gps.csv")
+    assert len(cleaned) == 147 and len(problems) == 1 and "dropped 3 GPS fixes" in problems[0]
 
 
 def test_speeds_that_are_no_doppler_fall_back_to_the_neighbours_steps() -> None:
