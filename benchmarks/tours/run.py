@@ -17,14 +17,16 @@ processed with the shipped model (or ``--model``) and default settings, exactly 
   in one frame below each threshold.
 
     python benchmarks/tours/run.py [--frames 300] [--synthetic 2] [--pitch DEG] [--size WxH] [--hfov DEG]
-        [--sign-sizes catalogue|classes] [--out benchmarks/tours]
+        [--sign-sizes catalogue|classes] [--gps-bursts RATE] [--out benchmarks/tours]
 
 ``--pitch`` tilts the simulated camera up (a phone on a handlebar is rarely level): localize measures the
 tilt from its signs' boxes before its height check (docs/localization.md, *Fusion* 8). ``--size`` and
 ``--hfov`` render another camera (a phone filming full HD through a wider lens: ``--size 1920x1080
 --hfov 70``); ``--sign-sizes classes`` gives the posts VwV-StVO size classes 1-3 at 1:3:1 instead of the
 catalogue's size. The routes, posts and GPS errors stay those of the defaults (own random streams);
-the camera changes the frames and which of them show a sign.
+the camera changes the frames and which of them show a sign. ``--gps-bursts RATE`` adds multipath
+bursts to the GPS (from RATE of the fixes on, 8 s of fixes 15 m off; ingest shifts them back), the
+other GPS errors unchanged.
 
 Writes results.md and results.json. About 10 minutes on 2 cores.
 """
@@ -120,9 +122,11 @@ def tour_configs(
     backdrops: tuple[Path, ...] = (),
     pitch_deg: float = 0.0,
     camera: Camera | None = None,
+    gps_burst_rate: float = 0.0,
 ) -> list[tuple[str, SimulationConfig]]:
     camera = camera or Camera()
     size: dict[str, Any] = {
+        "gps_burst_rate": gps_burst_rate,
         "image_width_px": camera.width_px,
         "image_height_px": camera.height_px,
         "hfov_deg": camera.hfov_deg,
@@ -343,9 +347,13 @@ def simulated(tour: Path, cfg: SimulationConfig) -> bool:
     record = tour / "simulation.json"
     if not record.exists():
         return False
-    written = {k: v for k, v in json.loads(record.read_text()).items() if k != "n_frames"}
     wanted = json.loads(json.dumps(simulation_record(cfg), default=str))
-    return written == {k: v for k, v in wanted.items() if k != "n_frames"}
+    default = json.loads(json.dumps(simulation_record(SimulationConfig()), default=str))
+    # a setting newer than the record was at its default then
+    written = {**{k: default[k] for k in wanted.keys() - {"n_frames"}}, **json.loads(record.read_text())}
+    return {k: v for k, v in written.items() if k != "n_frames"} == {
+        k: v for k, v in wanted.items() if k != "n_frames"
+    }
 
 
 def relocalize(tour: Path, out: Path, settings: dict[str, str] | None = None) -> None:
@@ -439,6 +447,14 @@ def main() -> int:
         help="every sign the catalogue's size (default), or VwV-StVO size classes 1-3 at 1:3:1",
     )
     parser.add_argument(
+        "--gps-bursts",
+        type=float,
+        default=0.0,
+        metavar="RATE",
+        help="multipath bursts in the GPS: the share of fixes from which 8 s of fixes sit 15 m off "
+        "(default 0: none; the simulator's single-fix outliers either way)",
+    )
+    parser.add_argument(
         "--backdrop",
         choices=("photos", "drawn"),
         default="photos",
@@ -477,12 +493,15 @@ def main() -> int:
         parser.error("--localize takes KEY=VALUE, e.g. other_size_share=0")
     if not 1.0 <= args.hfov <= 170.0:
         parser.error("--hfov must be between 1 and 170 degrees")
+    if not 0.0 <= args.gps_bursts <= 1.0:
+        parser.error("--gps-bursts must be between 0 and 1")
     sizes = SIZE_CLASS_MIX if args.sign_sizes == "classes" else (1.0,)
     camera = Camera(args.size[0], args.size[1], args.hfov, sizes)
     tours: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
         work = args.rescore or args.keep or Path(tmp)
-        for name, cfg in tour_configs(args.frames, args.synthetic, backdrops, args.pitch, camera):
+        configs = tour_configs(args.frames, args.synthetic, backdrops, args.pitch, camera, args.gps_bursts)
+        for name, cfg in configs:
             tour, out = work / name, work / f"{name}-out"
             if args.rescore is None and processed(tour, out, cfg):
                 print(f"note: {name} was simulated and processed in {work} already: reused", file=sys.stderr)
@@ -510,6 +529,7 @@ def main() -> int:
         "git_revision": git_revision(),
         "backdrop": args.backdrop,
         "camera": dataclasses.asdict(camera),
+        "gps_burst_rate": args.gps_bursts,
         "n_backdrops": len(backdrops),
         "tours": tours,
         "pooled": pooled(tours),

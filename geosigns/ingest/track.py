@@ -27,7 +27,10 @@ JUMP_MIN_M = 6.0
 BURST_MAX_S = 30.0
 """A jump and the jump back this far apart at most are one burst; longer offsets are the GPS's slow error."""
 BURST_RETURN_SHARE = 0.5
-"""The jump back cancels the jump out to within this share of the larger: the same offset, undone."""
+"""The jump back cancels the jump out to within this share of it: the same offset, undone."""
+BURST_END_MAX_S = 10.0
+"""A jump with no return this close to the track's start or end cuts off fixes that sat off (a receiver
+settling, a burst the ride's end cut short), where the phone's Doppler says it was a jump."""
 DOPPLER_MAX_JUMP_SHARE = 0.1
 """Speeds and bearings that miss more of the steps than this are not a phone's Doppler: not used."""
 GPS_COLUMNS = ("time_s", "lat", "lon", "altitude_m", "speed_mps", "bearing_deg", "accuracy_m")
@@ -60,33 +63,41 @@ def clean_gps(gps: pd.DataFrame, source: str) -> tuple[pd.DataFrame, list[str]]:
         )
     gps, more = _sorted_unique(gps, source, "GPS")
     problems += more
+    # spikes first (a spike beside a burst would hide its jump), then bursts; a burst's last fix may
+    # go as a spike (it is off the track), and one left a single fix off is dropped after the shift
+    spikes = gps_spikes(gps)
+    gps = gps[~spikes].reset_index(drop=True)
     offsets_m, n_bursts = gps_bursts(gps)
+    if n_bursts:
+        gps = _shifted(gps, -offsets_m)
+    after = gps_spikes(gps)
+    gps = gps[~after].reset_index(drop=True)
+    if spikes.any() or after.any():
+        problems.append(
+            f"{source}: dropped {int(spikes.sum() + after.sum())} GPS fixes that jump away and straight back "
+            f"(more than {SPIKE_MIN_M:.0f} m off the line of their neighbours; multipath)"
+        )
     if n_bursts:
         moved = np.hypot(offsets_m[:, 0], offsets_m[:, 1]) > 0
         problems.append(
             f"{source}: shifted {int(moved.sum())} GPS fixes of {n_bursts} bursts back onto the track (they "
             f"jumped more than {JUMP_MIN_M:.0f} m off the reported motion and back within "
-            f"{BURST_MAX_S:.0f} s, or off the track's first or last {BURST_MAX_S:.0f} s; multipath)"
+            f"{BURST_MAX_S:.0f} s, or off the track's first or last {BURST_END_MAX_S:.0f} s; multipath)"
         )
-        gps = _shifted(gps, -offsets_m)
-    spikes = gps_spikes(gps)
-    if spikes.any():
-        problems.append(
-            f"{source}: dropped {int(spikes.sum())} GPS fixes that jump away and straight back (more than "
-            f"{SPIKE_MIN_M:.0f} m off the line of their neighbours; multipath)"
-        )
-        gps = gps[~spikes].reset_index(drop=True)
     return _with_motion(gps), problems
 
 
 def gps_spikes(gps: pd.DataFrame) -> np.ndarray:
     """Fixes that leave the track and come straight back: off the line between their neighbours by more
     than SPIKE_MIN_M (or SPIKE_SHARE of the neighbours' distance, for turns at sparse fixes), with a
-    turn of more than SPIKE_TURN_DEG between the legs in and out. A real turn bends the track by ~90° at
+    turn of more than SPIKE_TURN_DEG between the legs in and out, each more than SPIKE_MIN_M off the
+    phone's reported motion (without one: longer than SPIKE_MIN_M), so that a burst's edge, whose one leg
+    runs along the track, is left to :func:`gps_bursts`. A real turn bends the track by ~90° at
     most at riding speed; a jump and its return reverse it. One fix is dropped at a time, the worst first,
     so a burst's neighbours are judged against good fixes."""
     t = gps["time_s"].to_numpy(dtype=float)
     x, y = local_xy_m(gps["lat"].to_numpy(), gps["lon"].to_numpy(), gps["lat"].iat[0], gps["lon"].iat[0])
+    doppler = _doppler_mps(gps)
     spike = np.zeros(len(t), dtype=bool)
     while True:
         idx = np.flatnonzero(~spike)
@@ -102,7 +113,14 @@ def gps_spikes(gps: pd.DataFrame) -> np.ndarray:
             np.linalg.norm(leg_in, axis=1) * np.linalg.norm(leg_out, axis=1), 1e-9
         )
         reversed_ = cos_turn < np.cos(np.radians(SPIKE_TURN_DEG))
-        bad = np.flatnonzero((off > limit) & reversed_ & (t[c] - t[a] <= SPIKE_MAX_SPAN_S))
+        # both legs jump, off the motion the phone reported (or, without it, long): a burst's edge has
+        # one leg along the track
+        miss_in = np.hypot(*(leg_in - (doppler[a] + doppler[b]) / 2.0 * (t[b] - t[a])[:, None]).T)
+        miss_out = np.hypot(*(leg_out - (doppler[b] + doppler[c]) / 2.0 * (t[c] - t[b])[:, None]).T)
+        miss_in = np.where(np.isnan(miss_in), np.linalg.norm(leg_in, axis=1), miss_in)
+        miss_out = np.where(np.isnan(miss_out), np.linalg.norm(leg_out, axis=1), miss_out)
+        both = np.minimum(miss_in, miss_out) > SPIKE_MIN_M
+        bad = np.flatnonzero((off > limit) & reversed_ & both & (t[c] - t[a] <= SPIKE_MAX_SPAN_S))
         if len(bad) == 0:
             return spike
         spike[b[bad[np.argmax(off[bad] - limit[bad])]]] = True
@@ -117,10 +135,11 @@ def gps_bursts(gps: pd.DataFrame) -> tuple[np.ndarray, int]:
     step of its neighbours (with slack for turns); a step more than JUMP_MIN_M off is a jump. Jumps
     within BURST_MAX_S whose sum undoes the first (to BURST_RETURN_SHARE of it) bound a burst, two
     overlapping bursts included; the fixes between sit off by the jumps so far. A fix off and back at
-    once is a spike, left to :func:`gps_spikes`. A jump with no return
-    stays (a receiver's reset: which side is right is unknown) unless it cuts off less than BURST_MAX_S
-    at the track's start or end (a fix before the receiver settled, a burst the ride's end cut short):
-    the longer side is believed. One burst at a time, the earliest first, on the corrected track.
+    once is a spike (clean_gps drops those first, :func:`gps_spikes`), never part of a burst. A jump
+    with no return stays (a receiver's reset: which side is right is unknown) unless it cuts off
+    BURST_END_MAX_S or less at the track's start or end, judged against the Doppler (fixes before the
+    receiver settled, a burst the ride's end cut short): the longer side is believed. One burst at a
+    time, the earliest first, on the corrected track.
     """
     n = len(gps)
     offsets = np.zeros((n, 2))
@@ -129,11 +148,7 @@ def gps_bursts(gps: pd.DataFrame) -> tuple[np.ndarray, int]:
     t = gps["time_s"].to_numpy(dtype=float)
     x, y = local_xy_m(gps["lat"].to_numpy(), gps["lon"].to_numpy(), gps["lat"].iat[0], gps["lon"].iat[0])
     dt = np.diff(t)
-    motion = gps.reindex(columns=["speed_mps", "bearing_deg"])  # NaN where the phone reported none
-    speed = motion["speed_mps"].to_numpy(dtype=float)
-    bearing = np.radians(motion["bearing_deg"].to_numpy(dtype=float))
-    doppler = np.column_stack([speed * np.sin(bearing), speed * np.cos(bearing)])
-    doppler[np.isnan(bearing) & (speed < 1.0)] = 0.0  # phones report no course at walking pace
+    doppler = _doppler_mps(gps)
     reported = (doppler[:-1] + doppler[1:]) / 2.0 * dt[:, None]
     known = ~np.isnan(reported).any(axis=1)
     off = np.hypot(*(np.diff(np.column_stack([x, y]), axis=0) - reported).T)[known]
@@ -151,18 +166,17 @@ def gps_bursts(gps: pd.DataFrame) -> tuple[np.ndarray, int]:
         spike = np.hypot(
             *(residual[jumps[back]] + residual[jumps[back + 1]]).T
         ) <= BURST_RETURN_SHARE * np.maximum(size[jumps[back]], size[jumps[back + 1]])
-        jumps = np.setdiff1d(jumps, np.r_[jumps[back[spike]], jumps[back[spike] + 1]])  # gps_spikes' to drop
+        jumps = np.setdiff1d(jumps, np.r_[jumps[back[spike]], jumps[back[spike] + 1]])  # not gps_spikes' turn
         burst = _first_burst(t, residual, size, jumps)
         # a jump whose neighbour steps are off too is no step: the positions drift from the Doppler
-        alone = jumps[
-            np.maximum(size[np.maximum(jumps - 1, 0)], size[np.minimum(jumps + 1, n - 2)]) < JUMP_MIN_M / 2
-        ]
+        calm = np.maximum(size[np.maximum(jumps - 1, 0)], size[np.minimum(jumps + 1, n - 2)]) < JUMP_MIN_M / 2
+        alone = jumps[calm & known[jumps]]
         if burst is not None:
             for (start, stop), level in burst:
                 offsets[start + 1 : stop + 1] += level
-        elif len(alone) and t[alone[0] + 1] - t[0] <= BURST_MAX_S:  # the start sat off
+        elif len(alone) and t[alone[0]] - t[0] <= BURST_END_MAX_S:  # the start sat off
             offsets[: alone[0] + 1] -= residual[alone[0]]
-        elif len(alone) and t[-1] - t[alone[-1]] <= BURST_MAX_S:  # the end sat off
+        elif len(alone) and t[-1] - t[alone[-1] + 1] <= BURST_END_MAX_S:  # the end sat off
             offsets[alone[-1] + 1 :] += residual[alone[-1]]
         else:
             break
@@ -192,6 +206,16 @@ def _first_burst(
                 ((int(k), int(k2)), level) for k, k2, level in zip(run[:-1], run[1:], levels, strict=True)
             ]
     return None
+
+
+def _doppler_mps(gps: pd.DataFrame) -> np.ndarray:
+    """(N, 2) east/north velocity the phone reported (speed and bearing); NaN where it reported none."""
+    motion = gps.reindex(columns=["speed_mps", "bearing_deg"])
+    speed = motion["speed_mps"].to_numpy(dtype=float)
+    bearing = np.radians(motion["bearing_deg"].to_numpy(dtype=float))
+    doppler = np.column_stack([speed * np.sin(bearing), speed * np.cos(bearing)])
+    doppler[np.isnan(bearing) & (speed < 1.0)] = 0.0  # phones report no course at walking pace
+    return doppler
 
 
 def _neighbour_median_velocity(step: np.ndarray, dt: np.ndarray, half_width: int = 3) -> np.ndarray:

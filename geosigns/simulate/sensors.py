@@ -33,14 +33,20 @@ def simulate_gps(
     err[jumps] += np.column_stack([np.sin(angle), np.cos(angle)])[jumps] * size[jumps, None]
     # a phone's accuracy is the 68 % radius of its error model: 1.51 sigma per axis for 2-D Gaussian error
     accuracy = np.maximum(1.0, 1.51 * sigma_axis * quality * np.exp(rng.normal(0.0, 0.2, n)))
-    east, north = traj.position(t_s)
-    lon, lat = traj.frame.to_lonlat(east + err[:, 0], north + err[:, 1])
     speed = np.maximum(0.0, traj.speed_mps(t_s) + rng.normal(0.0, cfg.gps_speed_sigma_mps, n))
     bearing = (
         traj.heading_deg(t_s)
         + np.degrees(rng.normal(0.0, 1.0, n) * cfg.gps_speed_sigma_mps / np.maximum(speed, 0.1))
     ) % 360
     bearing[speed < 1.0] = np.nan  # phones report no course at walking pace
+    if cfg.gps_burst_rate:  # drawn last: a tour's other errors stay those of the tour without bursts
+        for start in np.flatnonzero(rng.random(n) < cfg.gps_burst_rate):
+            a = rng.uniform(0, 2 * np.pi)
+            span = (t_s >= t_s[start]) & (t_s < t_s[start] + cfg.gps_burst_s)
+            err[span] += cfg.gps_burst_m * np.array([np.sin(a), np.cos(a)])
+            jumps |= span
+    east, north = traj.position(t_s)
+    lon, lat = traj.frame.to_lonlat(east + err[:, 0], north + err[:, 1])
     table = pd.DataFrame(
         {
             "lat": np.round(lat, 8),

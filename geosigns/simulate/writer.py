@@ -116,6 +116,11 @@ class SimulationConfig:
     gps_interval_s: float = 1.0
     gps_outlier_rate: float = 0.015
     gps_outlier_m: tuple[float, float] = (10.0, 30.0)
+    # multipath bursts: from a share of the fixes on, gps_burst_s of fixes sit gps_burst_m off in a random
+    # direction (what ingest's gps_bursts shifts back); none by default
+    gps_burst_rate: float = 0.0
+    gps_burst_s: float = 8.0
+    gps_burst_m: float = 15.0
     gps_speed_sigma_mps: float = 0.3
     # inertial sensors
     imu_rate_hz: float = 10.0
@@ -146,6 +151,8 @@ class SimulationConfig:
             problems.append("gps_sigma_m must not be negative")
         if not 0 <= self.gps_outlier_rate <= 1:
             problems.append("gps_outlier_rate must be between 0 and 1")
+        if not 0 <= self.gps_burst_rate <= 1 or self.gps_burst_s <= 0 or self.gps_burst_m < 0:
+            problems.append("gps_burst_rate must be between 0 and 1, gps_burst_s positive, gps_burst_m >= 0")
         if not 1 <= self.jpeg_quality <= 100:
             problems.append("jpeg_quality must be between 1 and 100")
         if problems:

@@ -87,12 +87,13 @@ def test_a_burst_of_fixes_that_jump_off_and_back_is_shifted_back_onto_the_track(
         noisy[80:90] += [0.0, north_m]
         noisy[84:94] += [east_m, 0.0]
         cleaned, problems = clean_gps(_fixes(noisy[:, 0], noisy[:, 1], velocity_mps=given), "gps.csv")
-        assert len(cleaned) == 120
-        assert np.hypot(*(_east_north_m(cleaned) - clean).T).max() < 1.0
-        assert problems == [
-            "gps.csv: shifted 22 GPS fixes of 2 bursts back onto the track (they jumped more than 6 m off "
-            "the reported motion and back within 30 s, or off the track's first or last 30 s; multipath)"
-        ]
+        kept = np.flatnonzero(np.isin(1.7e9 + np.arange(120.0), cleaned["time_s"]))
+        assert np.hypot(*(_east_north_m(cleaned) - clean[kept]).T).max() < 1.0
+        shifted = (
+            " GPS fixes of 2 bursts back onto the track (they jumped more than 6 m off the reported motion "
+            "and back within 30 s, or off the track's first or last 10 s; multipath)"
+        )
+        assert len(kept) == 120 and problems == [f"gps.csv: shifted 22{shifted}"]  # no edge taken as a spike
 
 
 def test_a_burst_the_ride_cuts_short_is_shifted_and_a_lasting_reset_is_not() -> None:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from geosigns.geometry import LocalFrame
+from geosigns.ingest.track import clean_gps
 from geosigns.simulate import SimulationConfig
 from geosigns.simulate.sensors import simulate_gps, simulate_imu
 from geosigns.simulate.trajectory import synthetic_trajectory
@@ -46,3 +47,24 @@ def test_inertial_sensors_follow_the_motion() -> None:
     compass = np.degrees(np.arctan2(-mag[:, 0], -mag[:, 2])) % 360
     diff = (compass - traj.heading_deg(t) + 180) % 360 - 180
     assert np.median(np.abs(diff)) < 3.0
+
+
+def test_gps_bursts_add_to_the_same_errors_and_ingest_shifts_them_back() -> None:
+    traj = synthetic_trajectory(np.random.default_rng(3), 1200.0, ORIGIN)
+    t = np.arange(1.0, 1199.0)
+    plain, plain_err, _ = simulate_gps(traj, t, SimulationConfig(), np.random.default_rng(3))
+    cfg = SimulationConfig(gps_burst_rate=0.01, gps_burst_s=8.0, gps_burst_m=15.0)
+    table, err, off = simulate_gps(traj, t, cfg, np.random.default_rng(3))
+    extra = np.hypot(*(err - plain_err).T)
+    bursts = extra > 1.0
+    assert 0.04 < bursts.mean() < 0.15  # 1 % of the fixes start 8 s of them (some overlap)
+    assert off[bursts].all() and table[["speed_mps", "accuracy_m"]].equals(plain[["speed_mps", "accuracy_m"]])
+    fixes = table.assign(time_s=t)
+    cleaned, problems = clean_gps(fixes, "gps.csv")
+    assert any("bursts back onto the track" in p for p in problems)
+    kept = np.isin(t, cleaned["time_s"].to_numpy())
+    east, north = traj.frame.to_local(cleaned["lon"].to_numpy(), cleaned["lat"].to_numpy())
+    true_e, true_n = traj.position(t[kept])
+    left = np.hypot(east - true_e - plain_err[kept, 0], north - true_n - plain_err[kept, 1])
+    assert np.median(left[bursts[kept]]) < 1.5  # each burst's fixes back where the phone's error had them
+    assert (left[bursts[kept]] < 3.0).mean() > 0.9
