@@ -63,8 +63,8 @@ def clean_gps(gps: pd.DataFrame, source: str) -> tuple[pd.DataFrame, list[str]]:
         )
     gps, more = _sorted_unique(gps, source, "GPS")
     problems += more
-    # spikes first (a spike beside a burst would hide its jump), then bursts; a burst's last fix may
-    # go as a spike (it is off the track), and one left a single fix off is dropped after the shift
+    # spikes first (a spike beside a burst would hide its jump), then bursts, then spikes again: a fix
+    # the shift left off on its own
     spikes = gps_spikes(gps)
     gps = gps[~spikes].reset_index(drop=True)
     offsets_m, n_bursts = gps_bursts(gps)
@@ -221,11 +221,11 @@ def _doppler_mps(gps: pd.DataFrame) -> np.ndarray:
 def _neighbour_median_velocity(step: np.ndarray, dt: np.ndarray, half_width: int = 3) -> np.ndarray:
     """Per step, the median velocity of the ``half_width`` steps either side of it (itself left out)."""
     velocity = step / np.maximum(dt, 1e-9)[:, None]
+    if len(step) < 2:
+        return np.zeros_like(velocity)
     padded = np.pad(velocity, ((half_width, half_width), (0, 0)), constant_values=np.nan)
     windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half_width + 1, axis=0).copy()
     windows[:, :, half_width] = np.nan  # (steps, 2, window): leave the step itself out
-    if len(step) < 2:
-        return np.zeros_like(velocity)
     return np.nanmedian(windows, axis=2)
 
 
