@@ -801,6 +801,14 @@ def _sign_sizes(ctx: click.Context, param: click.Parameter, value: str) -> tuple
 )
 @click.option("--gps-tau-s", type=click.FloatRange(min=0, min_open=True), default=30.0, show_default=True)
 @click.option(
+    "--gps-burst-rate",
+    type=click.FloatRange(0, 1),
+    default=0.0,
+    show_default=True,
+    help="Multipath bursts: the share of fixes from which 8 s of fixes sit 15 m off (ingest shifts them "
+    "back).",
+)
+@click.option(
     "--sign-sizes",
     default="1",
     show_default=True,
@@ -834,6 +842,7 @@ def simulate(
     image_size: tuple[int, int],
     gps_sigma_m: float,
     gps_tau_s: float,
+    gps_burst_rate: float,
     sign_sizes: tuple[float, ...],
     backdrop_dir: Path | None,
     no_images: bool,
@@ -868,6 +877,7 @@ def simulate(
         image_height_px=image_size[1],
         gps_sigma_m=gps_sigma_m,
         gps_tau_s=gps_tau_s,
+        gps_burst_rate=gps_burst_rate,
         sign_sizes=sign_sizes,
         backdrops=backdrops,
         render=not no_images,

@@ -10,7 +10,9 @@ posts, ``SimulationConfig.backdrops``), and phone-like sensor series derived fro
 * GPS at 1 Hz with Gauss–Markov (first-order autoregressive) error per axis — time-correlated like a
   phone's, so that all sightings of one sign share most of the error, as on a real ride — whose size
   drifts slowly; the reported ``accuracy_m`` follows that drift (the 68 % radius of the current
-  error distribution, with jitter), and ~1.5 % of the fixes jump 10–30 m without the accuracy saying so.
+  error distribution, with jitter), and ~1.5 % of the fixes jump 10–30 m without the accuracy saying so;
+  optionally multipath bursts (``gps_burst_rate``: from that share of the fixes on, 8 s of fixes sit
+  15 m off). Speed and bearing come from the true motion (a phone's Doppler), untouched by either.
 * accelerometer (gravity + motion + vibration + bumps), gyroscope (yaw rate + noise) and
   magnetometer (Earth's field in Berlin, declination ignored) at 10 Hz in the phone's axes: portrait on
   the handlebar, screen toward the rider, so x = right, y = up, z = backward.

@@ -174,12 +174,12 @@ def test_bad_settings_are_clear_errors() -> None:
 def test_cli_writes_a_tour_that_ingest_reads(tmp_path: Path) -> None:
     ingest = pytest.importorskip("geosigns.ingest", reason="needs the ingest stage")
     out = tmp_path / "tour"
-    result = CliRunner().invoke(
-        cli, ["simulate", "-o", str(out), "--frames", "20", "--no-images", "--seed", "2", "--pitch-deg", "4"]
-    )
+    args = ["--frames", "20", "--no-images", "--seed", "2", "--pitch-deg", "4", "--gps-burst-rate", "0.05"]
+    result = CliRunner().invoke(cli, ["simulate", "-o", str(out), *args])
     assert result.exit_code == 0, result.output
     assert "20 frames" in result.output
-    assert json.loads((out / "simulation.json").read_text())["camera_pitch_deg"] == 4.0
+    written = json.loads((out / "simulation.json").read_text())
+    assert written["camera_pitch_deg"] == 4.0 and written["gps_burst_rate"] == 0.05
     tour = ingest.load_tour(out)
     assert len(tour.frames) == 20 and tour.camera.hfov_deg == 60.0 and tour.camera.image_width_px == 960
     track = pd.read_csv(out / "truth_track.csv")
@@ -194,6 +194,7 @@ def test_cli_writes_a_tour_that_ingest_reads(tmp_path: Path) -> None:
         (["--image-size", "960by540"], 2, "WIDTHxHEIGHT"),
         (["--hfov-deg", "200"], 2, "--hfov-deg"),
         (["--gps-tau-s", "0"], 2, "--gps-tau-s"),
+        (["--gps-burst-rate", "1.5"], 2, "--gps-burst-rate"),
         (["--pitch-deg", "60"], 2, "--pitch-deg"),
         (["--sign-sizes", "0.7,big"], 2, "positive factors separated by commas"),
         (["--sign-sizes", "0.7,0"], 2, "positive factors separated by commas"),
