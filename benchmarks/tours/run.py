@@ -639,6 +639,18 @@ def _camera_words(r: dict[str, Any]) -> str:
     return Camera(**{**fields, "sign_sizes": tuple(fields.get("sign_sizes", (1.0,)))}).words()
 
 
+def _burst_line(r: dict[str, Any]) -> list[str]:
+    rate = r.get("gps_burst_rate", 0.0)
+    if not rate:
+        return []
+    return [
+        f"The GPS has multipath bursts: from {rate:.1%} of the fixes on, 8 s of fixes sit 15 m off (besides"
+        " the simulator's single-fix outliers); ingest shifts them back, and the floor is the mean error of"
+        " the frames' positions after ingest.",
+        "",
+    ]
+
+
 def markdown(r: dict[str, Any]) -> str:
     p = r["pooled"]
     lines = [
@@ -650,6 +662,7 @@ def markdown(r: dict[str, Any]) -> str:
         + "); a true sign counts when it is in at least one frame; a fused sign matches a true main sign of"
         " the same class within 15 m.",
         "",
+        *_burst_line(r),
         f"Pooled: recall **{p['recall']}** ({p['matched']} of {p['true_signs']}), "
         f"precision **{p['precision']}**"
         f" ({p['matched']} of {p['fused_signs']} fused signs); median error {p['median_error_m']} m vs GPS"
