@@ -10,8 +10,8 @@ without tour.toml ``[gps] accuracy_kind`` saying so; and routes whose signs are 
 size (VwV-StVO size classes 1–3, ``SimulationConfig.sign_sizes``). Every condition's tours are projected
 and fused with the default LocalizeConfig at ``accuracy_scale = 1``; per true main sign the nearest
 fused sign of its class within 15 m gives the error and the raw radius, and every fused sign is
-counted as the first of a true sign, one too many (a sign split in two; in ingest's GPS bursts, the
-fixes of a burst placed its sightings apart) or of no true sign. The smallest scale at which
+counted as the first of a true sign, one too many (a sign split in two, e.g. by a GPS burst left in
+the track, whose fixes put their sightings apart) or of no true sign. The smallest scale at which
 the pooled mix holds 68 % (what ``accuracy_m`` promises) is the calibration (a logger left undeclared is
 a setting to fix, not a phone to calibrate for: those conditions are shown, not pooled); the table
 shows what each condition holds at the shipped scale. A single ride cannot tell its GPS offset from the
