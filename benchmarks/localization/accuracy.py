@@ -56,6 +56,7 @@ from geosigns.localize.project import geodesic_distance_m
 from geosigns.provenance import git_revision
 from geosigns.records import CRS
 from geosigns.simulate import SIZE_CLASS_MIX, SimulationConfig, simulate_tour
+from geosigns.simulate.sensors import burst_error_m
 
 HERE = Path(__file__).resolve().parent
 SHARED = HERE.parents[1] / ".." / "shared" / "data"
@@ -138,11 +139,7 @@ def gps_error(noise: Noise, t_s: np.ndarray, rng: np.random.Generator) -> tuple[
             walk += noise.drift_mps * np.sqrt(dt[i]) * rng.normal() if i else 0.0
             err[i, axis] = x + walk
     if noise.burst_rate:
-        starts = np.flatnonzero(rng.random(n) < noise.burst_rate)
-        for s in starts:
-            angle = rng.uniform(0, 2 * np.pi)
-            span = (t_s >= t_s[s]) & (t_s < t_s[s] + noise.burst_s)
-            err[span] += noise.burst_m * np.array([np.sin(angle), np.cos(angle)])
+        err += burst_error_m(t_s, noise.burst_rate, noise.burst_s, noise.burst_m, rng)
     radius_68 = 1.51 * sigma_axis  # what an honest phone would report for this model
     accuracy = np.maximum(1.0, noise.report_ratio * radius_68 * np.exp(rng.normal(0.0, 0.2, n)))
     return err, accuracy / ACCURACY_KINDS[noise.logger_kind]

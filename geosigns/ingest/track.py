@@ -151,13 +151,16 @@ def gps_bursts(gps: pd.DataFrame) -> tuple[np.ndarray, int]:
     doppler = _doppler_mps(gps)
     reported = (doppler[:-1] + doppler[1:]) / 2.0 * dt[:, None]
     known = ~np.isnan(reported).any(axis=1)
-    off = np.hypot(*(np.diff(np.column_stack([x, y]), axis=0) - reported).T)[known]
-    if len(off) and (off > JUMP_MIN_M).mean() > DOPPLER_MAX_JUMP_SHARE:  # not Doppler: km/h, a compass
+    miss_m = np.hypot(*(np.diff(np.column_stack([x, y]), axis=0) - reported).T)[known]
+    if len(miss_m) and (miss_m > JUMP_MIN_M).mean() > DOPPLER_MAX_JUMP_SHARE:  # not Doppler: km/h, a compass
         known[:] = False
     n_bursts = 0
     for _ in range(n):
         step = np.diff(np.column_stack([x, y]) - offsets, axis=0)
-        neighbours = _neighbour_median_velocity(step, dt) * dt[:, None]
+        # the neighbours' steps stand in where the Doppler is missing (none to compute where it is not)
+        neighbours = (
+            np.zeros_like(step) if known.all() else _neighbour_median_velocity(step, dt) * dt[:, None]
+        )
         residual = step - np.where(known[:, None], reported, neighbours)
         size = np.hypot(residual[:, 0], residual[:, 1])
         slack = np.where(known, 0.0, 1.5 * np.hypot(neighbours[:, 0], neighbours[:, 1]))

@@ -520,15 +520,16 @@ def size_class_shares(fits: list[_Fit], cfg: LocalizeConfig) -> tuple[np.ndarray
     ``other_size_share`` is a prior for signs in general; a cycle route of 420 mm signs shows more of
     them in the signs whose approach told their class. The maximum-likelihood mixing shares over the
     tour's signs (EM on the classes' likelihoods, from the configured prior; signs that cannot tell
-    their class leave the shares where they are). For the pick they raise a class's prior where they
-    exceed it, never lower it: the pick weighs by the configured noise, wider than a tour's
-    (:func:`ray_noise_check`), and its soft likelihoods under-count the small class (a scratch run of
-    session 19 on ``benchmarks/localization/size_classes.py``'s routes of classes 1–3 at 1:3:1: EM found
-    2–9 % of 420 mm signs, not 20 %, and lowering the prior to it placed more of them 43 % too far). The
-    mixture behind the radius weighs by the noise the tour measured (:func:`with_size_prior`), and its
-    shares come from EM on those likelihoods, free to fall below the configured prior: a tour of
-    catalogue-size signs then holds no size doubt its signs do not show. Measured when the tour holds
-    ``min_size_class_signs`` signs."""
+    their class leave the shares where they are). For the pick's prior they come from EM on the
+    likelihoods under the configured noise, wider than a tour's (:func:`ray_noise_check`), and raise a
+    class's prior where they exceed it, never lower it: those soft likelihoods under-count the small
+    class (a scratch run of session 19 on ``benchmarks/localization/size_classes.py``'s routes of classes
+    1–3 at 1:3:1: EM found 2–9 % of 420 mm signs, not 20 %, and lowering the prior to it placed more of
+    them 43 % too far; session 25: EM under the measured noise, tried for this prior, under-counted
+    them too, 420 mm signs 6.1 m off). The pick itself, and the mixture behind the radius, weigh by the
+    noise the tour measured (:func:`with_size_prior`); the mixture's shares come from EM on those
+    likelihoods, free to fall below the configured prior: a tour of catalogue-size signs then holds no
+    size doubt its signs do not show. Measured when the tour holds ``min_size_class_signs`` signs."""
     classes = [f.classes for f in fits if f.classes is not None]
     share = cfg.other_size_share
     if share == 0.0 or cfg.min_size_class_signs == 0 or len(classes) < cfg.min_size_class_signs:

@@ -40,11 +40,9 @@ def simulate_gps(
     ) % 360
     bearing[speed < 1.0] = np.nan  # phones report no course at walking pace
     if cfg.gps_burst_rate:  # drawn last: a tour's other errors stay those of the tour without bursts
-        for start in np.flatnonzero(rng.random(n) < cfg.gps_burst_rate):
-            a = rng.uniform(0, 2 * np.pi)
-            span = (t_s >= t_s[start]) & (t_s < t_s[start] + cfg.gps_burst_s)
-            err[span] += cfg.gps_burst_m * np.array([np.sin(a), np.cos(a)])
-            jumps |= span
+        bursts = burst_error_m(t_s, cfg.gps_burst_rate, cfg.gps_burst_s, cfg.gps_burst_m, rng)
+        err += bursts
+        jumps |= bursts.any(axis=1)
     east, north = traj.position(t_s)
     lon, lat = traj.frame.to_lonlat(east + err[:, 0], north + err[:, 1])
     table = pd.DataFrame(
@@ -57,6 +55,19 @@ def simulate_gps(
         }
     )
     return table, err, jumps
+
+
+def burst_error_m(
+    t_s: np.ndarray, rate: float, duration_s: float, offset_m: float, rng: np.random.Generator
+) -> np.ndarray:
+    """(N, 2) east/north error of multipath bursts: from a share ``rate`` of the fixes on, the fixes of
+    the next ``duration_s`` sit ``offset_m`` off in a random direction (overlapping bursts add up)."""
+    err = np.zeros((len(t_s), 2))
+    for start in np.flatnonzero(rng.random(len(t_s)) < rate):
+        angle = rng.uniform(0, 2 * np.pi)
+        span = (t_s >= t_s[start]) & (t_s < t_s[start] + duration_s)
+        err[span] += offset_m * np.array([np.sin(angle), np.cos(angle)])
+    return err
 
 
 def simulate_imu(

@@ -169,6 +169,8 @@ def test_a_camera_tilted_up_sees_the_signs_lower_and_localize_measures_the_tilt(
 def test_bad_settings_are_clear_errors() -> None:
     with pytest.raises(GeosignsError, match="n_frames must be at least 1; hfov_deg"):
         SimulationConfig(n_frames=0, hfov_deg=0.0)
+    with pytest.raises(GeosignsError, match="gps_burst_rate must be between 0 and 1, gps_burst_s positive"):
+        SimulationConfig(gps_burst_rate=0.01, gps_burst_s=0.0)
 
 
 def test_cli_writes_a_tour_that_ingest_reads(tmp_path: Path) -> None:
