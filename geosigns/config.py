@@ -224,7 +224,7 @@ class LocalizeConfig(_Validated):
     # relative error of the box-width distance; > 0
     distance_sigma_rel: float = field(default=0.1, metadata=allowed(gt=0))
     # prior share of signs not of the catalogue's size class, split between 0.7x and 1.25x of it (VwV-StVO
-    # size classes 1 and 3 of a round sign: 420 / 750 mm on 600): the fit tries each (fuse.fit_sign); a
+    # size classes 1 and 3 of a round sign: 420 / 750 mm on 600): the fit tries each (fit.fit_sign); a
     # class-1 sign read as class 2 is placed 43 % too far; in [0, 1) (0: every sign the catalogue's size)
     other_size_share: float = field(default=0.4, metadata=allowed(ge=0, lt=1))
     # GPS error correlation time (Gauss-Markov); passes split at gaps; > 0
@@ -241,9 +241,9 @@ class LocalizeConfig(_Validated):
     plate_merge_radius_m: float = field(default=2.5, metadata=allowed(ge=0))
     robust_scale: float = field(default=2.0, metadata=allowed(gt=0))  # Cauchy loss scale, in σ; > 0
     # degrees of freedom the sightings' misfit must hold before it rescales bearing_sigma_deg and
-    # distance_sigma_rel for the tour (fuse.ray_noise_check); >= 0 (0: never, the configured noise)
+    # distance_sigma_rel for the tour (checks.ray_noise_check); >= 0 (0: never, the configured noise)
     min_ray_residuals: int = field(default=30, metadata=allowed(ge=0))
-    # signs a tour must hold before their size classes set its size-class prior (fuse.size_class_shares);
+    # signs a tour must hold before their size classes set its size-class prior (fit.size_class_shares);
     # >= 0 (0: never, other_size_share as configured)
     min_size_class_signs: int = field(default=20, metadata=allowed(ge=0))
     # main-sign groups of two classes this close, facing the same way and never in one frame: one sign
@@ -257,7 +257,7 @@ class LocalizeConfig(_Validated):
     # pitch taken out) is not mapped: a false box below the horizon, which its small size puts far
     # away, would hang metres under the road. A sign's centre is >= ~0.6 m above the road, a camera
     # rides 0.8-1.8 m high, and 40 m on a 3 % grade is 1.2 m: -2.5 m; overhead gantries aside,
-    # +5 m. (-inf / inf: no check; fuse.sign_heights)
+    # +5 m. (-inf / inf: no check; height.sign_heights)
     min_sign_height_m: float = field(default=-2.5, metadata=allowed(le=0))
     max_sign_height_m: float = field(default=5.0, metadata=allowed(ge=0))
     # signs seen at several distances a tour needs before its camera pitch is measured from them (the
@@ -278,7 +278,7 @@ class LocalizeConfig(_Validated):
     # axis since session 21's box-width rule, 0.36 m before; benchmarks/localization/README.md); >= 0
     shared_error_m: float = field(default=0.25, metadata=allowed(ge=0))
     # two passes of one sign this far apart in time (or on different tours) have independent GPS errors, and
-    # their disagreement measures the phone's real accuracy (fuse.repeat_pass_check); > 0
+    # their disagreement measures the phone's real accuracy (checks.repeat_pass_check); > 0
     repeat_gap_s: float = field(default=600.0, metadata=allowed(gt=0))
     # accuracy_m is rescaled by what repeat passes measured once this many independent pass pairs did
     # (±11 % on the factor at 20); >= 0 (0: never)

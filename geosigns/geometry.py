@@ -5,7 +5,7 @@
   (equirectangular on a sphere; cheap, for the short steps between consecutive fixes: velocities,
   de-duplication distances);
 * the pinhole's focal length ↔ horizontal angle of view;
-* the difference of two compass angles;
+* the difference and the mean of compass angles;
 * radii of a circular 2-D Gaussian position error (what a GPS accuracy figure means);
 * epoch seconds as ISO 8601 UTC text.
 
@@ -96,6 +96,12 @@ def angle_of_view_deg(focal_length: float, width: float) -> float:
 def angle_diff_deg(a: ArrayLike, b: ArrayLike) -> np.ndarray:
     """Absolute difference of two compass angles, 0–180° (NaN where either is NaN)."""
     return np.abs((np.asarray(a) - np.asarray(b) + 180.0) % 360.0 - 180.0)
+
+
+def circular_mean_deg(angles_deg: ArrayLike) -> float:
+    """The mean direction of compass angles, 0–360° (359° and 1° average to 0°, not 180°)."""
+    rad = np.radians(np.asarray(angles_deg, dtype=float))
+    return float(np.degrees(np.arctan2(np.sin(rad).mean(), np.cos(rad).mean())) % 360.0)
 
 
 # --- GPS error radii -----------------------------------------------------------------------------

@@ -13,6 +13,7 @@ from geosigns.geometry import (
     LocalFrame,
     angle_diff_deg,
     angle_of_view_deg,
+    circular_mean_deg,
     focal_length_px,
     iso_utc,
     iso_utc_ms,
@@ -81,3 +82,11 @@ def test_utc_text() -> None:
     series = iso_utc_ms_series(pd.Series([t, t + 1.5], index=[7, 9]))
     assert list(series.index) == [7, 9]
     assert series.tolist() == ["2026-06-01T10:00:00.250Z", "2026-06-01T10:00:01.750Z"]
+
+
+def test_the_mean_of_compass_angles_goes_across_north() -> None:
+    assert circular_mean_deg(np.array([340.0, 0.0])) == pytest.approx(350.0)
+    assert float(angle_diff_deg(circular_mean_deg(np.array([359.0, 1.0])), 0.0)) == pytest.approx(
+        0.0, abs=1e-9
+    )
+    assert circular_mean_deg(np.array([90.0, 90.0, 180.0])) == pytest.approx(np.degrees(np.arctan2(2, -1)))

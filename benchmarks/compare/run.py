@@ -48,9 +48,9 @@ from geosigns.catalogue import Catalogue, load_catalogue
 from geosigns.compare import compare_outputs
 from geosigns.compare.match import missing_tags
 from geosigns.export.geojson import write_geojson
+from geosigns.geometry import local_transformer
 from geosigns.ingest import load_tour, load_tour_config
 from geosigns.localize import localize
-from geosigns.localize.fuse import local_transformer
 from geosigns.pipeline import process
 from geosigns.provenance import git_revision
 from geosigns.records import DETECTION_COLUMNS

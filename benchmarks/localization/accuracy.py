@@ -173,7 +173,7 @@ def score_tour(tour_dirs: list[Path], cfg: LocalizeConfig) -> tuple[pd.DataFrame
     and fusion's counts.
 
     Several ``tour_dirs`` are re-noised copies of one route (the same signs), fused together as a
-    user fuses several rides: their repeat passes measure the GPS accuracy (``fuse.repeat_pass_check``)."""
+    user fuses several rides: their repeat passes measure the GPS accuracy (``checks.repeat_pass_check``)."""
     catalogue = load_catalogue()
     detections = pd.read_csv(tour_dirs[0] / "truth_detections.csv", dtype={"file": str, "class": str})
     obs = pd.concat(
@@ -238,7 +238,7 @@ def choose_scale(pooled: pd.DataFrame, held: float = 0.68) -> float:
 
     Sessions 10–18 took the largest scale holding at most 75 % (the top of the 60–75 % goal), which
     leaned on radii made too wide by the configured ray noise; with the noise each tour measures
-    (``fuse.ray_noise_check``) that rule put the mix at the band's edge, 3 conditions of 17 inside."""
+    (``checks.ray_noise_check``) that rule put the mix at the band's edge, 3 conditions of 17 inside."""
     scales = np.round(np.arange(0.70, 1.801, 0.01), 2)
     fits = [float(x) for x in scales if coverage(pooled, float(x)) >= held]
     return min(fits) if fits else float(scales[-1])
@@ -458,7 +458,7 @@ def markdown(r: dict[str, Any]) -> str:
         "",
         f"{r['rides_fused']} rides of each route fused (each re-noised by the condition; a user fusing"
         " several rides of a commute): with the reported accuracy, and with what the repeat passes measured"
-        f" (`fuse.repeat_pass_check`): {r.get('conditions_inside_60_75_rides_reported', 0)} and "
+        f" (`checks.repeat_pass_check`): {r.get('conditions_inside_60_75_rides_reported', 0)} and "
         f"**{r.get('conditions_inside_60_75_rides_measured', 0)}** of {r['conditions_in_mix']} conditions"
         " inside."
         " Factors: what the check applied per route (1: too few independent pairs, not applied).",

@@ -1,4 +1,4 @@
-"""Signs that are not the catalogue's size: what fitting the size class (``fuse.fit_sign``) buys.
+"""Signs that are not the catalogue's size: what fitting the size class (``fit.fit_sign``) buys.
 
 Real signs come in VwV-StVO size classes (a round sign 420, 600 or 750 mm); the catalogue holds class 2.
 Simulated routes (synthetic and along the real SimRa rides in ../shared/data/rides/simra with the

@@ -103,7 +103,7 @@ def depth_along_axis_m(
 def above_camera_height_m(y_center_px: np.ndarray, depth_m: np.ndarray, camera: Camera) -> np.ndarray:
     """How far the box centre lies above the camera at the sign's depth, the camera held level (NaN
     where the image height is unknown): fusion corrects it by the tour's pitch and drops signs that
-    would hang below the road or in the sky (``fuse.sign_heights``)."""
+    would hang below the road or in the sky (``height.sign_heights``)."""
     if not camera.image_width_px or not camera.image_height_px:
         return np.full(len(depth_m), np.nan)
     focal_px = focal_length_px(camera.hfov_deg, camera.image_width_px)

@@ -9,7 +9,7 @@ from localize_ride import CAMERA, START_LAT, START_LON, TrueSign, ride
 from geosigns.catalogue import load_catalogue
 from geosigns.config import LocalizeConfig
 from geosigns.geometry import RADIUS_68_PER_SIGMA
-from geosigns.localize.fuse import angle_diff_deg, circular_mean_deg, fuse, fusion_counts, mixture_radius_m
+from geosigns.localize.fuse import fuse, fusion_counts
 from geosigns.localize.project import GEOD, geodesic_distance_m, project_detections
 from geosigns.records import DETECTION_COLUMNS
 
@@ -72,22 +72,6 @@ def test_a_sign_of_another_size_class_is_placed_by_its_bearings(width_m: float, 
     assert _errors(signs, truth)[0] < signs["accuracy_m"].iat[0]  # the fitted class's radius holds it
     assert fusion_counts(obs_out, signs)["signs_of_another_size_class"] == 1
     assert fusion_counts(fixed_obs, fixed)["signs_of_another_size_class"] == 0
-
-
-def test_the_radius_of_a_mixture_holds_68_percent_of_it() -> None:
-    # one class: the 1.51 sigma of a 2-D normal
-    assert mixture_radius_m(np.array([1.0]), np.array([0.0]), np.array([2.0])) == pytest.approx(
-        RADIUS_68_PER_SIGMA * 2.0, abs=1e-3
-    )
-    # a likely class and a far, unlikely one: counted by what a circle holds, not by the squared distance
-    weights, offsets, sigmas = np.array([0.85, 0.15]), np.array([0.0, 9.0]), np.array([2.0, 3.0])
-    radius = mixture_radius_m(weights, offsets, sigmas)
-    rng = np.random.default_rng(0)
-    k = rng.choice(2, size=200_000, p=weights)
-    xy = rng.normal(size=(len(k), 2)) * sigmas[k, None] + np.column_stack([offsets[k], np.zeros(len(k))])
-    assert np.mean(np.hypot(*xy.T) <= radius) == pytest.approx(0.68, abs=0.005)
-    covariance_radius = RADIUS_68_PER_SIGMA * np.sqrt(np.dot(weights, sigmas**2 + offsets**2 / 2))
-    assert radius < 0.8 * covariance_radius
 
 
 def test_nearby_signs_of_one_class_stay_apart() -> None:
@@ -182,12 +166,6 @@ def test_no_observations_give_no_signs() -> None:
     obs_out, signs = fuse(obs, CAT, CFG)
     assert len(signs) == 0 and "traffic_sign" in signs.columns and signs.crs == "EPSG:4326"
     assert "sign_id" in obs_out.columns
-
-
-def test_angles() -> None:
-    assert angle_diff_deg(350.0, 10.0) == pytest.approx(20.0)
-    assert angle_diff_deg(10.0, 350.0 + 360.0) == pytest.approx(20.0)
-    assert angle_diff_deg(350.0, circular_mean_deg(np.array([340.0, 0.0]))) == pytest.approx(0.0, abs=1e-9)
 
 
 def test_a_gps_jump_inside_a_track_does_not_make_a_second_sign() -> None:
