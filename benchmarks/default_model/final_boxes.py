@@ -32,7 +32,7 @@ from build_finetuned import FULL_HD, SHARED, VALIDATION_TOUR_SEEDS, catalogue_fr
 from geosigns.catalogue import load_catalogue
 from geosigns.config import DetectConfig
 from geosigns.detect.boxes import Boxes
-from geosigns.detect.detector import select
+from geosigns.detect.detector import refine, select
 from geosigns.detect.model import DetectorModel, load_model
 from geosigns.evaluate.detection import (
     all_false_positives,
@@ -56,8 +56,12 @@ HERE = Path(__file__).resolve().parent
 
 
 def boxes_of(model: DetectorModel, images: Sequence[LabelledImage], cfg: DetectConfig) -> list[Boxes]:
-    """Every box down to t_min under the model's box rules (what t_c is tuned on)."""
-    return [select(model, cfg, c, False) for c in detect_candidates(model, images, cfg)]
+    """Every box down to t_min under the model's box rules, moved by its box regression: what
+    ``geosigns detect`` prints once t_c cuts them (the regression moves boxes, never their scores)."""
+    return [
+        refine(model, image.rgb(), select(model, cfg, c, False))
+        for image, c in zip(images, detect_candidates(model, images, cfg), strict=True)
+    ]
 
 
 def scores(
