@@ -8,8 +8,9 @@ Two parts, each with and without the accelerometer (dropped after ingest: a phon
    placed every ~45 m, seeds 0-3, and the real Mapillary sign layout, seed 0) and on synthetic
    stop-and-go routes (seeds 0-3, 300 frames): the simulator's truth_detections.csv says which frames
    show which sign; per mode, the share of the signs shown by the tour that >= 1 and >= 2 kept frames
-   show, and the frames kept. Detection time per tour is estimated as kept frames x 2.49 s (the shipped
-   model on one full-HD frame, benchmarks/speed/results.md): an estimate, not a measurement.
+   show, and the frames kept. Detection time per tour is estimated as kept frames x the shipped model's
+   seconds per full-HD street photo (benchmarks/speed/results-photos.json): an estimate, not a
+   measurement.
 
 Writes modes.json and modes.md next to this script (a few minutes of one core at most).
 
@@ -41,7 +42,16 @@ HERE = Path(__file__).resolve().parent
 SHARED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
 RIDES = SHARED / "rides" / "simra"
 MAPILLARY = SHARED / "mapillary" / "berlin-signs-237-240-241.geojson"
-DETECT_S_PER_FRAME = 2.49  # shipped model, one 1920x1080 frame, 2 CPU threads (benchmarks/speed/results.md)
+SPEED = HERE.parent / "speed" / "results-photos.json"  # the shipped model on full-HD street photos
+
+
+def detect_s_per_frame() -> float:
+    """The shipped model's median seconds per 1920x1080 street photo on 2 CPU threads, as the speed
+    benchmark last measured it (an estimate's scale: absolute times depend on the CPU)."""
+    return round(float(json.loads(SPEED.read_text())["shipped"]["median_s"]["total"]), 2)
+
+
+DETECT_S_PER_FRAME = detect_s_per_frame()
 SEEDS = (0, 1, 2, 3)
 SYNTHETIC_FRAMES = 300
 
@@ -229,7 +239,7 @@ def markdown(result: dict[str, Any]) -> str:
         "(signs every ~45 m, seeds 0-3; the Mapillary layout) and synthetic stop-and-go routes; a sign "
         "counts as seen when a kept frame shows it (truth_detections.csv). Detection time is an "
         f"**estimate**: kept frames x {result['detect_s_per_frame_estimate']} s, the shipped model per "
-        "full-HD frame on 2 CPU threads (benchmarks/speed/results.md), not measured here.",
+        "full-HD street photo on 2 CPU threads (benchmarks/speed/results-photos.json), not measured here.",
         "",
         "| mode | real rides: reduction (IMU / none) | least kept share of a ride (IMU / none) "
         "| recall >= 1 frame (IMU / none) | recall >= 2 frames (IMU / none) "
