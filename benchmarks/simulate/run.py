@@ -29,6 +29,7 @@ import numpy as np
 
 from geosigns.catalogue import load_catalogue
 from geosigns.geometry import LocalFrame
+from geosigns.provenance import git_revision
 from geosigns.simulate import SimulationConfig, simulate_tour
 from geosigns.simulate.drawings import draw_sign
 from geosigns.simulate.sensors import simulate_gps
@@ -123,7 +124,12 @@ def speed() -> dict[str, Any]:
 
 
 def _markdown(results: dict[str, Any]) -> str:
-    lines = ["# Simulator fidelity", "", "Made by `python benchmarks/simulate/run.py`.", ""]
+    lines = [
+        "# Simulator fidelity",
+        "",
+        f"Made by `python benchmarks/simulate/run.py` at git {results['git_revision']}.",
+        "",
+    ]
     drawings = results["drawings"]
     if drawings is None:
         lines += ["Drawings: not measured (official drawings absent).", ""]
@@ -163,7 +169,12 @@ def _markdown(results: dict[str, Any]) -> str:
 
 
 def main() -> None:
-    results = {"drawings": drawings_vs_official(), "gps": gps_model(), "speed": speed()}
+    results = {
+        "git_revision": git_revision(),
+        "drawings": drawings_vs_official(),
+        "gps": gps_model(),
+        "speed": speed(),
+    }
     (HERE / "results.json").write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
     (HERE / "results.md").write_text(_markdown(results), encoding="utf-8")
     print(_markdown(results))
