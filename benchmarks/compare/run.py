@@ -386,9 +386,10 @@ def markdown(results: dict[str, Any]) -> str:
         "or misclassified detections: extra fused signs beside a true post (the node matches one sign, the "
         "others read NEW), signs where there is none (NEW, no post near), a wrong class next to a true node "
         "(CHANGED). That is "
-        "why every finding needs a human check on the photos. The true-box variant's few false findings are "
-        "duplicate fused signs of one post (the second reads NEW) and signs 17-30 m apart, where the 10 m "
-        "probe for the governed way lands on the neighbouring post's section (real sections are longer).",
+        "why every finding needs a human check on the photos. With true boxes a false finding can still be "
+        "a duplicate fused sign of one post (the second reads NEW) or a WAY_TAGS of signs 17-30 m apart, "
+        "where the 10 m probe for the governed way lands on the neighbouring post's section (real sections "
+        "are longer); the list above gives this run's.",
         "",
     ]
     return "\n".join(lines)
