@@ -1,7 +1,8 @@
 """Fit a built detector's box regression (`geosigns.detect.refine`) on simulated tours, and compare it.
 
-Box heights are distances: on the tours benchmark the shipped boxes were 2.7 % small with a 5.5 % spread
-(`benchmarks/tours/box_heights.md`), and the box rules cannot do better than the pyramid's steps. This adds
+Box heights are distances: on the tours benchmark session 17's boxes, before any regression, were 2.7 % small
+with a 5.5 % spread (`benchmarks/tours/box_heights-session17-model.md`), and the box rules cannot do
+better than the pyramid's steps. This adds
 R-CNN's bounding-box regression to the model (the network and its boxes' scores are unchanged):
 
 * training frames: ``--tours`` simulated tours of ``--frames`` frames at 1280×720 (seeds from 701; none of
