@@ -17,7 +17,13 @@ processed with the shipped model (or ``--model``) and default settings, exactly 
   in one frame below each threshold.
 
     python benchmarks/tours/run.py [--frames 300] [--synthetic 2] [--pitch DEG] [--size WxH] [--hfov DEG]
-        [--sign-sizes catalogue|classes] [--gps-bursts RATE] [--out benchmarks/tours]
+        [--sign-sizes catalogue|classes] [--gps-bursts RATE] [--backdrop photos|drawn] [--model M]
+        [--keep DIR] [--out benchmarks/tours]
+    python benchmarks/tours/run.py --rescore DIR [--relocalize [--localize KEY=VALUE ...]] [--out ...]
+
+The README's figures come from ``--synthetic 8 --keep DIR`` (10 tours); ``--rescore DIR`` scores a kept
+run again without processing, ``--relocalize`` maps its kept detections again first (after a localize
+change), with ``--localize`` settings if given.
 
 ``--pitch`` tilts the simulated camera up (a phone on a handlebar is rarely level): localize measures the
 tilt from its signs' boxes before its height check (docs/localization.md, *Fusion* 8). ``--size`` and
@@ -28,7 +34,8 @@ the camera changes the frames and which of them show a sign. ``--gps-bursts RATE
 bursts to the GPS (from RATE of the fixes on, 8 s of fixes 15 m off; ingest shifts them back), the
 other GPS errors unchanged.
 
-Writes results.md and results.json. About 10 minutes on 2 cores.
+Writes results.md and results.json. About 10 minutes on 2 cores at the default ``--synthetic 2``;
+35–60 minutes for the README's 10 tours.
 """
 
 from __future__ import annotations
@@ -654,7 +661,10 @@ def _burst_line(r: dict[str, Any]) -> list[str]:
 def markdown(r: dict[str, Any]) -> str:
     p = r["pooled"]
     lines = [
-        "# End to end: fused signs per tour (`geosigns process`, shipped model, defaults)",
+        "# End to end: fused signs per tour (`geosigns process`, "
+        + ("the --model given" if "--model" in r["command"].split() else "shipped model")
+        + (", [localize] as --localize sets" if "--localize" in r["command"].split() else ", defaults")
+        + ")",
         "",
         f"`{r['command']}` at git {r['git_revision']}. Simulated tours ({_camera_words(r)}, along the real"
         " SimRa rides with Mapillary sign positions, and synthetic routes; "
