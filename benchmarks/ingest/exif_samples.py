@@ -13,6 +13,7 @@ import pandas as pd
 
 from geosigns.ingest.camera import resolve_camera
 from geosigns.ingest.exif import read_jpeg
+from geosigns.provenance import git_revision
 
 HERE = Path(__file__).resolve().parent
 SAMPLES = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "exif"
@@ -35,7 +36,8 @@ def main() -> int:
     lines = [
         "# EXIF reading on real files",
         "",
-        "`python benchmarks/ingest/exif_samples.py` on `../shared/data/exif/*.jpg`. Time is EXIF",
+        f"`python benchmarks/ingest/exif_samples.py` at git {git_revision()} on `../shared/data/exif/*.jpg`. "
+        "Time is EXIF",
         "DateTimeOriginal + SubSecTimeOriginal + OffsetTimeOriginal (UTC when there is no offset).",
         "",
         "GPSTimeStamp (UTC, not used by ingest) is shown to check the camera clock: where the two differ by",
