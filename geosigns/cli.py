@@ -47,7 +47,8 @@ log = logging.getLogger("geosigns")
 
 
 def fail_cleanly(func: F) -> F:
-    """Turn expected errors into a one-line message and exit code 1."""
+    """Turn errors into a one-line message and exit code 1: the library's (GeosignsError: what to do),
+    the system's (OSError: which file), and a bug's, which names itself as one (with -v: its traceback)."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -59,6 +60,21 @@ def fail_cleanly(func: F) -> F:
         except KeyboardInterrupt:
             click.echo("Interrupted.", err=True)
             sys.exit(130)
+        except OSError as exc:  # a folder where a file goes, a full disk: say which file and why
+            where = f" {exc.filename}" if exc.filename else ""
+            click.echo(f"Error: cannot read or write{where}: {exc.strerror or exc}", err=True)
+            sys.exit(1)
+        except (click.ClickException, click.exceptions.Exit, click.Abort):
+            raise  # usage errors (exit 2) and click's own exits
+        except Exception as exc:
+            if log.isEnabledFor(logging.INFO):
+                raise  # -v: the traceback, for the report
+            click.echo(
+                f"Error: internal error ({type(exc).__name__}: {exc}); a bug in geosigns: please report it "
+                "with the traceback that -v prints",
+                err=True,
+            )
+            sys.exit(1)
 
     return wrapper  # type: ignore[return-value]
 

@@ -43,15 +43,17 @@ class ConfigError(GeosignsError):
 
 @dataclass(frozen=True)
 class Range:
-    """Numbers between ``lo`` and ``hi`` (either may be absent); ``*_open`` excludes the bound itself."""
+    """Numbers between ``lo`` and ``hi`` (either may be absent); ``*_open`` excludes the bound itself;
+    ±inf only where ``infinite`` (a setting whose inf means "no limit")."""
 
     lo: float | None = None
     hi: float | None = None
     lo_open: bool = False
     hi_open: bool = False
+    infinite: bool = False
 
     def __contains__(self, x: float) -> bool:
-        if math.isnan(x):
+        if math.isnan(x) or (math.isinf(x) and not self.infinite):
             return False
         above = self.lo is None or (x > self.lo if self.lo_open else x >= self.lo)
         below = self.hi is None or (x < self.hi if self.hi_open else x <= self.hi)
@@ -76,12 +78,14 @@ def allowed(
     lt: float | None = None,
     le: float | None = None,
     choices: tuple[str, ...] | None = None,
+    infinite: bool = False,
 ) -> dict[str, Any]:
-    """Field metadata: the range (``gt``/``ge`` below, ``lt``/``le`` above) or the choices of a string."""
+    """Field metadata: the range (``gt``/``ge`` below, ``lt``/``le`` above; ±inf only if ``infinite``)
+    or the choices of a string."""
     if choices is not None:
         return {"choices": choices}
     lo, hi = ge if gt is None else gt, le if lt is None else lt
-    return {"range": Range(lo, hi, lo_open=gt is not None, hi_open=lt is not None)}
+    return {"range": Range(lo, hi, lo_open=gt is not None, hi_open=lt is not None, infinite=infinite)}
 
 
 @dataclass(frozen=True)
@@ -110,7 +114,8 @@ class Rule:
             return "true or false"
         if self.kind is str:
             return "one of " + ", ".join(map(repr, self.choices)) if self.choices else "text"
-        return " ".join(filter(None, ["an integer" if self.kind is int else "a number", self.range.text()]))
+        kind = "an integer" if self.kind is int else "a number" if self.range.infinite else "a finite number"
+        return " ".join(filter(None, [kind, self.range.text()]))
 
 
 # ---- the stage tables -------------------------------------------------------------------------------
@@ -151,17 +156,17 @@ class FilterConfig(_Validated):
     target_reduction: float = field(default=3.5, metadata=allowed(ge=1))
     # adaptive floor: at most this many metres travelled between kept frames (a sign, visible over
     # ~30 m, lands in >= 2 frames); > 0 (inf or None: no floor)
-    min_frames_every_m: float | None = field(default=15.0, metadata=allowed(gt=0))
+    min_frames_every_m: float | None = field(default=15.0, metadata=allowed(gt=0, infinite=True))
     # ... and at most this many seconds between kept frames (unset: no time floor); > 0
-    min_frames_every_s: float | None = field(default=None, metadata=allowed(gt=0))
+    min_frames_every_s: float | None = field(default=None, metadata=allowed(gt=0, infinite=True))
     # tours of at most this many frames keep them all (every mode); >= 0
     keep_all_max_frames: int = field(default=5, metadata=allowed(ge=0))
     # σ of the derivative-of-Gaussian over GPS speed ("2 km/h²"); > 0
-    speed_sigma_s: float = field(default=2.0, metadata=allowed(gt=0))
+    speed_sigma_s: float = field(default=2.0, metadata=allowed(gt=0, le=600))
     # keep where dv/dt < -threshold; >= 0 (0: every slowing down)
     speed_drop_threshold_mps2: float = field(default=0.09, metadata=allowed(ge=0))
-    bump_short_sigma_s: float = field(default=1.5, metadata=allowed(gt=0))  # "1.5 g"; > 0
-    bump_long_sigma_s: float = field(default=10.0, metadata=allowed(gt=0))  # "10 g"; > 0
+    bump_short_sigma_s: float = field(default=1.5, metadata=allowed(gt=0, le=600))  # "1.5 g"
+    bump_long_sigma_s: float = field(default=10.0, metadata=allowed(gt=0, le=600))  # "10 g"
     bump_k: float = field(default=2.8, metadata=allowed(gt=0))  # keep where short/long > k; > 0
     # de-duplication off unless set: keep a frame only after moving this far (>= 0) ...
     dedup_min_distance_m: float | None = field(default=None, metadata=allowed(ge=0))
@@ -182,7 +187,7 @@ class DetectConfig(_Validated):
 
     n_scales: int | None = field(default=None, metadata=allowed(ge=1))  # >= 1
     scale_factor: float | None = field(default=None, metadata=allowed(gt=1))  # > 1: each scale smaller
-    first_scale: float | None = field(default=None, metadata=allowed(gt=0))  # > 0
+    first_scale: float | None = field(default=None, metadata=allowed(gt=0, le=4))  # 4: a 1080p frame at 4320p
     # lowest window score that becomes a candidate box; in [0, 1]
     t_min: float = field(default=0.2, metadata=allowed(ge=0, le=1))
     # NMS across classes: drop boxes overlapping a better one by IoU > this; in (0, 1]; default: the model's
@@ -217,7 +222,7 @@ class LocalizeConfig(_Validated):
     # px in full HD) is a sign 44-47 m off, and a farther sign gets that box too, too large, so it is placed
     # too near and makes a duplicate; 60 -> 40 m: precision of fused signs 0.814 -> 0.873, recall 0.986 ->
     # 0.972 (benchmarks/tours, re-fused); > 0 (inf: none)
-    max_distance_m: float = field(default=40.0, metadata=allowed(gt=0))
+    max_distance_m: float = field(default=40.0, metadata=allowed(gt=0, infinite=True))
     default_gps_accuracy_m: float = field(default=5.0, metadata=allowed(gt=0))  # where a fix has none; > 0
     # heading error of one sighting (GPS course: ~3° at 5 m/s); > 0
     bearing_sigma_deg: float = field(default=3.0, metadata=allowed(gt=0))
@@ -258,8 +263,8 @@ class LocalizeConfig(_Validated):
     # away, would hang metres under the road. A sign's centre is >= ~0.6 m above the road, a camera
     # rides 0.8-1.8 m high, and 40 m on a 3 % grade is 1.2 m: -2.5 m; overhead gantries aside,
     # +5 m. (-inf / inf: no check; height.sign_heights)
-    min_sign_height_m: float = field(default=-2.5, metadata=allowed(le=0))
-    max_sign_height_m: float = field(default=5.0, metadata=allowed(ge=0))
+    min_sign_height_m: float = field(default=-2.5, metadata=allowed(le=0, infinite=True))
+    max_sign_height_m: float = field(default=5.0, metadata=allowed(ge=0, infinite=True))
     # signs seen at several distances a tour needs before its camera pitch is measured from them (the
     # vertical drift of their boxes as the rider nears); fewer: the pitch may be +-unknown_pitch_deg and the
     # height check allows for it; >= 1

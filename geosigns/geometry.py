@@ -130,10 +130,15 @@ Timespec = Literal["auto", "hours", "minutes", "seconds", "milliseconds", "micro
 
 
 def iso_utc(time_s: float, timespec: Timespec = "seconds") -> str:
-    """Epoch seconds → ISO 8601 UTC with offset, ``2026-06-01T10:00:00+00:00`` (pandas' timespec)."""
+    """Epoch seconds → ISO 8601 UTC with offset, ``2026-06-01T10:00:00+00:00`` (pandas' timespec); a
+    time beyond what a timestamp holds (years 1677–2262) as ``epoch 1e+300 s``, for the messages that
+    report such a clock."""
     import pandas as pd
 
-    return pd.Timestamp(time_s, unit="s", tz="UTC").isoformat(timespec=timespec)
+    try:
+        return pd.Timestamp(time_s, unit="s", tz="UTC").isoformat(timespec=timespec)
+    except (OverflowError, ValueError, pd.errors.OutOfBoundsDatetime):
+        return f"epoch {time_s:.6g} s"
 
 
 def iso_utc_ms(time_s: float) -> str:

@@ -237,12 +237,19 @@ def _process(
                 mapping[name] = mapper.submit(run_stages, state, map_rows, detect_rows[-1].name)
             except GeosignsError as exc:
                 _tour_failed(exc, name, len(names), model, failed)
+            except Exception as exc:  # a bug one ride's data hit: the season's other rides go on
+                if len(names) == 1:
+                    raise
+                _tour_failed(_internal_error(exc, name), name, len(names), model, failed)
         for name, future in mapping.items():
             try:
                 results[name].update(future.result())
-            except GeosignsError as exc:
-                del states[name], results[name]
-                _tour_failed(exc, name, len(names), model, failed)
+            except Exception as exc:
+                if len(names) == 1 and not isinstance(exc, GeosignsError):
+                    raise
+                states.pop(name, None), results.pop(name, None)
+                error = exc if isinstance(exc, GeosignsError) else _internal_error(exc, name)
+                _tour_failed(error, name, len(names), model, failed)
     if not states:
         raise ToursFailedError(failed)
     if len(names) == 1:
@@ -263,6 +270,15 @@ def _tour_failed(
         raise _naming_tour(exc, name) from exc
     failed[name] = str(exc)
     log.warning("tour %s skipped: %s", name, exc)
+
+
+def _internal_error(exc: Exception, name: str) -> GeosignsError:
+    """An unexpected error of one tour, logged with its traceback, as a reportable one-line error."""
+    log.debug("tour %s failed", name, exc_info=exc)
+    return GeosignsError(
+        f"internal error ({type(exc).__name__}: {exc}); a bug in geosigns: please report it with the "
+        "output of `geosigns -v process` on this tour"
+    )
 
 
 def _naming_tour(exc: GeosignsError, name: str) -> GeosignsError:

@@ -79,24 +79,50 @@ def test_values_at_the_range_edges_load(table: str, key: str, value: Any) -> Non
     ("table", "key", "value", "expected"),
     [
         # [filter]: wrong type, out of range
-        ("filter", "bump_k", "high", "bump_k = 'high': expected a number > 0"),
-        ("filter", "bump_k", True, "bump_k = true: expected a number > 0"),  # bool is no number here
-        ("filter", "speed_sigma_s", 0.0, "speed_sigma_s = 0.0: expected a number > 0"),
-        ("filter", "speed_drop_threshold_mps2", -1, "speed_drop_threshold_mps2 = -1: expected a number >= 0"),
-        ("filter", "dedup_min_turn_deg", 181, "dedup_min_turn_deg = 181: expected a number in [0, 180]"),
-        ("filter", "bump_long_sigma_s", math.nan, "bump_long_sigma_s = nan: expected a number > 0"),
+        ("filter", "bump_k", "high", "bump_k = 'high': expected a finite number > 0"),
+        ("filter", "bump_k", True, "bump_k = true: expected a finite number > 0"),  # bool is no number here
+        ("filter", "speed_sigma_s", 0.0, "speed_sigma_s = 0.0: expected a finite number in (0, 600]"),
+        (
+            "filter",
+            "speed_drop_threshold_mps2",
+            -1,
+            "speed_drop_threshold_mps2 = -1: expected a finite number >= 0",
+        ),
+        (
+            "filter",
+            "dedup_min_turn_deg",
+            181,
+            "dedup_min_turn_deg = 181: expected a finite number in [0, 180]",
+        ),
+        (
+            "filter",
+            "bump_long_sigma_s",
+            math.nan,
+            "bump_long_sigma_s = nan: expected a finite number in (0, 600]",
+        ),
         ("filter", "mode", "some", "mode = 'some': expected one of 'adaptive', 'motion', 'all'"),
-        ("filter", "target_reduction", 0.5, "target_reduction = 0.5: expected a number >= 1"),
+        # inf only where it means "no limit"; a Gaussian of 1e12 s would need a kernel no memory holds
+        ("filter", "bump_k", math.inf, "bump_k = inf: expected a finite number > 0"),
+        (
+            "filter",
+            "bump_long_sigma_s",
+            1e12,
+            "bump_long_sigma_s = 1000000000000.0: expected a finite number in (0, 600]",
+        ),
+        ("localize", "robust_scale", math.inf, "robust_scale = inf: expected a finite number > 0"),
+        ("localize", "shared_error_m", math.inf, "shared_error_m = inf: expected a finite number >= 0"),
+        ("detect", "first_scale", 1e6, "first_scale = 1000000.0: expected a finite number in (0, 4]"),
+        ("filter", "target_reduction", 0.5, "target_reduction = 0.5: expected a finite number >= 1"),
         ("filter", "min_frames_every_m", 0, "min_frames_every_m = 0: expected a number > 0"),
         ("filter", "keep_all_max_frames", 2.0, "keep_all_max_frames = 2.0: expected an integer >= 0"),
         # [detect]
         ("detect", "n_scales", 2.0, "n_scales = 2.0: expected an integer >= 1"),
         ("detect", "n_scales", 0, "n_scales = 0: expected an integer >= 1"),
-        ("detect", "scale_factor", 1, "scale_factor = 1: expected a number > 1"),
-        ("detect", "first_scale", -1.0, "first_scale = -1.0: expected a number > 0"),
-        ("detect", "t_min", 1.5, "t_min = 1.5: expected a number in [0, 1]"),
-        ("detect", "nms_iou", 0, "nms_iou = 0: expected a number in (0, 1]"),
-        ("detect", "class_nms_iou", "0.3", "class_nms_iou = '0.3': expected a number in (0, 1]"),
+        ("detect", "scale_factor", 1, "scale_factor = 1: expected a finite number > 1"),
+        ("detect", "first_scale", -1.0, "first_scale = -1.0: expected a finite number in (0, 4]"),
+        ("detect", "t_min", 1.5, "t_min = 1.5: expected a finite number in [0, 1]"),
+        ("detect", "nms_iou", 0, "nms_iou = 0: expected a finite number in (0, 1]"),
+        ("detect", "class_nms_iou", "0.3", "class_nms_iou = '0.3': expected a finite number in (0, 1]"),
         ("detect", "gate", "no", "gate = 'no': expected true or false"),
         ("detect", "gate", 0, "gate = 0: expected true or false"),
         # [localize]: wrong type, out of range, wrong choice
@@ -105,9 +131,14 @@ def test_values_at_the_range_edges_load(table: str, key: str, value: Any) -> Non
         ("localize", "gps_filter", 1, "gps_filter = 1: expected true or false"),
         ("localize", "max_stray_size", 2.5, "max_stray_size = 2.5: expected an integer >= 0"),
         ("localize", "max_stray_size", -1, "max_stray_size = -1: expected an integer >= 0"),
-        ("localize", "max_distance_ratio", 0.5, "max_distance_ratio = 0.5: expected a number >= 1"),
-        ("localize", "max_facing_diff_deg", 270, "max_facing_diff_deg = 270: expected a number in [0, 180]"),
-        ("localize", "bearing_sigma_deg", [3.0], "bearing_sigma_deg = [3.0]: expected a number > 0"),
+        ("localize", "max_distance_ratio", 0.5, "max_distance_ratio = 0.5: expected a finite number >= 1"),
+        (
+            "localize",
+            "max_facing_diff_deg",
+            270,
+            "max_facing_diff_deg = 270: expected a finite number in [0, 180]",
+        ),
+        ("localize", "bearing_sigma_deg", [3.0], "bearing_sigma_deg = [3.0]: expected a finite number > 0"),
     ],
 )
 def test_a_wrong_value_is_one_line_naming_source_table_key_value_and_what_is_allowed(
@@ -129,9 +160,9 @@ def test_every_field_of_every_table_is_checked() -> None:
 
 
 def test_configs_made_in_code_are_checked_too() -> None:
-    with pytest.raises(ConfigError, match=r"^\[filter\] bump_k = -1: expected a number > 0$"):
+    with pytest.raises(ConfigError, match=r"^\[filter\] bump_k = -1: expected a finite number > 0$"):
         FilterConfig(bump_k=-1)
-    with pytest.raises(ConfigError, match=r"^\[detect\] t_min = 2.0: expected a number in \[0, 1\]$"):
+    with pytest.raises(ConfigError, match=r"^\[detect\] t_min = 2.0: expected a finite number in \[0, 1\]$"):
         dataclasses.replace(DetectConfig(), t_min=2.0)
     assert issubclass(ConfigError, GeosignsError)  # the CLI's one-line error, exit 1
     assert LocalizeConfig(max_stray_size=np.int64(3), max_distance_m=np.float64(50)).max_stray_size == 3
@@ -140,7 +171,7 @@ def test_configs_made_in_code_are_checked_too() -> None:
 def test_optional_fields_take_none_and_required_ones_do_not() -> None:
     unset = DetectConfig(n_scales=None, scale_factor=None, first_scale=None, class_nms_iou=None)
     assert unset.n_scales is None
-    with pytest.raises(ConfigError, match=r"\[detect\] t_min = None: expected a number in \[0, 1\]"):
+    with pytest.raises(ConfigError, match=r"\[detect\] t_min = None: expected a finite number in \[0, 1\]"):
         DetectConfig(t_min=None)  # type: ignore[arg-type]
 
 
@@ -198,7 +229,10 @@ def test_cli_filter_with_a_bad_tour_toml_value_is_one_line_exit_1(tmp_path: Path
     tour = write_tour(tmp_path / "bad", '[filter]\nbump_k = "high"\n')
     result = CliRunner().invoke(cli, ["filter", str(tour)])
     assert result.exit_code == 1
-    assert result.stderr == f"Error: {tour / 'tour.toml'} [filter] bump_k = 'high': expected a number > 0\n"
+    assert (
+        result.stderr
+        == f"Error: {tour / 'tour.toml'} [filter] bump_k = 'high': expected a finite number > 0\n"
+    )
     assert "Traceback" not in result.output
 
 

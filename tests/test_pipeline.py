@@ -21,6 +21,7 @@ from click.testing import CliRunner
 from pipeline_fixtures import STAGES, Run, recording
 
 import geosigns.cluster as cluster
+import geosigns.ingest as ingest_stage
 from geosigns.cli import cli
 from geosigns.config import LocalizeConfig
 from geosigns.errors import OutputExistsError
@@ -412,6 +413,28 @@ def test_cli_some_tours_failing_exits_3_naming_each(
     errors = [line for line in stderr.splitlines() if line.startswith("Error: ")]
     assert len(errors) == 1 and errors[0].startswith("Error: tour bad: ") and "gps" in errors[0]
     assert stderr.splitlines()[-1] == errors[0] and (out / "signs.osm").exists()
+
+
+def test_a_tour_that_hits_a_bug_is_skipped_as_one_and_the_others_fused(
+    tour: Path, first_run: Run, tmp_path: Path, model_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    buggy = Path(shutil.copytree(tour, tour.parent / "buggy"))
+    real = ingest_stage.load_tour
+
+    def load(tour_dir: Path) -> Any:
+        if Path(tour_dir).name == "buggy":
+            raise ZeroDivisionError("a ride no test had")
+        return real(tour_dir)
+
+    monkeypatch.setattr(ingest_stage, "load_tour", load)
+    out = tmp_path / "all"
+    shutil.copytree(first_run.out, out / "ride")
+    result = process([buggy, tour], out, model_path=model_path)
+    assert list(result.tours) == ["ride"] and list(result.failed) == ["buggy"]
+    assert result.failed["buggy"].startswith("internal error (ZeroDivisionError: a ride no test had)")
+    assert "please report it" in result.failed["buggy"] and (out / "signs.geojson").exists()
+    with pytest.raises(ZeroDivisionError):  # one tour alone: the CLI names the bug (test_cli.py)
+        process([buggy], tmp_path / "alone", model_path=model_path)
 
 
 def test_cli_every_tour_failing_exits_1_naming_each(tour: Path, tmp_path: Path, model_path: Path) -> None:

@@ -145,9 +145,12 @@ def read_extract(path: Path, area: BoundingBox, tour_area: BoundingBox | None = 
             f"OSM extract {path} does not exist; download one of the tour's region (e.g. from "
             "download.geofabrik.de) and pass it with --osm"
         )
+    import osmium
+
     try:
         extract = _read(path, area)
-    except RuntimeError as exc:  # libosmium: PBF/XML errors, unknown format, open failures
+    # libosmium: PBF/XML errors, unknown format, open failures; a coordinate that is no number
+    except (RuntimeError, osmium.InvalidLocationError) as exc:
         reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ExtractError(
             f"{path} is not a readable OSM file ({reason}); pass an .osm or .osm.pbf extract "

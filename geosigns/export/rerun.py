@@ -19,6 +19,7 @@ Class ids come from one AnnotationContext at the root, so boxes and signs share 
 
 from __future__ import annotations
 
+import shutil
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -29,6 +30,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from geosigns.atomic import atomic_path
+from geosigns.errors import GeosignsError
 from geosigns.geometry import focal_length_px
 
 if TYPE_CHECKING:
@@ -255,6 +257,7 @@ def write_recording(
 ) -> Path:
     """Log everything about one tour into ``path``; the file appears only once it is complete."""
     path = Path(path)
+    _check_free_space(path, tour)
     rec = rr.RecordingStream("geosigns")
     with atomic_path(path) as tmp:
         rec.save(tmp, default_blueprint=blueprint())
@@ -265,6 +268,26 @@ def write_recording(
         finally:
             rec.disconnect()  # closes the file, also when logging failed
     return path
+
+
+RECORDING_MARGIN_B = 16 * 2**20
+"""Room a recording needs besides its frames' JPEGs: track, sensors, boxes, blueprint."""
+
+
+def _check_free_space(path: Path, tour: Tour) -> None:
+    """Refuse a recording the disk cannot hold: rerun's file sink, out of space, logs an error and
+    then waits forever for its writer (rerun-sdk 0.41, measured on a full tmpfs), so check first."""
+    images = tour.root / "images"
+    needed = RECORDING_MARGIN_B + sum(
+        (images / f).stat().st_size for f in tour.frames["file"].astype(str) if (images / f).is_file()
+    )
+    free = shutil.disk_usage(path.parent if path.parent.exists() else Path.cwd()).free
+    if free < needed:
+        raise GeosignsError(
+            f"not enough free space for {path.name} in {path.parent} ({free / 2**20:.0f} MiB free, the "
+            f"recording needs about {needed / 2**20:.0f} MiB: every frame's JPEG); free some space "
+            "and run the same command again"
+        )
 
 
 def _log_tour(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -47,8 +48,8 @@ def read_tour_toml(tour_dir: Path) -> dict[str, Any]:
         if not isinstance(table, dict) or set(table) - keys:
             raise TourFormatError(f"tour.toml: [{name}] may only hold {', '.join(sorted(keys))}")
         for key, value in table.items():
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise TourFormatError(f"tour.toml: [{name}] {key} must be a number, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+                raise TourFormatError(f"tour.toml: [{name}] {key} must be a finite number, got {value!r}")
     if not isinstance(data.get("camera", {}), dict):
         raise TourFormatError("tour.toml: [camera] must be a table of key = value")
     gps = data.get("gps", {})

@@ -35,6 +35,7 @@ def parse_times(values: pd.Series, where: str) -> np.ndarray:
     out = np.full(len(values), np.nan)
     is_number = numeric.notna().to_numpy()
     out[is_number] = epoch_from_numbers(numeric.to_numpy(dtype=float)[is_number])
+    out[~np.isfinite(out)] = np.nan  # 'inf' reads as a number, and is no time
     iso_mask = present.to_numpy() & ~is_number
     if iso_mask.any():
         iso = text[iso_mask]

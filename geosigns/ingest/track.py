@@ -33,6 +33,8 @@ BURST_END_MAX_S = 10.0
 settling, a burst the ride's end cut short), where the phone's Doppler says it was a jump."""
 DOPPLER_MAX_JUMP_SHARE = 0.1
 """Speeds and bearings that miss more of the steps than this are not a phone's Doppler: not used."""
+MAX_TIME_GAP_S = 12 * 3600.0
+"""Rows this far in time from the rest of a series are not of the recording (one ride, pauses and all)."""
 GPS_COLUMNS = ("time_s", "lat", "lon", "altitude_m", "speed_mps", "bearing_deg", "accuracy_m")
 SENSOR_COLUMNS = ("time_s", "x", "y", "z")
 
@@ -261,6 +263,12 @@ def _sorted_unique(table: pd.DataFrame, source: str, what: str) -> tuple[pd.Data
     if (np.diff(times) < 0).any():
         problems.append(f"{source}: {what} rows were not in time order; sorted them")
         table = table.sort_values("time_s", kind="stable")
+    table, stray = _one_recording(table)
+    if stray:
+        problems.append(
+            f"{source}: dropped {stray} {what} rows more than {MAX_TIME_GAP_S / 3600:.0f} h from the "
+            "others' times (a clock not yet set when they were logged?)"
+        )
     repeated = table["time_s"].duplicated()
     if repeated.any():
         problems.append(f"{source}: dropped {int(repeated.sum())} {what} rows with a repeated timestamp")
@@ -307,3 +315,19 @@ def interpolate_frames(gps: pd.DataFrame, times_s: np.ndarray) -> pd.DataFrame:
             "gps_accuracy_m": lin("accuracy_m"),
         }
     )
+
+
+def _one_recording(table: pd.DataFrame) -> tuple[pd.DataFrame, int]:
+    """The rows of the recording (time-sorted ``table`` split where MAX_TIME_GAP_S passes without a
+    row; the part with the most rows), and how many rows lay apart: a phone logs a fix or two before
+    its clock is set (the year 2000, epoch 0), and a timeline spanning decades would leave nothing
+    of the ride to resample."""
+    times = table["time_s"].to_numpy(dtype=float)
+    if len(times) < 2:
+        return table, 0
+    part = np.concatenate([[0], np.cumsum(np.diff(times) > MAX_TIME_GAP_S)])
+    if part[-1] == 0:
+        return table, 0
+    main = np.bincount(part).argmax()
+    keep = part == main
+    return table[keep], int((~keep).sum())

@@ -134,12 +134,16 @@ def check_detections(df: pd.DataFrame, catalogue: Catalogue, source: str = "dete
     out = df.loc[:, list(DETECTION_COLUMNS)].copy()
     numeric = ["score", "x1", "y1", "x2", "y2"]
     values = out[numeric].apply(pd.to_numeric, errors="coerce").astype(float)
-    bad = values.isna().any(axis=1) | (values["x2"] <= values["x1"]) | (values["y2"] <= values["y1"])
+    bad = ~np.isfinite(values).all(axis=1) | (values["x2"] <= values["x1"]) | (values["y2"] <= values["y1"])
     if bad.any():
         row = int(np.flatnonzero(bad.to_numpy())[0]) + 2  # +1 header, +1 one-based
         raise GeosignsError(
-            f"{source} line {row}: score/x1/y1/x2/y2 must be numbers with x2 > x1 and y2 > y1"
+            f"{source} line {row}: score/x1/y1/x2/y2 must be finite numbers with x2 > x1 and y2 > y1"
         )
+    no_class = out["class"].isna() | (out["class"].astype(str).str.strip() == "")
+    if no_class.any():
+        row = int(np.flatnonzero(no_class.to_numpy())[0]) + 2
+        raise GeosignsError(f"{source} line {row}: the class is empty; each box needs its sign's code")
     out[numeric] = values
     out["class"] = out["class"].astype(str)
     unknown = sorted(set(out["class"]) - set(catalogue.codes))
@@ -149,6 +153,19 @@ def check_detections(df: pd.DataFrame, catalogue: Catalogue, source: str = "dete
             f"(known: {', '.join(catalogue.codes)}); use the catalogue the detector was trained with"
         )
     return out
+
+
+def _outside_frame(detections: pd.DataFrame, camera: Camera) -> pd.Series:
+    """Boxes no camera of this size can show: half a frame beyond its edges or more (a detector's box
+    may overhang the edge a little; one far beyond it ranges its sign to nothing)."""
+    width = float(camera.image_width_px or np.inf)
+    height = float(camera.image_height_px or width)
+    return (
+        (detections["x1"] < -width / 2)
+        | (detections["x2"] > 1.5 * width)
+        | (detections["y1"] < -height / 2)
+        | (detections["y2"] > 1.5 * height)
+    )
 
 
 def gps_accuracy_threshold_m(frames: pd.DataFrame, max_gps_accuracy_m: float | None) -> float | None:
@@ -202,6 +219,16 @@ def project_detections(
             " ..." if len(files) > 5 else "",
         )
         joined = joined.loc[~unknown].reset_index(drop=True)
+    outside = _outside_frame(joined, camera)
+    if outside.any():
+        log.warning(
+            "skipped %d detection(s) whose box lies outside the %s px frame (first: %s); a detections "
+            "CSV of frames of another size?",
+            int(outside.sum()),
+            f"{camera.image_width_px}×{camera.image_height_px or '?'}",
+            joined.loc[outside, "file"].iloc[0],
+        )
+        joined = joined.loc[~outside].reset_index(drop=True)
 
     width_m = joined["class"].map({s.code: s.width_m for s in catalogue.signs}).to_numpy(dtype=float)
     height_m = (

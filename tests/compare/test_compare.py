@@ -341,7 +341,14 @@ def test_bad_extracts_are_one_line_errors_and_nothing_is_written(processed: Path
     text.write_text("these are my notes, not OpenStreetMap data\n")
     elsewhere = street()
     elsewhere.bounds = (5000.0, 5000.0, 6000.0, 6000.0)
+    xml = street().write_xml(tmp_path / "street.osm").read_text()
+    bad_bounds = tmp_path / "bad_bounds.osm"
+    bad_bounds.write_text(xml.replace('minlat="', 'minlat="x', 1))
+    bad_node = tmp_path / "bad_node.osm"
+    bad_node.write_text(xml.replace(' lat="', ' lat="abc', 1))
     cases = {
+        bad_bounds: "not a readable OSM file",  # osmium's InvalidLocationError, not a RuntimeError
+        bad_node: "not a readable OSM file",
         tmp_path / "missing.osm.pbf": "does not exist",
         truncated: "not a readable OSM file",
         text: "not a readable OSM file",

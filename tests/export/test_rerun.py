@@ -5,6 +5,7 @@ import pandas as pd
 import pytest
 from export_tables import Tables
 
+from geosigns.errors import GeosignsError
 from geosigns.export.rerun import box_fates, class_ids, write_recording
 
 
@@ -43,6 +44,29 @@ def test_recording_is_a_complete_rrd_file_and_nothing_else(recording: Path) -> N
     data = recording.read_bytes()
     assert data[:3] == b"RRF" and len(data) > 1000
     assert [p.name for p in recording.parent.iterdir()] == ["tour.rrd"]  # no temp file left
+
+
+def test_a_disk_too_full_for_the_recording_is_a_clear_error_before_writing(
+    tables: Tables, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # rerun's file sink, out of space, waits forever for its writer: checked before it starts
+    import shutil
+
+    import geosigns.export.rerun as export_rerun
+
+    out = tmp_path / "full"
+    out.mkdir()
+    monkeypatch.setattr(export_rerun.shutil, "disk_usage", lambda _: shutil._ntuple_diskusage(1, 1, 2**20))
+    with pytest.raises(GeosignsError, match=r"not enough free space for tour.rrd .*1 MiB free"):
+        write_recording(
+            out / "tour.rrd",
+            tour=tables.tour,
+            decisions=tables.decisions,
+            detections=tables.detections,
+            observations=tables.observations,
+            signs=tables.signs,
+        )
+    assert list(out.iterdir()) == []
 
 
 def test_every_kind_of_data_lands_on_its_entity(recording: Path, tables: Tables) -> None:

@@ -5,7 +5,9 @@ import pytest
 from jpegs import plain_jpeg, write
 from tour_folders import LAT0, T0_S, east_lon, write_gps, write_tour
 
+from geosigns.config import FilterConfig
 from geosigns.errors import TourFormatError
+from geosigns.filter import filter_frames
 from geosigns.ingest import load_tour, load_tour_config
 from geosigns.ingest.summary import format_summary, summarize_tour
 from geosigns.records import FRAME_COLUMNS
@@ -124,6 +126,36 @@ def test_unsorted_and_repeated_timestamps_are_repaired_and_reported(tmp_path: Pa
     assert any("dropped 1 GPS rows with a repeated timestamp" in p for p in tour.problems)
 
 
+@pytest.mark.parametrize("stray", ["2000-01-01T00:00:00Z", "0", "-5", "1e300", "inf"])
+def test_a_fix_logged_before_the_clock_was_set_is_dropped_not_resampled(tmp_path: Path, stray: str) -> None:
+    # one such row used to stretch the filter's 10 Hz grid over decades (a 62 GiB array)
+    write_tour(tmp_path)
+    gps = tmp_path / "gps.csv"
+    header, *rows = gps.read_text().splitlines()
+    rows[0] = stray + rows[0][rows[0].index(",") :]
+    gps.write_text("\n".join([header, *rows]) + "\n")
+    accel = tmp_path / "accelerometer.csv"
+    header, *rows = accel.read_text().splitlines()
+    accel.write_text("\n".join([header, "0,0.1,0.2,9.81", *rows]) + "\n")
+    tour = load_tour(tmp_path)
+    assert len(tour.gps) == 21 and tour.gps["time_s"].min() == T0_S + 1
+    assert tour.accelerometer is not None and tour.accelerometer["time_s"].min() == T0_S
+    stray_lines = [p for p in tour.problems if "more than 12 h from the others' times" in p]
+    unreadable = [p for p in tour.problems if "GPS rows without a readable time" in p]
+    assert len(stray_lines) + len(unreadable) == 2 and any("accelerometer.csv" in p for p in stray_lines)
+    assert filter_frames(tour, FilterConfig())["keep"].any()
+
+
+def test_a_ride_with_a_long_pause_keeps_both_parts(tmp_path: Path) -> None:
+    write_tour(tmp_path)
+    gps = tmp_path / "gps.csv"
+    header, *rows = gps.read_text().splitlines()
+    later = [f"{T0_S + 3 * 3600 + k:.3f}" + row[row.index(",") :] for k, row in enumerate(rows[:3])]
+    gps.write_text("\n".join([header, *rows, *later]) + "\n")
+    tour = load_tour(tmp_path)
+    assert len(tour.gps) == 25 and not any("12 h" in p for p in tour.problems)
+
+
 def test_frames_with_repeated_time_are_dropped(tmp_path: Path) -> None:
     write_tour(tmp_path)
     frames_csv = tmp_path / "frames.csv"
@@ -207,7 +239,8 @@ def test_sensor_csv_problems_are_reported_not_fatal(tmp_path: Path) -> None:
         ("[camera]\nhfov = 60\n", r"unknown key\(s\) hfov in \[camera\]"),
         ("[camera]\nhfov_deg = -5\n", "hfov_deg must be a positive number"),
         ("[camera]\nfocal_length_mm = 4\n", "needs both focal_length_mm and sensor_width_mm"),
-        ('[time]\ncamera_offset_s = "1h"\n', "camera_offset_s must be a number"),
+        ('[time]\ncamera_offset_s = "1h"\n', "camera_offset_s must be a finite number"),
+        ("[time]\ncamera_offset_s = inf\n", "camera_offset_s must be a finite number, got inf"),
         ("[mount]\nheading_offset = 3\n", r"\[mount\] may only hold heading_offset_deg"),
         ("[gps]\naccuracy = 'cep'\n", r"\[gps\] may only hold accuracy_kind"),
         ("[gps]\naccuracy_kind = 'CEP50'\n", r"accuracy_kind = 'CEP50': expected one of 'radius68', 'sigma'"),

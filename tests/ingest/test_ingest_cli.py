@@ -32,6 +32,14 @@ def _empty_images(root: Path) -> None:
         image.unlink()
 
 
+def _folder_for_file(name: str):  # type: ignore[no-untyped-def]
+    def damage(root: Path) -> None:
+        (root / name).unlink(missing_ok=True)
+        (root / name).mkdir()
+
+    return damage
+
+
 @pytest.mark.parametrize(
     ("damage", "message"),
     [
@@ -39,6 +47,9 @@ def _empty_images(root: Path) -> None:
         (_break_column, "missing column 'lat'"),
         (_empty_images, "no frames"),
         (lambda root: (root / "gps.csv").write_text(""), "gps.csv is empty"),
+        (_folder_for_file("gps.csv"), "gps.csv: Is a directory"),
+        (_folder_for_file("tour.toml"), "tour.toml: Is a directory"),
+        (_folder_for_file("gyroscope.csv"), "gyroscope.csv: Is a directory"),
     ],
 )
 def test_bad_tours_fail_with_one_line_and_exit_1(tmp_path: Path, damage, message: str) -> None:  # type: ignore[no-untyped-def]
@@ -54,3 +65,21 @@ def test_bad_tours_fail_with_one_line_and_exit_1(tmp_path: Path, damage, message
 def test_missing_tour_folder_is_a_usage_error(tmp_path: Path) -> None:
     result = CliRunner().invoke(cli, ["inspect", str(tmp_path / "nope")])
     assert result.exit_code == 2
+
+
+def test_a_bug_names_itself_in_one_line_and_shows_its_traceback_with_v(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import geosigns.ingest.summary as summary
+
+    def broken(tour: object) -> None:
+        raise ZeroDivisionError("a tour no test had")
+
+    monkeypatch.setattr(summary, "summarize_tour", broken)
+    write_tour(tmp_path)
+    result = CliRunner().invoke(cli, ["inspect", str(tmp_path)])
+    assert result.exit_code == 1 and result.output.count("\n") == 1 and "Traceback" not in result.output
+    assert result.output.startswith("Error: internal error (ZeroDivisionError: a tour no test had)")
+    assert "please report it" in result.output
+    verbose = CliRunner().invoke(cli, ["-v", "inspect", str(tmp_path)])
+    assert isinstance(verbose.exception, ZeroDivisionError)

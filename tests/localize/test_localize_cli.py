@@ -63,7 +63,9 @@ def test_localize_writes_rfc7946_signs_and_observations(tour_dir: Path, tmp_path
     [
         (lambda df: df.drop(columns=["score"]), "lacks column(s) score"),
         (lambda df: df.assign(**{"class": "DE:9999"}), "DE:9999"),
-        (lambda df: df.assign(x2="wide"), "must be numbers"),
+        (lambda df: df.assign(x2="wide"), "must be finite numbers"),
+        (lambda df: df.assign(x2="inf"), "must be finite numbers"),
+        (lambda df: df.assign(**{"class": ""}), "line 2: the class is empty"),
     ],
 )
 def test_bad_detections_fail_cleanly_and_write_nothing(tour_dir: Path, tmp_path: Path, edit, message) -> None:  # type: ignore[no-untyped-def]
@@ -82,6 +84,16 @@ def test_detections_of_files_not_in_the_tour_are_reported_and_skipped(tour_dir: 
     code, _, stderr = _run("localize", str(tour_dir), "--detections", str(path), "-o", str(tmp_path / "out"))
     assert code == 0
     assert "skipped 2 detection(s)" in stderr and "not_here.jpg" in stderr
+
+
+def test_boxes_outside_the_frame_are_reported_and_skipped(tour_dir: Path, tmp_path: Path) -> None:
+    dets = pd.read_csv(tour_dir / "truth_detections.csv")
+    huge = dets.iloc[:3].assign(x1=0.0, y1=0.0, x2=1e300, y2=1e300)  # once: "outside of bounds" in the fit
+    path = tmp_path / "dets.csv"
+    pd.concat([dets, huge]).to_csv(path, index=False)
+    code, _, stderr = _run("localize", str(tour_dir), "--detections", str(path), "-o", str(tmp_path / "out"))
+    assert code == 0 and "Traceback" not in stderr
+    assert "skipped 3 detection(s) whose box lies outside the" in stderr
 
 
 def test_localize_maps_a_simulated_tour_near_its_truth(tour_dir: Path) -> None:
