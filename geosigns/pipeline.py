@@ -374,6 +374,16 @@ def _tour_observations(name: str, state: TourState) -> pd.DataFrame:
 
 
 def _tour_names(tour_dirs: list[Path]) -> dict[str, Path]:
+    """A name per tour (its folder's, numbered where two folders share one); one folder given twice
+    is refused: fused with itself, one recording would count as two passes of every sign."""
+    seen: dict[Path, Path] = {}
+    for tour_dir in tour_dirs:
+        if tour_dir.resolve() in seen:
+            raise GeosignsError(
+                f"tour folder {tour_dir} is given twice (also as {seen[tour_dir.resolve()]}); "
+                "give each ride once"
+            )
+        seen[tour_dir.resolve()] = tour_dir
     names: dict[str, Path] = {}
     for tour_dir in tour_dirs:
         base = tour_dir.resolve().name or "tour"

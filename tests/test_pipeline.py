@@ -437,6 +437,19 @@ def test_a_tour_that_hits_a_bug_is_skipped_as_one_and_the_others_fused(
         process([buggy], tmp_path / "alone", model_path=model_path)
 
 
+def test_one_tour_given_twice_is_refused_before_anything_is_written(tour: Path, tmp_path: Path) -> None:
+    # fused with itself, one recording would count as two passes of every sign
+    code, _, stderr = _cli(
+        "process",
+        str(tour),
+        str(tour.parent / ".." / tour.parent.name / tour.name),
+        "-o",
+        str(tmp_path / "out"),
+    )
+    assert code == 1 and "is given twice" in stderr and "Traceback" not in stderr
+    assert not (tmp_path / "out").exists()
+
+
 def test_cli_every_tour_failing_exits_1_naming_each(tour: Path, tmp_path: Path, model_path: Path) -> None:
     bad, worse = _broken(tour, "bad"), _broken(tour, "worse")
     code, stdout, stderr = _cli(

@@ -63,6 +63,12 @@ def load_tour(tour_dir: Path) -> Tour:
     problems += more
     first = frameset.camera_info
     camera = resolve_camera(settings.get("camera", {}), first, (first.width_px, first.height_px))
+    stated = (camera.image_width_px, camera.image_height_px)
+    if (first.width_px, first.height_px) != (0, 0) and stated != (first.width_px, first.height_px):
+        problems.append(
+            f"tour.toml [camera] gives {stated[0]}×{stated[1]} px, the frames are {first.width_px}×"
+            f"{first.height_px} px: boxes and angles use tour.toml's (remove it to use the frames' size)"
+        )
     for line in problems:
         log.info("%s: %s", tour_dir.name, line)
     return Tour(

@@ -88,6 +88,8 @@ def _positive(table: dict[str, Any], key: str) -> float:
     value = table[key]
     if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
         raise TourFormatError(f"tour.toml: [camera] {key} must be a positive number, got {value!r}")
+    if key in ("image_width_px", "image_height_px") and not float(value).is_integer():
+        raise TourFormatError(f"tour.toml: [camera] {key} must be a whole number of pixels, got {value!r}")
     if key == "hfov_deg" and value >= 180:
         raise TourFormatError(f"tour.toml: [camera] hfov_deg must be below 180, got {value!r}")
     return float(value)

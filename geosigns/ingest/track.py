@@ -35,6 +35,8 @@ DOPPLER_MAX_JUMP_SHARE = 0.1
 """Speeds and bearings that miss more of the steps than this are not a phone's Doppler: not used."""
 MAX_TIME_GAP_S = 12 * 3600.0
 """Rows this far in time from the rest of a series are not of the recording (one ride, pauses and all)."""
+MAX_SENSOR_VALUE = 1e6
+"""No phone sensor reads this much in its unit (m/s², rad/s, µT): a corrupt row, not a reading."""
 GPS_COLUMNS = ("time_s", "lat", "lon", "altitude_m", "speed_mps", "bearing_deg", "accuracy_m")
 SENSOR_COLUMNS = ("time_s", "x", "y", "z")
 
@@ -246,10 +248,14 @@ def _shifted(gps: pd.DataFrame, offsets_m: np.ndarray) -> pd.DataFrame:
 def clean_sensor(series: pd.DataFrame, source: str) -> tuple[pd.DataFrame | None, list[str]]:
     """Like clean_gps for a time,x,y,z series; an unusable series is dropped (reported), not fatal."""
     series = series.reindex(columns=list(SENSOR_COLUMNS))
-    bad = series.isna().any(axis=1)
+    values = series[["x", "y", "z"]].abs()
+    bad = series.isna().any(axis=1) | ~(values <= MAX_SENSOR_VALUE).all(axis=1)
     problems = []
     if bad.any():
-        problems.append(f"{source}: dropped {int(bad.sum())} rows with missing or non-numeric values")
+        problems.append(
+            f"{source}: dropped {int(bad.sum())} rows with missing, non-numeric or impossible "
+            f"(beyond ±{MAX_SENSOR_VALUE:g}) values"
+        )
     series = series[~bad]
     if series.empty:
         return None, [*problems, f"{source}: no usable rows; the series is ignored"]

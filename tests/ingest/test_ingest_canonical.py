@@ -156,6 +156,15 @@ def test_a_ride_with_a_long_pause_keeps_both_parts(tmp_path: Path) -> None:
     assert len(tour.gps) == 25 and not any("12 h" in p for p in tour.problems)
 
 
+def test_an_image_size_in_tour_toml_other_than_the_frames_is_reported(tmp_path: Path) -> None:
+    write_tour(tmp_path, toml="[camera]\nimage_width_px = 64\n")
+    tour = load_tour(tmp_path)
+    assert tour.camera.image_width_px == 64  # as asked: the override is for headers not to be trusted
+    assert any("tour.toml [camera] gives 64×" in p and "the frames are 32×" in p for p in tour.problems)
+    write_tour(tmp_path, toml="[camera]\nimage_width_px = 32\n")
+    assert not any("[camera] gives" in p for p in load_tour(tmp_path).problems)
+
+
 def test_frames_with_repeated_time_are_dropped(tmp_path: Path) -> None:
     write_tour(tmp_path)
     frames_csv = tmp_path / "frames.csv"
@@ -229,6 +238,12 @@ def test_sensor_csv_problems_are_reported_not_fatal(tmp_path: Path) -> None:
     tour = load_tour(tmp_path)
     assert tour.gyroscope is None
     assert any("gyroscope.csv: no usable rows" in p for p in tour.problems)
+    accel = tmp_path / "accelerometer.csv"
+    header, *rows = accel.read_text().splitlines()
+    accel.write_text("\n".join([header, f"{T0_S + 0.05:.3f},1e300,0,9.81", *rows]) + "\n")
+    tour = load_tour(tmp_path)
+    assert tour.accelerometer is not None and len(tour.accelerometer) == len(rows)
+    assert any("accelerometer.csv: dropped 1 rows" in p and "impossible" in p for p in tour.problems)
 
 
 @pytest.mark.parametrize(
@@ -239,6 +254,7 @@ def test_sensor_csv_problems_are_reported_not_fatal(tmp_path: Path) -> None:
         ("[camera]\nhfov = 60\n", r"unknown key\(s\) hfov in \[camera\]"),
         ("[camera]\nhfov_deg = -5\n", "hfov_deg must be a positive number"),
         ("[camera]\nfocal_length_mm = 4\n", "needs both focal_length_mm and sensor_width_mm"),
+        ("[camera]\nimage_width_px = 960.5\n", "image_width_px must be a whole number of pixels"),
         ('[time]\ncamera_offset_s = "1h"\n', "camera_offset_s must be a finite number"),
         ("[time]\ncamera_offset_s = inf\n", "camera_offset_s must be a finite number, got inf"),
         ("[mount]\nheading_offset = 3\n", r"\[mount\] may only hold heading_offset_deg"),
