@@ -34,7 +34,12 @@ settling, a burst the ride's end cut short), where the phone's Doppler says it w
 DOPPLER_MAX_JUMP_SHARE = 0.1
 """Speeds and bearings that miss more of the steps than this are not a phone's Doppler: not used."""
 MAX_TIME_GAP_S = 12 * 3600.0
-"""Rows this far in time from the rest of a series are not of the recording (one ride, pauses and all)."""
+"""A part of a series this far in time from the rest may be strays, not of the recording."""
+STRAY_MAX_ROWS = 10
+STRAY_MAX_SHARE = 0.01
+"""... if it holds at most this many rows, or this share of the largest part's."""
+MAX_SPAN_S = 31 * 86400.0
+"""A series spanning longer is no one recording (a mis-set clock on part of it): fatal."""
 MAX_SENSOR_VALUE = 1e6
 """No phone sensor reads this much in its unit (m/s², rad/s, µT): a corrupt row, not a reading."""
 GPS_COLUMNS = ("time_s", "lat", "lon", "altitude_m", "speed_mps", "bearing_deg", "accuracy_m")
@@ -259,7 +264,10 @@ def clean_sensor(series: pd.DataFrame, source: str) -> tuple[pd.DataFrame | None
     series = series[~bad]
     if series.empty:
         return None, [*problems, f"{source}: no usable rows; the series is ignored"]
-    series, more = _sorted_unique(series, source, "sensor")
+    try:
+        series, more = _sorted_unique(series, source, "sensor")
+    except TourFormatError as exc:  # a sensor is optional: a series that is no recording is left out
+        return None, [*problems, f"{exc}; the series is ignored"]
     return series, problems + more
 
 
@@ -274,6 +282,12 @@ def _sorted_unique(table: pd.DataFrame, source: str, what: str) -> tuple[pd.Data
         problems.append(
             f"{source}: dropped {stray} {what} rows more than {MAX_TIME_GAP_S / 3600:.0f} h from the "
             "others' times (a clock not yet set when they were logged?)"
+        )
+    span_s = float(table["time_s"].iloc[-1] - table["time_s"].iloc[0]) if len(table) else 0.0
+    if span_s > MAX_SPAN_S:
+        raise TourFormatError(
+            f"{source}: its {what} times span {span_s / 86400:.0f} days; a tour is one recording: check "
+            "the clock of its rows (or split it into tours)"
         )
     repeated = table["time_s"].duplicated()
     if repeated.any():
@@ -324,16 +338,17 @@ def interpolate_frames(gps: pd.DataFrame, times_s: np.ndarray) -> pd.DataFrame:
 
 
 def _one_recording(table: pd.DataFrame) -> tuple[pd.DataFrame, int]:
-    """The rows of the recording (time-sorted ``table`` split where MAX_TIME_GAP_S passes without a
-    row; the part with the most rows), and how many rows lay apart: a phone logs a fix or two before
-    its clock is set (the year 2000, epoch 0), and a timeline spanning decades would leave nothing
-    of the ride to resample."""
+    """``table`` (time-sorted) without the stray rows a phone logs before its clock is set (the year
+    2000, epoch 0), and how many: parts of it more than MAX_TIME_GAP_S from the rest that hold at most
+    STRAY_MAX_ROWS rows or STRAY_MAX_SHARE of the largest part's. A day of a multi-day ride is no
+    stray; a timeline spanning decades would leave the filter's resampling nothing of the ride."""
     times = table["time_s"].to_numpy(dtype=float)
     if len(times) < 2:
         return table, 0
     part = np.concatenate([[0], np.cumsum(np.diff(times) > MAX_TIME_GAP_S)])
     if part[-1] == 0:
         return table, 0
-    main = np.bincount(part).argmax()
-    keep = part == main
+    size = np.bincount(part)
+    stray = (size <= STRAY_MAX_ROWS) | (size < STRAY_MAX_SHARE * size.max())
+    keep = ~stray[part]
     return table[keep], int((~keep).sum())

@@ -146,14 +146,20 @@ def test_a_fix_logged_before_the_clock_was_set_is_dropped_not_resampled(tmp_path
     assert filter_frames(tour, FilterConfig())["keep"].any()
 
 
-def test_a_ride_with_a_long_pause_keeps_both_parts(tmp_path: Path) -> None:
+def test_the_days_of_a_multi_day_ride_are_kept_and_a_misdated_half_is_fatal(tmp_path: Path) -> None:
     write_tour(tmp_path)
     gps = tmp_path / "gps.csv"
     header, *rows = gps.read_text().splitlines()
-    later = [f"{T0_S + 3 * 3600 + k:.3f}" + row[row.index(",") :] for k, row in enumerate(rows[:3])]
-    gps.write_text("\n".join([header, *rows, *later]) + "\n")
+
+    def moved(by_s: float, count: int) -> list[str]:
+        return [f"{T0_S + by_s + k:.3f}" + row[row.index(",") :] for k, row in enumerate((rows * 2)[:count])]
+
+    gps.write_text("\n".join([header, *rows, *moved(86400.0, 30)]) + "\n")  # the next day: no stray
     tour = load_tour(tmp_path)
-    assert len(tour.gps) == 25 and not any("12 h" in p for p in tour.problems)
+    assert len(tour.gps) == 52 and not any("12 h" in p for p in tour.problems)
+    gps.write_text("\n".join([header, *rows, *moved(400 * 86400.0, 30)]) + "\n")
+    with pytest.raises(TourFormatError, match="GPS times span 400 days; a tour is one recording"):
+        load_tour(tmp_path)
 
 
 def test_an_image_size_in_tour_toml_other_than_the_frames_is_reported(tmp_path: Path) -> None:
