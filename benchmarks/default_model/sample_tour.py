@@ -30,6 +30,7 @@ from geosigns.config import DetectConfig
 from geosigns.detect import boxes as bx
 from geosigns.detect import detect_images, load_model
 from geosigns.evaluate import detection as ev
+from geosigns.provenance import git_revision
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
@@ -146,9 +147,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         score_tour(t.resolve(), args.model, DetectConfig(), args.sign_frames_only, args.max_frames)
         for t in tours
     ]
-    report = {"command": command, "model": str(args.model or "shipped default"), "tours": results}
+    report = {
+        "command": command,
+        "git_revision": git_revision(),
+        "model": str(args.model or "shipped default"),
+        "tours": results,
+    }
     (HERE / "sample_tour.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
-    lines = [f"# Default detector on the sample tours\n\nCommand: `{command}`\n"]
+    revision = report["git_revision"]
+    lines = [f"# Default detector on the sample tours\n\nCommand: `{command}` at git {revision}\n"]
     for r in results:
         lines += [
             f"## {r['tour']}\n",
