@@ -114,13 +114,14 @@ def above_camera_height_m(y_center_px: np.ndarray, depth_m: np.ndarray, camera: 
 def read_detections(path: Path, catalogue: Catalogue) -> pd.DataFrame:
     """Read a detections CSV (``file,class,score,x1,y1,x2,y2``) and check it against the catalogue."""
     try:
-        df = pd.read_csv(path, dtype={"file": str, "class": str})
+        df = pd.read_csv(path, dtype=str)  # numbers are checked per cell by check_detections
     except FileNotFoundError as exc:
         raise GeosignsError(f"detections file {path} does not exist") from exc
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise GeosignsError(
             f"{path} is not a detections CSV ({exc}); expected columns {','.join(DETECTION_COLUMNS)}"
         ) from exc
+    df.columns = [str(c).strip().lower() for c in df.columns]  # as the tour's CSVs: FILE,Class also reads
     return check_detections(df, catalogue, source=str(path))
 
 

@@ -86,6 +86,15 @@ def test_detections_of_files_not_in_the_tour_are_reported_and_skipped(tour_dir: 
     assert "skipped 2 detection(s)" in stderr and "not_here.jpg" in stderr
 
 
+def test_detection_column_names_match_case_insensitively(tour_dir: Path, tmp_path: Path) -> None:
+    dets = pd.read_csv(tour_dir / "truth_detections.csv")
+    path = tmp_path / "dets.csv"
+    dets.rename(columns=str.upper).to_csv(path, index=False)
+    code, _, stderr = _run("localize", str(tour_dir), "--detections", str(path), "-o", str(tmp_path / "out"))
+    assert code == 0, stderr
+    assert len(gpd.read_file(tmp_path / "out" / "signs.geojson")) > 0
+
+
 def test_boxes_outside_the_frame_are_reported_and_skipped(tour_dir: Path, tmp_path: Path) -> None:
     dets = pd.read_csv(tour_dir / "truth_detections.csv")
     huge = dets.iloc[:3].assign(x1=0.0, y1=0.0, x2=1e300, y2=1e300)  # once: "outside of bounds" in the fit
