@@ -350,5 +350,6 @@ def _one_recording(table: pd.DataFrame) -> tuple[pd.DataFrame, int]:
         return table, 0
     size = np.bincount(part)
     stray = (size <= STRAY_MAX_ROWS) | (size < STRAY_MAX_SHARE * size.max())
+    stray[size.argmax()] = False  # the recording itself, however short
     keep = ~stray[part]
     return table[keep], int((~keep).sum())

@@ -139,3 +139,12 @@ def test_speeds_that_are_no_doppler_fall_back_to_the_neighbours_steps() -> None:
     noisy[20:28] += [10.6, 10.6]
     offsets, n = gps_bursts(_fixes(noisy[:, 0], noisy[:, 1], velocity_mps=3.6 * velocity))
     assert n == 1 and np.abs(offsets[20:28] - [10.6, 10.6]).max() < 1.0 and not offsets[28:].any()
+
+
+def test_a_short_recording_keeps_its_own_fixes_beside_a_stray() -> None:
+    # both parts are small: the larger is the recording, however short
+    times = np.array([0.0, 1.0, 1e5, 1e5 + 1, 1e5 + 2])
+    gps = pd.DataFrame({"time_s": times, "lat": LAT0, "lon": LON0 + np.arange(5) * 1e-5})
+    cleaned, problems = clean_gps(gps, "gps.csv")
+    assert cleaned["time_s"].tolist() == [1e5, 1e5 + 1, 1e5 + 2]
+    assert any("dropped 2 GPS rows more than 12 h" in p for p in problems)
