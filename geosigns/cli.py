@@ -204,7 +204,7 @@ def _class_list(ctx: click.Context, param: click.Parameter, value: str) -> tuple
 )
 @click.option("--exclude-classes", default="", callback=_class_list, help="GTSRB class ids to leave out.")
 @click.option("--epochs", type=click.IntRange(min=1), default=None, help="Default: the shipped recipe's.")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--threads", type=click.IntRange(min=1), default=2, show_default=True, help="CPU threads.")
 @click.option("-o", "--output", "out_file", required=True, type=click.Path(dir_okay=False, path_type=Path))
 @force_opt
@@ -366,10 +366,10 @@ def evaluate_features(gtsrb_dir: Path, model_path: Path | None, fmt: str) -> Non
     help="Add a 4×4 grid of mean intensity and chromaticity to the CNN features (colours the feature "
     "network never had to tell apart).",
 )
-@click.option("--first-scale", type=click.FloatRange(min=0, min_open=True), default=1.0, show_default=True)
-@click.option("--n-scales", type=click.IntRange(min=1), default=8, show_default=True)
-@click.option("--scale-factor", type=click.FloatRange(min=1, min_open=True), default=1.3, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--first-scale", type=click.FloatRange(0, 4, min_open=True), default=1.0, show_default=True)
+@click.option("--n-scales", type=click.IntRange(1, 32), default=8, show_default=True)
+@click.option("--scale-factor", type=click.FloatRange(1, 4, min_open=True), default=1.3, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @model_output_opt
 @force_opt
 @fail_cleanly
@@ -535,7 +535,7 @@ def train_forest_command(
     "validation mAP. Off by default: chosen by validation mAP, it mapped composite signs on their parts' "
     "posts.",
 )
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @model_output_opt
 @force_opt
 @fail_cleanly
@@ -622,7 +622,7 @@ def train_finetune_command(
 @click.option(
     "--per-box", type=click.IntRange(min=1), default=12, show_default=True, help="Windows per sign."
 )
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @model_output_opt
 @force_opt
 @fail_cleanly
@@ -754,8 +754,10 @@ def localize_command(
 
 def _image_size(ctx: click.Context, param: click.Parameter, value: str) -> tuple[int, int]:
     width, _, height = value.lower().partition("x")
-    if not (width.isdigit() and height.isdigit()) or int(width) < 16 or int(height) < 16:
-        raise click.BadParameter(f"{value!r}: write WIDTHxHEIGHT in pixels, at least 16x16, e.g. 960x540")
+    if not (width.isdigit() and height.isdigit()) or not (
+        16 <= int(width) <= 8192 and 16 <= int(height) <= 8192
+    ):
+        raise click.BadParameter(f"{value!r}: write WIDTHxHEIGHT in pixels, 16x16 to 8192x8192, e.g. 960x540")
     return int(width), int(height)
 
 
@@ -793,10 +795,16 @@ def _sign_sizes(ctx: click.Context, param: click.Parameter, value: str) -> tuple
     help="Take the signs from this Mapillary GeoJSON layout near the route instead of placing them.",
 )
 @catalogue_opt
-@click.option("--seed", type=int, default=0, show_default=True, help="Route, signs and scenery (and noise).")
+@click.option(
+    "--seed",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Route, signs and scenery (and noise).",
+)
 @click.option(
     "--noise-seed",
-    type=int,
+    type=click.IntRange(min=0),
     default=None,
     help="Another pass over the same route and signs: fresh GPS, sensor and image noise.",
 )

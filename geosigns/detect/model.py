@@ -61,6 +61,15 @@ class ScaleConfig:
         width = self.max_width_px
         if width is not None and (isinstance(width, bool) or not isinstance(width, int) or width <= 0):
             raise ValueError(f"scales.max_width_px must be a positive number of pixels, not {width!r}")
+        # a pyramid that grows, or one of many 4x-upscaled levels, asks for more memory than any machine has
+        for name, value, low, high in (
+            ("first_scale", self.first_scale, 0.0, 4.0),
+            ("factor", self.factor, 1.0, 4.0),
+            ("n_scales", self.n_scales, 0, 32),
+        ):
+            number = isinstance(value, int | float) and not isinstance(value, bool)
+            if not number or not low < value <= high or (name == "n_scales" and not isinstance(value, int)):
+                raise ValueError(f"scales.{name} must be a number in ({low:g}, {high:g}], not {value!r}")
 
 
 @dataclass(frozen=True)
@@ -244,8 +253,10 @@ def load_model(path: Path | None = None, device: str = "cpu") -> DetectorModel:
         )
     try:
         model = _from_parts(json.loads(header["model"]), tensors)
-        return model if torch_device == "cpu" else model.with_net(device=torch_device)
-    except (KeyError, TypeError, ValueError, RuntimeError, GeosignsError) as exc:
+        model = model if torch_device == "cpu" else model.with_net(device=torch_device)
+        _ = model.net  # built here: a head or forest its combine needs, tensors that do not fit
+        return model
+    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, GeosignsError) as exc:
         raise ModelFileError(f"{target} is a damaged geosigns detector model ({exc}); retrain it") from exc
 
 

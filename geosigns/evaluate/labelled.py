@@ -74,7 +74,14 @@ class LabelledImage:
             return self.pixels
         if self.path is None:
             raise ValueError(f"labelled image {self.name} has neither pixels nor a path")
-        return read_image(self.path)
+        image = read_image(self.path)
+        height, width = image.shape[:2]
+        xyxy = self.truth.xyxy
+        outside = (xyxy[:, 0] < 0) | (xyxy[:, 1] < 0) | (xyxy[:, 2] > width) | (xyxy[:, 3] > height)
+        if outside.any():  # a CSV of other images, or of another size: it would train on no sign
+            box = [round(float(v), 1) for v in xyxy[np.flatnonzero(outside)[0]]]
+            raise DatasetError(f"box {box} of image {self.name} lies outside it ({width}×{height} px)")
+        return image
 
 
 def read_labelled_csv(

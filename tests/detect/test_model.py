@@ -181,6 +181,25 @@ def test_box_rules_round_trip_and_old_files_keep_the_windows_as_they_are(tmp_pat
 
 
 @pytest.mark.parametrize(
+    ("old", "new", "message"),
+    [
+        # a pyramid that grows, or of many upscaled levels: the out-of-memory killer, not an error
+        ('"factor": 1.3', '"factor": 0.5', r"scales\.factor must be a number in \(1, 4\]"),
+        ('"first_scale": 1.0', '"first_scale": "big"', r"scales\.first_scale must be a number"),
+        ('"n_scales": 8', '"n_scales": 1000', r"scales\.n_scales must be a number in \(0, 32\]"),
+        ('"combine": "forest"', '"combine": "head"', "damaged"),  # a combine its parts cannot give
+        ('"thresholds": {', '"thresholds": [1, 2], "x": {', "damaged"),
+    ],
+)
+def test_a_model_file_that_cannot_detect_is_reported_when_loaded(
+    tmp_path: Path, old: str, new: str, message: str
+) -> None:
+    _edit_document(save_model(trained_model(), tmp_path / "m"), old, new)
+    with pytest.raises(ModelFileError, match=message):
+        load_model(tmp_path / "m")
+
+
+@pytest.mark.parametrize(
     ("scales", "message"),
     [
         ('{"DE:237": "big"}', r"box_scales\['DE:237'\] must be a number between 0\.5 and 2"),

@@ -194,6 +194,9 @@ def test_cli_writes_a_tour_that_ingest_reads(tmp_path: Path) -> None:
     [
         (["--frames", "0"], 2, "--frames"),
         (["--image-size", "960by540"], 2, "WIDTHxHEIGHT"),
+        (["--image-size", "100000x100000"], 2, "16x16 to 8192x8192"),  # 28 GiB per frame
+        (["--seed", "-1"], 2, "--seed"),
+        (["--noise-seed", "-1"], 2, "--noise-seed"),
         (["--hfov-deg", "200"], 2, "--hfov-deg"),
         (["--gps-tau-s", "0"], 2, "--gps-tau-s"),
         (["--gps-burst-rate", "1.5"], 2, "--gps-burst-rate"),
