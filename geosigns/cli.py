@@ -13,6 +13,7 @@ import dataclasses
 import functools
 import json
 import logging
+import math
 import shlex
 import sys
 from collections.abc import Callable
@@ -909,7 +910,12 @@ def simulate(
     result = simulate_tour(out_dir, cfg, force=force)
     click.echo(
         f"{out_dir}: {result.n_frames} frames, {result.n_signs} signs on {result.n_posts} posts, "
-        f"{result.n_truth_boxes} true boxes, GPS RMS error {result.gps_rms_error_m:.1f} m"
+        f"{result.n_truth_boxes} true boxes, GPS RMS error "
+        + (
+            f"{result.gps_rms_error_m:.1f} m"
+            if math.isfinite(result.gps_rms_error_m)
+            else "n/a (every fix an outlier)"
+        )
     )
 
 

@@ -322,7 +322,8 @@ def simulate_tour(out_dir: Path, cfg: SimulationConfig, force: bool = False) -> 
             json.dumps(simulation_record(cfg), indent=2) + "\n", encoding="utf-8"
         )
 
-    rms = float(np.sqrt(np.mean(np.sum(gps_err[~gps_jumps] ** 2, axis=1))))
+    clean = gps_err[~gps_jumps]  # every fix an outlier (a burst rate of 1): no RMS to state
+    rms = float(np.sqrt(np.mean(np.sum(clean**2, axis=1)))) if len(clean) else float("nan")
     log.info(
         "simulated %d frames, %d posts, %d truth boxes in %s", cfg.n_frames, len(posts), len(truth), out_dir
     )

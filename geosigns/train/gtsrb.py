@@ -192,6 +192,9 @@ def crop_sign(
 
 
 def _read_rgb(path: str) -> np.ndarray | None:
+    """The image, or None when missing or unreadable (the caller names it; OpenCV would only print)."""
+    if not Path(path).is_file():
+        return None
     image = cv2.imread(path, cv2.IMREAD_COLOR)
     return None if image is None else cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 

@@ -366,3 +366,10 @@ def test_cli_takes_a_folder_of_backdrops(tmp_path: Path) -> None:
     (tmp_path / "empty").mkdir()
     result = CliRunner().invoke(cli, [*args, "--force", "--backdrops", str(tmp_path / "empty")])
     assert result.exit_code == 2 and "holds no .jpg or .png photo" in result.output
+
+
+def test_a_tour_whose_every_fix_is_in_a_burst_says_so_instead_of_an_rms(tmp_path: Path) -> None:
+    args = ["simulate", "-o", str(tmp_path / "t"), "--frames", "3", "--image-size", "64x48", "--no-images"]
+    result = CliRunner().invoke(cli, [*args, "--gps-burst-rate", "1"])
+    assert result.exit_code == 0 and "GPS RMS error n/a (every fix an outlier)" in result.output
+    assert "RuntimeWarning" not in result.output
