@@ -235,21 +235,14 @@ def _process(
                 results[name] = run_stages(state, detect_rows)
                 states[name] = state
                 mapping[name] = mapper.submit(run_stages, state, map_rows, detect_rows[-1].name)
-            except GeosignsError as exc:
+            except Exception as exc:
                 _tour_failed(exc, name, len(names), model, failed)
-            except Exception as exc:  # a bug one ride's data hit: the season's other rides go on
-                if len(names) == 1:
-                    raise
-                _tour_failed(_internal_error(exc, name), name, len(names), model, failed)
         for name, future in mapping.items():
             try:
                 results[name].update(future.result())
             except Exception as exc:
-                if len(names) == 1 and not isinstance(exc, GeosignsError):
-                    raise
-                states.pop(name, None), results.pop(name, None)
-                error = exc if isinstance(exc, GeosignsError) else _internal_error(exc, name)
-                _tour_failed(error, name, len(names), model, failed)
+                del states[name], results[name]
+                _tour_failed(exc, name, len(names), model, failed)
     if not states:
         raise ToursFailedError(failed)
     if len(names) == 1:
@@ -260,10 +253,13 @@ def _process(
     return ProcessResult(out_dir, results, fused, outputs, failed)
 
 
-def _tour_failed(
-    exc: GeosignsError, name: str, n_tours: int, model: ModelSource, failed: dict[str, str]
-) -> None:
-    """Record a tour's failure, or raise when it is the whole run's (or the only tour's) problem."""
+def _tour_failed(exc: Exception, name: str, n_tours: int, model: ModelSource, failed: dict[str, str]) -> None:
+    """Record a tour's failure, or raise when it is the whole run's (or the only tour's) problem. A bug
+    one ride's data hit is recorded as an internal error among several tours: the others go on."""
+    if not isinstance(exc, GeosignsError):
+        if n_tours == 1:
+            raise exc
+        exc = _internal_error(exc, name)
     if isinstance(exc, ClusterError) or exc is model.error:
         raise exc  # every other tour would fail the same way
     if n_tours == 1:
@@ -377,6 +373,7 @@ def _tour_names(tour_dirs: list[Path]) -> dict[str, Path]:
     """A name per tour (its folder's, numbered where two folders share one); one folder given twice
     is refused: fused with itself, one recording would count as two passes of every sign."""
     seen: dict[Path, Path] = {}
+    names: dict[str, Path] = {}
     for tour_dir in tour_dirs:
         if tour_dir.resolve() in seen:
             raise GeosignsError(
@@ -384,8 +381,6 @@ def _tour_names(tour_dirs: list[Path]) -> dict[str, Path]:
                 "give each ride once"
             )
         seen[tour_dir.resolve()] = tour_dir
-    names: dict[str, Path] = {}
-    for tour_dir in tour_dirs:
         base = tour_dir.resolve().name or "tour"
         name, i = base, 2
         while name in names:

@@ -278,14 +278,17 @@ def _check_free_space(path: Path, tour: Tour) -> None:
     """Refuse a recording the disk cannot hold: rerun's file sink, out of space, logs an error and
     then waits forever for its writer (rerun-sdk 0.41, measured on a full tmpfs), so check first."""
     images = tour.root / "images"
-    needed = RECORDING_MARGIN_B + sum(
+    needed_b = RECORDING_MARGIN_B + sum(
         (images / f).stat().st_size for f in tour.frames["file"].astype(str) if (images / f).is_file()
     )
-    free = shutil.disk_usage(path.parent if path.parent.exists() else Path.cwd()).free
-    if free < needed:
+    folder = path.parent
+    while not folder.exists():  # atomic_path makes the folder; its disk is the nearest one that exists
+        folder = folder.parent
+    free_b = shutil.disk_usage(folder).free
+    if free_b < needed_b:
         raise GeosignsError(
-            f"not enough free space for {path.name} in {path.parent} ({free / 2**20:.0f} MiB free, the "
-            f"recording needs about {needed / 2**20:.0f} MiB: every frame's JPEG); free some space "
+            f"not enough free space for {path.name} in {path.parent} ({free_b / 2**20:.0f} MiB free, the "
+            f"recording needs about {needed_b / 2**20:.0f} MiB: every frame's JPEG); free some space "
             "and run the same command again"
         )
 

@@ -70,7 +70,7 @@ def clean_gps(gps: pd.DataFrame, source: str) -> tuple[pd.DataFrame, list[str]]:
             f"{source}: none of its {n_rows} GPS rows has a readable time and a valid lat/lon; "
             "see docs/tour-format.md"
         )
-    gps, more = _sorted_unique(gps, source, "GPS")
+    gps, more = _timeline(gps, source, "GPS")
     problems += more
     # spikes first (a spike beside a burst would hide its jump), then bursts, then spikes again: a fix
     # the shift left off on its own
@@ -265,13 +265,15 @@ def clean_sensor(series: pd.DataFrame, source: str) -> tuple[pd.DataFrame | None
     if series.empty:
         return None, [*problems, f"{source}: no usable rows; the series is ignored"]
     try:
-        series, more = _sorted_unique(series, source, "sensor")
+        series, more = _timeline(series, source, "sensor")
     except TourFormatError as exc:  # a sensor is optional: a series that is no recording is left out
         return None, [*problems, f"{exc}; the series is ignored"]
     return series, problems + more
 
 
-def _sorted_unique(table: pd.DataFrame, source: str, what: str) -> tuple[pd.DataFrame, list[str]]:
+def _timeline(table: pd.DataFrame, source: str, what: str) -> tuple[pd.DataFrame, list[str]]:
+    """The rows in time order, of one recording (strays dropped), each time once; every repair a
+    problem line; TourFormatError when they still span more than MAX_SPAN_S."""
     problems = []
     times = table["time_s"].to_numpy()
     if (np.diff(times) < 0).any():

@@ -160,7 +160,7 @@ def _outside_frame(detections: pd.DataFrame, camera: Camera) -> pd.Series:
     """Boxes no camera of this size can show: half a frame beyond its edges or more (a detector's box
     may overhang the edge a little; one far beyond it ranges its sign to nothing)."""
     width = float(camera.image_width_px or np.inf)
-    height = float(camera.image_height_px or width)
+    height = float(camera.image_height_px or np.inf)  # unknown: a portrait frame is taller than wide
     return (
         (detections["x1"] < -width / 2)
         | (detections["x2"] > 1.5 * width)
