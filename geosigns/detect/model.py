@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from dataclasses import asdict, dataclass, field
 from functools import cached_property
 from importlib import resources
@@ -269,6 +270,37 @@ def _box_scales(value: Any) -> dict[str, float]:
     return {str(code): float(factor) for code, factor in value.items()}
 
 
+def _number(value: Any) -> float | None:
+    """``value`` as a finite float, or None where it is no number (a bool, a string, NaN, inf)."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        return None
+    return float(value)
+
+
+def _overlap(name: str, value: Any) -> float:
+    """An NMS overlap: beyond (0, 1] it keeps every duplicate or suppresses every neighbour."""
+    number = _number(value)
+    if number is None or not 0.0 < number <= 1.0:
+        raise ValueError(f"{name} must be an overlap in (0, 1], not {value!r}")
+    return number
+
+
+def _thresholds(value: Any, classes: tuple[str, ...]) -> dict[str, float]:
+    """t_c per class: a NaN would detect nothing of its class without a word; a class the model lacks
+    means a file put together from two models."""
+    if not isinstance(value, dict):
+        raise ValueError(f"thresholds must map classes to scores, not {value!r}")
+    out = {}
+    for code, t in value.items():
+        number = math.inf if t == math.inf else _number(t)  # inf: the class switched off
+        if number is None or number < 0.0:
+            raise ValueError(f"thresholds[{code!r}] must be a score >= 0 (inf: never), not {t!r}")
+        if code not in classes:
+            raise ValueError(f"thresholds name {code!r}, which is not one of the model's classes")
+        out[str(code)] = number
+    return out
+
+
 def _from_parts(doc: dict[str, Any], tensors: dict[str, torch.Tensor]) -> DetectorModel:
     info_raw = doc["feature_info"]
     info = FeatureNetInfo(
@@ -331,9 +363,9 @@ def _from_parts(doc: dict[str, Any], tensors: dict[str, torch.Tensor]) -> Detect
         head=head,
         combine=combine,
         scales=ScaleConfig(**doc["scales"]),
-        thresholds={str(k): float(v) for k, v in doc["thresholds"].items()},
-        class_nms_iou=float(doc.get("class_nms_iou", 0.5)),
-        nms_iou=float(doc.get("nms_iou", 0.5)),  # files before it was stored: the paper's 0.5
+        thresholds=_thresholds(doc["thresholds"], classes),
+        class_nms_iou=_overlap("class_nms_iou", doc.get("class_nms_iou", 0.5)),
+        nms_iou=_overlap("nms_iou", doc.get("nms_iou", 0.5)),  # files before it was stored: the paper's 0.5
         part_bonus=bool(doc.get("part_bonus", True)),
         part_suppression=bool(doc.get("part_suppression", False)),
         box_voting=bool(doc.get("box_voting", False)),

@@ -189,6 +189,12 @@ def test_box_rules_round_trip_and_old_files_keep_the_windows_as_they_are(tmp_pat
         ('"n_scales": 8', '"n_scales": 1000', r"scales\.n_scales must be a number in \(0, 32\]"),
         ('"combine": "forest"', '"combine": "head"', "damaged"),  # a combine its parts cannot give
         ('"thresholds": {', '"thresholds": [1, 2], "x": {', "damaged"),
+        # an overlap beyond (0, 1] keeps every duplicate; a NaN t_c silently detects nothing of its class
+        ('"class_nms_iou": 0.5', '"class_nms_iou": 5', r"overlap in \(0, 1\], not 5\)"),
+        ('"class_nms_iou": 0.5', '"class_nms_iou": 0', r"class_nms_iou must be an overlap in \(0, 1\]"),
+        ('"DE:240": 0.5}', '"DE:240": NaN}', r"thresholds\['DE:240'\] must be a score >= 0 .*, not nan"),
+        ('"DE:240": 0.5}', '"DE:240": -1}', r"thresholds\['DE:240'\] must be a score >= 0"),
+        ('"DE:240": 0.5}', '"DE:240": 0.5, "DE:999": 0.5}', "'DE:999', which is not one of the model's"),
     ],
 )
 def test_a_model_file_that_cannot_detect_is_reported_when_loaded(
