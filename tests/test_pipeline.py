@@ -288,12 +288,13 @@ def test_cli_refuses_to_overwrite_other_results(tour: Path, tmp_path: Path, mode
     assert sorted(p.name for p in out.iterdir()) == ["frames.csv", "signs.gpkg"]
 
 
-@pytest.mark.slow
+@pytest.mark.parametrize("workers", [1, pytest.param(2, marks=pytest.mark.slow)])
 def test_dask_workers_find_the_same_boxes_as_one_process(
-    tour: Path, first_run: Run, tmp_path: Path, model_path: Path
+    tour: Path, first_run: Run, tmp_path: Path, model_path: Path, workers: int
 ) -> None:
-    result = process([tour], tmp_path / "parallel", model_path=model_path, workers=2)
-    assert result.tours["ride"]["detect"]["workers"] == 2
+    """A local cluster (--workers N) sends chunks of frames out and records them as they come back."""
+    result = process([tour], tmp_path / "parallel", model_path=model_path, workers=workers)
+    assert result.tours["ride"]["detect"]["workers"] == workers
     serial = pd.read_csv(first_run.out / "detections.csv")
     parallel = pd.read_csv(tmp_path / "parallel" / "detections.csv")
     pd.testing.assert_frame_equal(serial, parallel)  # same rows, in the order of the kept frames
@@ -350,13 +351,19 @@ def test_every_stage_reports_frames_per_second(first_run: Run) -> None:
     assert summary.count("frames/s") == len(STAGES)
 
 
-def test_auto_device_resumes_a_cpu_run(
-    tour: Path, done: Path, model_path: Path, detect_calls: list[list[str]]
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a CUDA GPU")
+def test_auto_device_detects_on_the_cpu_without_a_gpu(
+    tour: Path, first_run: Run, tmp_path: Path, model_path: Path, done: Path
 ) -> None:
-    """first_run detected with --device cpu; auto (the CPU on a machine without GPU) gives the same boxes."""
-    result = process([tour], done, model_path=model_path, device="auto")
-    assert all(r["reused"] for r in result.tours["ride"].values()) and detect_calls == []
-    assert json.loads((done / "reports" / "detect.json").read_text())["devices"] == ["cpu"]
+    """first_run detected with --device cpu; auto (the CPU on a machine without GPU) finds the same
+    boxes, and the device is no input of the cache: a finished run resumes under another one."""
+    result = process([tour], tmp_path / "auto", model_path=model_path, device="auto")
+    assert not result.tours["ride"]["detect"]["reused"]
+    assert json.loads((tmp_path / "auto" / "reports" / "detect.json").read_text())["devices"] == ["cpu"]
+    expected = pd.read_csv(first_run.out / "detections.csv")
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "auto" / "detections.csv"), expected)
+    resumed = process([tour], done, model_path=model_path, device="auto")
+    assert all(r["reused"] for r in resumed.tours["ride"].values())
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a CUDA GPU")

@@ -128,7 +128,10 @@ def test_box_voting_averages_the_overlapping_windows_of_the_class_in_log_size() 
     assert out.scores.tolist() == [0.9] and out.labels.tolist() == ["a"]
     # weights are the scores: a weak neighbour moves the box less
     weak = vote_boxes(kept, _boxes([(0, 0, 26, 26, 0.9, "a"), (2, 2, 22, 22, 0.1, "a")]))
-    assert 26 - (weak.xyxy[0, 2] - weak.xyxy[0, 0]) < 26 - side
+    weak_side = np.exp(0.9 * np.log(26) + 0.1 * np.log(20))
+    weak_centre = 0.9 * 13 + 0.1 * 12
+    lo, hi = weak_centre - weak_side / 2, weak_centre + weak_side / 2
+    np.testing.assert_allclose(weak.xyxy, [[lo, lo, hi, hi]])
 
 
 def test_box_voting_aspects_and_scales_are_rules_of_select_boxes() -> None:

@@ -13,6 +13,7 @@ from click.testing import CliRunner
 from detector_fixtures import coloured_patches, random_feature_net
 
 from geosigns.cli import cli
+from geosigns.detect.boxes import iou_matrix
 from geosigns.detect.features import save_feature_net
 from geosigns.detect.model import load_model
 from geosigns.records import DETECTION_COLUMNS
@@ -71,8 +72,10 @@ def test_train_then_detect_prints_csv_and_json(tmp_path: Path, colour: bool) -> 
     lines = result.output.splitlines()
     assert lines[0] == ",".join(DETECTION_COLUMNS)
     rows = [line.split(",") for line in lines[1:]]
-    assert all(r[0] == scene and r[1] == "DE:237" for r in rows)
-    assert all(0 <= float(r[3]) < float(r[5]) <= 160 + 40 for r in rows)
+    assert rows and all(r[0] == scene and r[1] == "DE:237" for r in rows)
+    # the sign fills scene[40:72, 60:92]: a box on it, whatever else the tiny forest fires on
+    boxes = np.array([[float(v) for v in r[3:7]] for r in rows])
+    assert iou_matrix(boxes, np.array([[60.0, 40.0, 92.0, 72.0]])).max() > 0.5
 
     result = runner.invoke(cli, ["detect", scene, "--model", str(tmp_path / "model"), "--format", "json"])
     records = json.loads(result.output)
@@ -86,6 +89,7 @@ def test_detect_reports_a_file_that_is_not_a_model(tmp_path: Path) -> None:
     result = runner.invoke(cli, ["detect", str(junk), "--model", str(junk)])
     assert result.exit_code == 1
     assert result.output.startswith("Error: ") and len(result.output.strip().splitlines()) == 1
+    assert "is not a geosigns detector model" in result.output  # the model is read before any image
 
 
 def test_detect_all_candidates_adds_the_boxes_below_each_threshold(tmp_path: Path) -> None:

@@ -175,8 +175,17 @@ def test_a_trained_gate_passes_signs_and_rejects_plain_background() -> None:
     train = [sample() for _ in range(24)]
     held = [sample() for _ in range(8)]
     gate = train_gate(train, held, GateTrainConfig(epochs=6, recall=0.95))
-    assert gate.metadata["held_out_recall"] >= 0.95
-    assert gate.metadata["held_out_pass_fraction"] < 0.5
+    # the cut is chosen on `held` to pass 95 % of its signs: only frames it never saw measure the gate
+    # (trained: 0.96 of the sign windows, 5 % of all; untrained, learning rate 0: 81 % of all)
+    passed_signs, passed = [], []
+    with torch.no_grad():
+        for fresh in [sample() for _ in range(8)]:
+            mask = pass_mask(gate.net(preprocess(fresh.image_rgb[None])), gate.threshold)
+            passed_signs.append(mask[fresh.positive])
+            passed.append(mask.ravel())
+    assert np.concatenate(passed_signs).mean() >= 0.9
+    assert np.concatenate(passed).mean() < 0.15
+    assert gate.metadata["held_out_pass_fraction"] < 0.15
 
 
 def test_a_model_file_whose_gate_does_not_fit_its_weights_is_a_clear_error(tmp_path: Path) -> None:
