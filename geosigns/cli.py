@@ -26,6 +26,7 @@ from geosigns import __version__
 from geosigns.config import DetectConfig, FilterConfig, option_type
 from geosigns.errors import GeosignsError, OutputExistsError
 from geosigns.options import (
+    FiniteFloatRange,
     catalogue_opt,
     device_opt,
     features_opt,
@@ -325,7 +326,7 @@ def evaluate_features(gtsrb_dir: Path, model_path: Path | None, fmt: str) -> Non
 @t_c_beta_opt(1.0)
 @click.option(
     "--holdout",
-    type=click.FloatRange(0, 1, min_open=True, max_open=True),
+    type=FiniteFloatRange(0, 1, min_open=True, max_open=True),
     default=0.2,
     show_default=True,
     help="Without --validation: the fraction of each class's examples held out to tune t_c.",
@@ -367,9 +368,9 @@ def evaluate_features(gtsrb_dir: Path, model_path: Path | None, fmt: str) -> Non
     help="Add a 4×4 grid of mean intensity and chromaticity to the CNN features (colours the feature "
     "network never had to tell apart).",
 )
-@click.option("--first-scale", type=click.FloatRange(0, 4, min_open=True), default=1.0, show_default=True)
+@click.option("--first-scale", type=FiniteFloatRange(0, 4, min_open=True), default=1.0, show_default=True)
 @click.option("--n-scales", type=click.IntRange(1, 32), default=8, show_default=True)
-@click.option("--scale-factor", type=click.FloatRange(1, 4, min_open=True), default=1.3, show_default=True)
+@click.option("--scale-factor", type=FiniteFloatRange(1, 4, min_open=True), default=1.3, show_default=True)
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @model_output_opt
 @force_opt
@@ -518,7 +519,7 @@ def train_forest_command(
 )
 @click.option(
     "--false-box-budget",
-    type=click.FloatRange(min=0),
+    type=FiniteFloatRange(min=0),
     default=0.05,  # geosigns.train.thresholds.FALSE_BOX_BUDGET (the CLI does not import training)
     show_default=True,
     help="False boxes per sign-free validation frame (all classes) that t_c may leave; raises t_c above "
@@ -788,7 +789,7 @@ def _sign_sizes(ctx: click.Context, param: click.Parameter, value: str) -> tuple
     default=None,
     help="Follow the smoothed GPS track of a real SimRa ride file instead.",
 )
-@click.option("--ride-start-s", type=click.FloatRange(min=0), default=0.0, show_default=True)
+@click.option("--ride-start-s", type=FiniteFloatRange(min=0), default=0.0, show_default=True)
 @click.option(
     "--mapillary",
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
@@ -810,10 +811,10 @@ def _sign_sizes(ctx: click.Context, param: click.Parameter, value: str) -> tuple
     help="Another pass over the same route and signs: fresh GPS, sensor and image noise.",
 )
 @click.option("--frames", "n_frames", type=click.IntRange(min=1), default=60, show_default=True)
-@click.option("--hfov-deg", type=click.FloatRange(1, 170), default=60.0, show_default=True)
+@click.option("--hfov-deg", type=FiniteFloatRange(1, 170), default=60.0, show_default=True)
 @click.option(
     "--pitch-deg",
-    type=click.FloatRange(-45, 45, min_open=True, max_open=True),
+    type=FiniteFloatRange(-45, 45, min_open=True, max_open=True),
     default=0.0,
     show_default=True,
     help="The camera tilted up (negative: down); localize measures it from the signs' boxes.",
@@ -822,12 +823,12 @@ def _sign_sizes(ctx: click.Context, param: click.Parameter, value: str) -> tuple
     "--image-size", default="960x540", show_default=True, callback=_image_size, help="WIDTHxHEIGHT."
 )
 @click.option(
-    "--gps-sigma-m", type=click.FloatRange(min=0), default=3.0, show_default=True, help="RMS error."
+    "--gps-sigma-m", type=FiniteFloatRange(min=0), default=3.0, show_default=True, help="RMS error."
 )
-@click.option("--gps-tau-s", type=click.FloatRange(min=0, min_open=True), default=30.0, show_default=True)
+@click.option("--gps-tau-s", type=FiniteFloatRange(min=0, min_open=True), default=30.0, show_default=True)
 @click.option(
     "--gps-burst-rate",
-    type=click.FloatRange(0, 1),
+    type=FiniteFloatRange(0, 1),
     default=0.0,
     show_default=True,
     help="Multipath bursts: the share of fixes from which 8 s of fixes sit 15 m off (ingest shifts them "

@@ -358,6 +358,8 @@ def option_type(cls: type[_Validated], key: str) -> click.ParamType:
     """The click type of a CLI option that sets ``cls.key``: the same range or choices as the config's."""
     import click
 
+    from geosigns.options import FiniteFloatRange
+
     rule = rules(cls)[key]
     if rule.kind is str:
         return click.Choice(rule.choices)
@@ -368,7 +370,7 @@ def option_type(cls: type[_Validated], key: str) -> click.ParamType:
         lo = None if r.lo is None else int(r.lo)
         hi = None if r.hi is None else int(r.hi)
         return click.IntRange(min=lo, max=hi, min_open=r.lo_open, max_open=r.hi_open)
-    return click.FloatRange(min=r.lo, max=r.hi, min_open=r.lo_open, max_open=r.hi_open)
+    return FiniteFloatRange(r.lo, r.hi, min_open=r.lo_open, max_open=r.hi_open, allow_inf=r.infinite)
 
 
 def _num(x: float) -> str:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
@@ -9,6 +10,23 @@ from typing import Any, TypeVar
 import click
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+
+class FiniteFloatRange(click.FloatRange):
+    """click's FloatRange without NaN (which passes any range) and ±inf (unless ``allow_inf``: a
+    setting where inf means no limit): usage errors (exit 2), not a number the library refuses later
+    (exit 1) or, worse, a run on a NaN setting."""
+
+    def __init__(self, *args: Any, allow_inf: bool = False, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.allow_inf = allow_inf
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        number = super().convert(value, param, ctx)
+        if math.isnan(number) or (math.isinf(number) and not self.allow_inf):
+            self.fail(f"{value!r} is not a {'number' if self.allow_inf else 'finite number'}", param, ctx)
+        return number
+
 
 tour_dir_arg = click.argument(
     "tour_dir", type=click.Path(exists=True, file_okay=False, dir_okay=True, path_type=Path)
@@ -60,7 +78,7 @@ images_opt = click.option(
 t_c_shrink_opt = click.option(
     "--t-c-shrink",
     "shrink_boxes",
-    type=click.FloatRange(min=0),
+    type=FiniteFloatRange(min=0),
     default=20.0,  # geosigns.train.thresholds.SHRINK_BOXES (the CLI does not import training)
     show_default=True,
     help="With validation frames: each class's best-F1 t_c is shrunk toward the best-F1 cut of all "
@@ -74,7 +92,7 @@ def t_c_beta_opt(default: float) -> Callable[[F], F]:
     return click.option(
         "--t-c-beta",
         "t_c_beta",
-        type=click.FloatRange(min=0, min_open=True),
+        type=FiniteFloatRange(min=0, min_open=True),
         default=default,
         show_default=True,
         help="With validation frames: t_c by the best F-beta; 1 is best F1, 2 weighs recall twice (the "

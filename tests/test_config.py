@@ -245,9 +245,35 @@ def test_cli_option_out_of_range_is_a_usage_error(tmp_path: Path) -> None:
     assert result.exit_code == 2 and "'--t-min': 1.5 is not in the range 0<=x<=1" in result.stderr
 
 
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["filter", "TOUR", "--min-distance-m", "nan"],  # NaN passes every range check
+        ["filter", "TOUR", "--min-distance-m", "inf"],  # a finite setting in tour.toml too
+        ["detect", "TOUR/images/0.jpg", "--t-min", "nan"],
+        ["simulate", "-o", "TOUR/sim", "--gps-sigma-m", "nan"],  # had written a tour of NaN fixes
+        ["train", "forest", "--examples", "TOUR", "-o", "TOUR/m", "--t-c-shrink", "inf"],
+    ],
+)
+def test_cli_nan_or_inf_for_a_number_is_a_usage_error(tmp_path: Path, args: list[str]) -> None:
+    tour = write_tour(tmp_path / "tour", "")
+    result = CliRunner().invoke(cli, [a.replace("TOUR", str(tour)) for a in args])
+    assert result.exit_code == 2 and f"{args[-1]!r} is not a finite number" in result.stderr
+    assert not (tour / "sim").exists() and not (tour / "m").exists()
+
+
 def test_the_tour_format_documents_every_key_with_its_range() -> None:
     lines = DOCS.read_text(encoding="utf-8").splitlines()
     for cls in TABLES.values():
         for key, rule in rules(cls).items():
             row = [line for line in lines if line.startswith(f"| `{key}` |")]
             assert len(row) == 1 and rule.text() in row[0], key
+
+
+def test_an_option_of_a_setting_whose_inf_means_no_limit_takes_inf_but_not_nan() -> None:
+    import click
+
+    kind = option_type(FilterConfig, "min_frames_every_m")
+    assert kind.convert("inf", None, None) == float("inf") and kind.convert("15", None, None) == 15.0
+    with pytest.raises(click.BadParameter, match="'nan' is not a number"):
+        kind.convert("nan", None, None)
