@@ -24,7 +24,7 @@ import click
 
 from geosigns import __version__
 from geosigns.config import DetectConfig, FilterConfig, option_type
-from geosigns.errors import GeosignsError, OutputExistsError
+from geosigns.errors import GeosignsError, OutputExistsError, UsageError
 from geosigns.options import (
     FiniteFloatRange,
     catalogue_opt,
@@ -58,7 +58,7 @@ def fail_cleanly(func: F) -> F:
             return func(*args, **kwargs)
         except GeosignsError as exc:
             click.echo(f"Error: {exc}", err=True)
-            sys.exit(1)
+            sys.exit(2 if isinstance(exc, UsageError) else 1)
         except KeyboardInterrupt:
             click.echo("Interrupted.", err=True)
             sys.exit(130)

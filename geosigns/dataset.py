@@ -26,14 +26,14 @@ import hashlib
 import json
 import logging
 import os
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import geosigns
 from geosigns.atomic import atomic_path
-from geosigns.errors import OutputExistsError, TourFormatError
+from geosigns.errors import OutputExistsError, TourFormatError, UsageError
 
 if TYPE_CHECKING:
     import geopandas as gpd
@@ -71,13 +71,18 @@ def file_hash(path: Path) -> str:
 def folder_files(root: Path, skip: Iterable[Path] = ()) -> list[list[Any]]:
     """(name, size, mtime) of every file under ``root``: enough to notice an added, removed or edited
     file. Hidden files, ``skip`` folders and the tour's tour.toml (whose stage tables belong to the
-    later stages' fingerprints) are left out."""
+    later stages' fingerprints) are left out. Linked folders are followed (a tour's images/ kept on
+    other storage), each real folder once. Ingest reads its frames from this same listing."""
     skipped = {p.resolve() for p in skip}
+    seen: set[Path] = set()
     entries = []
-    for dirpath, dirnames, filenames in os.walk(root):
+    for dirpath, dirnames, filenames in os.walk(root, followlinks=True):
         here = Path(dirpath)
+        seen.add(here.resolve())
         dirnames[:] = sorted(
-            d for d in dirnames if not d.startswith(".") and (here / d).resolve() not in skipped
+            d
+            for d in dirnames
+            if not d.startswith(".") and (here / d).resolve() not in skipped | seen  # a link loop
         )
         for name in sorted(filenames):
             if not name.startswith(".") and (here / name) != root / TOUR_TOML:
@@ -105,6 +110,11 @@ class TourDataset:
                 f"tour folder {self.tour_dir} does not exist; pass the folder that holds images/ and gps.csv"
             )
         self.out_dir = None if out_dir is None else Path(out_dir)
+        if self.out_dir is not None and self.out_dir.resolve() == self.tour_dir.resolve():
+            raise UsageError(
+                f"output folder {self.out_dir} is the tour folder: its frames.csv would be overwritten; "
+                "choose another -o folder"
+            )
         self.force = force
 
     @property
@@ -223,22 +233,29 @@ class TourDataset:
         self.write_json(f"{REPORTS_DIR}/{stage}.json", report)
         return self.read_json(f"{REPORTS_DIR}/{stage}.json")
 
-    def plan(self, stage: str, stage_fingerprint: str, artifacts: tuple[str, ...]) -> Plan:
+    def plan(
+        self,
+        stage: str,
+        stage_fingerprint: str,
+        artifacts: tuple[str, ...],
+        replaces: Callable[[dict[str, Any]], bool] | None = None,
+    ) -> Plan:
         """Reuse the artifacts when they were made from the same inputs by a finished run; redo them
         when they are leftovers of an interrupted run on the same inputs (or ``force``); otherwise
         raise rather than overwrite another run's results.
 
         Before a stage runs, its report is written with ``finished: false``, which is how a later run
-        knows the artifacts are its own leftovers. A fusion that left out failed tours
-        (``failed_tours``) is meant to be replaced once they are fixed, so it is too.
+        knows the artifacts are its own leftovers. ``replaces(previous report)``: whether this run may
+        replace artifacts of other inputs all the same (a fusion that left out failed tours, rerun on
+        the same tours once they are fixed).
         """
         if not self.persistent:
             return Plan(stage, stage_fingerprint, run=True)
         present = [n for n in artifacts if self.path(n).exists()]
         previous = self.report(stage)
         same_inputs = previous is not None and previous.get("inputs") == stage_fingerprint
-        if previous is not None and previous.get("failed_tours") and not same_inputs:
-            present = []  # our own partial fusion: replace it
+        if previous is not None and not same_inputs and replaces is not None and replaces(previous):
+            present = []  # our own partial result: replace it
         if present and not self.force:
             if (
                 same_inputs

@@ -23,3 +23,8 @@ class DatasetError(GeosignsError):
 
 class OutputExistsError(GeosignsError):
     """An output would be overwritten without ``--force``."""
+
+
+class UsageError(GeosignsError):
+    """The arguments contradict each other or the files they name (an output folder that is a tour
+    folder, one tour given twice): a usage error, exit 2, that the library can only see once it looks."""

@@ -36,7 +36,7 @@ import pandas as pd
 from geosigns.cluster import ClusterError, DetectRunner
 from geosigns.config import Config, LocalizeConfig
 from geosigns.dataset import OBSERVATIONS, SIGNS, TourDataset, fingerprint
-from geosigns.errors import GeosignsError
+from geosigns.errors import GeosignsError, UsageError
 from geosigns.export import FORMATS, write_outputs
 from geosigns.ingest import load_tour_config
 from geosigns.records import CRS
@@ -181,11 +181,11 @@ def process(
     GeosignsError subclasses with a one-line message.
     """
     if not tour_dirs:
-        raise GeosignsError("no tour given; pass at least one TOUR_DIR")
+        raise UsageError("no tour given; pass at least one TOUR_DIR")
     if workers < 0:
-        raise GeosignsError(f"--workers must be 0 (in-process) or more, not {workers}")
+        raise UsageError(f"--workers must be 0 (in-process) or more, not {workers}")
     if workers and scheduler:
-        raise GeosignsError("--workers and --scheduler exclude each other; pass one of them")
+        raise UsageError("--workers and --scheduler exclude each other; pass one of them")
     base = config or Config()
     out_dir = Path(out_dir)
     names = _tour_names([Path(t) for t in tour_dirs])
@@ -216,7 +216,7 @@ def _process(
     tours = {tour_dir.resolve() for tour_dir in names.values()}
     clash = [out for out in (out_dir, *outs.values()) if out.resolve() in tours]
     if clash:
-        raise GeosignsError(
+        raise UsageError(
             f"output folder {clash[0]} is a tour folder: its frames.csv would be overwritten; "
             "choose another -o folder"
         )
@@ -256,6 +256,8 @@ def _process(
 def _tour_failed(exc: Exception, name: str, n_tours: int, model: ModelSource, failed: dict[str, str]) -> None:
     """Record a tour's failure, or raise when it is the whole run's (or the only tour's) problem. A bug
     one ride's data hit is recorded as an internal error among several tours: the others go on."""
+    if isinstance(exc, OSError) and n_tours > 1:  # one tour's folder: not a bug (one tour: process says so)
+        exc = GeosignsError(f"cannot read or write {exc.filename or name}: {exc.strerror or exc}")
     if not isinstance(exc, GeosignsError):
         if n_tours == 1:
             raise exc
@@ -298,7 +300,8 @@ def _fuse_tours(
 ) -> dict[str, Any]:
     """Fuse the observations of all tours again: sightings of one sign from several rides.
 
-    ``failed``: tours left out; the fusion is then replaced without ``--force`` once they are fixed."""
+    ``failed``: tours left out; the fusion is then replaced without ``--force`` by a run of the same
+    tours once they are fixed (not by one of other tours: that fusion is another run's result)."""
     import geopandas as gpd
 
     from geosigns.localize.fuse import fuse, fusion_counts
@@ -307,10 +310,18 @@ def _fuse_tours(
     joint = joint_localize_config(states, config.localize)
     stage_fp = fingerprint(
         "fuse",
-        sorted(s.fingerprints["localize"] for s in states.values()),
+        sorted((name, s.fingerprints["localize"]) for name, s in states.items()),  # names: in the outputs
         dataclasses.asdict(joint),
     )
-    plan = dataset.plan("fuse", stage_fp, FUSED_OUTPUTS)
+    batch = set(states) | set(failed)
+
+    def fixed_batch(previous: dict[str, Any]) -> bool:
+        """A fusion that left failed tours out, of this batch's tours: replaced once they are fixed."""
+        tours = previous.get("tour_names")
+        failed_then = previous.get("failed_tours") or []
+        return bool(failed_then) and isinstance(tours, list) and set(tours) | set(failed_then) <= batch
+
+    plan = dataset.plan("fuse", stage_fp, FUSED_OUTPUTS, replaces=fixed_batch)
     if not plan.run:
         return {**(plan.previous or {}), "reused": True}
     every = gpd.GeoDataFrame(
@@ -325,6 +336,7 @@ def _fuse_tours(
     write_outputs(dataset.out_dir, runs, signs, observations, model.catalogue, fused=True)
     report = {
         "tours": len(states),
+        "tour_names": sorted(states),
         "observations": len(observations),
         "signs": len(signs),
         **fusion_counts(observations, signs),
@@ -376,7 +388,7 @@ def _tour_names(tour_dirs: list[Path]) -> dict[str, Path]:
     names: dict[str, Path] = {}
     for tour_dir in tour_dirs:
         if tour_dir.resolve() in seen:
-            raise GeosignsError(
+            raise UsageError(
                 f"tour folder {tour_dir} is given twice (also as {seen[tour_dir.resolve()]}); "
                 "give each ride once"
             )

@@ -300,14 +300,21 @@ def test_dask_workers_find_the_same_boxes_as_one_process(
     pd.testing.assert_frame_equal(serial, parallel)  # same rows, in the order of the kept frames
 
 
-def test_output_inside_a_file_or_on_the_tour_is_a_one_line_error(tour: Path, tmp_path: Path) -> None:
+def test_output_inside_a_file_or_on_the_tour_is_refused_in_one_line(tour: Path, tmp_path: Path) -> None:
     (tmp_path / "plain-file").write_text("x")
     code, _, stderr = _cli("process", str(tour), "-o", str(tmp_path / "plain-file" / "out"))
     assert code == 1 and stderr.startswith("Error: cannot read or write") and stderr.count("\n") == 1
     frames_csv = (tour / "frames.csv").read_bytes()
     code, _, stderr = _cli("process", str(tour), "-o", str(tour))
-    assert code == 1 and "is a tour folder" in stderr
+    assert code == 2 and "is a tour folder" in stderr
     assert (tour / "frames.csv").read_bytes() == frames_csv
+    # filter and localize write frames.csv too: --force had replaced the tour's own with ingest's
+    detections = tmp_path / "detections.csv"
+    detections.write_text("file,class,score,x1,y1,x2,y2\n")
+    for command in (["filter", str(tour)], ["localize", str(tour), "--detections", str(detections)]):
+        code, _, stderr = _cli(*command, "-o", str(tour / "."), "--force")
+        assert code == 2 and "is the tour folder" in stderr and stderr.count("\n") == 1, command
+        assert (tour / "frames.csv").read_bytes() == frames_csv
 
 
 def test_a_file_that_is_no_model_fails_before_detection_starts(tour: Path, tmp_path: Path) -> None:
@@ -403,9 +410,14 @@ def test_a_failing_tour_is_skipped_and_the_others_fused(
     shutil.rmtree(bad)  # fixed: the fusion of the good tours alone is replaced without --force
     shutil.copytree(tour, bad)
     shutil.copytree(first_run.out, out / "bad", dirs_exist_ok=True)
+    other = Path(shutil.copytree(tour, tour.parent / "other"))
+    shutil.copytree(first_run.out, out / "other")
+    with pytest.raises(OutputExistsError, match="made from other inputs"):  # not this batch's fusion
+        process([other, tour], out, model_path=model_path)
     again = process([bad, tour], out, model_path=model_path)
     assert again.failed == {} and again.fused is not None and again.fused["tours"] == 2
     assert again.fused["failed_tours"] == [] and not again.fused["reused"]
+    assert again.fused["tour_names"] == ["bad", "ride"]
 
 
 def test_cli_some_tours_failing_exits_3_naming_each(
@@ -440,8 +452,21 @@ def test_a_tour_that_hits_a_bug_is_skipped_as_one_and_the_others_fused(
     assert list(result.tours) == ["ride"] and list(result.failed) == ["buggy"]
     assert result.failed["buggy"].startswith("internal error (ZeroDivisionError: a ride no test had)")
     assert "please report it" in result.failed["buggy"] and (out / "signs.geojson").exists()
-    with pytest.raises(ZeroDivisionError):  # one tour alone: the CLI names the bug (test_cli.py)
+    with pytest.raises(ZeroDivisionError):  # one tour alone: the CLI's fail_cleanly names the bug
         process([buggy], tmp_path / "alone", model_path=model_path)
+
+
+def test_a_tour_whose_output_folder_cannot_be_written_is_skipped_without_calling_it_a_bug(
+    tour: Path, first_run: Run, tmp_path: Path, model_path: Path
+) -> None:
+    other = Path(shutil.copytree(tour, tour.parent / "other"))
+    out = tmp_path / "all"
+    shutil.copytree(first_run.out, out / "ride")
+    (out / "other").write_text("a file where the tour's output folder goes")
+    result = process([other, tour], out, model_path=model_path)
+    assert list(result.tours) == ["ride"] and list(result.failed) == ["other"]
+    assert result.failed["other"].startswith(f"cannot read or write {out / 'other'}")
+    assert "bug" not in result.failed["other"]
 
 
 def test_one_tour_given_twice_is_refused_before_anything_is_written(tour: Path, tmp_path: Path) -> None:
@@ -453,7 +478,7 @@ def test_one_tour_given_twice_is_refused_before_anything_is_written(tour: Path, 
         "-o",
         str(tmp_path / "out"),
     )
-    assert code == 1 and "is given twice" in stderr and "Traceback" not in stderr
+    assert code == 2 and "is given twice" in stderr and "Traceback" not in stderr
     assert not (tmp_path / "out").exists()
 
 

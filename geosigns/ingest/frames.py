@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import pandas as pd
 
+from geosigns.dataset import folder_files
 from geosigns.errors import TourFormatError
 from geosigns.geometry import iso_utc
 from geosigns.ingest.exif import JpegInfo, read_jpeg
@@ -41,10 +42,10 @@ def read_frames(tour_dir: Path, camera_offset_s: float, need_exif: bool) -> Fram
     """
     images = tour_dir / "images"
     files = sorted(
-        p.relative_to(images).as_posix()
-        for p in (images.rglob("*") if images.is_dir() else ())
-        if p.suffix.lower() in JPEG_SUFFIXES and p.is_file()
-    )
+        name
+        for name, _, _ in (folder_files(images) if images.is_dir() else ())
+        if PurePosixPath(name).suffix.lower() in JPEG_SUFFIXES
+    )  # the listing the stage fingerprints are made of: hidden files (macOS ._ copies) left out
     if not files:
         raise TourFormatError(f"no frames: {images} holds no .jpg files; see docs/tour-format.md")
     problems: list[str] = []

@@ -302,3 +302,22 @@ def test_frames_in_subfolders_keep_their_relative_path(tmp_path: Path) -> None:
     frames_csv = tmp_path / "frames.csv"
     frames_csv.write_text(frames_csv.read_text() + f"cam2/a.jpg,{T0_S + 3.25}\n")
     assert load_tour(tmp_path).frames["file"].iat[-1] == "cam2/a.jpg"
+
+
+def test_frames_behind_a_linked_images_folder_are_read_and_fingerprinted(tmp_path: Path) -> None:
+    """A tour's images/ kept on other storage: ingest reads them, and the stage fingerprints (the same
+    listing) notice an edited frame; hidden files (macOS ``._`` copies) are neither read nor hashed."""
+    from geosigns.dataset import TourDataset
+
+    tour = write_tour(tmp_path / "tour")
+    (tour / "images").rename(tmp_path / "storage")
+    (tour / "images").symlink_to(tmp_path / "storage", target_is_directory=True)
+    (tmp_path / "storage" / "._frame_000.jpg").write_bytes(b"AppleDouble, not a JPEG")
+    (tmp_path / "storage" / "loop").symlink_to(tmp_path / "storage", target_is_directory=True)
+    loaded = load_tour(tour)
+    assert len(loaded.frames) == 20 and loaded.problems == ()
+    dataset = TourDataset(tour, tmp_path / "out")
+    before = dataset.input_files()
+    assert sum(name.startswith("images/frame_") for name, _, _ in before) == 20
+    write(tmp_path / "storage" / "frame_003.jpg", plain_jpeg(40, 30))
+    assert dataset.input_files() != before
