@@ -96,8 +96,6 @@ class Plan:
     """What to do with a stage: ``run`` it (its artifacts are missing, stale leftovers or forced), or
     reuse ``previous``, its report from the run that made the artifacts."""
 
-    stage: str
-    fingerprint: str
     run: bool
     previous: dict[str, Any] | None = None
 
@@ -249,28 +247,47 @@ class TourDataset:
         replace artifacts of other inputs all the same (a fusion that left out failed tours, rerun on
         the same tours once they are fixed).
         """
+        previous = self.check(stage, stage_fingerprint, artifacts, replaces)
+        if previous is not None:
+            log.info("%s: reusing %s (inputs unchanged)", stage, ", ".join(artifacts))
+            return Plan(run=False, previous=previous)
+        if self.persistent:
+            self.write_json(
+                f"{REPORTS_DIR}/{stage}.json",
+                {"stage": stage, "inputs": stage_fingerprint, "finished": False},
+            )
+        return Plan(run=True)
+
+    def check(
+        self,
+        stage: str,
+        stage_fingerprint: str,
+        artifacts: tuple[str, ...],
+        replaces: Callable[[dict[str, Any]], bool] | None = None,
+    ) -> dict[str, Any] | None:
+        """:meth:`plan`'s decision without writing anything: the previous report where the artifacts
+        are reused, None where the stage would run; raises where it would refuse. A run checks every
+        stage before the first writes (a refusal at the last stage must not follow new artifacts of
+        the first)."""
         if not self.persistent:
-            return Plan(stage, stage_fingerprint, run=True)
+            return None
         present = [n for n in artifacts if self.path(n).exists()]
         previous = self.report(stage)
         same_inputs = previous is not None and previous.get("inputs") == stage_fingerprint
         if previous is not None and not same_inputs and replaces is not None and replaces(previous):
             present = []  # our own partial result: replace it
-        if present and not self.force:
-            if (
-                same_inputs
-                and previous is not None
-                and previous.get("finished")
-                and len(present) == len(artifacts)
-            ):
-                log.info("%s: reusing %s (inputs unchanged)", stage, ", ".join(artifacts))
-                return Plan(stage, stage_fingerprint, run=False, previous=previous)
-            if not same_inputs:
-                raise OutputExistsError(
-                    f"{self.path(present[0])} was made from other inputs (stage {stage}); "
-                    "pass --force to redo every stage, or choose another output folder"
-                )
-        self.write_json(
-            f"{REPORTS_DIR}/{stage}.json", {"stage": stage, "inputs": stage_fingerprint, "finished": False}
-        )
-        return Plan(stage, stage_fingerprint, run=True)
+        if not present or self.force:
+            return None
+        if (
+            same_inputs
+            and previous is not None
+            and previous.get("finished")
+            and len(present) == len(artifacts)
+        ):
+            return previous
+        if not same_inputs:
+            raise OutputExistsError(
+                f"{self.path(present[0])} was made from other inputs (stage {stage}); "
+                "pass --force to redo every stage, or choose another output folder"
+            )
+        return None

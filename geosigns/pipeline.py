@@ -232,7 +232,7 @@ def _process(
                 dataset = TourDataset(tour_dir, outs[name], force=force)
                 config = load_tour_config(tour_dir, base).overlay(overrides, source="command line")
                 state = TourState(name, dataset, config, model=model, runner=runner, progress=progress)
-                results[name] = run_stages(state, detect_rows)
+                results[name] = run_stages(state, detect_rows, then=map_rows)
                 states[name] = state
                 mapping[name] = mapper.submit(run_stages, state, map_rows, detect_rows[-1].name)
             except Exception as exc:

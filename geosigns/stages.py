@@ -33,7 +33,7 @@ from geosigns.dataset import (
     file_hash,
     fingerprint,
 )
-from geosigns.errors import GeosignsError
+from geosigns.errors import GeosignsError, OutputExistsError
 from geosigns.records import DETECTION_COLUMNS
 
 if TYPE_CHECKING:
@@ -159,7 +159,8 @@ class Stage:
     ``inputs``: what the stage depends on besides the row before (its fingerprint chains to that
     row's). ``prepare``: checks and reads inputs before anything is written (a bad input leaves the
     output folder untouched). ``run``: computes and saves through the dataset, returning the counts.
-    ``load``: reads the artifacts back when they are reused.
+    ``load``: reads the artifacts back when they are reused. ``check``: refuses, before anything is
+    written, what the run would destroy besides the artifacts (given the stage's fingerprint).
     """
 
     name: str
@@ -168,22 +169,30 @@ class Stage:
     run: Callable[[TourState, str], Counts]
     load: Callable[[TourState], None]
     prepare: Callable[[TourState], None] = lambda state: None
+    check: Callable[[TourState, str], None] = lambda state, stage_fp: None
 
 
 def run_stages(
-    state: TourState, stages: Sequence[Stage], after: str | None = None
+    state: TourState, stages: Sequence[Stage], after: str | None = None, then: Sequence[Stage] = ()
 ) -> dict[str, dict[str, Any]]:
     """Run or reuse each stage in order; returns each stage's report (``reused`` says which).
 
-    ``after``: the stage these continue from (already run on ``state``), whose fingerprint theirs chain to.
+    ``after``: the stage these continue from (already run on ``state``), whose fingerprint theirs chain
+    to. ``then``: the stages a later call runs after these; like these, they are checked before anything
+    is written, so that a refusal (artifacts of other inputs) leaves the output folder as it was.
     """
     for stage in stages:
         stage.prepare(state)
-    reports: dict[str, dict[str, Any]] = {}
     upstream = None if after is None else state.fingerprints[after]
-    for stage in stages:
+    planned = []
+    for stage in (*stages, *then):
+        upstream = fingerprint(stage.name, upstream, stage.inputs(state))
+        state.dataset.check(stage.name, upstream, stage.artifacts)
+        stage.check(state, upstream)
+        planned.append((stage, upstream))
+    reports: dict[str, dict[str, Any]] = {}
+    for stage, stage_fp in planned[: len(stages)]:
         started = time.perf_counter()
-        stage_fp = fingerprint(stage.name, upstream, stage.inputs(state))
         plan = state.dataset.plan(stage.name, stage_fp, stage.artifacts)
         if plan.run:
             counts = stage.run(state, stage_fp)
@@ -197,7 +206,7 @@ def run_stages(
         else:
             stage.load(state)
             reports[stage.name] = {**(plan.previous or {}), "reused": True}
-        state.fingerprints[stage.name] = upstream = stage_fp
+        state.fingerprints[stage.name] = stage_fp
     return reports
 
 
@@ -308,12 +317,28 @@ def _load_detections(state: TourState) -> None:
     state.detections = state.dataset.load_detections()
 
 
+def _check_cache(state: TourState, stage_fp: str) -> None:
+    """An interrupted run's cache of other inputs (another model or [detect] setting) is hours of
+    detection: dropped with --force only."""
+    dataset = state.dataset
+    if not dataset.persistent or dataset.force:
+        return
+    cache = dataset.detection_cache(stage_fp)
+    for other in sorted(cache.parent.glob("detections-*.jsonl")) if cache.parent.is_dir() else ():
+        if other != cache and other.stat().st_size:
+            raise OutputExistsError(
+                f"{other} holds frames an interrupted run detected with other inputs (another model or "
+                "[detect] setting); rerun with those, or pass --force to drop them and detect anew"
+            )
+
+
 DETECT = Stage(
     "detect",
     (DETECTIONS,),
     inputs=lambda s: [dataclasses.asdict(s.config.detect), s.need(s.model, "a model").identity],
     run=_run_detect,
     load=_load_detections,
+    check=_check_cache,
 )
 
 

@@ -126,6 +126,13 @@ def test_interrupted_detection_resumes_from_the_per_frame_cache(
     assert json.loads((out / "reports" / "detect.json").read_text())["finished"] is False
 
     monkeypatch.setattr(cluster, "detect_decoded", detect)
+    (cache,) = (out / "cache").glob("detections-*.jsonl")
+    cached = cache.read_bytes()
+    other = {"detect": {"t_min": 0.3}}  # other inputs: the interrupted run's frames are not dropped
+    with pytest.raises(OutputExistsError, match=r"detections-.*\.jsonl holds frames an interrupted run"):
+        process([tour], out, model_path=model_path, overrides=other)
+    assert cache.read_bytes() == cached
+    assert json.loads((out / "reports" / "detect.json").read_text())["finished"] is False
     result = process([tour], out, model_path=model_path)  # same inputs: no --force needed
     detect_report = result.tours["ride"]["detect"]
     assert detect_report["frames_from_cache"] == len(first_chunk)
@@ -298,6 +305,21 @@ def test_dask_workers_find_the_same_boxes_as_one_process(
     serial = pd.read_csv(first_run.out / "detections.csv")
     parallel = pd.read_csv(tmp_path / "parallel" / "detections.csv")
     pd.testing.assert_frame_equal(serial, parallel)  # same rows, in the order of the kept frames
+
+
+def test_a_refusal_at_a_later_stage_comes_before_the_first_stage_writes(
+    tour: Path, tmp_path: Path, model_path: Path, detect_calls: list[list[str]]
+) -> None:
+    """A folder holding another run's signs (a fusion of several tours, say): detection had run and
+    written frames.csv, filter.csv and detections.csv into it before localize refused."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "signs.geojson").write_text('{"type": "FeatureCollection", "features": []}')
+    with pytest.raises(
+        OutputExistsError, match=r"signs\.geojson was made from other inputs \(stage localize\)"
+    ):
+        process([tour], out, model_path=model_path)
+    assert sorted(p.name for p in out.iterdir()) == ["signs.geojson"] and detect_calls == []
 
 
 def test_output_inside_a_file_or_on_the_tour_is_refused_in_one_line(tour: Path, tmp_path: Path) -> None:
