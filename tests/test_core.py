@@ -3,6 +3,7 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
+from geosigns import __version__
 from geosigns.catalogue import Catalogue, load_catalogue
 from geosigns.cli import cli
 from geosigns.config import Config
@@ -80,7 +81,7 @@ def test_dataset_atomic_write_leaves_nothing_on_failure(tmp_path: Path) -> None:
 
 def test_cli_version() -> None:
     result = CliRunner().invoke(cli, ["--version"])
-    assert result.exit_code == 0 and "geosigns" in result.output
+    assert result.exit_code == 0 and result.output == f"geosigns, version {__version__}\n"
 
 
 @pytest.mark.parametrize(

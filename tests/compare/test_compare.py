@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import sqlite3
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -25,7 +26,7 @@ from geosigns.compare import (
 )
 from geosigns.compare.extract import BoundingBox, OsmExtract, facing_deg, read_extract
 from geosigns.compare.match import Finding, SeenSign, match_signs, missing_tags
-from geosigns.errors import OutputExistsError
+from geosigns.errors import GeosignsError, OutputExistsError
 from geosigns.export.geojson import write_geojson
 
 LAT0, LON0 = 52.5, 13.4
@@ -150,9 +151,12 @@ def test_every_finding_against_a_small_extract(processed: Path, tmp_path: Path) 
     assert result.counts == {"SAME": 2, "CHANGED": 1, "NEW": 1, "WAY_TAGS": 2}
     found = _by_status(result.findings)
 
-    same = {f.traffic_sign: f for f in found["SAME"]}
-    assert sorted(str(f.osm_ref) for f in found["SAME"]) == ["node/1", "way/104"]
-    assert same["DE:237"].distance_m == pytest.approx(1.0, abs=0.05) or same["DE:237"].osm_id == 104
+    same = {str(f.osm_ref): f for f in found["SAME"]}
+    assert sorted(same) == ["node/1", "way/104"]
+    assert all(f.traffic_sign == "DE:237" for f in same.values())
+    # the seen DE:237 signs stand 1 m beside node 1 and 2 m beside cycleway 104
+    assert same["node/1"].distance_m == pytest.approx(1.0, abs=0.05)
+    assert same["way/104"].distance_m == pytest.approx(2.0, abs=0.05)
 
     (changed,) = found["CHANGED"]
     assert changed.osm_ref == "node/2" and changed.osm_tags == {"traffic_sign": "DE:240"}
@@ -409,10 +413,15 @@ def test_existing_review_needs_force_and_a_failed_write_leaves_none(
 
     monkeypatch.setattr(gpkg, "write_gpkg", broken)
     fresh = tmp_path / "fresh"
-    with pytest.raises(Exception, match="No space left"):
+
+    def no_space(folder: Path) -> str:
+        return f"^cannot write the review into {re.escape(str(folder))}: No space left on device$"
+
+    with pytest.raises(GeosignsError, match=no_space(fresh)) as e:
         compare_outputs(processed, extract, fresh)
+    assert type(e.value) is GeosignsError and isinstance(e.value.__cause__, OSError)
     assert not fresh.exists() or list(fresh.iterdir()) == []  # not even review.geojson, no temp files
-    with pytest.raises(Exception, match="No space left"):
+    with pytest.raises(GeosignsError, match=no_space(review)):
         compare_outputs(processed, extract, review, force=True)
     assert (review / "review.geojson").read_bytes() == before  # the old review stays whole
     assert sorted(p.name for p in review.iterdir()) == ["new-signs.osm", "review.geojson", "review.gpkg"]

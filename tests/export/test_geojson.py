@@ -1,7 +1,9 @@
 import json
+import os
 from pathlib import Path
 
 import geopandas as gpd
+import pytest
 from shapely.geometry import Point
 
 from geosigns.export.geojson import read_geojson, write_geojson
@@ -25,7 +27,15 @@ def test_empty_layer_is_an_empty_collection(tmp_path: Path) -> None:
     assert doc["features"] == []
 
 
-def test_geojson_gets_normal_permissions(tmp_path: Path) -> None:
+@pytest.mark.parametrize("umask", [0o022, 0o027, 0o077])
+def test_geojson_gets_normal_permissions(tmp_path: Path, umask: int) -> None:
+    # atomic_path lets the writer create the file, so it gets 0o666 less the user's umask, as open() gives,
+    # not mkstemp's 0600
     gdf = gpd.GeoDataFrame({"a": [1]}, geometry=[Point(0, 0)], crs="EPSG:4326")
-    mode = write_geojson(gdf, tmp_path / "p.geojson").stat().st_mode & 0o777
-    assert mode & 0o044, f"layer readable only by its owner: {oct(mode)}"
+    old = os.umask(umask)
+    try:
+        path = write_geojson(gdf, tmp_path / "p.geojson")
+    finally:
+        os.umask(old)
+    mode = path.stat().st_mode & 0o777
+    assert mode == 0o666 & ~umask, f"{oct(mode)}, not the umask's {oct(0o666 & ~umask)}"

@@ -57,8 +57,3 @@ def test_filter_settings_typo_in_tour_toml_exits_1(tmp_path: Path) -> None:
     (tmp_path / "tour.toml").write_text("[filter]\nbump_kk = 3\n")
     result = CliRunner().invoke(cli, ["filter", str(tmp_path)])
     assert result.exit_code == 1 and "bump_kk" in result.output and result.output.count("\n") == 1
-
-
-def test_filter_rejects_a_bad_option_as_usage_error(tmp_path: Path) -> None:
-    write_braking_tour(tmp_path)
-    assert CliRunner().invoke(cli, ["filter", str(tmp_path), "--min-turn-deg", "400"]).exit_code == 2

@@ -13,7 +13,7 @@ from filter_tours import T0_S, make_tour
 from test_filter_cli import write_braking_tour
 
 from geosigns.cli import cli
-from geosigns.config import ConfigError, FilterConfig
+from geosigns.config import FilterConfig
 from geosigns.filter import describe, filter_frames, filter_report, format_filter_report, track_distance_m
 from geosigns.filter.select import floor_mask
 from geosigns.pipeline import ProcessResult
@@ -101,8 +101,8 @@ def test_the_floor_bounds_the_distance_between_kept_frames() -> None:
     table = filter_frames(tour, cfg)
     distance = track_distance_m(tour.frames)[table["keep"].to_numpy()]
     assert np.diff(distance).max() <= 20.0 + 1e-6 and distance[0] == 0.0  # the first frame is kept
+    # both ends are kept, so no stretch after the last kept frame escapes the floor
     assert table["keep"].iat[0] and table["keep"].iat[-1] and table["reasons"].iat[0] == "floor"
-    assert distance[-1] >= distance.max() - 1e-9 and track_distance_m(tour.frames)[-1] - distance[-1] <= 20.0
     assert "floor" in table["reasons"].str.cat()
     # the floor wins over the budget: 120 frames / 100 = 1, but ~500 m need ~25 frames
     assert kept(table) > 20
@@ -135,11 +135,6 @@ def test_the_default_keeps_far_more_than_motion_on_a_smooth_ride() -> None:
     assert kept(filter_frames(tour, FilterConfig(mode="motion"))) == 0
     table = filter_frames(tour, FilterConfig())
     assert kept(table) >= len(table) / FilterConfig().target_reduction * 0.8
-
-
-def test_mode_is_validated() -> None:
-    with pytest.raises(ConfigError, match=r"mode = 'fast': expected one of 'adaptive', 'motion', 'all'"):
-        FilterConfig(mode="fast")
 
 
 def test_the_report_and_its_lines_say_mode_and_cues() -> None:

@@ -63,8 +63,10 @@ def test_bad_tours_fail_with_one_line_and_exit_1(tmp_path: Path, damage, message
 
 
 def test_missing_tour_folder_is_a_usage_error(tmp_path: Path) -> None:
-    result = CliRunner().invoke(cli, ["inspect", str(tmp_path / "nope")])
+    missing = tmp_path / "nope"
+    result = CliRunner().invoke(cli, ["inspect", str(missing)])
     assert result.exit_code == 2
+    assert f"Error: Invalid value for 'TOUR_DIR': Directory '{missing}' does not exist." in result.stderr
 
 
 def test_a_bug_names_itself_in_one_line_and_shows_its_traceback_with_v(

@@ -261,7 +261,10 @@ def test_signs_say_when_they_were_seen_and_in_which_frames() -> None:
     # fused across tours, a frame is named with its tour
     both = pd.concat([obs.assign(tour="a"), obs.assign(tour="b")], ignore_index=True)
     _, fused = fuse(gpd.GeoDataFrame(both, crs=obs.crs), CAT, CFG)
-    assert all(f.split("/")[0] in {"a", "b"} for f in fused["frames"].iloc[0])
+    assert len(fused) == 1 and fused["n_passes"].iat[0] == 2
+    named = fused["frames"].iat[0]
+    assert sorted(named) == sorted(f"{tour}/{f}" for tour in ("a", "b") for f in sign["frames"])
+    assert [f.split("/", 1)[1] for f in named] == [f for f in sign["frames"] for _ in "ab"]  # in time order
 
 
 def test_one_sign_named_by_two_classes_becomes_one_sign_of_the_stronger_class() -> None:

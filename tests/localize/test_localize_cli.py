@@ -111,10 +111,19 @@ def test_localize_maps_a_simulated_tour_near_its_truth(tour_dir: Path) -> None:
     obs, signs = localize(load_tour(tour_dir), detections, catalogue, LocalizeConfig(gps_filter=False))
     truth = gpd.read_file(tour_dir / "ground_truth.geojson")
     mains = truth.loc[truth["kind"] == "main"]
-    errors = [
-        geodesic_distance_m(t.geometry.y, t.geometry.x, signs.geometry.y, signs.geometry.x).min()
-        for t in mains.itertuples()
-    ]
-    assert len(signs) >= len(mains) - 1  # at most one sign unseen at the tour's ends
+    # a mapped sign carries its post's codes (main and plates), as the truth's post_traffic_sign does
+    assert set(signs["traffic_sign"]) <= set(mains["post_traffic_sign"])  # no class the tour lacks
+    assert len(mains) - 1 <= len(signs) <= len(mains) + 1  # at most one unseen at the ends, or one split
+    errors = []
+    for t in mains.itertuples():
+        same = signs.loc[signs["traffic_sign"] == t.post_traffic_sign]
+        if len(same):  # each true sign against the nearest mapped sign of its own class
+            y, x = same.geometry.y, same.geometry.x
+            errors.append(geodesic_distance_m(t.geometry.y, t.geometry.x, y, x).min())
+    assert len(errors) >= len(mains) - 1
     assert np.median(errors) < 5.0  # GPS is 3 m RMS; the single view alone is far worse at p90
+    assert max(errors) < 10.0  # the neighbouring sign of another class stands >= 30 m away
+    for m in signs.itertuples():  # and no mapped sign is a mislabelled or spurious one
+        same = mains.loc[mains["post_traffic_sign"] == m.traffic_sign]
+        assert geodesic_distance_m(m.geometry.y, m.geometry.x, same.geometry.y, same.geometry.x).min() < 10.0
     assert set(obs["sign_id"]) == set(signs["sign_id"])

@@ -35,7 +35,6 @@ def _simra_file(path: Path, n_fixes: int = 40) -> Path:
 
 
 def test_ride_trajectory_follows_the_fixes(tmp_path: Path) -> None:
-    pytest.importorskip("geosigns.ingest.simra", reason="reads SimRa files with the ingest adapter")
     traj = ride_trajectory(_simra_file(tmp_path / "ride"))
     t = np.arange(10.0, 100.0, 1.0)
     assert np.median(traj.speed_mps(t)) == pytest.approx(5.0, rel=0.05)

@@ -17,6 +17,7 @@ from geosigns.catalogue import load_catalogue
 from geosigns.cli import cli
 from geosigns.errors import GeosignsError, OutputExistsError
 from geosigns.export.geojson import read_geojson
+from geosigns.ingest import load_tour
 from geosigns.simulate import SimulationConfig, simulate_tour
 
 CATALOGUE = load_catalogue()
@@ -174,7 +175,6 @@ def test_bad_settings_are_clear_errors() -> None:
 
 
 def test_cli_writes_a_tour_that_ingest_reads(tmp_path: Path) -> None:
-    ingest = pytest.importorskip("geosigns.ingest", reason="needs the ingest stage")
     out = tmp_path / "tour"
     args = ["--frames", "20", "--no-images", "--seed", "2", "--pitch-deg", "4", "--gps-burst-rate", "0.05"]
     result = CliRunner().invoke(cli, ["simulate", "-o", str(out), *args])
@@ -182,7 +182,7 @@ def test_cli_writes_a_tour_that_ingest_reads(tmp_path: Path) -> None:
     assert "20 frames" in result.output
     written = json.loads((out / "simulation.json").read_text())
     assert written["camera_pitch_deg"] == 4.0 and written["gps_burst_rate"] == 0.05
-    tour = ingest.load_tour(out)
+    tour = load_tour(out)
     assert len(tour.frames) == 20 and tour.camera.hfov_deg == 60.0 and tour.camera.image_width_px == 960
     track = pd.read_csv(out / "truth_track.csv")
     lat_err_m = (tour.frames["lat"].to_numpy() - track["lat"].to_numpy()) * 111_320
@@ -204,7 +204,11 @@ def test_cli_writes_a_tour_that_ingest_reads(tmp_path: Path) -> None:
         (["--sign-sizes", "0.7,big"], 2, "positive factors separated by commas"),
         (["--sign-sizes", "0.7,0"], 2, "positive factors separated by commas"),
         (["--synthetic", "--ride", __file__], 2, "exclude each other"),
-        (["--ride", __file__], 1, "Error:"),  # not a SimRa file
+        (
+            ["--ride", __file__],  # not a SimRa file
+            1,
+            f"Error: {Path(__file__).name}: not a complete SimRa ride file (no '=====' line followed by",
+        ),
     ],
 )
 def test_cli_rejects_bad_options(tmp_path: Path, args: list[str], code: int, message: str) -> None:

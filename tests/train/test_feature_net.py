@@ -38,7 +38,11 @@ def test_one_epoch_training_writes_a_loadable_model(tmp_path: Path) -> None:
     meta = info.metadata
     assert meta["command"] == "geosigns train features" and meta["epochs"] == 1 and meta["seed"] == 0
     assert meta["data"]["train_images"] == 6 and meta["test"]["n"] == 2
-    assert 0.0 <= meta["test"]["accuracy"] <= 1.0 and meta["git_revision"]
+    assert meta["git_revision"]
+    # one epoch on 6 images stays at chance (test_training_is_reproducible_and_learns_tiny_classes learns);
+    # what is checked here: the recorded test accuracy is the model's own on the test split
+    evaluation = evaluate_feature_net(net, info, root, n_threads=1)
+    assert evaluation.n == 2 and meta["test"]["accuracy"] == pytest.approx(evaluation.accuracy)
     save_feature_net(net, info, tmp_path / "m.safetensors")
     assert load_feature_net(tmp_path / "m.safetensors")[1] == info
 
@@ -101,7 +105,8 @@ def test_cli_train_and_evaluate(tmp_path: Path) -> None:
     args = ["train", "features", "--gtsrb", str(root), "--epochs", "1", "--threads", "1", "-o", str(out)]
     result = runner.invoke(cli, args)
     assert result.exit_code == 0, result.output
-    assert "2 classes, test accuracy" in result.output and out.is_file()
+    trained = result.output
+    assert "2 classes, test accuracy" in trained and out.is_file()
     again = runner.invoke(cli, args)
     assert again.exit_code == 1 and "exists; pass --force" in again.output
     result = runner.invoke(
@@ -109,7 +114,11 @@ def test_cli_train_and_evaluate(tmp_path: Path) -> None:
     )
     assert result.exit_code == 0, result.output
     report = json.loads(result.output)
-    assert report["n"] == 2 and set(report["per_class"]) == {"0", "3"} and 0.0 <= report["accuracy"] <= 1.0
+    assert report["n"] == 2 and set(report["per_class"]) == {"0", "3"}
+    # one epoch stays at chance; the evaluation agrees with training's test accuracy and its own classes
+    assert f"test accuracy {report['accuracy']:.4f} (n=2)" in trained
+    per_class = report["per_class"].values()
+    assert report["accuracy"] == pytest.approx(sum(c["n"] * c["accuracy"] for c in per_class) / report["n"])
 
 
 def test_cli_reports_bad_inputs_in_one_line(tmp_path: Path) -> None:

@@ -89,8 +89,10 @@ def test_cli_train_finetune_bad_inputs_give_one_line(tmp_path: Path) -> None:
     args = _args(files, tmp_path / "m1")
     args[args.index("--validation") + 1] = str(other)
     result = CliRunner().invoke(cli, args)
-    assert result.exit_code == 1 and len(result.output.strip().splitlines()) == 1
-    assert "validation" in result.output
+    assert result.exit_code == 1 and result.output == (
+        "Error: fine-tuning tunes t_c on validation frames: give a validation box CSV with boxes of the "
+        "catalogue's classes (images never trained on)\n"
+    )
     args = _args(files, tmp_path / "m2")
     args[args.index("--boxes") + 1] = str(other)
     result = CliRunner().invoke(cli, args)

@@ -27,7 +27,7 @@ from geosigns.train.detector import TrainConfig, train_detector
 from geosigns.train.examples import ExampleSet
 from geosigns.train.mining import mine_hard_negatives
 from geosigns.train.recipe import RecipeConfig, RecipeData, train_recipe
-from geosigns.train.thresholds import SHRINK_BOXES
+from geosigns.train.thresholds import FALLBACK_POOLED, SHRINK_BOXES
 
 SMALL = TrainConfig(
     forest=ForestConfig(n_trees=8, class_weight="balanced_subsample"),
@@ -235,12 +235,16 @@ def test_cli_train_forest_bad_validation_inputs(tmp_path: Path) -> None:
     assert result.exit_code == 2 and "--t-c-shrink" in result.output and not (tmp_path / "m5").exists()
     result = runner.invoke(cli, [*_train_args(files, tmp_path / "m6"), "--t-c-beta", "0"])
     assert result.exit_code == 2 and "--t-c-beta" in result.output and not (tmp_path / "m6").exists()
-    # a class without validation truth: the documented fallback, the median of the tuned classes
+    # a class without validation truth: the documented fallback, with the CLI's default shrink the pooled cut
     two = training_files(tmp_path / "two", {"DE:237": RED, "DE:240": BLUE})
     only_237 = two["validation.csv"].with_name("only237.csv")
     lines = two["validation.csv"].read_text().splitlines()
     only_237.write_text("\n".join([lines[0], *[ln for ln in lines[1:] if ln.endswith("DE:237")]]) + "\n")
     result = runner.invoke(cli, [*_train_args(two, tmp_path / "m4"), "--validation", str(only_237)])
     assert result.exit_code == 0, result.output
-    rec = load_model(tmp_path / "m4").provenance["recipe"]
-    assert "no truth" in rec["thresholds"]["DE:240"]["source"]
+    model = load_model(tmp_path / "m4")
+    rec = model.provenance["recipe"]["thresholds"]
+    assert rec["DE:240"]["source"] == f"{FALLBACK_POOLED} (no truth)"
+    assert rec["DE:237"]["source"] == f"validation (shrunk to the pooled cut, {SHRINK_BOXES:g} boxes)"
+    assert rec["DE:240"]["f1"] is None and rec["DE:240"]["ap"] is None  # a fallback has no F1 nor AP
+    assert rec["DE:240"]["t_c"] == pytest.approx(model.thresholds["DE:240"], abs=1e-4)
