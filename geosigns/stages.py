@@ -33,7 +33,7 @@ from geosigns.dataset import (
     file_hash,
     fingerprint,
 )
-from geosigns.errors import GeosignsError, OutputExistsError
+from geosigns.errors import GeosignsError, OutputExistsError, TourFormatError
 from geosigns.records import DETECTION_COLUMNS
 
 if TYPE_CHECKING:
@@ -456,17 +456,41 @@ def _read_cache(path: Path | None) -> dict[str, dict[str, Any]]:
 
 
 def _read_detections_csv(state: TourState) -> None:
+    """The CSV, its files named as the tour names its frames; one of no frame of the tour is refused
+    here, before anything is written."""
     from geosigns.localize.project import read_detections
 
-    state._csv_detections = read_detections(
-        state.need(state.detections_csv, "a detections CSV"), state.catalogue
-    )
+    csv = state.need(state.detections_csv, "a detections CSV")
+    detections = read_detections(csv, state.catalogue)
+    frames = set(state.need(state.tour, "the tour").frames["file"])
+    names = {f: _frame_name(f, frames, state.dataset.images_dir) for f in detections["file"].unique()}
+    detections = detections.assign(file=detections["file"].map(names))
+    if len(detections) and not detections["file"].isin(frames).any():
+        raise TourFormatError(
+            f"none of the {len(detections)} detections in {csv} is of a frame of this tour (first file: "
+            f"{detections['file'].iat[0]!r}); its file column must name the tour's frames, relative to "
+            f"{state.dataset.images_dir} or as paths to them, as `geosigns detect` prints them"
+        )
+    state._csv_detections = detections
+
+
+def _frame_name(file: str, frames: set[str], images_dir: Path) -> str:
+    """A detections CSV's file as the tour names its frames (relative to images/): `geosigns detect`
+    prints the paths it was given (``TOUR/images/frame.jpg``, absolute or relative to here)."""
+    if file in frames:
+        return file
+    try:
+        return Path(file).resolve().relative_to(images_dir.resolve()).as_posix()
+    except (ValueError, OSError):
+        return file
 
 
 def _run_detections_csv(state: TourState, stage_fp: str) -> Counts:
     detections: pd.DataFrame = state.need(state._csv_detections, "the detections CSV")
     tour: Tour = state.need(state.tour, "the tour")
-    unknown = sorted(set(detections["file"]) - set(tour.frames["file"]))
+    known = detections["file"].isin(set(tour.frames["file"]))
+    unknown = sorted(set(detections.loc[~known, "file"]))
+    detections = detections.loc[known].reset_index(drop=True)  # reported once, here
     state.dataset.save_detections(detections)
     state.detections = detections
     return Counts(
@@ -474,7 +498,7 @@ def _run_detections_csv(state: TourState, stage_fp: str) -> Counts:
         {
             "source": str(state.detections_csv),
             "detections": len(detections),
-            "skipped_detections": int(detections["file"].isin(unknown).sum()),
+            "skipped_detections": int((~known).sum()),
             "skipped_files": unknown[:20],
         },
     )

@@ -86,6 +86,42 @@ def test_detections_of_files_not_in_the_tour_are_reported_and_skipped(tour_dir: 
     assert "skipped 2 detection(s)" in stderr and "not_here.jpg" in stderr
 
 
+def test_detections_as_geosigns_detect_prints_them_name_the_frames_by_path(
+    tour_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`geosigns detect TOUR/images/*.jpg` prints the paths it was given: they had all been skipped as
+    files not in the tour (exit 0, no sign); a CSV of no frame of the tour is an error saying why."""
+    dets = pd.read_csv(tour_dir / "truth_detections.csv")
+    expected = tmp_path / "plain"
+    assert (
+        _run(
+            "localize",
+            str(tour_dir),
+            "--detections",
+            str(tour_dir / "truth_detections.csv"),
+            "-o",
+            str(expected),
+        )[0]
+        == 0
+    )
+    monkeypatch.chdir(tour_dir.parent)
+    for name, files in (("absolute", tour_dir / "images"), ("relative", Path(tour_dir.name) / "images")):
+        path = tmp_path / f"{name}.csv"
+        dets.assign(file=[str(files / f) for f in dets["file"]]).to_csv(path, index=False)
+        code, _, stderr = _run(
+            "localize", str(tour_dir), "--detections", str(path), "-o", str(tmp_path / name)
+        )
+        assert code == 0 and "skipped" not in stderr, stderr
+        pd.testing.assert_frame_equal(
+            gpd.read_file(tmp_path / name / "signs.geojson"), gpd.read_file(expected / "signs.geojson")
+        )
+    other = tmp_path / "other.csv"
+    dets.assign(file=[f"/elsewhere/images/{f}" for f in dets["file"]]).to_csv(other, index=False)
+    code, _, stderr = _run("localize", str(tour_dir), "--detections", str(other), "-o", str(tmp_path / "o"))
+    assert code == 1 and f"none of the {len(dets)} detections in {other} is of a frame of this tour" in stderr
+    assert "relative to" in stderr and stderr.count("\n") == 1 and not (tmp_path / "o").exists()
+
+
 def test_detection_column_names_match_case_insensitively(tour_dir: Path, tmp_path: Path) -> None:
     dets = pd.read_csv(tour_dir / "truth_detections.csv")
     path = tmp_path / "dets.csv"
