@@ -659,7 +659,9 @@ def train_box_regression_command(
 
 
 @cli.command("detect")
-@click.argument("images", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
+@click.argument(
+    "images", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path)
+)
 @model_opt
 @click.option("--format", "fmt", type=click.Choice(["csv", "json"]), default="csv", show_default=True)
 @click.option(
@@ -696,13 +698,15 @@ def detect_command(
 
     cfg = DetectConfig(gate=not exact) if t_min is None else DetectConfig(t_min=t_min, gate=not exact)
     model = load_model(model_path, device=device)
-    frame = detect_images(model, images, cfg, apply_thresholds=not all_candidates)
+    frame = detect_images(model, images, cfg, apply_thresholds=not all_candidates)  # warns per skipped image
+    if len(frame.attrs.get("skipped", [])) == len(images):
+        raise GeosignsError(
+            f"none of the {len(images)} image(s) could be read (first: {images[0]}); pass JPEG, PNG or PPM files"
+        )
     if fmt == "json":
         click.echo(frame.to_json(orient="records", indent=2))
     else:
         click.echo(frame.to_csv(index=False, float_format="%.4g"), nl=False)
-    for skipped in frame.attrs.get("skipped", []):
-        click.echo(f"Warning: skipped unreadable image {skipped}", err=True)
 
 
 # localize: localize ---------------------------------------------------------------------------------

@@ -119,3 +119,21 @@ def test_detect_on_cuda_without_a_gpu_says_what_to_do(tmp_path: Path) -> None:
     result = CliRunner().invoke(cli, ["detect", str(tmp_path / "x.jpg"), "--device", "cuda"])
     assert result.exit_code == 1
     assert "no CUDA GPU" in result.output and "--device cpu" in result.output
+
+
+def test_detect_on_missing_or_unreadable_images(tmp_path: Path) -> None:
+    """A missing path is a usage error; an unreadable file is skipped with one warning, and when no
+    input could be read the command fails (it had printed a header and exited 0)."""
+    runner = CliRunner()
+    result = runner.invoke(cli, ["detect", str(tmp_path / "nope.jpg")])
+    assert result.exit_code == 2 and "does not exist" in result.stderr
+    text = tmp_path / "notes.jpg"
+    text.write_text("not an image")
+    result = runner.invoke(cli, ["detect", str(text)])
+    assert result.exit_code == 1 and result.stdout == ""
+    assert f"Error: none of the 1 image(s) could be read (first: {text})" in result.stderr
+    image = tmp_path / "plain.png"
+    cv2.imwrite(str(image), np.full((48, 64, 3), 120, np.uint8))
+    result = runner.invoke(cli, ["detect", str(text), str(image)])
+    assert result.exit_code == 0 and result.stdout.splitlines()[0] == ",".join(DETECTION_COLUMNS)
+    assert result.stderr.count(str(text)) == 1  # the skipped file, named once
