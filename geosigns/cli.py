@@ -701,7 +701,8 @@ def detect_command(
     frame = detect_images(model, images, cfg, apply_thresholds=not all_candidates)  # warns per skipped image
     if len(frame.attrs.get("skipped", [])) == len(images):
         raise GeosignsError(
-            f"none of the {len(images)} image(s) could be read (first: {images[0]}); pass JPEG, PNG or PPM files"
+            f"none of the {len(images)} image(s) could be read (first: {images[0]}); "
+            "pass JPEG, PNG or PPM files"
         )
     if fmt == "json":
         click.echo(frame.to_json(orient="records", indent=2))
