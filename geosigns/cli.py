@@ -414,6 +414,8 @@ def train_forest_command(
     from geosigns.train.gate import GateTrainConfig
     from geosigns.train.recipe import RecipeConfig, train_from_files
 
+    if crop_dir is None and box_csv is None:
+        raise click.UsageError("give labelled examples: a crop folder (--examples) and/or a box CSV --boxes")
     if out_path.exists() and not force:
         raise OutputExistsError(f"{out_path} exists; pass --force to overwrite it")
     config = RecipeConfig(
@@ -1016,12 +1018,12 @@ def process_command(
 
 
 @cli.command("compare")
-@click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
+@click.argument("out_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @click.option(
     "--osm",
     "extract",
     required=True,
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
     help="OSM extract (.osm or .osm.pbf) of the tour's region; a city or Land extract is fine.",
 )
 @click.option(

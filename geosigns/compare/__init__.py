@@ -59,6 +59,7 @@ class CompareResult:
     findings: tuple[Finding, ...]
     without_way: tuple[int, ...]  # sign_ids that imply way tags but have no governed way in OSM
     outputs: dict[str, Path] = field(default_factory=dict)
+    same_in_files: bool = True  # False: the SAME findings (counted all the same) left out of the files
 
     @property
     def counts(self) -> dict[str, int]:
@@ -72,6 +73,7 @@ class CompareResult:
             "review_dir": str(self.review_dir),
             "signs": self.n_signs,
             "counts": self.counts,
+            "same_in_files": self.same_in_files,
             "signs_without_governed_way": list(self.without_way),
             "outputs": {k: str(v) for k, v in self.outputs.items()},
         }
@@ -81,7 +83,8 @@ class CompareResult:
         c = self.counts
         lines = [
             f"{self.n_signs} signs of {self.out_dir} against {self.extract.name}: "
-            f"{c['NEW']} new, {c['CHANGED']} changed, {c['SAME']} already in OSM",
+            f"{c['NEW']} new, {c['CHANGED']} changed, {c['SAME']} already in OSM"
+            + ("" if self.same_in_files else " (left out of the files)"),
             f"{c['WAY_TAGS']} ways lack or contradict tags their signs imply"
             + (f"; {len(self.without_way)} signs govern no mapped way nearby" if self.without_way else ""),
         ]
@@ -129,15 +132,22 @@ def compare_outputs(
     tour_area = _tour_area(signs, out_dir)
     osm = read_extract(Path(extract), tour_area.expanded(cfg.read_margin_m), tour_area)
     matches = match_signs(signs, osm, catalogue, cfg)
-    findings = matches.findings if include_same else tuple(f for f in matches.findings if f.status != "SAME")
+    written_findings = [f for f in matches.findings if include_same or f.status != "SAME"]
     new_ids = {i for f in matches.findings if f.status == "NEW" for i in f.sign_ids}
     new_signs = signs_gdf[signs_gdf["sign_id"].isin(new_ids)] if len(signs_gdf) else signs_gdf
     try:
-        written = write_review(review_dir, findings, new_signs, catalogue)
+        written = write_review(review_dir, written_findings, new_signs, catalogue)
     except OSError as exc:
         raise GeosignsError(f"cannot write the review into {review_dir}: {exc.strerror or exc}") from exc
     result = CompareResult(
-        out_dir, Path(extract), review_dir, len(signs), findings, matches.without_way, dict(written)
+        out_dir,
+        Path(extract),
+        review_dir,
+        len(signs),
+        matches.findings,
+        matches.without_way,
+        dict(written),
+        same_in_files=include_same,
     )
     log.info("compare: %s", result.counts)
     return result

@@ -229,7 +229,11 @@ def test_pbf_extract_gives_the_same_findings(processed: Path, tmp_path: Path) ->
 
 def test_no_same_leaves_only_what_to_fix(processed: Path, tmp_path: Path) -> None:
     result = compare_outputs(processed, street().write_xml(tmp_path / "a.osm"), include_same=False)
-    assert result.counts["SAME"] == 0 and len(result.findings) == 4
+    everything = compare_outputs(processed, street().write_xml(tmp_path / "b.osm"), tmp_path / "all")
+    # left out of the files, not of the counts: the summary had said "0 already in OSM"
+    assert result.counts == everything.counts and result.counts["SAME"] == 2
+    assert "2 already in OSM (left out of the files)" in result.summary()
+    assert not result.to_json()["same_in_files"] and everything.to_json()["same_in_files"]
     assert result.review_dir == processed  # the default: beside signs.geojson
     features = json.loads((processed / "review.geojson").read_text())["features"]
     assert {f["properties"]["status"] for f in features} == {"CHANGED", "NEW", "WAY_TAGS"}
@@ -353,7 +357,6 @@ def test_bad_extracts_are_one_line_errors_and_nothing_is_written(processed: Path
     cases = {
         bad_bounds: "not a readable OSM file",  # osmium's InvalidLocationError, not a RuntimeError
         bad_node: "not a readable OSM file",
-        tmp_path / "missing.osm.pbf": "does not exist",
         truncated: "not a readable OSM file",
         text: "not a readable OSM file",
         elsewhere.write_xml(tmp_path / "elsewhere.osm"): "not the tour's area",
@@ -364,6 +367,11 @@ def test_bad_extracts_are_one_line_errors_and_nothing_is_written(processed: Path
         with pytest.raises(ExtractError):
             compare_outputs(processed, path, review)
     assert not review.exists() or list(review.iterdir()) == []
+    missing = tmp_path / "missing.osm.pbf"
+    with pytest.raises(ExtractError, match="does not exist"):
+        compare_outputs(processed, missing, review)
+    result = CliRunner().invoke(cli, ["compare", str(processed), "--osm", str(missing), "-o", str(review)])
+    assert result.exit_code == 2 and f"File '{missing}' does not exist" in result.stderr  # a usage error
 
 
 def test_an_extract_without_bounds_must_hold_the_tour(processed: Path, tmp_path: Path) -> None:

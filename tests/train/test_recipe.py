@@ -248,3 +248,9 @@ def test_cli_train_forest_bad_validation_inputs(tmp_path: Path) -> None:
     assert rec["DE:237"]["source"] == f"validation (shrunk to the pooled cut, {SHRINK_BOXES:g} boxes)"
     assert rec["DE:240"]["f1"] is None and rec["DE:240"]["ap"] is None  # a fallback has no F1 nor AP
     assert rec["DE:240"]["t_c"] == pytest.approx(model.thresholds["DE:240"], abs=1e-4)
+
+
+def test_cli_train_forest_without_examples_is_a_usage_error(tmp_path: Path) -> None:
+    result = CliRunner().invoke(cli, ["train", "forest", "-o", str(tmp_path / "m")])
+    assert result.exit_code == 2 and "give labelled examples: a crop folder (--examples)" in result.stderr
+    assert not (tmp_path / "m").exists()
