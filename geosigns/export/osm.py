@@ -40,13 +40,25 @@ def osm_traffic_sign(value: str) -> str:
 
 
 def suggested_way_tags(value: str, catalogue: Catalogue | None) -> list[str]:
-    """The catalogue's suggested tags for every code of a (possibly combined) sign value, in order."""
+    """The catalogue's suggested way tags for every code of a (possibly combined) sign value, in order;
+    the tags of a sign that is a relation (``type=restriction``, …) are :func:`suggested_relation_tags`."""
+    return _suggested_tags(value, catalogue, relation=False)
+
+
+def suggested_relation_tags(value: str, catalogue: Catalogue | None) -> list[str]:
+    """The tags of the relation a sign implies (DE:267: ``type=restriction``, ``restriction=no_entry``)."""
+    return _suggested_tags(value, catalogue, relation=True)
+
+
+def _suggested_tags(value: str, catalogue: Catalogue | None, relation: bool) -> list[str]:
     if catalogue is None:
         return []
     tags: list[str] = []
     for full in sign_codes(value):
         if full in catalogue:
-            tags += [t for t in catalogue[full].tags if t not in tags]
+            own = catalogue[full].tags
+            if any(t.startswith("type=") for t in own) == relation:
+                tags += [t for t in own if t not in tags]
     return tags
 
 
@@ -99,9 +111,14 @@ def _node_tags(sign: object, catalogue: Catalogue | None) -> list[tuple[str, str
     seen = f"seen {int(n_obs)}×" if _finite(n_obs) is not None else "detected"
     where = f"±{accuracy_m:.0f} m" if accuracy_m is not None else "unknown accuracy"
     tags.append(("fixme", f"geosigns: {seen}, position {where}; check the post and the sign on the ground"))
-    way_tags = suggested_way_tags(value, catalogue)
+    notes = []
+    way_tags, relation_tags = suggested_way_tags(value, catalogue), suggested_relation_tags(value, catalogue)
     if way_tags:
-        tags.append(("note", "suggested tags for the way this sign applies to: " + "; ".join(way_tags)))
+        notes.append("suggested tags for the way this sign applies to: " + "; ".join(way_tags))
+    if relation_tags:
+        notes.append("suggested tags for a relation this sign implies: " + "; ".join(relation_tags))
+    if notes:
+        tags.append(("note", " / ".join(notes)))
     tags.append(("source", "geosigns"))
     return sorted(tags)
 

@@ -4,9 +4,10 @@ from pathlib import Path
 import geopandas as gpd
 import pytest
 from export_tables import Tables
+from shapely.geometry import Point
 
 from geosigns.catalogue import load_catalogue
-from geosigns.export.osm import osm_traffic_sign, suggested_way_tags, write_osm
+from geosigns.export.osm import osm_traffic_sign, suggested_relation_tags, suggested_way_tags, write_osm
 
 
 def _tags(node: ET.Element) -> dict[str, str]:
@@ -63,3 +64,22 @@ def test_suggested_tags_of_main_sign_and_plate_in_order() -> None:
     tags = suggested_way_tags("DE:239,1022-10", load_catalogue())
     assert tags == ["highway=footway", "bicycle=yes"]
     assert suggested_way_tags("DE:999", load_catalogue()) == []
+
+
+def test_a_no_entry_sign_suggests_a_relation_not_way_tags(tmp_path: Path) -> None:
+    """DE:267's tags are a restriction relation's: the note had offered them as the way's tags."""
+    catalogue = load_catalogue()
+    assert suggested_way_tags("DE:267", catalogue) == []
+    assert suggested_relation_tags("DE:267", catalogue) == ["type=restriction", "restriction=no_entry"]
+    assert suggested_relation_tags("DE:239,1022-10", catalogue) == []
+    signs = gpd.GeoDataFrame(
+        {"traffic_sign": ["DE:267", "DE:239,1022-10"], "direction": [90.0, 0.0]},
+        geometry=[Point(13.4, 52.5), Point(13.41, 52.5)],
+        crs="EPSG:4326",
+    )
+    root = ET.parse(write_osm(signs, tmp_path / "s.osm", catalogue)).getroot()
+    notes = [n.find("tag[@k='note']").get("v") for n in root.findall("node")]  # type: ignore[union-attr]
+    assert notes == [
+        "suggested tags for a relation this sign implies: type=restriction; restriction=no_entry",
+        "suggested tags for the way this sign applies to: highway=footway; bicycle=yes",
+    ]
