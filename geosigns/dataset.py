@@ -101,7 +101,11 @@ class Plan:
 
 
 class TourDataset:
-    def __init__(self, tour_dir: Path, out_dir: Path | None, force: bool = False) -> None:
+    def __init__(
+        self, tour_dir: Path, out_dir: Path | None, force: bool = False, run_dir: Path | None = None
+    ) -> None:
+        """``run_dir``: the whole run's output folder, of which ``out_dir`` is one tour's part (several
+        tours); like ``out_dir``, never one of the tour's inputs when it lies inside the tour."""
         self.tour_dir = Path(tour_dir)
         if not self.tour_dir.is_dir():
             raise TourFormatError(
@@ -114,6 +118,7 @@ class TourDataset:
                 "choose another -o folder"
             )
         self.force = force
+        self.run_dir = run_dir
 
     @property
     def persistent(self) -> bool:
@@ -125,8 +130,8 @@ class TourDataset:
         return self.tour_dir / IMAGES_DIR
 
     def input_files(self) -> list[list[Any]]:
-        """The tour's files by name, size and mtime (the output folder left out when it is inside)."""
-        return folder_files(self.tour_dir, [self.out_dir] if self.out_dir is not None else [])
+        """The tour's files by name, size and mtime (the output folders left out when they are inside)."""
+        return folder_files(self.tour_dir, [d for d in (self.out_dir, self.run_dir) if d is not None])
 
     # --- outputs ----------------------------------------------------------------------------------
     def path(self, name: str) -> Path:

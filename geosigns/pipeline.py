@@ -229,7 +229,7 @@ def _process(
         mapping: dict[str, Future[dict[str, dict[str, Any]]]] = {}
         for name, tour_dir in names.items():
             try:
-                dataset = TourDataset(tour_dir, outs[name], force=force)
+                dataset = TourDataset(tour_dir, outs[name], force=force, run_dir=out_dir)
                 config = load_tour_config(tour_dir, base).overlay(overrides, source="command line")
                 state = TourState(name, dataset, config, model=model, runner=runner, progress=progress)
                 results[name] = run_stages(state, detect_rows, then=map_rows)
@@ -247,7 +247,7 @@ def _process(
         raise ToursFailedError(failed)
     if len(names) == 1:
         return ProcessResult(out_dir, results, None, {n: out_dir / n for n in TOUR_OUTPUTS})
-    fuse_dataset = TourDataset(names[next(iter(states))], out_dir, force=force)
+    fuse_dataset = TourDataset(names[next(iter(states))], out_dir, force=force, run_dir=out_dir)
     fused = _fuse_tours(fuse_dataset, states, base, model, sorted(failed))
     outputs = {n: out_dir / n for n in FUSED_OUTPUTS}
     return ProcessResult(out_dir, results, fused, outputs, failed)
@@ -328,7 +328,9 @@ def _fuse_tours(
         pd.concat([_tour_observations(name, s) for name, s in states.items()], ignore_index=True),
         crs=CRS,
     )
-    observations, signs = fuse(every.drop(columns=["sign_id"], errors="ignore"), model.catalogue, joint)
+    observations, signs = fuse(
+        every.drop(columns=["sign_id"], errors="ignore"), model.catalogue, joint, tours_named=True
+    )
     dataset.save_observations(observations)
     dataset.save_signs(signs)
     runs = {name: s.tour_run() for name, s in states.items()}

@@ -161,6 +161,22 @@ def test_several_tours_get_own_folders_and_fused_signs(
     assert not (out / "tour.rrd").exists()  # recordings are per tour
 
 
+def test_several_tours_written_inside_one_of_them_resume(
+    tour: Path, first_run: Run, tmp_path: Path, model_path: Path, detect_calls: list[list[str]]
+) -> None:
+    """`process a b -o a/out`: a's fingerprint had hashed b's outputs and the fusion in a/out, so every
+    rerun refused ("made from other inputs")."""
+    other = Path(shutil.copytree(tour, tmp_path / "other"))
+    out = tour / "geosigns-out"
+    for name in ("ride", "other"):
+        shutil.copytree(first_run.out, out / name)
+    first = process([tour, other], out, model_path=model_path)
+    again = process([tour, other], out, model_path=model_path)
+    assert first.failed == again.failed == {} and sorted(again.tours) == ["other", "ride"]
+    assert all(r["reused"] for stages in again.tours.values() for r in stages.values())
+    assert again.fused is not None and again.fused["reused"] and detect_calls == []
+
+
 def test_several_tours_fuse_with_their_own_localize_settings(
     tour: Path,
     first_run: Run,

@@ -94,21 +94,26 @@ class _Group:
 
 
 def fuse(
-    observations: gpd.GeoDataFrame, catalogue: Catalogue, cfg: LocalizeConfig
+    observations: gpd.GeoDataFrame,
+    catalogue: Catalogue,
+    cfg: LocalizeConfig,
+    tours_named: bool | None = None,
 ) -> tuple[gpd.GeoDataFrame, gpd.GeoDataFrame]:
     """Group and fuse single-view observations; returns (observations + ``sign_id``, signs).
 
     ``observations`` is what :func:`geosigns.localize.project.project_detections` returns; a
     ``tour`` column tells tours apart, so observations of several tours concatenated fuse together.
+    ``tours_named``: whether a sign's ``frames`` are ``<tour>/<file>`` (default: where the observations
+    hold several tours; a fusion of several tours says True, even when only one of them saw signs).
     BLAS runs on one thread here: the fits are thousands of small dense problems, where a second
     thread only waits (scratch, session 23: a sign passed 32 times fitted 3.5x slower on two).
     """
     with threadpool_limits(1, user_api="blas"):
-        return _fuse(observations, catalogue, cfg)
+        return _fuse(observations, catalogue, cfg, tours_named)
 
 
 def _fuse(
-    observations: gpd.GeoDataFrame, catalogue: Catalogue, cfg: LocalizeConfig
+    observations: gpd.GeoDataFrame, catalogue: Catalogue, cfg: LocalizeConfig, tours_named: bool | None
 ) -> tuple[gpd.GeoDataFrame, gpd.GeoDataFrame]:
     obs = observations.reset_index(drop=True).copy()
     if obs.empty:
@@ -193,7 +198,7 @@ def _fuse(
         )
     owner = _attach_plates(groups, cfg)
 
-    several_tours = "tour" in obs and obs["tour"].nunique() > 1
+    several_tours = "tour" in obs and (obs["tour"].nunique() > 1 if tours_named is None else tours_named)
     rows: list[dict[str, object]] = []
     sign_of_group = np.full(len(groups), -1, dtype=int)
     reason_of_group = np.full(len(groups), None, dtype=object)

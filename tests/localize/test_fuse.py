@@ -265,6 +265,9 @@ def test_signs_say_when_they_were_seen_and_in_which_frames() -> None:
     named = fused["frames"].iat[0]
     assert sorted(named) == sorted(f"{tour}/{f}" for tour in ("a", "b") for f in sign["frames"])
     assert [f.split("/", 1)[1] for f in named] == [f for f in sign["frames"] for _ in "ab"]  # in time order
+    # a fusion of tours of which only one saw signs names its frames alike
+    _, alone = fuse(gpd.GeoDataFrame(obs.assign(tour="a"), crs=obs.crs), CAT, CFG, tours_named=True)
+    assert alone["frames"].iat[0] == [f"a/{f}" for f in sign["frames"]]
 
 
 def test_one_sign_named_by_two_classes_becomes_one_sign_of_the_stronger_class() -> None:
