@@ -170,7 +170,8 @@ class DetectRunner:
         self.workers, self.scheduler, self.device = workers, scheduler, device
         self._client: Client | None = None
         self._cluster: LocalCluster | None = None
-        self._model: tuple[str, Future] | None = None
+        self._model: tuple[str, Future[bytes]] | None = None  # digest, the scattered bytes (dask passes
+        # a future to a task as its value)
 
     @property
     def distributed(self) -> bool:
@@ -300,10 +301,16 @@ class DetectRunner:
                         f" start some with `dask worker {self.scheduler} --nthreads 1`"
                     ) from exc
         else:
-            self._cluster = LocalCluster(
-                n_workers=self.workers, threads_per_worker=1, processes=True, dashboard_address=None
-            )
-            self._client = Client(self._cluster)
+            try:
+                self._cluster = LocalCluster(
+                    n_workers=self.workers, threads_per_worker=1, processes=True, dashboard_address=None
+                )
+                self._client = Client(self._cluster)
+            except (OSError, RuntimeError, TimeoutError) as exc:  # the whole run's problem, not a tour's
+                raise ClusterError(
+                    f"could not start a local dask cluster of {self.workers} workers ({exc}); "
+                    "run without --workers, or with fewer"
+                ) from exc
         data = self.model_file.read_bytes()
         digest = hashlib.sha256(data).hexdigest()
         # every worker gets the model's bytes once; a worker joining later fetches them from a peer

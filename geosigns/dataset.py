@@ -142,13 +142,6 @@ class TourDataset:
     def exists(self, name: str) -> bool:
         return self.out_dir is not None and self.path(name).exists()
 
-    def check_writable(self, name: str) -> Path:
-        """Refuse to overwrite silently: an existing output needs ``force``."""
-        path = self.path(name)
-        if path.exists() and not self.force:
-            raise OutputExistsError(f"{path} exists; pass --force to overwrite it")
-        return path
-
     def atomic_path(self, name: str) -> contextlib.AbstractContextManager[Path]:
         """A temporary path next to the artifact; it replaces the artifact only on success."""
         return atomic_path(self.path(name))
@@ -291,8 +284,13 @@ class TourDataset:
         ):
             return previous
         if not same_inputs:
+            made = (
+                "was made from other inputs"
+                if previous is not None
+                else f"exists, but no reports/{stage}.json says geosigns made it"
+            )
             raise OutputExistsError(
-                f"{self.path(present[0])} was made from other inputs (stage {stage}); "
+                f"{self.path(present[0])} {made} (stage {stage}); "
                 "pass --force to redo every stage, or choose another output folder"
             )
         return None

@@ -44,7 +44,6 @@ from geosigns.stages import (
     FILTER_ONLY,
     LOCALIZE_CSV,
     PROCESS,
-    STAGE_NAMES,
     ModelSource,
     TourState,
     run_stages,
@@ -52,7 +51,6 @@ from geosigns.stages import (
 
 log = logging.getLogger(__name__)
 
-STAGES = STAGE_NAMES
 TOUR_OUTPUTS = (OBSERVATIONS, SIGNS, *(f.file for f in FORMATS))
 FUSED_OUTPUTS = (OBSERVATIONS, SIGNS, *(f.file for f in FORMATS if f.fused))
 
@@ -161,7 +159,6 @@ _SUMMARY_KEYS = {
 def process(
     tour_dirs: Sequence[Path],
     out_dir: Path,
-    config: Config | None = None,
     *,
     model_path: Path | None = None,
     force: bool = False,
@@ -177,8 +174,9 @@ def process(
     settings (``{"filter": {"mode": "all"}}``, the command line's) over each tour's tour.toml.
 
     Returns the per-stage reports. A tour that fails is skipped and named in ``failed`` when other tours
-    succeed; a single tour's error, or every tour failing (ToursFailedError), raises. Raises
-    GeosignsError subclasses with a one-line message.
+    succeed; a single tour's error, or every tour failing (ToursFailedError), raises. Errors are
+    GeosignsError subclasses with a one-line message (OSError: "cannot read or write"), except a bug
+    hit by a single tour, which propagates as it is (the CLI names it one).
     """
     if not tour_dirs:
         raise UsageError("no tour given; pass at least one TOUR_DIR")
@@ -186,7 +184,7 @@ def process(
         raise UsageError(f"--workers must be 0 (in-process) or more, not {workers}")
     if workers and scheduler:
         raise UsageError("--workers and --scheduler exclude each other; pass one of them")
-    base = config or Config()
+    base = Config()  # each tour's tour.toml over the defaults, the command line's overrides over both
     out_dir = Path(out_dir)
     names = _tour_names([Path(t) for t in tour_dirs])
     # with a remote scheduler the workers pick their device; here the model only has to load
@@ -364,7 +362,7 @@ def joint_localize_config(states: dict[str, TourState], run: LocalizeConfig) -> 
     ]
     log.warning(
         "the tours' [localize] settings differ in %s; the tours are fused with the run's settings "
-        "(set them alike in each tour.toml, or pass a config)",
+        "(set them alike in each tour.toml)",
         ", ".join(differ),
     )
     return run

@@ -14,6 +14,7 @@ import contextlib
 import dataclasses
 import json
 import logging
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -60,20 +61,22 @@ class ModelSource:
         self._model: DetectorModel | None = None
         self._hash: str | None = None
         self.error: GeosignsError | None = None  # why it did not load: the whole run's problem
+        self._loading = threading.Lock()  # the mapping thread (catalogue) and detection may both ask
 
     @property
     def model(self) -> DetectorModel:
-        if self.error is not None:
-            raise self.error
-        if self._model is None:
-            import geosigns.detect as detect_stage
+        with self._loading:
+            if self.error is not None:
+                raise self.error
+            if self._model is None:
+                import geosigns.detect as detect_stage
 
-            try:
-                self._model = detect_stage.load_model(self.path, self.device)
-            except GeosignsError as exc:
-                self.error = exc
-                raise
-        return self._model
+                try:
+                    self._model = detect_stage.load_model(self.path, self.device)
+                except GeosignsError as exc:
+                    self.error = exc
+                    raise
+            return self._model
 
     @property
     def file(self) -> Path:
@@ -588,4 +591,3 @@ FILTER_ONLY = (INGEST, FILTER_STAGE)
 """``geosigns filter``."""
 LOCALIZE_CSV = (INGEST, DETECTIONS_CSV, LOCALIZE)
 """``geosigns localize --detections CSV``."""
-STAGE_NAMES = tuple(s.name for s in PROCESS)

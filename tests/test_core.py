@@ -32,14 +32,6 @@ def test_config_overlay_rejects_typos() -> None:
         Config().overlay({"filter": {"bump_kk": 3.0}})
 
 
-def test_dataset_never_overwrites_silently(tmp_path: Path) -> None:
-    dataset = TourDataset(tmp_path, tmp_path / "out")
-    dataset.write_text("a.txt", "1")
-    with pytest.raises(OutputExistsError, match="--force"):
-        dataset.check_writable("a.txt")
-    assert TourDataset(tmp_path, tmp_path / "out", force=True).check_writable("a.txt").exists()
-
-
 def test_dataset_plan_reuses_redoes_or_refuses(tmp_path: Path) -> None:
     dataset = TourDataset(tmp_path, tmp_path / "out")
     assert dataset.plan("filter", "fp1", ("filter.csv",)).run  # nothing there yet

@@ -332,7 +332,8 @@ def test_a_refusal_at_a_later_stage_comes_before_the_first_stage_writes(
     out.mkdir()
     (out / "signs.geojson").write_text('{"type": "FeatureCollection", "features": []}')
     with pytest.raises(
-        OutputExistsError, match=r"signs\.geojson was made from other inputs \(stage localize\)"
+        OutputExistsError,
+        match=r"signs\.geojson exists, but no reports/localize\.json says geosigns made it \(stage",
     ):
         process([tour], out, model_path=model_path)
     assert sorted(p.name for p in out.iterdir()) == ["signs.geojson"] and detect_calls == []
