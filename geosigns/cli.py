@@ -707,7 +707,7 @@ def detect_command(
             "pass JPEG, PNG or PPM files"
         )
     if fmt == "json":
-        click.echo(frame.to_json(orient="records", indent=2))
+        click.echo(json.dumps(frame.to_dict(orient="records"), indent=2))  # paths without escaped /s
     else:
         click.echo(frame.to_csv(index=False, float_format="%.4g"), nl=False)
 

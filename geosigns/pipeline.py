@@ -109,7 +109,8 @@ class ProcessResult:
             n_tours, n_given = self.fused.get("tours"), len(self.tours) + len(self.failed)
             several = self.fused.get("signs_of_several_passes")
             lines.append(
-                f"{n_tours} of {n_given} tours: {n_obs} observations fused into {n_signs} signs"
+                f"{n_tours} of {n_given} tours: {n_obs} observations fused into {n_signs} "
+                + ("sign" if n_signs == 1 else "signs")
                 + (f", {several} of them seen on several passes" if several is not None else "")
             )
             pairs, factor = self.fused.get("repeat_pass_pairs", 0), self.fused.get("accuracy_factor", 1.0)

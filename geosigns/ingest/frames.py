@@ -47,7 +47,13 @@ def read_frames(tour_dir: Path, camera_offset_s: float, need_exif: bool) -> Fram
         if PurePosixPath(name).suffix.lower() in JPEG_SUFFIXES
     )  # the listing the stage fingerprints are made of: hidden files (macOS ._ copies) left out
     if not files:
-        raise TourFormatError(f"no frames: {images} holds no .jpg files; see docs/tour-format.md")
+        hint = (
+            f"; {tour_dir} looks like a tour's images folder: pass the tour folder above it"
+            if tour_dir.name == "images"
+            and any(p.suffix.lower() in JPEG_SUFFIXES for p in tour_dir.iterdir())
+            else "; see docs/tour-format.md"
+        )
+        raise TourFormatError(f"no frames: {images} holds no .jpg files{hint}")
     problems: list[str] = []
     listed = tour_dir / "frames.csv"
     times: dict[str, float] = {}

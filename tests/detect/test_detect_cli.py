@@ -116,6 +116,7 @@ def test_detect_all_candidates_adds_the_boxes_below_each_threshold(tmp_path: Pat
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the message on a machine without a GPU")
 def test_detect_on_cuda_without_a_gpu_says_what_to_do(tmp_path: Path) -> None:
+    (tmp_path / "x.jpg").write_bytes(b"the device is checked before any image is read")
     result = CliRunner().invoke(cli, ["detect", str(tmp_path / "x.jpg"), "--device", "cuda"])
     assert result.exit_code == 1
     assert "no CUDA GPU" in result.output and "--device cpu" in result.output

@@ -227,8 +227,16 @@ def test_empty_images_folder_is_fatal(tmp_path: Path) -> None:
     write_tour(tmp_path)
     for image in (tmp_path / "images").iterdir():
         image.unlink()
-    with pytest.raises(TourFormatError, match=r"no frames: .*images holds no \.jpg files"):
+    with pytest.raises(TourFormatError, match=r"no frames: .*images holds no \.jpg files; see docs"):
         load_tour(tmp_path)
+
+
+def test_the_images_folder_given_as_the_tour_says_to_pass_the_tour(tmp_path: Path) -> None:
+    tour = write_tour(tmp_path / "tour")
+    with pytest.raises(
+        TourFormatError, match="looks like a tour's images folder: pass the tour folder above"
+    ):
+        load_tour(tour / "images")
 
 
 def test_no_gps_source_is_fatal(tmp_path: Path) -> None:
