@@ -70,6 +70,14 @@ def clean_gps(gps: pd.DataFrame, source: str) -> tuple[pd.DataFrame, list[str]]:
             f"{source}: none of its {n_rows} GPS rows has a readable time and a valid lat/lon; "
             "see docs/tour-format.md"
         )
+    no_accuracy = ~(gps["accuracy_m"] > 0) & gps["accuracy_m"].notna()  # 0, negative or inf: "unknown"
+    no_accuracy |= np.isinf(gps["accuracy_m"])
+    if no_accuracy.any():
+        gps = gps.assign(accuracy_m=gps["accuracy_m"].mask(no_accuracy))
+        problems.append(
+            f"{source}: {int(no_accuracy.sum())} GPS fixes report an accuracy of 0, below 0 or infinite "
+            "(loggers write 0 for unknown): read as unknown ([localize] default_gps_accuracy_m)"
+        )
     gps, more = _timeline(gps, source, "GPS")
     problems += more
     # spikes first (a spike beside a burst would hide its jump), then bursts, then spikes again: a fix
@@ -181,7 +189,10 @@ def gps_bursts(gps: pd.DataFrame) -> tuple[np.ndarray, int]:
         jumps = np.setdiff1d(jumps, np.r_[jumps[back[spike]], jumps[back[spike] + 1]])  # not gps_spikes' turn
         burst = _first_burst(t, residual, size, jumps)
         # a jump whose neighbour steps are off too is no step: the positions drift from the Doppler
-        calm = np.maximum(size[np.maximum(jumps - 1, 0)], size[np.minimum(jumps + 1, n - 2)]) < JUMP_MIN_M / 2
+        # (the track's first and last steps have a neighbour on one side only)
+        before = np.where(jumps > 0, size[np.maximum(jumps - 1, 0)], 0.0)
+        after = np.where(jumps < n - 2, size[np.minimum(jumps + 1, n - 2)], 0.0)
+        calm = np.maximum(before, after) < JUMP_MIN_M / 2
         alone = jumps[calm & known[jumps]]
         if burst is not None:
             for (start, stop), level in burst:

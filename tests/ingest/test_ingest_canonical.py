@@ -329,3 +329,16 @@ def test_frames_behind_a_linked_images_folder_are_read_and_fingerprinted(tmp_pat
     assert sum(name.startswith("images/frame_") for name, _, _ in before) == 20
     write(tmp_path / "storage" / "frame_003.jpg", plain_jpeg(40, 30))
     assert dataset.input_files() != before
+
+
+def test_an_accuracy_of_zero_is_unknown_not_a_perfect_fix(tmp_path: Path) -> None:
+    """Loggers write 0 for an unknown accuracy: kept, it made every sighting's GPS sigma 0 and the
+    fusion's fit divided by it (an internal error)."""
+    tour = write_tour(tmp_path)
+    lines = (tour / "gps.csv").read_text().splitlines()
+    values = ["0.0", "-3", "inf"]
+    lines[1:4] = [line.rsplit(",", 1)[0] + "," + v for line, v in zip(lines[1:4], values, strict=True)]
+    (tour / "gps.csv").write_text("\n".join(lines) + "\n")
+    loaded = load_tour(tour)
+    assert loaded.gps["accuracy_m"].isna().sum() == 3 and (loaded.gps["accuracy_m"].dropna() == 4.0).all()
+    assert any("3 GPS fixes report an accuracy of 0, below 0 or infinite" in p for p in loaded.problems)

@@ -106,6 +106,12 @@ def test_a_burst_the_ride_cuts_short_is_shifted_and_a_lasting_reset_is_not() -> 
     assert np.abs(offsets[192:] - [0.0, -14.0]).max() < 1.0
     assert np.abs(offsets[:3] - [12.0, 0.0]).max() < 1.0
     assert not offsets[3:192].any()
+    for off in ([0], [199]):  # one fix off, the track's very first or last (had been left in place)
+        edge = clean.copy()
+        edge[off] += [20.0, 0.0]
+        offsets, n = gps_bursts(_fixes(edge[:, 0], edge[:, 1], velocity_mps=velocity))
+        assert n == 1 and np.abs(offsets[off] - [20.0, 0.0]).max() < 1.0
+        assert not np.delete(offsets, off, axis=0).any()
     reset = clean.copy()
     reset[100:] += [9.0, 0.0]  # a receiver's reset mid-ride: which side is right is unknown
     assert gps_bursts(_fixes(reset[:, 0], reset[:, 1], velocity_mps=velocity))[1] == 0
