@@ -39,10 +39,22 @@ REVIEW_LAYER = "review"
 
 
 def finding_id(finding: Finding) -> str:
-    """A task name unique within one review."""
+    """A task name: by the OSM object a finding changes, else by its signs (:func:`finding_ids`)."""
     if finding.osm_type is not None and finding.status != "SAME":
         return f"{finding.status.lower()}-{finding.osm_type}-{finding.osm_id}"
+    return _by_signs(finding)
+
+
+def _by_signs(finding: Finding) -> str:
     return f"{finding.status.lower()}-sign-{'-'.join(map(str, finding.sign_ids))}"
+
+
+def finding_ids(findings: Sequence[Finding]) -> list[str]:
+    """A task name per finding, unique within the review: one node can carry two sign values
+    (``traffic_sign:forward`` / ``:backward``), each its own finding, named by its signs too then."""
+    names = [finding_id(f) for f in findings]
+    repeated = {n for n in names if names.count(n) > 1}
+    return [f"{n}-{_by_signs(f)}" if n in repeated else n for n, f in zip(names, findings, strict=True)]
 
 
 def tags_text(tags: Mapping[str, str]) -> str:
@@ -74,11 +86,11 @@ def review_collection(findings: Sequence[Finding]) -> dict[str, Any]:
         "features": [
             {
                 "type": "Feature",
-                "id": finding_id(f),
+                "id": name,
                 "geometry": {"type": "Point", "coordinates": [round(f.lon, 7), round(f.lat, 7)]},
                 "properties": properties(f),
             }
-            for f in findings
+            for f, name in zip(findings, finding_ids(findings), strict=True)
         ],
     }
 
@@ -89,9 +101,9 @@ def review_layer(findings: Sequence[Finding]) -> gpd.GeoDataFrame:
     import pandas as pd
 
     rows = []
-    for f in findings:
+    for f, name in zip(findings, finding_ids(findings), strict=True):
         row = properties(f)
-        row["id"] = finding_id(f)
+        row["id"] = name
         row["sign_ids"] = ";".join(map(str, f.sign_ids))
         row["frames"] = ";".join(f.frames)
         rows.append(row)

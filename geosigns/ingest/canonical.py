@@ -55,7 +55,8 @@ def read_tour_toml(tour_dir: Path) -> dict[str, Any]:
     gps = data.get("gps", {})
     if not isinstance(gps, dict) or set(gps) - GPS_KEYS:
         raise TourFormatError(f"tour.toml: [gps] may only hold {', '.join(sorted(GPS_KEYS))}")
-    if "accuracy_kind" in gps and gps["accuracy_kind"] not in ACCURACY_KINDS:
+    kind = gps.get("accuracy_kind", "radius68")
+    if not isinstance(kind, str) or kind not in ACCURACY_KINDS:
         raise TourFormatError(
             f"tour.toml: [gps] accuracy_kind = {gps['accuracy_kind']!r}: expected one of "
             f"{', '.join(repr(k) for k in ACCURACY_KINDS)} (what the GPS source's accuracy figure states)"

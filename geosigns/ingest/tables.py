@@ -30,7 +30,16 @@ def read_csv_table(path: Path, required: Sequence[str], optional: Sequence[str] 
             else "every row needs as many comma-separated fields as the header; see docs/tour-format.md"
         )
         raise TourFormatError(f"{path} is not a readable CSV file ({reason}); {fix}") from exc
-    raw.columns = [str(c).strip().lower() for c in raw.columns]
+    header = [str(c) for c in raw.columns]
+    raw.columns = [c.strip().lower() for c in header]
+    used = {*required, *optional}
+    twice = [c for c in dict.fromkeys(raw.columns) if c in used and list(raw.columns).count(c) > 1]
+    if twice:
+        same = [h for h in header if h.strip().lower() == twice[0]]
+        raise TourFormatError(
+            f"{path.name}: columns {' and '.join(map(repr, same))} are one column to geosigns (names match "
+            "case-insensitively); keep one of them"
+        )
     missing = [c for c in required if c not in raw.columns]
     if missing:
         found = ", ".join(raw.columns) or "none"

@@ -463,3 +463,18 @@ def test_cli_summary(processed: Path, tmp_path: Path) -> None:
         ],
     )
     assert json.loads(as_json.output)["counts"] == {"SAME": 2, "CHANGED": 1, "NEW": 1, "WAY_TAGS": 2}
+
+
+def test_two_findings_on_one_node_get_their_own_task_names() -> None:
+    """A node with traffic_sign:forward and :backward, each changed, seen from both directions: two
+    CHANGED findings of one node had shared the id a MapRoulette challenge names its tasks by."""
+    from geosigns.compare.review import finding_ids, review_collection
+
+    def changed(sign_id: int, value: str, node: int = 2) -> Finding:
+        return Finding("CHANGED", value, (sign_id,), 13.4, 52.5, 3.0, 90.0, "node", node)
+
+    findings = [changed(1, "DE:241-30"), changed(2, "DE:237"), changed(3, "DE:240", node=3)]
+    names = ["changed-node-2-changed-sign-1", "changed-node-2-changed-sign-2", "changed-node-3"]
+    assert finding_ids(findings) == names
+    ids = [f["id"] for f in review_collection(findings)["features"]]
+    assert len(set(ids)) == 3

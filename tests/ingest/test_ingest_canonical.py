@@ -342,3 +342,19 @@ def test_an_accuracy_of_zero_is_unknown_not_a_perfect_fix(tmp_path: Path) -> Non
     loaded = load_tour(tour)
     assert loaded.gps["accuracy_m"].isna().sum() == 3 and (loaded.gps["accuracy_m"].dropna() == 4.0).all()
     assert any("3 GPS fixes report an accuracy of 0, below 0 or infinite" in p for p in loaded.problems)
+
+
+def test_two_columns_that_differ_only_in_case_are_named(tmp_path: Path) -> None:
+    tour = write_tour(tmp_path)
+    lines = (tour / "gps.csv").read_text().splitlines()
+    lines[0] = lines[0].replace("accuracy_m", "LAT")  # had been an internal error (a frame, not a column)
+    (tour / "gps.csv").write_text("\n".join(lines) + "\n")
+    with pytest.raises(TourFormatError, match="gps.csv: columns 'lat' and 'LAT' are one column to geosigns"):
+        load_tour(tour)
+
+
+@pytest.mark.parametrize("kind", ['["sigma"]', "{ a = 1 }", "3"])
+def test_an_accuracy_kind_that_is_no_text_is_named(tmp_path: Path, kind: str) -> None:
+    tour = write_tour(tmp_path, toml=f"[gps]\naccuracy_kind = {kind}\n")
+    with pytest.raises(TourFormatError, match=r"\[gps\] accuracy_kind = .*: expected one of 'radius68'"):
+        load_tour(tour)
