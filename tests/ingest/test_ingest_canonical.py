@@ -349,7 +349,7 @@ def test_two_columns_that_differ_only_in_case_are_named(tmp_path: Path) -> None:
     lines = (tour / "gps.csv").read_text().splitlines()
     lines[0] = lines[0].replace("accuracy_m", "LAT")  # had been an internal error (a frame, not a column)
     (tour / "gps.csv").write_text("\n".join(lines) + "\n")
-    with pytest.raises(TourFormatError, match="gps.csv: columns 'lat' and 'LAT' are one column to geosigns"):
+    with pytest.raises(TourFormatError, match=r"gps\.csv: columns 'lat' and 'LAT' are one column"):
         load_tour(tour)
 
 
