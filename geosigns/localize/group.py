@@ -141,9 +141,8 @@ def absorb_strays(
         return out
     centre_xy = np.array([centres[k] for k in targets])
     members = [np.flatnonzero(labels == k) for k in targets]
-    t_first = np.array([s.time_s[m].min() for m in members])
-    t_last = np.array([s.time_s[m].max() for m in members])
     target_tour = np.array([s.tour[m[0]] for m in members])
+    bracket = _Bracket([s.time_s[m] for m in members])
     bearing_var = np.radians(cfg.bearing_sigma_deg) ** 2
     for k in np.flatnonzero((sizes > 0) & (sizes <= cfg.max_stray_size)):
         idx = np.flatnonzero(labels == k)
@@ -161,8 +160,13 @@ def absorb_strays(
             & (ratio <= cfg.max_distance_ratio)
             & (ratio >= 1.0 / cfg.max_distance_ratio)
         ).all(axis=0)
+        # inside one pass of the target: its sightings just before and just after the stray's, each
+        # within the GPS correlation time (a group of two passes spans minutes of other streets)
+        before_s, after_s = bracket.gaps_s(s.time_s[idx].min(), s.time_s[idx].max())
         in_track = (
-            (target_tour == s.tour[idx[0]]) & (t_first < s.time_s[idx].min()) & (s.time_s[idx].max() < t_last)
+            (target_tour == s.tour[idx[0]])
+            & (before_s <= cfg.gps_correlation_s)
+            & (after_s <= cfg.gps_correlation_s)
         )
         for t in np.argsort(score.sum(axis=0)):
             if not (on_ray[t] or in_track[t]):
@@ -172,6 +176,42 @@ def absorb_strays(
                 out[idx] = targets[t]
                 break
     return out
+
+
+class _Bracket:
+    """Each target group's sighting times, to find those just before and after a given span at once."""
+
+    def __init__(self, times_s: list[np.ndarray]) -> None:
+        self.t0 = min(float(t.min()) for t in times_s)
+        self.span = max(float(t.max()) for t in times_s) - self.t0 + 1.0
+        offsets = np.arange(len(times_s)) * self.span  # target k's times in [k·span, (k+1)·span)
+        self.keys = np.concatenate([np.sort(t - self.t0) + o for t, o in zip(times_s, offsets, strict=True)])
+        self.offsets = offsets
+        self.start = np.searchsorted(self.keys, offsets)
+        self.stop = np.searchsorted(self.keys, offsets + self.span)
+
+    def gaps_s(self, first_s: float, last_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per target: seconds from its last sighting before ``first_s`` and to its first after ``last_s``
+        (inf where it has none)."""
+        before = np.searchsorted(self.keys, self.offsets + (first_s - self.t0), side="left") - 1
+        after = np.searchsorted(self.keys, self.offsets + (last_s - self.t0), side="right")
+        has_before, has_after = before >= self.start, after < self.stop
+        gap_before = np.where(
+            has_before, first_s - self.t0 + self.offsets - self.keys[np.clip(before, 0, None)], np.inf
+        )
+        gap_after = np.where(
+            has_after,
+            self.keys[np.clip(after, None, len(self.keys) - 1)] - self.offsets - (last_s - self.t0),
+            np.inf,
+        )
+        return gap_before, gap_after
+
+
+def _min_gap_s(a_s: np.ndarray, b_s: np.ndarray) -> float:
+    """The least time between a sighting of ``a_s`` and one of ``b_s`` (both sorted)."""
+    at = np.clip(np.searchsorted(b_s, a_s), 1, len(b_s) - 1) if len(b_s) > 1 else np.zeros(len(a_s), int)
+    near = np.minimum(np.abs(a_s - b_s[at]), np.abs(a_s - b_s[np.maximum(at - 1, 0)]))
+    return float(near.min())
 
 
 def merge_passes(
@@ -199,17 +239,24 @@ def merge_passes(
     cov = np.array([fits[k].cov for k in keys])
     members = [np.flatnonzero(labels == k) for k in keys]
     tour = np.array([s.tour[m[0]] for m in members])
-    first_s = np.array([s.time_s[m].min() for m in members])
-    last_s = np.array([s.time_s[m].max() for m in members])
+    times_s = [np.sort(s.time_s[m]) for m in members]
     code = np.array([np.bincount(s.class_code[m]).argmax() for m in members])
     ray = np.array([circular_mean_deg(s.ray_deg[m]) for m in members])
 
     def distance(i: np.ndarray, j: np.ndarray) -> np.ndarray:
         delta = centre[i] - centre[j]
         d2 = np.einsum("ni,nij,nj->n", delta, np.linalg.inv(cov[i] + cov[j]), delta)
-        gap_s = np.maximum(first_s[i], first_s[j]) - np.minimum(last_s[i], last_s[j])
+        same_tour = tour[i] == tour[j]
+        # one pass: some sighting of one within τ of one of the other (spans may interleave: a group
+        # of passes 1 and 3 and one of pass 2 are different passes)
+        gap_s = np.array(
+            [
+                _min_gap_s(times_s[a], times_s[b]) if t else np.inf
+                for a, b, t in zip(i, j, same_tour, strict=True)
+            ]
+        )
         forbidden = (
-            ((tour[i] == tour[j]) & (gap_s <= cfg.gps_correlation_s))
+            (same_tour & (gap_s <= cfg.gps_correlation_s))
             | ~compatible[code[i], code[j]]
             | (angle_diff_deg(ray[i], ray[j]) > cfg.max_facing_diff_deg)
         )
