@@ -189,7 +189,7 @@ class DetectConfig(_Validated):
     scale_factor: float | None = field(default=None, metadata=allowed(gt=1))  # > 1: each scale smaller
     first_scale: float | None = field(default=None, metadata=allowed(gt=0, le=4))  # 4: a 1080p frame at 4320p
     # lowest window score that becomes a candidate box; in [0, 1]
-    t_min: float = field(default=0.2, metadata=allowed(ge=0, le=1))
+    t_min: float = field(default=0.2, metadata=allowed(gt=0, le=1))  # 0: every window a candidate (OOM)
     # NMS across classes: drop boxes overlapping a better one by IoU > this; in (0, 1]; default: the model's
     nms_iou: float | None = field(default=None, metadata=allowed(gt=0, le=1))
     class_nms_iou: float | None = field(default=None, metadata=allowed(gt=0, le=1))  # per class; (0, 1]

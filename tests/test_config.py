@@ -57,7 +57,7 @@ def test_defaults_are_valid_and_an_empty_overlay_changes_nothing() -> None:
         ("filter", "keep_all_max_frames", 0),
         ("detect", "n_scales", 1),
         ("detect", "scale_factor", 1.0001),
-        ("detect", "t_min", 0.0),
+        ("detect", "t_min", 0.01),
         ("detect", "t_min", 1.0),
         ("detect", "nms_iou", 1.0),
         ("detect", "class_nms_iou", 1),
@@ -120,7 +120,7 @@ def test_values_at_the_range_edges_load(table: str, key: str, value: Any) -> Non
         ("detect", "n_scales", 0, "n_scales = 0: expected an integer >= 1"),
         ("detect", "scale_factor", 1, "scale_factor = 1: expected a finite number > 1"),
         ("detect", "first_scale", -1.0, "first_scale = -1.0: expected a finite number in (0, 4]"),
-        ("detect", "t_min", 1.5, "t_min = 1.5: expected a finite number in [0, 1]"),
+        ("detect", "t_min", 1.5, "t_min = 1.5: expected a finite number in (0, 1]"),
         ("detect", "nms_iou", 0, "nms_iou = 0: expected a finite number in (0, 1]"),
         ("detect", "class_nms_iou", "0.3", "class_nms_iou = '0.3': expected a finite number in (0, 1]"),
         ("detect", "gate", "no", "gate = 'no': expected true or false"),
@@ -162,7 +162,7 @@ def test_every_field_of_every_table_is_checked() -> None:
 def test_configs_made_in_code_are_checked_too() -> None:
     with pytest.raises(ConfigError, match=r"^\[filter\] bump_k = -1: expected a finite number > 0$"):
         FilterConfig(bump_k=-1)
-    with pytest.raises(ConfigError, match=r"^\[detect\] t_min = 2.0: expected a finite number in \[0, 1\]$"):
+    with pytest.raises(ConfigError, match=r"^\[detect\] t_min = 2.0: expected a finite number in \(0, 1\]$"):
         dataclasses.replace(DetectConfig(), t_min=2.0)
     assert issubclass(ConfigError, GeosignsError)  # the CLI's one-line error, exit 1
     assert LocalizeConfig(max_stray_size=np.int64(3), max_distance_m=np.float64(50)).max_stray_size == 3
@@ -171,7 +171,7 @@ def test_configs_made_in_code_are_checked_too() -> None:
 def test_optional_fields_take_none_and_required_ones_do_not() -> None:
     unset = DetectConfig(n_scales=None, scale_factor=None, first_scale=None, class_nms_iou=None)
     assert unset.n_scales is None
-    with pytest.raises(ConfigError, match=r"\[detect\] t_min = None: expected a finite number in \[0, 1\]"):
+    with pytest.raises(ConfigError, match=r"\[detect\] t_min = None: expected a finite number in \(0, 1\]"):
         DetectConfig(t_min=None)  # type: ignore[arg-type]
 
 
@@ -242,7 +242,9 @@ def test_cli_option_out_of_range_is_a_usage_error(tmp_path: Path) -> None:
     assert result.exit_code == 2 and "'--min-turn-deg': 200.0 is not in the range 0<=x<=180" in result.stderr
     image = tour / "images" / "0.jpg"
     result = CliRunner().invoke(cli, ["detect", str(image), "--t-min", "1.5"])
-    assert result.exit_code == 2 and "'--t-min': 1.5 is not in the range 0<=x<=1" in result.stderr
+    assert result.exit_code == 2 and "'--t-min': 1.5 is not in the range 0<x<=1" in result.stderr
+    result = CliRunner().invoke(cli, ["detect", str(image), "--t-min", "0"])  # every window: out of memory
+    assert result.exit_code == 2 and "'--t-min': 0.0 is not in the range 0<x<=1" in result.stderr
 
 
 @pytest.mark.parametrize(

@@ -254,11 +254,20 @@ def load_model(path: Path | None = None, device: str = "cpu") -> DetectorModel:
         )
     try:
         model = _from_parts(json.loads(header["model"]), tensors)
-        model = model if torch_device == "cpu" else model.with_net(device=torch_device)
-        _ = model.net  # built here: a head or forest its combine needs, tensors that do not fit
-        return model
+        _ = model.net  # built here, on the CPU: a head or forest its combine needs, tensors that do not fit
     except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, GeosignsError) as exc:
         raise ModelFileError(f"{target} is a damaged geosigns detector model ({exc}); retrain it") from exc
+    if torch_device == "cpu":
+        return model
+    try:  # the file is sound: what fails now is the device (out of memory, a GPU that went away)
+        model = model.with_net(device=torch_device)
+        _ = model.net
+    except RuntimeError as exc:
+        raise GeosignsError(
+            f"cannot put the detector on {torch_device} ({str(exc).splitlines()[0]}); free the GPU or "
+            "pass --device cpu"
+        ) from exc
+    return model
 
 
 def _box_scales(value: Any) -> dict[str, float]:

@@ -3,6 +3,7 @@
 Order: tour.toml ``[camera] hfov_deg``; tour.toml focal_length_mm + sensor_width_mm; EXIF
 FocalLengthIn35mmFilm (hfov = 2·atan(36 / (2·f35)), the 36 mm width of a full frame); EXIF FocalLength
 with the sensor width of a known camera model; else DEFAULT_HFOV_DEG. ``Camera.source`` names the one used.
+A portrait frame (narrower than tall) sees across the short side: 36 mm × its width / height.
 """
 
 from __future__ import annotations
@@ -65,9 +66,12 @@ def resolve_camera(
         raise TourFormatError(
             "tour.toml: [camera] needs both focal_length_mm and sensor_width_mm, or hfov_deg"
         )
+    # a frame held upright (portrait) sees across the sensor's short side: the 36 mm (or a model's
+    # sensor width) is the long side, scaled by the frame's aspect
+    across = width / height if width and height and width < height else 1.0
     if exif is not None and exif.focal_length_35mm:
         return Camera(
-            hfov_from_focal_deg(exif.focal_length_35mm, FULL_FRAME_WIDTH_MM),
+            hfov_from_focal_deg(exif.focal_length_35mm, FULL_FRAME_WIDTH_MM * across),
             source="EXIF FocalLengthIn35mmFilm",
             focal_length_mm=exif.focal_length_mm,
             **size,
@@ -75,13 +79,17 @@ def resolve_camera(
     sensor_mm = SENSOR_WIDTH_MM.get((exif.model or "").lower()) if exif is not None else None
     if exif is not None and exif.focal_length_mm and sensor_mm:
         return Camera(
-            hfov_from_focal_deg(exif.focal_length_mm, sensor_mm),
+            hfov_from_focal_deg(exif.focal_length_mm, sensor_mm * across),
             source=f"EXIF FocalLength + sensor width of {exif.model}",
             focal_length_mm=exif.focal_length_mm,
-            sensor_width_mm=sensor_mm,
+            sensor_width_mm=sensor_mm * across,
             **size,
         )
-    return Camera(DEFAULT_HFOV_DEG, source="default: 26 mm equivalent", **size)
+    return Camera(
+        angle_of_view_deg(DEFAULT_FOCAL_LENGTH_35MM, FULL_FRAME_WIDTH_MM * across),
+        source="default: 26 mm equivalent",
+        **size,
+    )
 
 
 def _positive(table: dict[str, Any], key: str) -> float:

@@ -52,10 +52,25 @@ def read_jpeg(path: Path, with_exif: bool = True) -> JpegInfo:
                 raise TourFormatError(f"{path.name}: not a JPEG (file too short)")
             with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as buf:
                 width, height = _frame_size(buf, path.name)
-            tags = _exif_tags(fh, path.name) if with_exif else {}
+            tags = _exif_tags(fh, path.name) if with_exif else _exif_tags(fh, path.name, "Orientation")
     except OSError as exc:
         raise TourFormatError(f"{path.name}: cannot read ({exc.strerror})") from exc
+    if _number_of(tags, "Image Orientation") in ROTATED_ORIENTATIONS:
+        width, height = height, width
     return JpegInfo(width_px=width, height_px=height, **_from_tags(tags))
+
+
+ROTATED_ORIENTATIONS = (5, 6, 7, 8)
+"""EXIF orientations of a frame stored a quarter turn off: OpenCV decodes it upright (as detection and
+training see it), so its size is the header's with width and height swapped."""
+
+
+def _number_of(tags: dict[str, Any], key: str) -> int | None:
+    values = getattr(tags.get(key), "values", None)
+    try:
+        return int(values[0]) if values else None
+    except (TypeError, ValueError):
+        return None
 
 
 def _frame_size(buf: mmap.mmap, name: str) -> tuple[int, int]:
@@ -87,12 +102,16 @@ def _frame_size(buf: mmap.mmap, name: str) -> tuple[int, int]:
     return size
 
 
-def _exif_tags(fh: Any, name: str) -> dict[str, Any]:
+def _exif_tags(fh: Any, name: str, stop_tag: str | None = None) -> dict[str, Any]:
+    """Every tag, or those up to ``stop_tag`` (quietly: the frames read only for their size)."""
     fh.seek(0)
     try:
+        if stop_tag is not None:
+            return dict(exifread.process_file(fh, stop_tag=stop_tag, details=False, extract_thumbnail=False))
         return dict(exifread.process_file(fh, details=False))
     except Exception as exc:  # exifread raises assorted errors on damaged EXIF: lose the tags, keep the image
-        log.warning("%s: unreadable EXIF (%s); using the image without it", name, exc)
+        if stop_tag is None:
+            log.warning("%s: unreadable EXIF (%s); using the image without it", name, exc)
         return {}
 
 

@@ -220,7 +220,7 @@ def _fuse(
             {
                 "sign_id": len(rows),
                 "traffic_sign": join_codes([main.code, *(p.code for p in plates)]),
-                "direction": round(main.direction_deg, 1),
+                "direction": round(main.direction_deg, 1) % 360.0,  # 359.97 rounds to 0.0, not 360.0
                 "accuracy_m": round(main.accuracy_m, 2),
                 "score": round(main.score, 4),
                 "n_observations": n_frames,

@@ -56,7 +56,9 @@ def to_sightings(observations: gpd.GeoDataFrame, transformer: Transformer, cfg: 
         if "tour" in observations
         else pd.Series("", index=observations.index)
     )
-    accuracy = observations["gps_accuracy_m"].fillna(cfg.default_gps_accuracy_m).to_numpy(dtype=float)
+    accuracy = observations["gps_accuracy_m"].to_numpy(dtype=float)
+    # unknown where not a positive finite number (ingest masks these; observations may come from a file)
+    accuracy = np.where(np.isfinite(accuracy) & (accuracy > 0), accuracy, cfg.default_gps_accuracy_m)
     class_code, classes = pd.factorize(observations["traffic_sign"])
     tour_code, tour_names = pd.factorize(tours)
     bearing_deg = observations["bearing_deg"].to_numpy(dtype=float)

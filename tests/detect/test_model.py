@@ -272,3 +272,24 @@ def test_a_wide_image_starts_the_pyramid_lower_so_the_smallest_box_covers_the_sa
     assert model_scales(plain, DetectConfig(), 1920)[0] == pytest.approx(1.6)
     loaded = load_model(save_model(model, tmp_path / "m"))
     assert loaded.scales.max_width_px == 1360
+
+
+def test_a_device_that_fails_is_no_damaged_model(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A CUDA out-of-memory error while moving a sound model had read "a damaged model; retrain it"."""
+    import geosigns.detect.device as device_module
+    from geosigns.detect.model import DetectorModel
+    from geosigns.errors import GeosignsError
+
+    target = save_model(trained_model(), tmp_path / "m")
+    monkeypatch.setattr(device_module, "resolve_device", lambda device: torch.device("cuda:0"))
+    real = DetectorModel.with_net
+
+    def with_net(self: DetectorModel, **changes: object) -> DetectorModel:
+        if "device" in changes:
+            raise RuntimeError("CUDA out of memory. Tried to allocate 2.00 GiB\nmore details")
+        return real(self, **changes)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(DetectorModel, "with_net", with_net)
+    with pytest.raises(GeosignsError, match=r"cannot put the detector on cuda:0 \(CUDA out of memory") as e:
+        load_model(target, device="cuda")
+    assert not isinstance(e.value, ModelFileError) and "--device cpu" in str(e.value)

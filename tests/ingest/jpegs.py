@@ -65,6 +65,7 @@ def exif_jpeg(
     focal_length_mm: float | None = None,
     focal_length_35mm: int | None = None,
     model: str | None = None,
+    orientation: int | None = None,
     width_px: int = 32,
     height_px: int = 24,
 ) -> bytes:
@@ -93,6 +94,8 @@ def exif_jpeg(
     if dop is not None:
         gps.append((0x000B, RATIONAL, dop))
     ifd0: list[Entry] = [(0x0110, ASCII, model)] if model else []
+    if orientation is not None:
+        ifd0.append((0x0112, SHORT, orientation))
     pointers = [(0x8769, LONG, 0)] * bool(exif) + [(0x8825, LONG, 0)] * bool(gps)
     size0 = len(_ifd(ifd0 + pointers, 8))
     exif_at = 8 + size0

@@ -114,3 +114,31 @@ def test_camera_exif_is_read_even_when_frames_csv_gives_the_times(tmp_path: Path
     camera = load_tour(tmp_path).camera
     assert camera.source == "EXIF FocalLengthIn35mmFilm"
     assert camera.hfov_deg == pytest.approx(math.degrees(2 * math.atan(0.5)))
+
+
+@pytest.mark.parametrize(
+    ("orientation", "size"), [(None, (32, 24)), (1, (32, 24)), (3, (32, 24)), (6, (24, 32))]
+)
+def test_a_frame_stored_a_quarter_turn_off_has_its_upright_size(
+    tmp_path: Path, orientation: int | None, size: tuple[int, int]
+) -> None:
+    """OpenCV decodes a frame upright (EXIF orientation 6: turned a quarter): the header's 32×24 is then
+    24 wide, as detection sees it; boxes had been placed in a frame of the header's width."""
+    import cv2
+
+    path = write(tmp_path / "f.jpg", exif_jpeg(orientation=orientation))
+    for with_exif in (True, False):
+        info = read_jpeg(path, with_exif=with_exif)
+        assert (info.width_px, info.height_px) == size
+    decoded = cv2.imdecode(np.frombuffer(path.read_bytes(), np.uint8), cv2.IMREAD_COLOR)
+    assert (decoded.shape[1], decoded.shape[0]) == size
+
+
+def test_a_portrait_frame_sees_across_the_short_side() -> None:
+    info = JpegInfo(1080, 1920, focal_length_35mm=26.0)
+    portrait = resolve_camera({}, info, (1080, 1920))
+    assert portrait.hfov_deg == pytest.approx(math.degrees(2 * math.atan(36 * 1080 / 1920 / 52)))
+    landscape = resolve_camera({}, JpegInfo(1920, 1080, focal_length_35mm=26.0), (1920, 1080))
+    assert landscape.hfov_deg == pytest.approx(math.degrees(2 * math.atan(36 / 52)))
+    default = resolve_camera({}, None, (1080, 1920))
+    assert default.hfov_deg == pytest.approx(math.degrees(2 * math.atan(36 * 1080 / 1920 / 52)))

@@ -646,3 +646,12 @@ def test_observations_without_heights_are_fused_without_the_check() -> None:
     obs = project_detections(frames, pd.concat([detections, _low_false_box(frames, 5)]), CAT, CAMERA)
     _, fused = fuse(obs.drop(columns="above_camera_m"), CAT, CFG)  # e.g. observations of an older run
     assert sorted(fused["traffic_sign"]) == ["DE:237", "DE:240"]
+
+
+def test_an_accuracy_of_zero_or_inf_in_observations_is_unknown() -> None:
+    """Observations read from a file may hold accuracies ingest would have masked: the fit divided by 0."""
+    obs, _ = _observe([TrueSign("DE:240", 60.0, 4.0)])
+    _, unknown = fuse(obs.assign(gps_accuracy_m=np.nan), CAT, CFG)
+    for bad in (0.0, np.inf, -2.0):
+        _, signs = fuse(obs.assign(gps_accuracy_m=bad), CAT, CFG)
+        pd.testing.assert_frame_equal(signs, unknown)
