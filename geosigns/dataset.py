@@ -86,8 +86,12 @@ def folder_files(root: Path, skip: Iterable[Path] = ()) -> list[list[Any]]:
         )
         for name in sorted(filenames):
             if not name.startswith(".") and (here / name) != root / TOUR_TOML:
-                st = (here / name).stat()
-                entries.append([(here / name).relative_to(root).as_posix(), st.st_size, st.st_mtime_ns])
+                try:
+                    st = (here / name).stat()
+                    size, mtime = st.st_size, st.st_mtime_ns
+                except OSError:  # a link to nothing: listed (ingest reports the frame unreadable)
+                    size, mtime = -1, 0
+                entries.append([(here / name).relative_to(root).as_posix(), size, mtime])
     return entries
 
 

@@ -32,7 +32,7 @@ _CARDINAL = {
     for i, name in enumerate(
         "N NNE NE ENE E ESE SE SSE S SSW SW WSW W WNW NW NNW".split()  # noqa: SIM905 — reads like the compass
     )
-}
+} | {"NORTH": 0.0, "EAST": 90.0, "SOUTH": 180.0, "WEST": 270.0}  # the wiki reads these as N, E, S, W
 
 
 class ExtractError(GeosignsError):
@@ -121,7 +121,8 @@ class OsmExtract:
 
 
 def facing_deg(direction: str | None) -> float | None:
-    """Compass degrees of a ``direction`` value (``90``, ``E``, ``NNE``); None for forward/backward/other."""
+    """Compass degrees of a ``direction`` value (``90``, ``E``, ``NNE``, ``north``); None for
+    forward/backward/other."""
     if direction is None:
         return None
     text = direction.strip().upper()

@@ -141,9 +141,10 @@ def log_position(rec: rr.RecordingStream, time_s: float, lat: float, lon: float)
 def log_observations(
     rec: rr.RecordingStream, time_s: float, observations: gpd.GeoDataFrame, ids: Mapping[str, int]
 ) -> None:
-    """One frame's single-view estimates and the camera→sign rays they came from."""
+    """One frame's single-view estimates and the camera→sign rays they came from; an empty table clears
+    the previous frame's (the map would show them at every later frame)."""
     rec.set_time(TIMELINE, timestamp=time_s)
-    points = np.column_stack([observations.geometry.y, observations.geometry.x])
+    points = np.column_stack([observations.geometry.y, observations.geometry.x]).reshape(-1, 2)
     rec.log(
         "world/observations",
         rr.GeoPoints(
@@ -318,7 +319,7 @@ def _log_tour(
     boxes_by_file = dict(tuple(detections.groupby("file"))) if len(detections) else {}
     obs_by_file = dict(tuple(observations.groupby("file"))) if len(observations) else {}
     no_boxes = detections.iloc[0:0]
-    camera_logged = False
+    camera_logged, shown = False, False
     columns = [frames[c].to_numpy() for c in ("time_s", "lat", "lon")]
     for file, time_s, lat, lon in zip(frames["file"].astype(str), *columns, strict=True):
         if np.isfinite(lat) and np.isfinite(lon):
@@ -338,6 +339,10 @@ def _log_tour(
         log_detections(rec, float(time_s), boxes, ids, box_fates(boxes, obs_by_file.get(file)))
         if file in obs_by_file:
             log_observations(rec, float(time_s), obs_by_file[file], ids)
+            shown = True
+        elif shown:  # clear the frame before's
+            log_observations(rec, float(time_s), observations.iloc[0:0], ids)
+            shown = False
 
 
 def _image_size(camera: Camera, jpeg: bytes) -> tuple[int, int] | None:

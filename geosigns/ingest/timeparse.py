@@ -14,7 +14,9 @@ import pandas as pd
 from geosigns.errors import TourFormatError
 
 MS_THRESHOLD = 1e11
-_OFFSET_AT_END = r"\d{2}:\d{2}(?::\d{2}(?:[.,]\d+)?)?(?:Z|[+-]\d{2}(?::?\d{2})?)$"
+_OFFSET_AT_END = (
+    r"\d{2}:\d{2}(?::\d{2}(?:[.,]\d+)?)?\s?(?:Z|[+-]\d{2}(?::?\d{2})?)$"  # pandas reads " +02:00" too
+)
 _EPOCH = pd.Timestamp(0, tz="UTC")
 
 

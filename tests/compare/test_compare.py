@@ -326,7 +326,13 @@ def test_the_way_ahead_not_a_crossing_street() -> None:
 def test_sign_values_and_directions() -> None:
     assert sign_codes("DE:239,1022-10") == ("DE:239", "DE:1022-10")
     assert sign_codes("DE:239; DE:1022-10") == ("DE:239", "DE:1022-10")
-    assert facing_deg("NE") == 45.0 and facing_deg("270") == 270.0 and facing_deg("forward") is None
+    assert (
+        facing_deg("NE") == 45.0
+        and facing_deg("north") == 0.0
+        and facing_deg("West") == 270.0
+        and facing_deg("270") == 270.0
+        and facing_deg("forward") is None
+    )
 
 
 # --- bad input: one line, nothing written ----------------------------------------------------------
@@ -401,6 +407,12 @@ def test_a_folder_never_processed(tmp_path: Path) -> None:
     with pytest.raises(NotProcessedError, match="did not finish"):
         compare_outputs(unfinished, extract)
     assert sorted(p.name for p in unfinished.iterdir()) == ["reports", "signs.geojson"]
+    edited = write_processed(tmp_path / "edited")
+    doc = json.loads((edited / "signs.geojson").read_text())
+    doc["features"][0]["geometry"] = None  # a hand edit: had been an internal error
+    (edited / "signs.geojson").write_text(json.dumps(doc))
+    line = _one_line_error(["compare", str(edited), "--osm", str(extract)])
+    assert "a sign without a point" in line
 
 
 def test_existing_review_needs_force_and_a_failed_write_leaves_none(

@@ -80,7 +80,8 @@ def test_every_kind_of_data_lands_on_its_entity(recording: Path, tables: Tables)
     assert entities["/world/track"][1] and "GeoLineStrings" in entities["/world/track"][2]
     assert entities["/world/position"][0] == n_frames
     assert entities["/world/signs"][1] and "GeoPoints:radii" in entities["/world/signs"][2]
-    assert entities["/world/observations"][0] == 2 and entities["/world/observations/rays"][0] == 2
+    # the 2 frames with observations, each followed by a frame that clears them from the map
+    assert entities["/world/observations"][0] == 4 and entities["/world/observations/rays"][0] == 4
     assert entities["/sensors/accel/norm"][0] == len(tables.tour.accelerometer)
     assert entities["/sensors/speed_mps"][0] == n_frames
     assert entities["/filter/keep"][0] == n_frames

@@ -329,6 +329,11 @@ def test_frames_behind_a_linked_images_folder_are_read_and_fingerprinted(tmp_pat
     assert sum(name.startswith("images/frame_") for name, _, _ in before) == 20
     write(tmp_path / "storage" / "frame_003.jpg", plain_jpeg(40, 30))
     assert dataset.input_files() != before
+    # a link to a frame that is gone: that frame reported unreadable, not the tour failing
+    (tmp_path / "storage" / "frame_004.jpg").unlink()
+    (tmp_path / "storage" / "frame_004.jpg").symlink_to(tmp_path / "gone.jpg")
+    loaded = load_tour(tour)
+    assert len(loaded.frames) == 18 and any("frame_004.jpg" in p for p in loaded.problems)  # 003: resized
 
 
 def test_an_accuracy_of_zero_is_unknown_not_a_perfect_fix(tmp_path: Path) -> None:

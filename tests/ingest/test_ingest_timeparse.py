@@ -19,6 +19,8 @@ def test_iso_8601_with_any_offset() -> None:
         pd.Series(["2024-05-01T10:00:00+02:00", "2024-05-01T08:00:00.5Z", "2024-05-01 07:00:01-01:00"]), "t"
     )
     np.testing.assert_allclose(times, [T_S, T_S + 0.5, T_S + 1])
+    # a space before the offset (pandas reads it; the check had asked to append the offset it has)
+    np.testing.assert_allclose(parse_times(pd.Series(["2024-05-01T10:00:00.25 +02:00"]), "t"), [T_S + 0.25])
 
 
 def test_iso_without_offset_is_refused() -> None:
