@@ -185,8 +185,7 @@ def read_signs(out_dir: Path) -> gpd.GeoDataFrame:
         raise NotProcessedError(
             f"{path} lacks {', '.join(sorted(missing))}: it is not a geosigns signs layer"
         )
-    empty = signs.geometry.isna() | signs.geometry.is_empty if len(signs) else []
-    if len(signs) and (empty.any() or (signs.geometry.geom_type != "Point").any()):
+    if len(signs) and (signs.geometry.isna() | signs.geometry.is_empty | (signs.geom_type != "Point")).any():
         raise NotProcessedError(
             f"{path}: a sign without a point (a hand edit?); give each feature a Point geometry, or run "
             f"`geosigns process TOUR_DIR -o {out_dir} --force` again"
