@@ -177,6 +177,10 @@ def _fuse(
         idx = np.flatnonzero(labels == label)
         fit = fits[label]
         above_camera_m, above_camera_slack_m = sign_heights(s, idx, pitches, cfg)
+        # at the catalogue's size; a sign of another size class is nearer or farther, its height alike
+        above_camera_m, above_camera_slack_m = (
+            v * fit.size_factor for v in (above_camera_m, above_camera_slack_m)
+        )
         inside = (labels[nested_pairs[:, 0]] == label) & (labels[nested_pairs[:, 1]] == label)
         nested = np.isin(idx, nested_pairs[inside])
         code = _main_class([s.classes[c] for c in s.class_code[idx]], scores[idx], catalogue, nested)

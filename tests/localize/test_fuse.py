@@ -655,3 +655,14 @@ def test_an_accuracy_of_zero_or_inf_in_observations_is_unknown() -> None:
     for bad in (0.0, np.inf, -2.0):
         _, signs = fuse(obs.assign(gps_accuracy_m=bad), CAT, CFG)
         pd.testing.assert_frame_equal(signs, unknown)
+
+
+def test_the_height_check_reads_a_small_sign_at_its_own_size() -> None:
+    """A 420 mm sign is 0.7x as far as its box says at the catalogue's 600 mm, and its height above the
+    camera 0.7x too: read at the catalogue's size it had looked 1.43x higher (here: above the limit)."""
+    small = TrueSign("DE:240", 60.0, 4.0, width_m=0.42, height_m=0.42, above_m=2.2)  # centre 1.99 m up
+    obs, _ = _observe([small])
+    cfg = LocalizeConfig(max_sign_height_m=2.4, unknown_pitch_deg=0.0)  # a level camera, known
+    fused, signs = fuse(obs, CAT, cfg)
+    assert len(signs) == 1 and signs.attrs["implausible_height"] == 0
+    assert fusion_counts(fused, signs)["signs_of_another_size_class"] == 1
