@@ -68,7 +68,20 @@ def spread_in_time(time_s: np.ndarray, free: np.ndarray, count: int) -> np.ndarr
     picks = np.clip(np.searchsorted(t, targets), 0, len(t) - 1)
     before = np.clip(picks - 1, 0, len(t) - 1)
     picks = np.where(np.abs(t[before] - targets) < np.abs(t[picks] - targets), before, picks)
-    chosen[candidates[np.unique(picks)]] = True
+    taken = np.zeros(len(t), dtype=bool)
+    taken[picks] = True
+    # frames bunched in time give two targets one nearest frame: the rest go, one at a time, to the
+    # free frame farthest from every taken one
+    held = t[taken]  # sorted, as the frames are
+    at = np.searchsorted(held, t)
+    gap = np.minimum(
+        np.abs(t - held[np.clip(at - 1, 0, len(held) - 1)]), np.abs(t - held[np.clip(at, 0, len(held) - 1)])
+    )
+    for _ in range(count - int(taken.sum())):
+        k = int(np.argmax(np.where(taken, -np.inf, gap)))
+        taken[k] = True
+        gap = np.minimum(gap, np.abs(t - t[k]))
+    chosen[candidates[taken]] = True
     return chosen
 
 

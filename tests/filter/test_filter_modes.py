@@ -201,3 +201,19 @@ def test_inspect_says_which_cues_the_filter_runs(tmp_path: Path) -> None:
     assert "filter:        adaptive (speed_drop), kept " in text.stdout
     summary = json.loads(CliRunner().invoke(cli, ["inspect", str(tmp_path), "--format", "json"]).stdout)
     assert summary["filter"]["cues"] == "speed_drop" and summary["filter"]["frames"] == 60
+
+
+def test_time_fill_takes_as_many_frames_as_asked_when_they_bunch() -> None:
+    """Frames bunched in time give two evenly spaced targets one nearest frame: the fill had kept
+    fewer frames than its share of the budget."""
+    from geosigns.filter.select import spread_in_time
+
+    t = np.array([0.0, 1.0, 2.0, 100.0])
+    assert spread_in_time(t, np.ones(4, bool), 3).tolist() == [True, False, True, True]
+    even = spread_in_time(np.arange(1000.0), np.ones(1000, bool), 10)
+    assert np.flatnonzero(even).tolist() == [50, 150, 250, 350, 450, 549, 649, 749, 849, 949]
+    bunched = np.r_[np.arange(10.0) * 0.01, 50.0, 51.0, 200.0]
+    free = np.ones(len(bunched), bool)
+    free[11] = False
+    chosen = spread_in_time(bunched, free, 8)
+    assert chosen.sum() == 8 and not chosen[11]
