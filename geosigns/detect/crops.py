@@ -11,7 +11,9 @@ from geosigns.detect.features import PATCH_PX, SIGN_FRACTION
 
 
 def interpolation(image: np.ndarray) -> int:
-    """Area averaging when a crop shrinks (no aliasing, as the pyramid's resize), linear when it grows."""
+    """Area averaging for a crop larger than a window (no aliasing, as the pyramid's resize), linear for
+    one of a window or less; decided by the window, not the output size (a 33-47 px region drawn onto a
+    48 px canvas is averaged too, in training and detection alike)."""
     return cv2.INTER_AREA if min(image.shape[:2]) > PATCH_PX else cv2.INTER_LINEAR
 
 

@@ -54,7 +54,8 @@ class ForestArrays:
     """A trained forest as flat arrays over all nodes of all trees (tree t owns nodes roots[t]..).
 
     ``left``/``right`` are global node indices; a leaf points to itself and has threshold +inf, so a
-    descent of ``depth`` steps from the roots ends in a leaf for every sample. ``leaf_index`` maps a node
+    descent from the roots ends in a leaf for every sample (the loop stops when every sample sits on one;
+    ``depth``, the deepest tree's, is kept as a record). ``leaf_index`` maps a node
     to its row in ``leaf_votes`` (-1 for split nodes); ``leaf_votes`` rows are class fractions summing to 1.
     """
 
