@@ -40,9 +40,10 @@ def main() -> int:
         "Time is EXIF",
         "DateTimeOriginal + SubSecTimeOriginal + OffsetTimeOriginal (UTC when there is no offset).",
         "",
-        "GPSTimeStamp (UTC, not used by ingest) is shown to check the camera clock: where the two differ by",
-        "whole hours the camera ran on local time without writing an offset — the case for",
-        "`[time] camera_offset_s`.",
+        "GPSTimeStamp (UTC) is shown to check the camera clock: where, in a tour, every frame without an",
+        "offset differs from it by one whole quarter hour (within 2 min, at most 14 h), ingest reads the",
+        "clock in that zone; a clock off by other amounts (set wrong) is read as UTC and needs",
+        "`[time] camera_offset_s`. The time column here is read_jpeg's, before that.",
         "",
         "| file | model | size (px) | time (UTC) | offset tag | GPSTimeStamp | lat | lon | bearing (deg) "
         "| f (mm) | f35 (mm) | hfov (deg) | camera source |",

@@ -34,6 +34,7 @@ class JpegInfo:
     height_px: int
     time_s: float | None = None  # camera clock, epoch seconds; None without DateTimeOriginal
     time_has_offset: bool = False  # False: DateTimeOriginal read as UTC (no OffsetTimeOriginal)
+    gps_time_s: float | None = None  # GPSDateStamp + GPSTimeStamp: UTC, whole seconds at best
     lat: float | None = None
     lon: float | None = None
     bearing_deg: float | None = None  # GPSImgDirection, else GPSTrack
@@ -132,6 +133,7 @@ def _from_tags(tags: dict[str, Any]) -> dict[str, Any]:
     time_s, has_offset = _exif_time(
         value("EXIF DateTimeOriginal"), value("EXIF SubSecTimeOriginal"), value("EXIF OffsetTimeOriginal")
     )
+    gps_time_s = _gps_time(value("GPS GPSDate"), value("GPS GPSTimeStamp"))
     lat = _dms(value("GPS GPSLatitude"), value("GPS GPSLatitudeRef"), "S")
     lon = _dms(value("GPS GPSLongitude"), value("GPS GPSLongitudeRef"), "W")
     bearing = number("GPS GPSImgDirection")
@@ -146,6 +148,7 @@ def _from_tags(tags: dict[str, Any]) -> dict[str, Any]:
     return {
         "time_s": time_s,
         "time_has_offset": has_offset,
+        "gps_time_s": gps_time_s,
         "lat": lat,
         "lon": lon,
         "bearing_deg": bearing,
@@ -176,6 +179,18 @@ def _exif_time(original: Any, subsec: Any, offset: Any) -> tuple[float | None, b
     digits = "".join(ch for ch in str(subsec or "") if ch.isdigit())
     fraction = float(f"0.{digits}") if digits else 0.0
     return stamp.replace(tzinfo=zone).timestamp() + fraction, has_offset
+
+
+def _gps_time(date: Any, hms: Any) -> float | None:
+    """GPSDateStamp ("2024:05:01") + GPSTimeStamp ([h, m, s] rationals) as UTC epoch seconds."""
+    if not isinstance(hms, list) or len(hms) != 3:
+        return None
+    try:
+        day = datetime.strptime(str(date).strip(), "%Y:%m:%d").replace(tzinfo=UTC)
+        seconds = float(hms[0]) * 3600 + float(hms[1]) * 60 + float(hms[2])
+    except (TypeError, ValueError, ZeroDivisionError):
+        return None
+    return day.timestamp() + seconds if 0 <= seconds < 86400 else None
 
 
 def _dms(parts: Any, ref: Any, negative: str) -> float | None:

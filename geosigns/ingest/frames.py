@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
+import numpy as np
 import pandas as pd
 
 from geosigns.dataset import folder_files
@@ -122,10 +123,17 @@ def _times_from_exif(info: dict[str, JpegInfo], problems: list[str]) -> dict[str
                 f"skipped {len(untimed)} frame(s) without EXIF DateTimeOriginal (and no frames.csv)", untimed
             )
         )
-    naive = sum(1 for f in times if not info[f].time_has_offset)
-    if naive:
+    naive = [f for f in times if not info[f].time_has_offset]
+    zone_s = _clock_zone_s([info[f] for f in naive])
+    if naive and zone_s is not None:
+        times.update({f: times[f] - zone_s for f in naive})
         problems.append(
-            f"{naive} frame(s) have no EXIF OffsetTimeOriginal: read DateTimeOriginal as UTC; "
+            f"{len(naive)} frame(s) have no EXIF OffsetTimeOriginal: their clock ran at UTC"
+            f"{_zone_text(zone_s)} by their EXIF GPS time stamps, and is read so"
+        )
+    elif naive:
+        problems.append(
+            f"{len(naive)} frame(s) have no EXIF OffsetTimeOriginal: read DateTimeOriginal as UTC; "
             "set [time] camera_offset_s in tour.toml if the camera clock was local time"
         )
     if info and not times:
@@ -133,6 +141,33 @@ def _times_from_exif(info: dict[str, JpegInfo], problems: list[str]) -> dict[str
             "no frame has an EXIF DateTimeOriginal; add frames.csv (file,time) to give the frame times"
         )
     return times
+
+
+ZONE_STEP_S = 900.0
+"""Time zones are whole quarter hours off UTC."""
+ZONE_SLACK_S = 120.0
+"""How far a camera clock may be off its zone for the zone to be read from the GPS time stamps (a GPS
+fix a little older than the photo, a clock a minute off)."""
+
+
+def _clock_zone_s(frames: list[JpegInfo]) -> float | None:
+    """The camera clock's zone (local minus UTC, s) where every frame's EXIF GPS time stamp says the
+    same whole quarter hour within ZONE_SLACK_S, at most 14 h; None otherwise (a clock set wrong: read
+    as UTC, as before)."""
+    deltas = [f.time_s - f.gps_time_s for f in frames if f.time_s is not None and f.gps_time_s is not None]
+    if not frames or len(deltas) < len(frames):
+        return None
+    zones = np.round(np.asarray(deltas) / ZONE_STEP_S) * ZONE_STEP_S
+    if len(set(zones)) != 1 or abs(zones[0]) > 14 * 3600:
+        return None
+    if np.abs(np.asarray(deltas) - zones[0]).max() > ZONE_SLACK_S:
+        return None
+    return float(zones[0])
+
+
+def _zone_text(zone_s: float) -> str:
+    minutes = round(abs(zone_s) / 60)
+    return f"{'+' if zone_s >= 0 else '-'}{minutes // 60:02d}:{minutes % 60:02d}"
 
 
 def place_frames(

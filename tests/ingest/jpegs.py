@@ -66,6 +66,7 @@ def exif_jpeg(
     focal_length_35mm: int | None = None,
     model: str | None = None,
     orientation: int | None = None,
+    gps_utc: str | None = None,
     width_px: int = 32,
     height_px: int = 24,
 ) -> bytes:
@@ -93,6 +94,9 @@ def exif_jpeg(
         gps += [(0x0010, ASCII, "T"), (0x0011, RATIONAL, img_direction_deg)]
     if dop is not None:
         gps.append((0x000B, RATIONAL, dop))
+    if gps_utc is not None:  # "2024:05:01 08:00:00"
+        day, clock = gps_utc.split()
+        gps += [(0x0007, RATIONAL, [float(v) for v in clock.split(":")]), (0x001D, ASCII, day)]
     ifd0: list[Entry] = [(0x0110, ASCII, model)] if model else []
     if orientation is not None:
         ifd0.append((0x0112, SHORT, orientation))
