@@ -257,6 +257,13 @@ def load_model(path: Path | None = None, device: str = "cpu") -> DetectorModel:
         _ = model.net  # built here, on the CPU: a head or forest its combine needs, tensors that do not fit
     except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, GeosignsError) as exc:
         raise ModelFileError(f"{target} is a damaged geosigns detector model ({exc}); retrain it") from exc
+    untuned = [c for c in model.classes if c not in NON_SIGN and c not in model.thresholds]
+    if untuned:  # thresholds.get(code, inf): such a class is never detected
+        log.warning(
+            "%s has no threshold t_c for %s: its final boxes leave them out (--all-candidates shows them)",
+            target,
+            ", ".join(untuned),
+        )
     if torch_device == "cpu":
         return model
     try:  # the file is sound: what fails now is the device (out of memory, a GPU that went away)

@@ -293,3 +293,15 @@ def test_a_device_that_fails_is_no_damaged_model(tmp_path: Path, monkeypatch: py
     with pytest.raises(GeosignsError, match=r"cannot put the detector on cuda:0 \(CUDA out of memory") as e:
         load_model(target, device="cuda")
     assert not isinstance(e.value, ModelFileError) and "--device cpu" in str(e.value)
+
+
+def test_a_class_without_a_threshold_is_named_when_the_model_loads(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    _edit_document(
+        save_model(trained_model(), tmp_path / "m"), '"DE:237": 0.5, "DE:240": 0.5}', '"DE:237": 0.5}'
+    )
+    with caplog.at_level("WARNING"):
+        model = load_model(tmp_path / "m")
+    assert "DE:240" not in model.thresholds
+    assert "has no threshold t_c for DE:240: its final boxes leave them out" in caplog.text
