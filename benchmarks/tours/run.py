@@ -176,7 +176,11 @@ def gps_floor_m(tour: Path, out: Path, files: list[str]) -> float:
 
 
 def match(truth: gpd.GeoDataFrame, signs: gpd.GeoDataFrame) -> list[tuple[int, int, float]]:
-    """(truth row, sign row, distance) pairs of one main class within MATCH_M, nearest first, one-to-one."""
+    """(truth row, sign row, distance) pairs of one main class within MATCH_M, one-to-one: as many pairs
+    as can be, then the least total distance (an assignment; nearest-first could pair one true sign with
+    the fused sign another needed, and leave both short)."""
+    from scipy.optimize import linear_sum_assignment
+
     pairs = []
     main = signs["traffic_sign"].astype(str).str.split(",").str[0].to_numpy() if len(signs) else np.array([])
     for i, t in enumerate(truth.itertuples()):
@@ -188,13 +192,16 @@ def match(truth: gpd.GeoDataFrame, signs: gpd.GeoDataFrame) -> list[tuple[int, i
             pairs += [
                 (i, int(j), float(dj)) for j, dj in zip(same, np.atleast_1d(d), strict=True) if dj <= MATCH_M
             ]
-    used_t, used_s, out = set(), set(), []
-    for i, j, d in sorted(pairs, key=lambda p: p[2]):
-        if i not in used_t and j not in used_s:
-            used_t.add(i)
-            used_s.add(j)
-            out.append((i, j, d))
-    return out
+    if not pairs:
+        return []
+    apart = 1e6  # a pair beyond MATCH_M or of another class: costs more than every allowed pair together
+    cost = np.full((len(truth), len(signs)), apart)
+    for i, j, d in pairs:
+        cost[i, j] = d
+    rows, cols = linear_sum_assignment(cost)
+    return sorted(
+        (int(i), int(j), float(cost[i, j])) for i, j in zip(rows, cols, strict=True) if cost[i, j] < apart
+    )
 
 
 def score(tour: Path, out: Path, min_single_view_score: float = 0.0) -> dict[str, Any]:

@@ -61,13 +61,23 @@ def precision_recall(ranked: Ranked) -> tuple[np.ndarray, np.ndarray]:
     return precision, recall
 
 
+def _last_of_tie(scores: np.ndarray) -> np.ndarray:
+    """The last box of each run of equal scores (best first): the only reachable cuts, since no
+    threshold keeps one tied box without the others."""
+    return np.append(scores[1:] != scores[:-1], True)
+
+
 def average_precision(ranked: Ranked) -> float:
-    """Area under the interpolated precision–recall curve (VOC 2010+ all-point rule); NaN without truth."""
+    """Area under the interpolated precision–recall curve (VOC 2010+ all-point rule); NaN without truth.
+    Boxes of equal score count as one step (their order of arrival would otherwise move the AP: a true
+    and a false box tied at the top gave 1.0 or 0.5)."""
     if ranked.n_truth == 0:
         return float("nan")
     if len(ranked.scores) == 0:
         return 0.0
     precision, recall = precision_recall(ranked)
+    ends = _last_of_tie(ranked.scores)
+    precision, recall = precision[ends], recall[ends]
     envelope = np.maximum.accumulate(precision[::-1])[::-1]
     steps = np.diff(np.concatenate([[0.0], recall]))
     return float(np.sum(steps * envelope))
@@ -90,9 +100,7 @@ def best_f1_threshold(ranked: Ranked, beta: float = 1.0) -> tuple[float, float]:
     f1 = np.where(
         precision + recall > 0, (1 + b2) * precision * recall / (b2 * precision + recall + 1e-12), 0.0
     )
-    # Only the last of tied scores is a reachable cut.
-    last_of_tie = np.append(ranked.scores[1:] != ranked.scores[:-1], True)
-    f1 = np.where(last_of_tie, f1, -1.0)
+    f1 = np.where(_last_of_tie(ranked.scores), f1, -1.0)
     best = int(np.argmax(f1))
     return float(ranked.scores[best]), float(f1[best])
 
@@ -134,7 +142,7 @@ def score_detections(
     aps = [v["ap"] for v in per_class.values()]
     tp_all = sum(v["recall"] * v["n_truth"] for v in per_class.values())
     n_truth = sum(v["n_truth"] for v in per_class.values())
-    fp_all = sum(v["false_positives"] for v in per_class.values())
+    fp_all = all_false_positives(detections, truths, thresholds)  # classes without truth here too
     return {
         "map": round(float(np.mean(aps)), 4) if aps else float("nan"),
         "recall": round(tp_all / n_truth, 4) if n_truth else float("nan"),
@@ -174,14 +182,21 @@ def _sides(xyxy: np.ndarray) -> np.ndarray:
 
 
 def box_fit(detections: Sequence[Boxes], truths: Sequence[Boxes], iou: float = 0.3) -> BoxFit:
+    """Each true box's fit to the best-scored box of its class that matches it, as AP matches (best
+    first, each true box once): a duplicate box on one sign is not a second fit."""
     ious, ratios, labels = [], [], []
     for det, truth in zip(detections, truths, strict=True):
         if len(det) == 0 or len(truth) == 0:
             continue
+        det = det.take(np.argsort(-det.scores, kind="stable"))
         overlaps = iou_matrix(det.xyxy, truth.xyxy)
         overlaps[det.labels[:, None] != truth.labels[None, :]] = 0.0
+        used = np.zeros(len(truth), dtype=bool)
+        hit = np.zeros(len(det), dtype=bool)
         best = overlaps.argmax(axis=1)
-        hit = overlaps[np.arange(len(det)), best] > iou
+        for k in range(len(det)):
+            if overlaps[k, best[k]] > iou and not used[best[k]]:
+                used[best[k]] = hit[k] = True
         ious.append(overlaps[np.arange(len(det)), best][hit])
         ratios.append(np.log(_sides(truth.xyxy[best[hit]]) / _sides(det.xyxy[hit])))
         labels.append(det.labels[hit])

@@ -12,6 +12,7 @@ from geosigns.evaluate.detection import (
     final_average_precision,
     height_error,
     rank_class,
+    score_detections,
     truth_boxes,
 )
 
@@ -69,3 +70,33 @@ def test_height_error_scores_the_boxes_at_t_c_that_match_their_class() -> None:
     assert out["bias"] == pytest.approx(round((np.log(1.1) + np.log(0.9)) / 2, 4))
     assert out["rms"] == pytest.approx(round(float(np.sqrt((np.log(1.1) ** 2 + np.log(0.9) ** 2) / 2)), 4))
     assert height_error([found], [truth], {}) == {"boxes": 0, "bias": None, "spread": None, "rms": None}
+
+
+def test_boxes_of_equal_score_are_one_step_of_the_curve() -> None:
+    """A true and a false box tied at the top: their order of arrival had given AP 1.0 or 0.5."""
+    truth = [_boxes([(0, 0, 10, 10, 1, "c")]), Boxes.empty()]
+    hit, miss = _boxes([(0, 0, 10, 10, 1.0, "c")]), _boxes([(0, 0, 10, 10, 1.0, "c")])
+    one_way = average_precision(rank_class([hit, miss], truth, "c"))
+    other_way = average_precision(rank_class([miss, hit], [truth[1], truth[0]], "c"))
+    assert one_way == other_way == pytest.approx(0.5)  # precision 1/2 at recall 1
+
+
+def test_precision_counts_the_false_boxes_of_classes_without_truth() -> None:
+    truth = [_boxes([(0, 0, 10, 10, 1, "a")])]
+    det = [
+        _boxes([(0, 0, 10, 10, 0.9, "a"), *[(40 + 20 * k, 0, 50 + 20 * k, 10, 0.9, "b") for k in range(3)]])
+    ]
+    scored = score_detections(det, truth, ["a", "b"], {"a": 0.5, "b": 0.5})
+    assert scored["map"] == 1.0 and scored["recall"] == 1.0  # b has no truth: no AP
+    assert scored["precision"] == pytest.approx(0.25) and scored["false_positives_per_image"] == 3.0
+
+
+def test_a_duplicate_box_on_one_sign_is_no_second_height() -> None:
+    truth = truth_boxes([((0.0, 0.0, 20.0, 20.0), "A")])
+    found = Boxes(
+        np.array([[0.0, 0.0, 20.0, 22.0], [0.0, 0.0, 20.0, 16.0]]),
+        np.array([0.9, 0.8]),
+        np.array(["A", "A"], dtype=object),  # the second: a duplicate AP counts as a false box
+    )
+    out = height_error([found], [truth], {"A": 0.5})
+    assert out["boxes"] == 1 and out["bias"] == pytest.approx(round(np.log(1.1), 4))
