@@ -20,6 +20,7 @@ from pathlib import Path
 
 import torch
 
+from geosigns.config import DetectConfig
 from geosigns.detect.model import load_model
 from geosigns.evaluate.labelled import score_sets
 from geosigns.provenance import git_revision
@@ -36,25 +37,32 @@ def main() -> int:
     torch.set_num_threads(2)
     images = dm.real_267_images(dm.SharedData(SHARED))
     model = load_model(None)
-    scored = score_sets(model, {"real_gtsdb_267": (images, dm.GTSDB_DETECT)})["real_gtsdb_267"]
-    result = {"git": git_revision(), "images": len(images), **scored}
+    sets = {
+        "the model's own pyramid (as `geosigns detect` runs it)": (images, DetectConfig()),
+        "the paper's pyramid from scale 1 (the build reports' real_gtsdb_267)": (images, dm.GTSDB_DETECT),
+    }
+    scored = score_sets(model, sets)
+    result = {"git": git_revision(), "images": len(images), "sets": scored}
     (HERE / "real_267.json").write_text(json.dumps(result, indent=2, default=str) + "\n")
-    heights = scored["box_height"]
     lines = [
         "# The shipped model on the real GTSDB DE:267 frames",
         "",
         f"`python benchmarks/default_model/real_267.py` at git {result['git']}: {len(images)} GTSDB frames "
-        "with a DE:267 (no entry) sign, GTSDB's own boxes as truth, the shipped model as `geosigns detect` "
-        "runs it.",
+        "with a DE:267 (no entry) sign, GTSDB's own boxes as truth, the shipped model with its t_c and box "
+        "regression.",
         "",
-        "| AP DE:267 | final boxes: precision (every class) | recall | false boxes per frame "
+        "| pyramid | AP DE:267 | final boxes: precision (every class) | recall | false boxes per frame "
         "| box heights: boxes, bias, spread, rms (log, detected / true) |",
-        "|---|---|---|---|---|",
-        f"| {scored['map']:.3f} | {scored['precision_all_classes']} | {scored['recall']} "
-        f"| {scored['false_boxes_per_image']} | {heights['boxes']}, {100 * heights['bias']:.1f} %, "
-        f"{100 * heights['spread']:.1f} %, {100 * heights['rms']:.1f} % |",
-        "",
+        "|---|---|---|---|---|---|",
     ]
+    for name, row in scored.items():
+        h = row["box_height"]
+        lines.append(
+            f"| {name} | {row['map']:.3f} | {row['precision_all_classes']} | {row['recall']} "
+            f"| {row['false_boxes_per_image']} | {h['boxes']}, {100 * h['bias']:.1f} %, "
+            f"{100 * h['spread']:.1f} %, {100 * h['rms']:.1f} % |"
+        )
+    lines.append("")
     (HERE / "real_267.md").write_text("\n".join(lines))
     print("\n".join(lines))
     return 0
