@@ -175,14 +175,17 @@ def render_frame(
         for i in np.argsort(depth)[::-1]:
             _draw_facade(img, camera, pose, scene.facades[i])
     pz = [float(camera.project(p.centre_enu_m[None], e, n, h)[1][0]) for p in scene.panels]
-    for i in np.argsort(pz)[::-1]:
-        panel = scene.panels[i]
-        if not NEAR_M < pz[i] < 120.0:
-            continue
-        post = panel.post
-        foot = np.array(
-            [[post.east_m, post.north_m, 0.0], [post.east_m, post.north_m, panel.centre_enu_m[2]]]
-        )
+    # post by post, farthest first: its pole, then its panels, so that a post's pole never crosses its
+    # own plate (a main sign and its plate hang at one depth: panel by panel, the main sign's pole
+    # was painted over the plate below it in about two frames of three)
+    posts: dict[int, list[int]] = {}
+    for i, panel in enumerate(scene.panels):
+        if NEAR_M < pz[i] < 120.0:
+            posts.setdefault(id(panel.post), []).append(i)
+    for members in sorted(posts.values(), key=lambda m: -max(pz[i] for i in m)):
+        post = scene.panels[members[0]].post
+        top_m = max(float(scene.panels[i].centre_enu_m[2]) for i in members)
+        foot = np.array([[post.east_m, post.north_m, 0.0], [post.east_m, post.north_m, top_m]])
         px, z = camera.project(foot, e, n, h)
         thick = max(1, round(camera.focal_px * 0.06 / z.mean()))
         cv2.line(
@@ -193,8 +196,10 @@ def render_frame(
             thick,
             cv2.LINE_AA,
         )
-        corners, _ = camera.project(panel.corners_enu_m, e, n, h)
-        _paste(img, panel.texture if _faces_camera(panel, e, n) else panel.back, corners)
+        for i in sorted(members, key=lambda i: -pz[i]):
+            panel = scene.panels[i]
+            corners, _ = camera.project(panel.corners_enu_m, e, n, h)
+            _paste(img, panel.texture if _faces_camera(panel, e, n) else panel.back, corners)
     img = cv2.GaussianBlur(img, (3, 3), 0.7).astype(np.float32)
     img += 3.0 * rng.standard_normal(img.shape, dtype=np.float32)
     return np.clip(img, 0, 255).astype(np.uint8)

@@ -106,3 +106,29 @@ def test_backdrop_is_cut_about_its_centre_to_the_frames_aspect(wide: bool) -> No
     fitted = fit_backdrop(photo, camera)
     assert fitted.shape == (64, 64, 3)
     assert (fitted[2:-2, 2:-2] == (0, 255, 0)).all()  # the middle third only
+
+
+@pytest.mark.parametrize("pitch_deg", [0.0, -5.0])
+def test_a_post_is_painted_behind_its_own_plate(pitch_deg: float) -> None:
+    """A main sign and its plate hang at one depth: drawn panel by panel, the main sign's pole had
+    been painted down through the plate (every plate with the camera tilted down)."""
+    cfg = SimulationConfig(
+        hfov_deg=60.0,
+        image_width_px=960,
+        image_height_px=540,
+        camera_height_m=1.1,
+        camera_pitch_deg=pitch_deg,
+    )
+    camera = cfg.camera
+    post = SignPost(0, 0.0, 8.0, 180.0, ("DE:241-31", "DE:1000-32"))
+    panels = build_panels([post], CATALOGUE, cfg, np.random.default_rng(0))
+    plate = next(p for p in panels if p.sign.code == "DE:1000-32")
+    (box,) = [b for p, b in truth_boxes(camera, (0.0, 0.0, 0.0), panels, cfg) if p is plate]
+    drawn = render_frame(
+        camera, (0.0, 0.0, 0.0), Scene(panels, [], np.empty((0, 2, 2))), np.random.default_rng(0)
+    )
+    x1, y1, x2, y2 = box
+    cx = (x1 + x2) / 2
+    # the pole's column through the plate's upper white band: white, not the pole's grey (115)
+    band = drawn[round(y1 + 0.1 * (y2 - y1)) : round(y1 + 0.25 * (y2 - y1)), round(cx) - 1 : round(cx) + 2]
+    assert band.mean() > 180, band.mean()
