@@ -111,6 +111,11 @@ _WORKER_LOCK = threading.Lock()
 _WORKER_LOADS = 0
 
 
+def _model_bytes(data: bytes) -> bytes:
+    """The model file's bytes as a dask task (see DetectRunner._connect)."""
+    return data
+
+
 def detect_in_worker(
     digest: str, model_bytes: bytes, device: str, frames: list[Frame], cfg: DetectConfig
 ) -> ChunkResult:
@@ -258,10 +263,17 @@ class DetectRunner:
                     ) from exc
                 except GeosignsError as exc:  # e.g. the model or --device on a worker
                     raise ClusterError(f"on a dask worker: {exc}") from exc
-                except (OSError, TimeoutError, CancelledError) as exc:  # the scheduler went away
+                except (OSError, TimeoutError, CancelledError) as exc:
+                    lost = "the dask scheduler" if client.status != "running" else "a dask task"
                     raise ClusterError(
-                        f"lost the dask scheduler at {self._address()} ({type(exc).__name__}: {exc}); "
+                        f"lost {lost} at {self._address()} ({type(exc).__name__}: {exc}); "
                         "finished frames are cached: rerun to resume"
+                    ) from exc
+                except Exception as exc:  # a worker without torch, another geosigns version: every
+                    # chunk would fail alike, so the run stops (not each tour as a bug)
+                    raise ClusterError(
+                        f"on a dask worker: {type(exc).__name__}: {exc}; check the workers' environment "
+                        "(geosigns and torch installed, the same version as here)"
                     ) from exc
                 submit_next()  # keep the workers busy while this chunk is recorded
                 yield chunk, result
@@ -313,7 +325,9 @@ class DetectRunner:
                 ) from exc
         data = self.model_file.read_bytes()
         digest = hashlib.sha256(data).hexdigest()
-        # every worker gets the model's bytes once; a worker joining later fetches them from a peer
-        self._model = (digest, self._client.scatter(data, broadcast=True, hash=False))
+        # the bytes as a task's result, not scattered: dask recomputes a result whose last holder died
+        # (scattered data it cannot, and cancels every task that needs it: one worker's death had ended
+        # a --workers 1 run); a worker fetches them once from a peer and keeps its model
+        self._model = (digest, self._client.submit(_model_bytes, data, pure=False))
         log.info("detect: model %s (%s) sent to the dask workers", self.model_file, digest[:12])
         return self._client

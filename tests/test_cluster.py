@@ -151,6 +151,28 @@ def test_a_scheduler_s_workers_give_the_same_outputs_byte_for_byte(
     assert sorted(loads.values()) == [1, 1]  # once per worker process, not once per task
 
 
+def test_the_only_worker_of_a_local_cluster_may_die_and_be_replaced(first_run: Run, model_path: Path) -> None:
+    """`--workers 1`: the model's bytes had been scattered, which dask cannot recompute, so when the one
+    worker died every chunk was cancelled ("lost the dask scheduler"); now its nanny's new worker gets
+    them again and the run goes on."""
+    from geosigns.config import DetectConfig
+    from geosigns.stages import ModelSource
+
+    model = ModelSource(model_path, "cpu")
+    names = sorted(p.name for p in (first_run.tour / "images").iterdir())[:12]
+    chunks = [names[i : i + 2] for i in range(0, len(names), 2)]
+    runner = cluster.DetectRunner(lambda: model.model, model.file, workers=1, device="cpu")
+    recorded = []
+    with runner:
+        for i, (chunk, _) in enumerate(runner.run(first_run.tour / "images", chunks, DetectConfig())):
+            recorded.append(chunk)
+            if i == 0:
+                assert runner._client is not None
+                for pid in runner._client.run(os.getpid).values():
+                    os.kill(pid, signal.SIGKILL)
+    assert sorted(recorded) == sorted(chunks)
+
+
 def test_a_worker_killed_mid_run_loses_and_duplicates_nothing(
     dask_processes: DaskProcesses,
     first_run: Run,
