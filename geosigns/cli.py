@@ -924,6 +924,7 @@ def simulate(
             if math.isfinite(result.gps_rms_error_m)
             else "n/a (every fix an outlier)"
         )
+        + f" ({result.n_gps_outliers} outlier fixes left out)"
     )
 
 
