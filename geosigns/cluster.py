@@ -111,16 +111,12 @@ _WORKER_LOCK = threading.Lock()
 _WORKER_LOADS = 0
 
 
-def _model_bytes(data: bytes) -> bytes:
-    """The model file's bytes as a dask task (see DetectRunner._connect)."""
-    return data
+def detect_in_worker(digest: str, device: str, frames: list[Frame], cfg: DetectConfig) -> ChunkResult:
+    """A dask task: decode the shipped JPEG bytes and detect with the worker's cached model (its bytes
+    from the run's worker plugin, geosigns.dask_model)."""
+    from geosigns.dask_model import model_bytes
 
-
-def detect_in_worker(
-    digest: str, model_bytes: bytes, device: str, frames: list[Frame], cfg: DetectConfig
-) -> ChunkResult:
-    """A dask task: decode the shipped JPEG bytes and detect with the worker's cached model."""
-    return detect_decoded(_worker_model(digest, model_bytes, device), decode_frames(frames), cfg)
+    return detect_decoded(_worker_model(digest, model_bytes(digest), device), decode_frames(frames), cfg)
 
 
 def worker_model_loads() -> int:
@@ -175,8 +171,7 @@ class DetectRunner:
         self.workers, self.scheduler, self.device = workers, scheduler, device
         self._client: Client | None = None
         self._cluster: LocalCluster | None = None
-        self._model: tuple[str, Future[bytes]] | None = None  # digest, the scattered bytes (dask passes
-        # a future to a task as its value)
+        self._model: str | None = None  # the SHA-256 of the model whose bytes the workers hold
 
     @property
     def distributed(self) -> bool:
@@ -233,7 +228,7 @@ class DetectRunner:
 
         client = self._connect()
         assert self._model is not None
-        digest, model_bytes = self._model
+        digest = self._model
         todo = iter(chunks)
         in_flight: dict[Future, list[str]] = {}
         finished = as_completed()
@@ -242,9 +237,7 @@ class DetectRunner:
             chunk = next(todo, None)
             if chunk is not None:
                 frames = read_frames(images_dir, chunk)
-                future = client.submit(
-                    detect_in_worker, digest, model_bytes, self.device, frames, cfg, pure=False
-                )
+                future = client.submit(detect_in_worker, digest, self.device, frames, cfg, pure=False)
                 in_flight[future] = chunk
                 finished.add(future)
 
@@ -325,9 +318,10 @@ class DetectRunner:
                 ) from exc
         data = self.model_file.read_bytes()
         digest = hashlib.sha256(data).hexdigest()
-        # the bytes as a task's result, not scattered: dask recomputes a result whose last holder died
-        # (scattered data it cannot, and cancels every task that needs it: one worker's death had ended
-        # a --workers 1 run); a worker fetches them once from a peer and keeps its model
-        self._model = (digest, self._client.submit(_model_bytes, data, pure=False))
+        from geosigns.dask_model import ModelBytes
+
+        # on every worker, also one that restarts or joins later (geosigns.dask_model says why a plugin)
+        self._client.register_plugin(ModelBytes(digest, data))
+        self._model = digest
         log.info("detect: model %s (%s) sent to the dask workers", self.model_file, digest[:12])
         return self._client
