@@ -131,8 +131,9 @@ def absorb_strays(
     A stray may join a group of its own class or of a class it is part of (``part_of``).
     Two cues, either suffices: the stray's rays point at the bigger group's sign (ahead of the camera,
     not on the ray's line behind it) at a plausible distance (a box cut too small or too large slides
-    the single-view point along its ray), or the stray lies inside the bigger group's track in time (a
-    GPS jump or a heading spike in the middle of a sign's sightings moves one or two of them far away).
+    the single-view point along its ray), or the stray lies inside one of the bigger group's passes in
+    time, its sightings just before and after within the GPS correlation time (a GPS jump or a heading
+    spike in the middle of a sign's sightings moves one or two of them far away).
     """
     sizes = np.bincount(labels)
     targets = np.array([k for k in centres if sizes[k] > cfg.max_stray_size], dtype=int)
