@@ -19,6 +19,7 @@ from geosigns.errors import TourFormatError
 from geosigns.geometry import ACCURACY_KINDS
 from geosigns.ingest.camera import resolve_camera
 from geosigns.ingest.canonical import read_gps_csv, read_sensor_csvs, read_tour_toml
+from geosigns.ingest.exif import read_jpeg
 from geosigns.ingest.frames import FrameSet, place_frames, read_frames
 from geosigns.ingest.gpx import read_gpx
 from geosigns.ingest.heading import aid_frame_headings
@@ -41,7 +42,7 @@ def load_tour(tour_dir: Path) -> Tour:
         tour_dir, float(settings.get("time", {}).get("camera_offset_s", 0.0)), need_exif=source == "exif"
     )
     problems += frameset.problems
-    frameset, more = _one_frame_size(frameset)
+    frameset, more = _one_frame_size(frameset, tour_dir / "images")
     problems += more
     if gps_raw is None:
         gps_raw = _gps_from_exif(frameset)
@@ -101,7 +102,7 @@ def _as_radius68(gps: pd.DataFrame, accuracy_kind: str, source: str) -> pd.DataF
     return gps.assign(accuracy_m=gps["accuracy_m"] * ACCURACY_KINDS[accuracy_kind])
 
 
-def _one_frame_size(frameset: FrameSet) -> tuple[FrameSet, list[str]]:
+def _one_frame_size(frameset: FrameSet, images_dir: Path) -> tuple[FrameSet, list[str]]:
     """The frames of the tour's most common size (ties: the first frame's); the others are left out and
     reported. A box becomes a bearing and a distance through the angle of view per pixel, which holds for
     one image size (one camera) only."""
@@ -115,7 +116,11 @@ def _one_frame_size(frameset: FrameSet) -> tuple[FrameSet, list[str]]:
     same = np.array([size == keep for size in sizes])
     other = frameset.frames.loc[~same, "file"].tolist()
     frames = frameset.frames.loc[same].reset_index(drop=True)
-    camera_info = frameset.info[min(frames["file"])] if keep != first else frameset.camera_info
+    camera_info = frameset.camera_info
+    if keep != first:  # the camera's EXIF from a kept frame: read again with its tags (only the first
+        # frame's were read when frames.csv gave the times)
+        file = min(frames["file"])
+        camera_info = read_jpeg(images_dir / file, with_exif=True)
     listed = ", ".join(other[:3]) + (", ..." if len(other) > 3 else "")
     problem = (
         f"left out {len(other)} frame(s) of another size than the tour's {keep[0]}x{keep[1]} ({listed}): "

@@ -363,3 +363,17 @@ def test_an_accuracy_kind_that_is_no_text_is_named(tmp_path: Path, kind: str) ->
     tour = write_tour(tmp_path, toml=f"[gps]\naccuracy_kind = {kind}\n")
     with pytest.raises(TourFormatError, match=r"\[gps\] accuracy_kind = .*: expected one of 'radius68'"):
         load_tour(tour)
+
+
+def test_the_camera_comes_from_a_kept_frame_when_the_first_is_of_another_size(tmp_path: Path) -> None:
+    """frames.csv gives the times, so only the first frame's EXIF is read; when that frame is left out
+    for its size, the camera had fallen back to the default angle of view without a word."""
+    from jpegs import exif_jpeg
+
+    tour = write_tour(tmp_path)
+    for i in range(20):
+        write(tour / "images" / f"frame_{i:03d}.jpg", exif_jpeg(focal_length_35mm=30, orientation=1))
+    write(tour / "images" / "frame_000.jpg", plain_jpeg(64, 48))
+    camera = load_tour(tour).camera
+    assert camera.source == "EXIF FocalLengthIn35mmFilm"
+    assert camera.hfov_deg == pytest.approx(np.degrees(2 * np.arctan(36 / 60)))
