@@ -35,6 +35,7 @@ from geosigns.options import (
     images_opt,
     model_opt,
     model_output_opt,
+    seed_opt,
     t_c_beta_opt,
     t_c_shrink_opt,
     tour_dir_arg,
@@ -206,7 +207,7 @@ def _class_list(ctx: click.Context, param: click.Parameter, value: str) -> tuple
 )
 @click.option("--exclude-classes", default="", callback=_class_list, help="GTSRB class ids to leave out.")
 @click.option("--epochs", type=click.IntRange(min=1), default=None, help="Default: the shipped recipe's.")
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@seed_opt
 @click.option("--threads", type=click.IntRange(min=1), default=2, show_default=True, help="CPU threads.")
 @click.option("-o", "--output", "out_file", required=True, type=click.Path(dir_okay=False, path_type=Path))
 @force_opt
@@ -371,7 +372,7 @@ def evaluate_features(gtsrb_dir: Path, model_path: Path | None, fmt: str) -> Non
 @click.option("--first-scale", type=FiniteFloatRange(0, 4, min_open=True), default=1.0, show_default=True)
 @click.option("--n-scales", type=click.IntRange(1, 32), default=8, show_default=True)
 @click.option("--scale-factor", type=FiniteFloatRange(1, 4, min_open=True), default=1.3, show_default=True)
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@seed_opt
 @model_output_opt
 @force_opt
 @fail_cleanly
@@ -539,7 +540,7 @@ def train_forest_command(
     "validation mAP. Off by default: chosen by validation mAP, it mapped composite signs on their parts' "
     "posts.",
 )
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@seed_opt
 @model_output_opt
 @force_opt
 @fail_cleanly
@@ -626,7 +627,7 @@ def train_finetune_command(
 @click.option(
     "--per-box", type=click.IntRange(min=1), default=12, show_default=True, help="Windows per sign."
 )
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@seed_opt
 @model_output_opt
 @force_opt
 @fail_cleanly

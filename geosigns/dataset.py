@@ -186,6 +186,12 @@ class TourDataset:
         """Per-frame JSON lines of an unfinished detection run with these inputs."""
         return self.path(f"{CACHE_DIR}/detections-{stage_fingerprint}.jsonl")
 
+    def other_detection_caches(self, stage_fingerprint: str) -> list[Path]:
+        """The caches of unfinished detection runs with other inputs."""
+        mine = self.detection_cache(stage_fingerprint)
+        folder = mine.parent
+        return sorted(p for p in folder.glob("detections-*.jsonl") if p != mine) if folder.is_dir() else []
+
     def save_observations(self, observations: gpd.GeoDataFrame) -> None:
         self._save_geojson(OBSERVATIONS, observations)
 

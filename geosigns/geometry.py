@@ -129,6 +129,14 @@ ACCURACY_KINDS: dict[str, float] = {
 Timespec = Literal["auto", "hours", "minutes", "seconds", "milliseconds", "microseconds", "nanoseconds"]
 
 
+def nearest_gap_s(sorted_s: np.ndarray, times_s: np.ndarray) -> np.ndarray:
+    """Seconds from each of ``times_s`` to the nearest of ``sorted_s`` (ascending, not empty)."""
+    at = np.searchsorted(sorted_s, times_s)  # sorted_s[at - 1] < t <= sorted_s[at]
+    last = len(sorted_s) - 1
+    below, above = sorted_s[np.clip(at - 1, 0, last)], sorted_s[np.clip(at, 0, last)]
+    return np.minimum(np.abs(times_s - below), np.abs(times_s - above))
+
+
 def iso_utc(time_s: float, timespec: Timespec = "seconds") -> str:
     """Epoch seconds → ISO 8601 UTC with offset, ``2026-06-01T10:00:00+00:00`` (pandas' timespec); a
     time beyond what a timestamp holds (years 1677–2262) as ``epoch 1e+300 s``, for the messages that

@@ -40,6 +40,7 @@ format_opt = click.option(
     help="Output format.",
 )
 force_opt = click.option("--force", is_flag=True, help="Redo work already done and overwrite outputs.")
+seed_opt = click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 model_opt = click.option(
     "--model",
     "model_path",

@@ -326,9 +326,8 @@ def _check_cache(state: TourState, stage_fp: str) -> None:
     dataset = state.dataset
     if not dataset.persistent or dataset.force:
         return
-    cache = dataset.detection_cache(stage_fp)
-    for other in sorted(cache.parent.glob("detections-*.jsonl")) if cache.parent.is_dir() else ():
-        if other != cache and other.stat().st_size:
+    for other in dataset.other_detection_caches(stage_fp):
+        if other.stat().st_size:
             raise OutputExistsError(
                 f"{other} holds frames an interrupted run detected with other inputs (another model or "
                 "[detect] setting); rerun with those, or pass --force to drop them and detect anew"
@@ -368,9 +367,8 @@ def _detect(state: TourState, stage_fp: str, files: list[str]) -> _Detected:
     )
     cache = dataset.detection_cache(stage_fp) if dataset.persistent else None
     if cache is not None:
-        for stale in cache.parent.glob("detections-*.jsonl") if cache.parent.is_dir() else ():
-            if stale != cache:
-                stale.unlink()  # made with other inputs: useless for this run
+        for stale in dataset.other_detection_caches(stage_fp):
+            stale.unlink()  # made with other inputs (empty, or --force: _check_cache refused the rest)
         if dataset.force:
             cache.unlink(missing_ok=True)
     done = _read_cache(cache)

@@ -90,3 +90,11 @@ def test_the_mean_of_compass_angles_goes_across_north() -> None:
         0.0, abs=1e-9
     )
     assert circular_mean_deg(np.array([90.0, 90.0, 180.0])) == pytest.approx(np.degrees(np.arctan2(2, -1)))
+
+
+def test_nearest_gap_is_the_time_to_the_closest_of_a_sorted_series() -> None:
+    from geosigns.geometry import nearest_gap_s
+
+    gaps = nearest_gap_s(np.array([0.0, 10.0, 30.0]), np.array([-5.0, 4.0, 6.0, 10.0, 50.0]))
+    np.testing.assert_allclose(gaps, [5.0, 4.0, 4.0, 0.0, 20.0])
+    np.testing.assert_allclose(nearest_gap_s(np.array([3.0]), np.array([0.0, 7.0])), [3.0, 4.0])

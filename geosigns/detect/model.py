@@ -280,10 +280,13 @@ def load_model(path: Path | None = None, device: str = "cpu") -> DetectorModel:
 def _box_scales(value: Any) -> dict[str, float]:
     if not isinstance(value, dict):
         raise ValueError(f"box_scales must map classes to factors, not {value!r}")
+    out = {}
     for code, factor in value.items():
-        if isinstance(factor, bool) or not isinstance(factor, int | float) or not 0.5 <= factor <= 2.0:
+        number = _number(factor)
+        if number is None or not 0.5 <= number <= 2.0:
             raise ValueError(f"box_scales[{code!r}] must be a number between 0.5 and 2, not {factor!r}")
-    return {str(code): float(factor) for code, factor in value.items()}
+        out[str(code)] = number
+    return out
 
 
 def _number(value: Any) -> float | None:

@@ -20,6 +20,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from geosigns.geometry import nearest_gap_s
+
 
 def floor_mask(
     distance_m: np.ndarray,
@@ -72,11 +74,7 @@ def spread_in_time(time_s: np.ndarray, free: np.ndarray, count: int) -> np.ndarr
     taken[picks] = True
     # frames bunched in time give two targets one nearest frame: the rest go, one at a time, to the
     # free frame farthest from every taken one
-    held = t[taken]  # sorted, as the frames are
-    at = np.searchsorted(held, t)
-    gap = np.minimum(
-        np.abs(t - held[np.clip(at - 1, 0, len(held) - 1)]), np.abs(t - held[np.clip(at, 0, len(held) - 1)])
-    )
+    gap = nearest_gap_s(t[taken], t)  # the frames are in time order
     for _ in range(count - int(taken.sum())):
         k = int(np.argmax(np.where(taken, -np.inf, gap)))
         taken[k] = True

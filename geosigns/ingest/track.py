@@ -70,8 +70,8 @@ def clean_gps(gps: pd.DataFrame, source: str) -> tuple[pd.DataFrame, list[str]]:
             f"{source}: none of its {n_rows} GPS rows has a readable time and a valid lat/lon; "
             "see docs/tour-format.md"
         )
-    no_accuracy = ~(gps["accuracy_m"] > 0) & gps["accuracy_m"].notna()  # 0, negative or inf: "unknown"
-    no_accuracy |= np.isinf(gps["accuracy_m"])
+    accuracy = gps["accuracy_m"]
+    no_accuracy = accuracy.notna() & ~(np.isfinite(accuracy) & (accuracy > 0))  # 0, negative, inf: unknown
     if no_accuracy.any():
         gps = gps.assign(accuracy_m=gps["accuracy_m"].mask(no_accuracy))
         problems.append(

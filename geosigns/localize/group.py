@@ -26,10 +26,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from geosigns.config import LocalizeConfig
-from geosigns.geometry import (
-    angle_diff_deg,
-    circular_mean_deg,
-)
+from geosigns.geometry import angle_diff_deg, circular_mean_deg, nearest_gap_s
 from geosigns.localize.fit import SignFit
 from geosigns.localize.sightings import Sightings, are_nested, box_iou
 
@@ -180,39 +177,30 @@ def absorb_strays(
 
 
 class _Bracket:
-    """Each target group's sighting times, to find those just before and after a given span at once."""
+    """Each target group's sighting times, to find those just before and after a given span at once:
+    one sorted array, target k's times shifted into [k·span, (k+1)·span)."""
 
     def __init__(self, times_s: list[np.ndarray]) -> None:
-        self.t0 = min(float(t.min()) for t in times_s)
-        self.span = max(float(t.max()) for t in times_s) - self.t0 + 1.0
-        offsets = np.arange(len(times_s)) * self.span  # target k's times in [k·span, (k+1)·span)
-        self.keys = np.concatenate([np.sort(t - self.t0) + o for t, o in zip(times_s, offsets, strict=True)])
-        self.offsets = offsets
-        self.start = np.searchsorted(self.keys, offsets)
-        self.stop = np.searchsorted(self.keys, offsets + self.span)
+        self.t0_s = min(float(t.min()) for t in times_s)
+        span_s = max(float(t.max()) for t in times_s) - self.t0_s + 1.0
+        self.offsets_s = np.arange(len(times_s)) * span_s
+        self.keys_s = np.concatenate(
+            [np.sort(t - self.t0_s) + o for t, o in zip(times_s, self.offsets_s, strict=True)]
+        )
+        self.start = np.searchsorted(self.keys_s, self.offsets_s)
+        self.stop = np.searchsorted(self.keys_s, self.offsets_s + span_s)
 
     def gaps_s(self, first_s: float, last_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Per target: seconds from its last sighting before ``first_s`` and to its first after ``last_s``
         (inf where it has none)."""
-        before = np.searchsorted(self.keys, self.offsets + (first_s - self.t0), side="left") - 1
-        after = np.searchsorted(self.keys, self.offsets + (last_s - self.t0), side="right")
-        has_before, has_after = before >= self.start, after < self.stop
-        gap_before = np.where(
-            has_before, first_s - self.t0 + self.offsets - self.keys[np.clip(before, 0, None)], np.inf
-        )
+        first, last = self.offsets_s + (first_s - self.t0_s), self.offsets_s + (last_s - self.t0_s)
+        before = np.searchsorted(self.keys_s, first, side="left") - 1
+        after = np.searchsorted(self.keys_s, last, side="right")
+        gap_before = np.where(before >= self.start, first - self.keys_s[np.clip(before, 0, None)], np.inf)
         gap_after = np.where(
-            has_after,
-            self.keys[np.clip(after, None, len(self.keys) - 1)] - self.offsets - (last_s - self.t0),
-            np.inf,
+            after < self.stop, self.keys_s[np.clip(after, None, len(self.keys_s) - 1)] - last, np.inf
         )
         return gap_before, gap_after
-
-
-def _min_gap_s(a_s: np.ndarray, b_s: np.ndarray) -> float:
-    """The least time between a sighting of ``a_s`` and one of ``b_s`` (both sorted)."""
-    at = np.clip(np.searchsorted(b_s, a_s), 1, len(b_s) - 1) if len(b_s) > 1 else np.zeros(len(a_s), int)
-    near = np.minimum(np.abs(a_s - b_s[at]), np.abs(a_s - b_s[np.maximum(at - 1, 0)]))
-    return float(near.min())
 
 
 def merge_passes(
@@ -252,7 +240,7 @@ def merge_passes(
         # of passes 1 and 3 and one of pass 2 are different passes)
         gap_s = np.array(
             [
-                _min_gap_s(times_s[a], times_s[b]) if t else np.inf
+                nearest_gap_s(times_s[b], times_s[a]).min() if t else np.inf
                 for a, b, t in zip(i, j, same_tour, strict=True)
             ]
         )

@@ -147,27 +147,22 @@ def test_a_portrait_frame_sees_across_the_short_side() -> None:
 def test_a_clock_without_offset_is_read_in_the_zone_its_gps_time_stamps_say(tmp_path: Path) -> None:
     """A camera on local time writes no OffsetTimeOriginal; its EXIF GPS time stamps (UTC) give the
     zone, a whole quarter hour off. A clock set wrong (a day and some minutes off) is read as UTC."""
-    for i in range(4):
-        write(
-            tmp_path / "a" / "images" / f"{i}.jpg",
-            exif_jpeg(
-                original=f"2024:05:01 10:00:{2 * i:02d}",
-                offset=None,
-                lat=52.5,
-                lon=13.4 + i * 10 / 67_700,
-                gps_utc=f"2024:05:01 08:00:{2 * i + (i == 2):02d}",  # one fix a second older
-            ),
-        )
-        write(
-            tmp_path / "b" / "images" / f"{i}.jpg",
-            exif_jpeg(
-                original=f"2024:05:01 10:00:{2 * i:02d}",
-                offset=None,
-                lat=52.5,
-                lon=13.4 + i * 10 / 67_700,
-                gps_utc=f"2024:04:30 09:47:{2 * i:02d}",
-            ),
-        )
+    gps_utc = {
+        "a": lambda i: f"2024:05:01 08:00:{2 * i + (i == 2):02d}",  # one fix a second older
+        "b": lambda i: f"2024:04:30 09:47:{2 * i:02d}",
+    }
+    for folder, stamp in gps_utc.items():
+        for i in range(4):
+            write(
+                tmp_path / folder / "images" / f"{i}.jpg",
+                exif_jpeg(
+                    original=f"2024:05:01 10:00:{2 * i:02d}",
+                    offset=None,
+                    lat=52.5,
+                    lon=13.4 + i * 10 / 67_700,
+                    gps_utc=stamp(i),
+                ),
+            )
     zoned = load_tour(tmp_path / "a")
     np.testing.assert_allclose(zoned.frames["time_s"], T_S + 2 * np.arange(4))
     assert any("their clock ran at UTC+02:00 by their EXIF GPS time stamps" in p for p in zoned.problems)
