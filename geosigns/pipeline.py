@@ -188,8 +188,13 @@ def process(
     base = Config()  # each tour's tour.toml over the defaults, the command line's overrides over both
     out_dir = Path(out_dir)
     names = _tour_names([Path(t) for t in tour_dirs])
-    # with a remote scheduler the workers pick their device; here the model only has to load
-    model = ModelSource(model_path, "cpu" if scheduler else device)
+    if not scheduler:  # here or on local workers: a --device this machine lacks fails before any write
+        from geosigns.detect.device import resolve_device
+
+        resolve_device(device)
+    # on a cluster the workers run the network on --device; here the model only has to load (to fail
+    # early, and for its catalogue): on the CPU, leaving the GPU's memory to the workers
+    model = ModelSource(model_path, "cpu" if workers or scheduler else device)
     runner = DetectRunner(
         lambda: model.model, model.file, workers=workers, scheduler=scheduler, device=device
     )

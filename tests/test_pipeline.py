@@ -313,11 +313,21 @@ def test_cli_refuses_to_overwrite_other_results(tour: Path, tmp_path: Path, mode
 
 @pytest.mark.parametrize("workers", [1, pytest.param(2, marks=pytest.mark.slow)])
 def test_dask_workers_find_the_same_boxes_as_one_process(
-    tour: Path, first_run: Run, tmp_path: Path, model_path: Path, workers: int
+    tour: Path,
+    first_run: Run,
+    tmp_path: Path,
+    model_path: Path,
+    workers: int,
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    """A local cluster (--workers N) sends chunks of frames out and records them as they come back."""
+    """A local cluster (--workers N) sends chunks of frames out and records them as they come back.
+
+    The client only checks the model and reads its catalogue: on the CPU, also where a GPU is there
+    (faked in this process only; the workers are processes of their own, which see none and use the CPU)."""
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)  # a model loaded on cuda here fails
     result = process([tour], tmp_path / "parallel", model_path=model_path, workers=workers)
     assert result.tours["ride"]["detect"]["workers"] == workers
+    assert result.tours["ride"]["detect"]["devices"] == ["cpu"]
     serial = pd.read_csv(first_run.out / "detections.csv")
     parallel = pd.read_csv(tmp_path / "parallel" / "detections.csv")
     pd.testing.assert_frame_equal(serial, parallel)  # same rows, in the order of the kept frames
@@ -413,12 +423,17 @@ def test_auto_device_detects_on_the_cpu_without_a_gpu(
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a CUDA GPU")
-def test_cli_cuda_without_a_gpu_is_a_one_line_error(tour: Path, tmp_path: Path, model_path: Path) -> None:
+@pytest.mark.parametrize("where", [[], ["--workers", "1"]], ids=["here", "local-workers"])
+def test_cli_cuda_without_a_gpu_is_a_one_line_error(
+    tour: Path, tmp_path: Path, model_path: Path, where: list[str]
+) -> None:
+    """Before any stage writes, with local workers too (their client loads the model on the CPU)."""
     out = tmp_path / "out"
     code, _, stderr = _cli(
-        "process", str(tour), "--model", str(model_path), "-o", str(out), "--device", "cuda"
+        "process", str(tour), "--model", str(model_path), "-o", str(out), "--device", "cuda", *where
     )
     assert code == 1 and "--device cuda" in stderr and "--device cpu" in stderr and stderr.count("\n") == 1
+    assert not out.exists()
 
 
 def test_cli_workers_and_scheduler_exclude_each_other(tour: Path, tmp_path: Path) -> None:
