@@ -479,7 +479,8 @@ def train_forest_command(
     "validation_csv",
     required=True,
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    help="Validation frames, a CSV like --boxes, never trained on: t_c per class by best F1.",
+    help="Validation frames, a CSV like --boxes, never trained on: t_c per class by best F-beta "
+    "(--t-c-beta).",
 )
 @validation_images_opt
 @click.option(
