@@ -11,7 +11,7 @@ Besides the classes, a catalogue file may say which tags a sign implies for the 
 from __future__ import annotations
 
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import asdict, dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -133,6 +133,16 @@ def sign_codes(value: str) -> tuple[str, ...]:
             code = prefix + code
         codes.append(code)
     return tuple(codes)
+
+
+def spelled_code(name: str, codes: Collection[str]) -> str | None:
+    """The code of ``codes`` a class name in a file stands for: itself, or with its first ``_`` read as
+    ``:`` (``DE_240``, as file and folder names spell ``DE:240``); None when neither is one."""
+    name = name.strip()
+    if name in codes:
+        return name
+    colon = name.replace("_", ":", 1)
+    return colon if colon in codes else None
 
 
 @dataclass(frozen=True)

@@ -204,7 +204,8 @@ def save_model(model: DetectorModel, path: Path) -> Path:
     if folder_form:
         readme = json.loads(text)
         readme["tensors"] = {name: list(t.shape) for name, t in sorted(tensors.items())}
-        (path / README_FILE).write_text(json.dumps(readme, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+        with atomic_path(path / README_FILE) as tmp:  # never half written, nor the last model's
+            tmp.write_text(json.dumps(readme, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     log.info("wrote detector model %s (%d tensors)", target, len(tensors))
     return target
 

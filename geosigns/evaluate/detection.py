@@ -200,9 +200,9 @@ def box_fit(detections: Sequence[Boxes], truths: Sequence[Boxes], iou: float = 0
         ious.append(overlaps[np.arange(len(det)), best][hit])
         ratios.append(np.log(_sides(truth.xyxy[best[hit]]) / _sides(det.xyxy[hit])))
         labels.append(det.labels[hit])
-    if not ious:
+    all_ious = np.concatenate(ious) if ious else np.zeros(0)
+    if not len(all_ious):  # no image, or no box matched: nothing to average
         return BoxFit(0, float("nan"), np.zeros((0, 2)), np.zeros(0, dtype=object))
-    all_ious = np.concatenate(ious)
     return BoxFit(len(all_ious), float(all_ious.mean()), np.concatenate(ratios), np.concatenate(labels))
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import logging
 import time
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,13 +19,14 @@ from typing import Any
 import numpy as np
 import torch
 
+from geosigns.catalogue import spelled_code
 from geosigns.config import DetectConfig
 from geosigns.detect import boxes as bx
 from geosigns.detect.detector import candidate_boxes, model_scales, refine, select
 from geosigns.detect.fcn import COMBINE_MODES, ScaleMap, combine_probabilities, resize_image
 from geosigns.detect.features import PATCH_PX, preprocess
 from geosigns.detect.gate import pass_mask
-from geosigns.detect.model import BACKGROUND, DetectorModel
+from geosigns.detect.model import BACKGROUND, OTHER, DetectorModel
 from geosigns.errors import DatasetError
 from geosigns.evaluate.detection import (
     all_false_positives,
@@ -85,17 +87,26 @@ class LabelledImage:
 
 
 def read_labelled_csv(
-    csv_path: Path, codes: Sequence[str] | None = None, image_root: Path | None = None
+    csv_path: Path,
+    codes: Sequence[str] | None = None,
+    image_root: Path | None = None,
+    check_boxes: bool = False,
 ) -> list[LabelledImage]:
     """Images of a box CSV ``image,x1,y1,x2,y2,class`` (the training format; paths relative to
     ``image_root``, default the CSV's folder), one record per image in first-seen order. A row with only
     ``image`` filled in lists an image without signs. With ``codes``, boxes of other classes are
-    dropped (a validation split scores the catalogue's classes). Images are read when used."""
+    dropped (a validation split scores the catalogue's classes; each is named in one warning, as a
+    misspelt class would score its signs as false boxes), and ``DE_240`` reads as ``DE:240`` as in
+    training. Images are read when used; with ``check_boxes`` once now, so that a box outside its image
+    (a CSV of other images) fails before hours of training, not after."""
     root = csv_path.parent if image_root is None else image_root
     rows = read_box_rows(csv_path)
     if not rows:
         raise DatasetError(f"{csv_path} lists no images")
+    known = None if codes is None else set(codes)
+    dropped: Counter[str] = Counter()
     per_image: dict[str, list[tuple[list[float], str]]] = {}
+    lines: dict[str, list[int]] = {}
     for line, row in enumerate(rows, start=2):
         name = str(row["image"] or "").strip()
         if not name:
@@ -110,14 +121,31 @@ def read_labelled_csv(
             raise DatasetError(f"{csv_path} line {line}: box coordinates must be numbers") from None
         if not (box[2] > box[0] and box[3] > box[1]):
             raise DatasetError(f"{csv_path} line {line}: need x2 > x1 and y2 > y1, got {box}")
-        code = fields[4].replace("_", ":", 1) if fields[4].startswith("DE_") else fields[4]
-        if codes is None or code in codes:
+        code = fields[4] if known is None else spelled_code(fields[4], known)
+        if code is not None:
             items.append((box, code))
+            lines.setdefault(name, []).append(line)
+        elif fields[4] != OTHER:
+            dropped[fields[4]] += 1
+    if dropped:
+        log.warning(
+            "%s: boxes of classes not in the catalogue are not scored: %s (a misspelt class's signs would "
+            "count as false boxes)",
+            csv_path,
+            ", ".join(f"{code!r} ({n})" for code, n in sorted(dropped.items())),
+        )
     out = []
     for name, items in per_image.items():
         path = root / name
         if not path.is_file():
             raise DatasetError(f"{csv_path}: image {path} does not exist")
+        if check_boxes and items:
+            height, width = read_image(path).shape[:2]
+            for line, (box, _) in zip(lines[name], items, strict=True):
+                if box[0] < 0 or box[1] < 0 or box[2] > width or box[3] > height:
+                    raise DatasetError(
+                        f"{csv_path} line {line}: box {box} lies outside {name} ({width}×{height} px)"
+                    )
         out.append(LabelledImage(name, truth_boxes(items), path=path))
     return out
 

@@ -21,6 +21,7 @@ from geosigns.detect.model import DetectorModel
 from geosigns.detect.refine import CANVAS_PX, BoxRegressor, box_windows, canvas_batch_features
 from geosigns.errors import DatasetError
 from geosigns.evaluate.labelled import LabelledImage
+from geosigns.provenance import git_revision
 from geosigns.train.windows import box_windows as jittered_windows
 
 log = logging.getLogger(__name__)
@@ -140,7 +141,15 @@ def add_box_regression(
 ) -> DetectorModel:
     """``model`` with a box regression fitted on ``frames`` (its own replaced: it is refitted from the box
     rules' boxes); the record, with ``provenance``, lands in the model's ``box_regression`` provenance."""
+    revision = git_revision()  # of the code that fits, which may change on disk while it runs
     plain = model.with_net(box_regressor=None)
+    unknown = sorted({str(c) for f in frames for c in f.truth.labels} - set(model.catalogue.codes))
+    if unknown:  # a misspelt non-square class would learn a square box
+        log.warning(
+            "box regression: classes not in the model's catalogue, their boxes taken as square: %s",
+            ", ".join(unknown),
+        )
     regressor, record = fit_box_regressor(plain, frames, per_box=per_box, seed=seed)
-    history = {**model.provenance, "box_regression": {**record, **(provenance or {})}}
+    record = {**record, "git_revision": revision, **(provenance or {})}
+    history = {**model.provenance, "box_regression": record}
     return plain.with_net(box_regressor=regressor, provenance=history)

@@ -84,32 +84,38 @@ def train_detector(
 ) -> DetectorModel:
     """Fit a detector on sign examples (labels = catalogue codes, or ``other`` for non-catalogue signs)
     and negatives (``background``). Returns the model with thresholds = ``config.default_threshold``."""
-    train = training_set(examples, negatives, catalogue, config)
+    train, _ = training_set(examples, negatives, catalogue, config)
     x = patch_features(feature_net, train.patches, config.colour_cells)
     return fit_detector(x, train.labels.astype(str), catalogue, feature_net, feature_info, config, provenance)
 
 
 def training_set(
     examples: ExampleSet, negatives: ExampleSet, catalogue: Catalogue, config: TrainConfig
-) -> ExampleSet:
+) -> tuple[ExampleSet, np.ndarray]:
     """Examples and negatives checked and joined, with ``config.augment_copies`` jittered views of every
-    sign example (seeded by ``config.seed``)."""
+    sign example (seeded by ``config.seed``), and each row's origin: the row it is a view of (itself for
+    a real example), so that an example held out takes its views along."""
     bad = sorted({str(c) for c in examples.labels} - set(catalogue.codes) - {OTHER})
     if bad:
         raise DatasetError(f"examples labelled {', '.join(bad)} are not in the catalogue")
-    if not len(examples):
-        raise DatasetError("no sign examples given")
+    if not (examples.labels != OTHER).any():  # 'other' alone is no class to detect
+        raise DatasetError(
+            "no examples of a catalogue sign class given (only 'other' or none); name folders or box "
+            "classes by their catalogue code, e.g. DE_237 or DE:237"
+        )
     if not len(negatives):
         raise DatasetError("no background examples given; the forest needs negatives to learn 'no sign'")
     rng = np.random.default_rng(config.seed)
     train = ExampleSet.concat([examples, negatives])
+    origin = np.arange(len(train))
     if config.augment_copies:
         signs = examples.labels != OTHER
         extra = augment(examples.patches[signs], config.augment_copies, rng)
         labels = np.repeat(examples.labels[signs], config.augment_copies)
         sources = np.repeat(examples.sources[signs], config.augment_copies)
         train = ExampleSet.concat([train, ExampleSet(extra, labels, sources)])
-    return train
+        origin = np.concatenate([origin, np.repeat(np.flatnonzero(signs), config.augment_copies)])
+    return train, origin
 
 
 def fit_detector(

@@ -16,6 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from geosigns.catalogue import spelled_code
 from geosigns.detect.crops import crop_window, interpolation
 from geosigns.detect.features import PATCH_PX, SIGN_FRACTION
 from geosigns.errors import DatasetError
@@ -66,20 +67,16 @@ class ExampleSet:
         return dict(zip(codes.tolist(), n.tolist(), strict=True))
 
 
-def _folder_code(name: str, known: Mapping[str, str]) -> str | None:
-    return known.get(name) or known.get(name.replace("_", ":", 1))
-
-
 def read_crop_folder(root: Path, codes: Sequence[str]) -> ExampleSet:
     """Crops in ``root/<class code>/*.jpg|png`` (``DE_240`` may stand for ``DE:240``; also ``background``,
     ``other``). Each crop must follow the crop convention (sign = central 75 %); it is resized to 32×32."""
     if not root.is_dir():
         raise DatasetError(f"example folder {root} does not exist; expected {root}/<class code>/*.jpg")
-    known = {c: c for c in codes}
+    known = set(codes)
     patches, labels, sources = [], [], []
     unknown = []
     for folder in sorted(p for p in root.iterdir() if p.is_dir()):
-        code = _folder_code(folder.name, known)
+        code = spelled_code(folder.name, known)
         if code is None:
             unknown.append(folder.name)
             continue
@@ -110,32 +107,42 @@ def _parse_box(csv_path: Path, line: int, row: dict[str, str]) -> list[float]:
     return box
 
 
+def _image_only(row: dict[str, str]) -> bool:
+    """A row naming an image and nothing else: a frame without signs (as validation reads it)."""
+    return not any(str(row[c] or "").strip() for c in ("x1", "y1", "x2", "y2", "class"))
+
+
 def boxes_by_image(csv_path: Path, image_root: Path | None = None) -> dict[Path, np.ndarray]:
-    """All boxes (N, 4) of a box CSV per image path, e.g. to keep background windows off them."""
+    """All boxes (N, 4) of a box CSV per image path, e.g. to keep background windows off them; an
+    image-only row lists a frame without signs."""
     image_root = csv_path.parent if image_root is None else image_root
     out: dict[Path, list[list[float]]] = {}
     for line, row in enumerate(read_box_rows(csv_path), start=2):
-        out.setdefault(image_root / str(row["image"]), []).append(_parse_box(csv_path, line, row))
-    return {path: np.array(boxes) for path, boxes in out.items()}
+        boxes = out.setdefault(image_root / str(row["image"]).strip(), [])
+        if not _image_only(row):
+            boxes.append(_parse_box(csv_path, line, row))
+    return {path: np.array(boxes).reshape(-1, 4) for path, boxes in out.items()}
 
 
 def read_box_csv(csv_path: Path, codes: Sequence[str], image_root: Path | None = None) -> ExampleSet:
     """Examples from full images and a CSV ``image,x1,y1,x2,y2,class`` (pixel edges; image paths relative
     to ``image_root``, default the CSV's folder)."""
     image_root = csv_path.parent if image_root is None else image_root
-    known = {c: c for c in codes}
+    known = set(codes)
     rows = read_box_rows(csv_path)
     patches, labels, sources = [], [], []
     images: dict[str, np.ndarray] = {}
     for line, row in enumerate(rows, start=2):
-        code = _folder_code(str(row["class"]).strip(), known)
+        if _image_only(row):
+            continue  # a frame without signs: no example, but a mining and gate frame
+        code = spelled_code(str(row["class"] or ""), known)
         if code is None:
             raise DatasetError(
                 f"{csv_path} line {line}: class {row['class']!r} is not in the catalogue "
                 f"(known: {', '.join(codes)})"
             )
         box = _parse_box(csv_path, line, row)
-        name = str(row["image"])
+        name = str(row["image"]).strip()
         if name not in images:
             images[name] = read_image(image_root / name)
         height, width = images[name].shape[:2]

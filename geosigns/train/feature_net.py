@@ -31,7 +31,8 @@ from geosigns.detect.features import (
     normalize,
     preprocess,
 )
-from geosigns.train.gtsrb import N_CLASSES, load_crops
+from geosigns.errors import DatasetError
+from geosigns.train.gtsrb import N_CLASSES, load_crops, read_index
 
 log = logging.getLogger(__name__)
 
@@ -88,12 +89,12 @@ class Evaluation:
         return out
 
 
-_TRAINING_CODE = ("features.py", "gtsrb.py", "train_features.py")
+_TRAINING_CODE = ("detect/features.py", "train/gtsrb.py", "train/feature_net.py")
 
 
 def git_revision() -> str:
     """The commit the training code came from ('-dirty' if that code has local changes)."""
-    return provenance.git_revision(tuple(f"detect/{name}" for name in _TRAINING_CODE))
+    return provenance.git_revision(_TRAINING_CODE)
 
 
 def _jpeg_copies(
@@ -184,6 +185,7 @@ def train_feature_net(
     """Train CNN^F on GTSRB (without cfg.exclude_classes) and evaluate it on their test images."""
     started_s = time.time()
     revision = git_revision()  # now: the code may change on disk while training runs
+    read_index(gtsrb_root, "test")  # the evaluation's index, before hours of training, not after
     torch.set_num_threads(cfg.n_threads)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
@@ -193,6 +195,11 @@ def train_feature_net(
         gtsrb_root, "train", CANVAS_PX, SIGN_FRACTION * PATCH_PX / CANVAS_PX, classes=class_ids
     )
     class_ids = tuple(int(c) for c in np.unique(train.class_ids))
+    if len(class_ids) < 2:  # a softmax over one class has no gradient: it would train nothing
+        raise DatasetError(
+            f"GTSRB under {gtsrb_root} holds training images of {len(class_ids)} class(es)"
+            f"{' after --exclude-classes' if cfg.exclude_classes else ''}; a classifier needs at least 2"
+        )
     label_of = {c: i for i, c in enumerate(class_ids)}
     labels = torch.tensor([label_of[int(c)] for c in train.class_ids])
     canvases = torch.from_numpy(train.images).permute(0, 3, 1, 2).contiguous()

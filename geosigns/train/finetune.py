@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from geosigns.catalogue import Catalogue
+from geosigns.catalogue import Catalogue, spelled_code
 from geosigns.detect.fcn import LinearHead
 from geosigns.detect.features import FEATURE_DIM, FeatureNet, FeatureNetInfo
 from geosigns.detect.gate import WindowGate
@@ -326,6 +326,7 @@ def train_finetuned(
         bonus_choices=PART_BONUS_CHOICES[recipe.part_bonus],
         beta=recipe.t_c_beta,
     )
+    thresholds.warn_fallbacks()
     record = {
         "recipe": asdict(recipe),
         "data": data.record,
@@ -412,6 +413,9 @@ def finetune_data_from_files(files: FinetuneFiles, catalogue: Catalogue, seed: i
     from geosigns.train.windows import image_windows
 
     codes = set(catalogue.codes)
+    validation = read_labelled_csv(  # checked first: training frames take minutes to cut
+        files.validation_csv, catalogue.codes, files.validation_root, check_boxes=True
+    )
     frames = read_labelled_csv(files.box_csv, None, files.image_root)
     if files.background_dir is not None:
         frames += [
@@ -419,9 +423,16 @@ def finetune_data_from_files(files: FinetuneFiles, catalogue: Catalogue, seed: i
             for p in sorted(files.background_dir.iterdir())
             if p.suffix.lower() in IMAGE_SUFFIXES
         ]
+    written = sorted({str(c) for f in frames for c in f.truth.labels})
+    spelled = {c: spelled_code(c, codes) or OTHER for c in written}  # DE_240 is DE:240, as elsewhere
+    others = [c for c in written if spelled[c] == OTHER and c != OTHER]
+    if others:  # documented (other signs under their own code), but a misspelt class would vanish
+        log.warning(
+            "%s: classes not in the catalogue train as '%s': %s", files.box_csv, OTHER, ", ".join(others)
+        )
     parts = []
     for i, frame in enumerate(frames):
-        labels = [c if c in codes else OTHER for c in frame.truth.labels.astype(str)]
+        labels = [spelled[c] for c in frame.truth.labels.astype(str)]
         parts.append(
             image_windows(
                 frame.rgb(),
@@ -442,7 +453,6 @@ def finetune_data_from_files(files: FinetuneFiles, catalogue: Catalogue, seed: i
         )
     pick = np.random.default_rng(seed).permutation(len(frames))[: files.mine_frames]
     mining = [frames[i] for i in sorted(pick)]
-    validation = read_labelled_csv(files.validation_csv, catalogue.codes, files.validation_root)
     gtsrb = None if files.gtsrb_root is None else gtsrb_canvases(files.gtsrb_root, files.gtsrb_crops, seed)
     record = {
         **{k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(files).items()},

@@ -103,6 +103,11 @@ def read_index(root: Path, split: Split) -> pd.DataFrame:
         return _normalise(_read_csv(kaggle, sep=","), kaggle, base=root, path_column="Path")
     if (root / "Final_Training").is_dir() or any((root / name).is_file() for name in _OFFICIAL_TEST_CSV):
         return _read_official(root, split)
+    if split == "test" and (root / _KAGGLE_CSV["train"]).is_file():
+        raise DatasetError(
+            f"{root} holds {_KAGGLE_CSV['train']} but no {kaggle.name} (the test images' index, with "
+            "ClassId), which evaluates the network; add it from the GTSRB download"
+        )
     raise DatasetError(
         f"{root} holds neither {_KAGGLE_CSV[split]} (Kaggle layout) nor Final_Training/ (official layout); "
         "pass the GTSRB root folder"

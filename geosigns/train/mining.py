@@ -38,28 +38,28 @@ def mine_hard_negatives(
     ``canvas_px`` canvases, :func:`~geosigns.detect.crops.crop_canvas`), and how many false boxes
     there were to choose from (what a model record keeps of the mining)."""
     cfg = DetectConfig() if cfg is None else cfg
-    candidates: list[tuple[float, str, tuple[float, float, float, float]]] = []
+    # by the frame's index, not its name: two tours' frames may share one (frame_00001.jpg)
+    candidates: list[tuple[float, int, tuple[float, float, float, float]]] = []
     found = detect_variants(model, frames, cfg, [model.combine])[model.combine]
-    for frame, boxes in zip(frames, found, strict=True):
+    for i, (frame, boxes) in enumerate(zip(frames, found, strict=True)):
         clear = np.asarray(frame.truth.xyxy, dtype=np.float64).reshape(-1, 4)
         for xyxy, score in zip(boxes.xyxy, boxes.scores, strict=True):
             window = sign_window(xyxy)
             if len(clear) and (iou_matrix(np.array([window]), clear) > 0).any():
                 continue
-            candidates.append((float(score), frame.name, window))
+            candidates.append((float(score), i, window))
     candidates.sort(key=lambda item: -item[0])
     chosen = candidates[: max(limit, 0)]
     if not chosen:
-        log.info("mining: no false positives on %d frames", len(frames))
-        return ExampleSet.empty(), 0
-    by_frame = {f.name: f for f in frames}
+        log.info("mining: %d false boxes on %d frames, none kept", len(candidates), len(frames))
+        return ExampleSet.empty(), len(candidates)
     patches: list[np.ndarray] = [np.zeros(0)] * len(chosen)
-    for name in dict.fromkeys(n for _, n, _ in chosen):  # each frame read once; patches in score order
-        rgb = by_frame[name].rgb()
-        for k, (_, n, window) in enumerate(chosen):
-            if n == name:
+    for i in dict.fromkeys(f for _, f, _ in chosen):  # each frame read once; patches in score order
+        rgb = frames[i].rgb()
+        for k, (_, f, window) in enumerate(chosen):
+            if f == i:
                 patches[k] = crop_canvas(rgb, window, canvas_px)
-    sources = [f"mined:{n}:{w[0]:.0f},{w[1]:.0f},{w[2] - w[0]:.0f}" for _, n, w in chosen]
+    sources = [f"mined:{frames[f].name}:{w[0]:.0f},{w[1]:.0f},{w[2] - w[0]:.0f}" for _, f, w in chosen]
     log.info(
         "mining: %d hard negatives of %d false boxes on %d frames", len(chosen), len(candidates), len(frames)
     )

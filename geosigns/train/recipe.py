@@ -119,6 +119,7 @@ def train_recipe(
     provenance: dict[str, Any] | None = None,
 ) -> DetectorModel:
     """Train, mine, gate, tune t_c and choose the head (module docstring); returns the model to ship."""
+    revision = git_revision()  # now: the code may change on disk while training runs
     if config.gate is not None and not data.gate_frames:
         raise DatasetError(
             "the window gate needs frames with their sign boxes (give full images with a box CSV)"
@@ -130,7 +131,7 @@ def train_recipe(
         )
     auto = config.combine == AUTO
     train_config = replace(config.train, combine="mean" if auto else config.combine)
-    train = training_set(data.examples, data.negatives, catalogue, train_config)
+    train, origin = training_set(data.examples, data.negatives, catalogue, train_config)
     x = patch_features(feature_net, train.patches, train_config.colour_cells)
     y = train.labels.astype(str)
 
@@ -148,6 +149,7 @@ def train_recipe(
             break
         x = np.concatenate([x, patch_features(feature_net, mined.patches, train_config.colour_cells)])
         y = np.concatenate([y, mined.labels.astype(str)])
+        origin = np.concatenate([origin, len(origin) + np.arange(len(mined))])
         model = fit(x, y)
 
     gate_record = None
@@ -176,8 +178,10 @@ def train_recipe(
         }
     else:
         tuned_on = "held-out examples"
-        held = holdout_split(y, config.holdout_fraction, config.train.seed)
-        held_model = fit(x[~held], y[~held])
+        # an example and its jittered views go out together; only the example itself is scored
+        out = holdout_split(y, config.holdout_fraction, config.train.seed, groups=origin)
+        held = out & (origin == np.arange(len(origin)))
+        held_model = fit(x[~out], y[~out])
         probs = variant_probabilities(held_model, x[held], variants)
         thresholds = {
             v: tune_on_patches(probs[v], y[held], held_model.classes, codes, default) for v in variants
@@ -191,8 +195,11 @@ def train_recipe(
     scores = {v: float(metrics[v]["map"]) for v in variants}
     chosen = max(variants, key=lambda v: scores[v] if np.isfinite(scores[v]) else -1.0)
     log.info("%s mAP per head %s: %s", tuned_on, {k: round(s, 4) for k, s in scores.items()}, chosen)
+    thresholds[chosen].warn_fallbacks()
+    # what ships, in every record: train.combine (ignored as asked) and the fitted parts' config say it too
+    shipped_train = replace(train_config, combine=chosen)
     record = {
-        "config": asdict(config),
+        "config": asdict(replace(config, train=shipped_train)),
         "data": data.record,
         "mining": mining,
         "gate": gate_record,
@@ -210,7 +217,8 @@ def train_recipe(
         provenance=finite(
             {
                 **model.provenance,
-                "git_revision": git_revision(),
+                "train_config": asdict(shipped_train),
+                "git_revision": revision,
                 **(provenance or {}),
                 "train_counts": _counts(y),
                 "recipe": record,
@@ -303,7 +311,9 @@ def recipe_data_from_files(data: TrainingData, catalogue: Catalogue, seed: int, 
         mining = [frames[i] for i in sorted(pick)]
     validation: list[LabelledImage] = []
     if data.validation_csv is not None:
-        validation = read_labelled_csv(data.validation_csv, catalogue.codes, data.validation_root)
+        validation = read_labelled_csv(
+            data.validation_csv, catalogue.codes, data.validation_root, check_boxes=True
+        )
     record = {
         **{k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(data).items()},
         "examples": examples.counts(),

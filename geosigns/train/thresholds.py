@@ -24,6 +24,7 @@ import itertools
 import logging
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
+from pathlib import PurePosixPath
 from typing import Any
 
 import numpy as np
@@ -63,6 +64,18 @@ class Thresholds:
     def mean_ap(self) -> float:
         """Mean AP over the classes with truth in the split (NaN when none has)."""
         return _finite_mean(self.ap.values())
+
+    def warn_fallbacks(self) -> None:
+        """One warning naming the classes whose t_c is a fallback (no truth or too few examples to tune
+        it): said where the user sees it, once for the model written, not per tuning tried."""
+        untuned = {c: s for c, s in self.source.items() if s.startswith("fallback")}
+        if untuned:
+            log.warning(
+                "t_c not tuned for %d class(es), a fallback instead (give them validation boxes or more "
+                "examples): %s",
+                len(untuned),
+                "; ".join(f"{c} {self.values[c]:.3f} ({s})" for c, s in untuned.items()),
+            )
 
     @staticmethod
     def table(record: Mapping[str, Mapping[str, Any]]) -> list[str]:
@@ -278,20 +291,28 @@ def tune_on_patches(
     return thresholds_from_ranked(ranked, "held-out examples", default)
 
 
-def holdout_split(labels: np.ndarray, fraction: float, seed: int) -> np.ndarray:
+def holdout_split(
+    labels: np.ndarray, fraction: float, seed: int, groups: np.ndarray | None = None
+) -> np.ndarray:
     """A boolean mask of rows to hold out: ``fraction`` of every label's rows (at least one when the
-    label has two or more rows, none when it has one: a single example must stay in training)."""
+    label has two or more rows, none when it has one: a single example must stay in training).
+
+    ``groups`` (one per row, e.g. the row an augmented view was made from): rows of one group go out
+    together, so that the views of a held-out example never train the model it is held out from."""
     if not 0 < fraction < 1:
         raise ValueError(f"the held-out fraction must lie in (0, 1), not {fraction}")
     rng = np.random.default_rng(seed)
-    held = np.zeros(len(labels), dtype=bool)
     labels = np.asarray(labels, dtype=object)
+    groups = np.arange(len(labels)) if groups is None else np.asarray(groups, dtype=object)
+    held = np.zeros(len(labels), dtype=bool)
     for label in sorted({str(v) for v in labels}):
-        rows = np.flatnonzero(labels == label)
-        if len(rows) < 2:
+        rows = labels == label
+        members = list(dict.fromkeys(groups[rows].tolist()))  # in order of first row: seeded picks stay put
+        if len(members) < 2:
             continue
-        n = min(len(rows) - 1, max(1, round(fraction * len(rows))))
-        held[rng.choice(rows, n, replace=False)] = True
+        n = min(len(members) - 1, max(1, round(fraction * len(members))))
+        chosen = [members[i] for i in rng.choice(len(members), n, replace=False)]
+        held |= rows & np.isin(groups, np.array(chosen, dtype=object))
     return held
 
 
@@ -305,11 +326,12 @@ ratios with a spread of 0.1 is good to about ±0.04)."""
 
 
 def validation_groups(validation: Sequence[LabelledImage]) -> dict[str, list[int]]:
-    """Validation frames grouped by source: the first part of their name (``val/000001``,
-    ``sim-404/frame_00003.jpg``), one group per folder of frames."""
+    """Validation frames grouped by source: the folder in their name (``val/000001``,
+    ``sim-404/frame_00003.jpg``), one group per folder of frames; frames named without a folder are
+    one group (``.``), so that how a CSV writes its paths does not decide which frames are sign-free."""
     groups: dict[str, list[int]] = {}
     for i, image in enumerate(validation):
-        groups.setdefault(image.name.split("/")[0], []).append(i)
+        groups.setdefault(str(PurePosixPath(image.name).parent), []).append(i)
     return groups
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -9,6 +11,7 @@ from geosigns.detect.boxes import Boxes
 from geosigns.evaluate.detection import (
     average_precision,
     best_f1_threshold,
+    box_fit,
     final_average_precision,
     height_error,
     rank_class,
@@ -100,3 +103,14 @@ def test_a_duplicate_box_on_one_sign_is_no_second_height() -> None:
     )
     out = height_error([found], [truth], {"A": 0.5})
     assert out["boxes"] == 1 and out["bias"] == pytest.approx(round(np.log(1.1), 4))
+
+
+def test_box_fit_of_boxes_that_match_nothing_is_empty_and_quiet() -> None:
+    """No validation box matched (a model that finds nothing yet): numpy had warned 'Mean of empty slice'
+    onto the terminal of `train finetune`."""
+    far = Boxes(np.array([[100.0, 100, 120, 120]]), np.array([0.9]), np.array(["DE:237"], object))
+    truth = truth_boxes([((0, 0, 20, 20), "DE:237")])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fit = box_fit([far, far], [truth, truth])
+    assert fit.n_matched == 0 and np.isnan(fit.mean_iou) and fit.log_side_ratio.shape == (0, 2)

@@ -17,6 +17,7 @@ from geosigns.detect.refine import apply_offsets, box_windows
 from geosigns.errors import DatasetError
 from geosigns.evaluate.detection import truth_boxes
 from geosigns.evaluate.labelled import LabelledImage
+from geosigns.provenance import git_revision
 from geosigns.train.box_regression import fit_box_regressor, regression_examples, upright_boxes
 
 
@@ -125,6 +126,7 @@ def test_cli_adds_the_regression_and_never_overwrites(tmp_path: Path) -> None:
     assert model.box_regressor is not None
     assert model.provenance["box_regression"]["frames"] == 30
     assert model.provenance["box_regression"]["boxes"] == str(tmp_path / "boxes.csv")
+    assert model.provenance["box_regression"]["git_revision"] == git_revision()  # the fit's, not the base's
     again = CliRunner().invoke(cli, [*args, "-o", str(tmp_path / "out")])
     assert again.exit_code == 1 and "exists; pass --force" in again.output
     (tmp_path / "bad.csv").write_text("image,x1,y1\n", encoding="utf-8")

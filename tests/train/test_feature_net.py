@@ -12,8 +12,11 @@ import torch
 from click.testing import CliRunner
 from gtsrb_fixtures import make_kaggle
 
+import geosigns
 from geosigns.cli import cli
 from geosigns.detect.features import PATCH_PX, load_feature_net, save_feature_net
+from geosigns.errors import DatasetError
+from geosigns.train import feature_net
 from geosigns.train.feature_net import (
     CANVAS_PX,
     TrainConfig,
@@ -132,3 +135,26 @@ def test_cli_reports_bad_inputs_in_one_line(tmp_path: Path) -> None:
     not_model.write_text("junk")
     result = runner.invoke(cli, ["evaluate", "features", "--gtsrb", str(root), "--model", str(not_model)])
     assert result.exit_code == 1 and result.output.startswith("Error: ") and "Traceback" not in result.output
+
+
+def test_the_test_index_is_checked_before_training(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """It had trained every epoch, then failed on the evaluation and thrown the network away."""
+    root = make_kaggle(tmp_path / "gtsrb")
+    (root / "Test.csv").unlink()
+    monkeypatch.setattr(feature_net, "FeatureNet", None)  # constructing the network would fail the test
+    with pytest.raises(DatasetError, match=r"holds Train\.csv but no Test\.csv"):
+        train_feature_net(root, _tiny_config())
+
+
+def test_one_class_is_no_classifier(tmp_path: Path) -> None:
+    """A softmax over one class has no gradient: it had 'trained' to loss 0 and test accuracy 1.0."""
+    root = make_kaggle(tmp_path / "gtsrb", classes=(0, 3))
+    with pytest.raises(DatasetError, match=r"1 class\(es\) after --exclude-classes; a classifier needs"):
+        train_feature_net(root, _tiny_config(exclude_classes=(3,)))
+
+
+def test_the_revision_watches_the_training_code_that_exists() -> None:
+    """The watched files had been renamed: a changed training file never showed as -dirty."""
+    package = Path(geosigns.__file__).parent
+    assert all((package / path).is_file() for path in feature_net._TRAINING_CODE)
+    assert "train/feature_net.py" in feature_net._TRAINING_CODE

@@ -89,9 +89,11 @@ def test_cli_train_finetune_bad_inputs_give_one_line(tmp_path: Path) -> None:
     args = _args(files, tmp_path / "m1")
     args[args.index("--validation") + 1] = str(other)
     result = CliRunner().invoke(cli, args)
-    assert result.exit_code == 1 and result.output == (
+    warning, error = result.output.splitlines()  # the class it left out, then why that is fatal
+    assert "not in the catalogue are not scored: 'DE:205' (1)" in warning
+    assert result.exit_code == 1 and error == (
         "Error: fine-tuning tunes t_c on validation frames: give a validation box CSV with boxes of the "
-        "catalogue's classes (images never trained on)\n"
+        "catalogue's classes (images never trained on)"
     )
     args = _args(files, tmp_path / "m2")
     args[args.index("--boxes") + 1] = str(other)

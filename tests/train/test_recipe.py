@@ -3,6 +3,7 @@ with the best validation mAP, t_c and the recipe land in the model, and `geosign
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -10,7 +11,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from detector_fixtures import random_feature_net
-from recipe_fixtures import BLUE, RED, discs, street, training_files, with_sign
+from recipe_fixtures import BLUE, RED, discs, street, training_files, with_sign, write_rgb
 
 from geosigns.catalogue import load_catalogue
 from geosigns.cli import cli
@@ -254,3 +255,115 @@ def test_cli_train_forest_without_examples_is_a_usage_error(tmp_path: Path) -> N
     result = CliRunner().invoke(cli, ["train", "forest", "-o", str(tmp_path / "m")])
     assert result.exit_code == 2 and "give labelled examples: a crop folder (--examples)" in result.stderr
     assert not (tmp_path / "m").exists()
+
+
+def test_mining_keeps_frames_of_one_name_apart() -> None:
+    """Two tours' frames share names (frame_00001.jpg): the false boxes found on one had been cut from the
+    other, the last of that name (here a black frame), and trained as background."""
+    rng = np.random.default_rng(1)
+    examples, negatives = _sets(rng)
+    model = train_detector(examples, negatives, load_catalogue(), *random_feature_net(), SMALL)
+    busy = street(rng)
+    with_sign(busy, RED, 60, 40, rng)  # unlabelled: a false positive
+    black = np.zeros_like(busy)
+    cfg = DetectConfig(t_min=0.3)
+    apart = [LabelledImage("a/frame_00001.jpg", truth_boxes([]), pixels=p) for p in (busy, black)]
+    alike = [LabelledImage("frame_00001.jpg", truth_boxes([]), pixels=p) for p in (busy, black)]
+    expected, n_false = mine_hard_negatives(model, apart, limit=50, cfg=cfg)
+    mined, n_false_alike = mine_hard_negatives(model, alike, limit=50, cfg=cfg)
+    assert len(expected) and n_false_alike == n_false
+    assert np.array_equal(mined.patches, expected.patches) and mined.patches.any()
+    # a limit of 0 keeps none, but still says how many false boxes there were
+    none, n_false_none = mine_hard_negatives(model, alike, limit=0, cfg=cfg)
+    assert len(none) == 0 and n_false_none == n_false
+
+
+def test_examples_of_no_catalogue_class_are_refused() -> None:
+    """Only 'other' examples had written a detector of no sign class, exit 0."""
+    rng = np.random.default_rng(2)
+    examples, negatives = _sets(rng)
+    others = ExampleSet(examples.patches, np.array(["other"] * len(examples), object), examples.sources)
+    with pytest.raises(DatasetError, match="no examples of a catalogue sign class"):
+        train_detector(others, negatives, load_catalogue(), *random_feature_net(), SMALL)
+
+
+def test_a_held_out_example_takes_its_augmented_views_along(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Without validation, t_c is tuned on held-out examples: their jittered views had stayed in the rows
+    the tuning model was fitted on (20 of 24 held-out examples), so it scored near-duplicates of its own
+    training data."""
+    rng = np.random.default_rng(5)
+    examples, negatives = _sets(rng)
+    negatives = ExampleSet(  # sources as files give them: one per patch
+        negatives.patches, negatives.labels, np.array([f"bg:{i}" for i in range(len(negatives))], object)
+    )
+    seen: dict[str, np.ndarray] = {}
+    fitted: list[int] = []
+    split, fit = recipe.holdout_split, recipe.fit_detector
+
+    def recording_split(labels: np.ndarray, fraction: float, seed: int, groups: np.ndarray) -> np.ndarray:
+        seen["out"], seen["groups"] = split(labels, fraction, seed, groups), np.asarray(groups)
+        return seen["out"]
+
+    def recording_fit(features: np.ndarray, *args: object, **kwargs: object) -> object:
+        fitted.append(len(features))
+        return fit(features, *args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(recipe, "holdout_split", recording_split)
+    monkeypatch.setattr(recipe, "fit_detector", recording_fit)
+    config = RecipeConfig(train=dataclasses.replace(SMALL, augment_copies=3), combine="forest")
+    train_recipe(RecipeData(examples, negatives), load_catalogue(), *random_feature_net(), config)
+    out, groups = seen["out"], seen["groups"]
+    assert len(groups) == 30 + 80 + 30 * 3  # examples, negatives, three views of each sign example
+    for g in np.unique(groups):  # an example and its views go out together, or stay together
+        assert out[groups == g].all() or not out[groups == g].any()
+    assert out[:30].sum() == 2 * 3 and out[30:110].sum() == 16  # 20 % of each class's examples
+    assert fitted == [len(groups), len(groups) - int(out.sum())]
+
+
+def test_validation_reads_class_spellings_as_training_does_and_names_what_it_drops(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A misspelt validation class had been dropped without a word (its signs then counted as false
+    boxes), and only DE_ prefixes were read as DE: (training reads any country's)."""
+    write_rgb(tmp_path / "a.png", street(np.random.default_rng(0)))
+    (tmp_path / "v.csv").write_text(
+        "image,x1,y1,x2,y2,class\na.png,1,2,30,40,DE_237\na.png,5,5,9,9,DE 240\na.png,5,5,9,9,other\n"
+        "a.png,50,50,60,60,AT_1\n"
+    )
+    images = read_labelled_csv(tmp_path / "v.csv", ["DE:237", "DE:240", "AT:1"])
+    assert images[0].truth.labels.tolist() == ["DE:237", "AT:1"]
+    assert "not in the catalogue are not scored: 'DE 240' (1)" in caplog.text and "other" not in caplog.text
+    # checked now, with the CSV's line, when asked (validation, before hours of training)
+    (tmp_path / "out.csv").write_text(
+        "image,x1,y1,x2,y2,class\na.png,1,2,30,40,DE:237\na.png,150,2,170,40,DE:237\n"
+    )
+    assert read_labelled_csv(tmp_path / "out.csv", ["DE:237"])  # images are read when used
+    with pytest.raises(
+        DatasetError, match=r"out\.csv line 3: box \[150\.0, 2\.0, 170\.0, 40\.0\] lies outside"
+    ):
+        read_labelled_csv(tmp_path / "out.csv", ["DE:237"], check_boxes=True)
+
+
+def test_cli_train_forest_reads_image_only_rows_as_sign_free_frames_and_warns_of_fallback_t_c(
+    tmp_path: Path,
+) -> None:
+    """A row with only `image` (a frame without signs, as validation and finetune read it) had been
+    'class '' is not in the catalogue'; a class whose t_c fell back said so at INFO only."""
+    files = training_files(tmp_path, {"DE:237": RED, "DE:240": BLUE})
+    boxes = files["boxes.csv"]
+    write_rgb(tmp_path / "empty.png", street(np.random.default_rng(9)))
+    rows = [r for r in boxes.read_text().splitlines() if not r.endswith("DE:240")]
+    boxes.write_text("\n".join([*rows, "empty.png,,,,,"]) + "\n")
+    for extra in sorted((tmp_path / "crops" / "DE_240").iterdir())[1:]:
+        extra.unlink()  # one DE:240 example: nothing to hold out, a fallback t_c
+    out = tmp_path / "model"
+    result = CliRunner().invoke(cli, [*_train_args(files, out), "--boxes", str(boxes), "--mine-frames", "5"])
+    assert result.exit_code == 0, result.output
+    assert "t_c not tuned for 1 class(es), a fallback instead" in result.output and "DE:240" in result.output
+    model = load_model(out)
+    rec = model.provenance["recipe"]
+    every = {"scene0.png", "scene1.png", "empty.png", "s0.jpg", "s1.jpg"}  # the box CSV's and the streets
+    assert len(rec["mining"]) and set(rec["data"]["mining_frames"]) == every
+    # every record says which head ships (train.combine is otherwise an ignored default)
+    assert rec["combine"] == model.combine == rec["config"]["train"]["combine"]
+    assert model.provenance["train_config"]["combine"] == model.combine

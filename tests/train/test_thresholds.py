@@ -181,9 +181,25 @@ def test_holdout_split_takes_a_share_of_every_label_and_keeps_single_examples() 
 def test_validation_frames_group_by_their_source_folder() -> None:
     frames = [
         LabelledImage(name, truth_boxes([]), pixels=np.zeros((4, 4, 3), np.uint8))
-        for name in ("val/000000", "sim-404/frame_00001.jpg", "val/000001", "single.png")
+        for name in ("val/000000", "sim-404/frame_00001.jpg", "val/000001", "single.png", "other.png")
     ]
-    assert validation_groups(frames) == {"val": [0, 2], "sim-404": [1], "single.png": [3]}
+    assert validation_groups(frames) == {"val": [0, 2], "sim-404": [1], ".": [3, 4]}
+
+
+@pytest.mark.parametrize("folder", ["", "val/"])
+def test_a_frame_without_boxes_beside_frames_with_boxes_is_not_sign_free_however_paths_are_written(
+    folder: str,
+) -> None:
+    """`--false-box-budget`: a folder without any box is what counts as sign-free. A CSV naming its images
+    without a folder had made every frame a folder of its own, so a frame whose signs were not listed
+    counted its (true) signs' boxes as false ones."""
+    pixels = np.zeros((40, 40, 3), np.uint8)
+    frames = [
+        LabelledImage(f"{folder}scene2.png", truth_boxes([([1, 1, 20, 20], "DE:237")]), pixels=pixels),
+        LabelledImage(f"{folder}scene3.png", truth_boxes([]), pixels=pixels),
+        LabelledImage("free/street.png", truth_boxes([]), pixels=pixels),
+    ]
+    assert sign_free_indices(frames) == [2]
 
 
 def test_box_fit_turns_voting_on_when_it_fits_better_and_removes_the_size_bias_per_class() -> None:
