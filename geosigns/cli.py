@@ -58,14 +58,14 @@ def fail_cleanly(func: F) -> F:
         try:
             return func(*args, **kwargs)
         except GeosignsError as exc:
-            click.echo(f"Error: {exc}", err=True)
+            click.echo(f"Error: {_one_line(exc)}", err=True)
             sys.exit(2 if isinstance(exc, UsageError) else 1)
         except KeyboardInterrupt:
             click.echo("Interrupted.", err=True)
             sys.exit(130)
         except OSError as exc:  # a folder where a file goes, a full disk: say which file and why
             where = f" {exc.filename}" if exc.filename else ""
-            click.echo(f"Error: cannot read or write{where}: {exc.strerror or exc}", err=True)
+            click.echo(f"Error: cannot read or write{where}: {_one_line(exc.strerror or exc)}", err=True)
             sys.exit(1)
         except (click.ClickException, click.exceptions.Exit, click.Abort):
             raise  # usage errors (exit 2) and click's own exits
@@ -73,13 +73,18 @@ def fail_cleanly(func: F) -> F:
             if log.isEnabledFor(logging.INFO):
                 raise  # -v: the traceback, for the report
             click.echo(
-                f"Error: internal error ({type(exc).__name__}: {exc}); a bug in geosigns: please report it "
-                "with the traceback that -v prints",
+                f"Error: internal error ({type(exc).__name__}: {_one_line(exc)}); a bug in geosigns: please "
+                "report it with the traceback that -v prints",
                 err=True,
             )
             sys.exit(1)
 
     return wrapper  # type: ignore[return-value]
+
+
+def _one_line(message: object) -> str:
+    """A message on one line: a library's own (a CSV parser's, torch's) may carry its newlines along."""
+    return " ".join(part.strip() for part in str(message).splitlines() if part.strip())
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -96,6 +101,10 @@ def cli(verbose: int, quiet: bool) -> None:
     logging.basicConfig(
         level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr, force=True
     )
+    # libraries' Python warnings (numpy on a degenerate input, geopandas on a hand-edited layer) are for
+    # debugging: with -v, as log lines; geosigns says what matters to the user in its own words
+    logging.captureWarnings(True)
+    logging.getLogger("py.warnings").setLevel(logging.WARNING if verbose else logging.CRITICAL)
 
 
 @cli.group()
@@ -1008,11 +1017,11 @@ def process_command(
         )
     except ToursFailedError as exc:
         for name, message in exc.failed.items():
-            click.echo(f"Error: tour {name}: {message}", err=True)
+            click.echo(f"Error: tour {name}: {_one_line(message)}", err=True)
         sys.exit(1)
     click.echo(json.dumps(result.to_json(), indent=2) if fmt == "json" else result.summary())
     for name, message in result.failed.items():
-        click.echo(f"Error: tour {name}: {message}", err=True)
+        click.echo(f"Error: tour {name}: {_one_line(message)}", err=True)
     if result.failed:
         sys.exit(EXIT_SOME_TOURS_FAILED)
 

@@ -161,12 +161,13 @@ class FilterConfig(_Validated):
     min_frames_every_s: float | None = field(default=None, metadata=allowed(gt=0, infinite=True))
     # tours of at most this many frames keep them all (every mode); >= 0
     keep_all_max_frames: int = field(default=5, metadata=allowed(ge=0))
-    # σ of the derivative-of-Gaussian over GPS speed ("2 km/h²"); > 0
-    speed_sigma_s: float = field(default=2.0, metadata=allowed(gt=0, le=600))
+    # σ of the derivative-of-Gaussian over GPS speed ("2 km/h²"); in [0.1, 600] (a finer σ than the
+    # sensors' own spacing smooths nothing, and 1e-300 had divided by zero)
+    speed_sigma_s: float = field(default=2.0, metadata=allowed(ge=0.1, le=600))
     # keep where dv/dt < -threshold; >= 0 (0: every slowing down)
     speed_drop_threshold_mps2: float = field(default=0.09, metadata=allowed(ge=0))
-    bump_short_sigma_s: float = field(default=1.5, metadata=allowed(gt=0, le=600))  # "1.5 g"
-    bump_long_sigma_s: float = field(default=10.0, metadata=allowed(gt=0, le=600))  # "10 g"
+    bump_short_sigma_s: float = field(default=1.5, metadata=allowed(ge=0.1, le=600))  # "1.5 g"
+    bump_long_sigma_s: float = field(default=10.0, metadata=allowed(ge=0.1, le=600))  # "10 g"
     bump_k: float = field(default=2.8, metadata=allowed(gt=0))  # keep where short/long > k; > 0
     # de-duplication off unless set: keep a frame only after moving this far (>= 0) ...
     dedup_min_distance_m: float | None = field(default=None, metadata=allowed(ge=0))
@@ -185,7 +186,7 @@ class DetectConfig(_Validated):
 
     table: ClassVar[str] = "detect"
 
-    n_scales: int | None = field(default=None, metadata=allowed(ge=1))  # >= 1
+    n_scales: int | None = field(default=None, metadata=allowed(ge=1, le=32))  # as train forest --n-scales
     scale_factor: float | None = field(default=None, metadata=allowed(gt=1))  # > 1: each scale smaller
     first_scale: float | None = field(default=None, metadata=allowed(gt=0, le=4))  # 4: a 1080p frame at 4320p
     # lowest window score that becomes a candidate box; in [0, 1]
@@ -244,7 +245,7 @@ class LocalizeConfig(_Validated):
     max_facing_diff_deg: float = field(default=60.0, metadata=allowed(ge=0, le=180))
     # a plate this close to a main sign facing the same way joins it; >= 0
     plate_merge_radius_m: float = field(default=2.5, metadata=allowed(ge=0))
-    robust_scale: float = field(default=2.0, metadata=allowed(gt=0))  # Cauchy loss scale, in σ; > 0
+    robust_scale: float = field(default=2.0, metadata=allowed(ge=0.1))  # Cauchy loss scale, in σ; >= 0.1
     # degrees of freedom the sightings' misfit must hold before it rescales bearing_sigma_deg and
     # distance_sigma_rel for the tour (checks.ray_noise_check); >= 0 (0: never, the configured noise)
     min_ray_residuals: int = field(default=30, metadata=allowed(ge=0))

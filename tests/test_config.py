@@ -81,7 +81,7 @@ def test_values_at_the_range_edges_load(table: str, key: str, value: Any) -> Non
         # [filter]: wrong type, out of range
         ("filter", "bump_k", "high", "bump_k = 'high': expected a finite number > 0"),
         ("filter", "bump_k", True, "bump_k = true: expected a finite number > 0"),  # bool is no number here
-        ("filter", "speed_sigma_s", 0.0, "speed_sigma_s = 0.0: expected a finite number in (0, 600]"),
+        ("filter", "speed_sigma_s", 0.0, "speed_sigma_s = 0.0: expected a finite number in [0.1, 600]"),
         (
             "filter",
             "speed_drop_threshold_mps2",
@@ -98,7 +98,7 @@ def test_values_at_the_range_edges_load(table: str, key: str, value: Any) -> Non
             "filter",
             "bump_long_sigma_s",
             math.nan,
-            "bump_long_sigma_s = nan: expected a finite number in (0, 600]",
+            "bump_long_sigma_s = nan: expected a finite number in [0.1, 600]",
         ),
         ("filter", "mode", "some", "mode = 'some': expected one of 'adaptive', 'motion', 'all'"),
         # inf only where it means "no limit"; a Gaussian of 1e12 s would need a kernel no memory holds
@@ -107,17 +107,21 @@ def test_values_at_the_range_edges_load(table: str, key: str, value: Any) -> Non
             "filter",
             "bump_long_sigma_s",
             1e12,
-            "bump_long_sigma_s = 1000000000000.0: expected a finite number in (0, 600]",
+            "bump_long_sigma_s = 1000000000000.0: expected a finite number in [0.1, 600]",
         ),
-        ("localize", "robust_scale", math.inf, "robust_scale = inf: expected a finite number > 0"),
+        ("localize", "robust_scale", math.inf, "robust_scale = inf: expected a finite number >= 0.1"),
         ("localize", "shared_error_m", math.inf, "shared_error_m = inf: expected a finite number >= 0"),
         ("detect", "first_scale", 1e6, "first_scale = 1000000.0: expected a finite number in (0, 4]"),
         ("filter", "target_reduction", 0.5, "target_reduction = 0.5: expected a finite number >= 1"),
         ("filter", "min_frames_every_m", 0, "min_frames_every_m = 0: expected a number > 0"),
         ("filter", "keep_all_max_frames", 2.0, "keep_all_max_frames = 2.0: expected an integer >= 0"),
         # [detect]
-        ("detect", "n_scales", 2.0, "n_scales = 2.0: expected an integer >= 1"),
-        ("detect", "n_scales", 0, "n_scales = 0: expected an integer >= 1"),
+        ("detect", "n_scales", 2.0, "n_scales = 2.0: expected an integer in [1, 32]"),
+        ("detect", "n_scales", 0, "n_scales = 0: expected an integer in [1, 32]"),
+        # inside the old ranges, yet a ZeroDivisionError, an OverflowError and a fit of NaN
+        ("filter", "speed_sigma_s", 1e-300, "speed_sigma_s = 1e-300: expected a finite number in [0.1, 600]"),
+        ("detect", "n_scales", 100000, "n_scales = 100000: expected an integer in [1, 32]"),
+        ("localize", "robust_scale", 1e-300, "robust_scale = 1e-300: expected a finite number >= 0.1"),
         ("detect", "scale_factor", 1, "scale_factor = 1: expected a finite number > 1"),
         ("detect", "first_scale", -1.0, "first_scale = -1.0: expected a finite number in (0, 4]"),
         ("detect", "t_min", 1.5, "t_min = 1.5: expected a finite number in (0, 1]"),

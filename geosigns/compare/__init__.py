@@ -155,6 +155,9 @@ def compare_outputs(
 
 def read_signs(out_dir: Path) -> gpd.GeoDataFrame:
     """``OUT/signs.geojson`` of a finished run; NotProcessedError says what to run otherwise."""
+    import numpy as np
+    import pandas as pd
+
     from geosigns.export.geojson import read_geojson
 
     path = out_dir / SIGNS_NAME
@@ -192,6 +195,13 @@ def read_signs(out_dir: Path) -> gpd.GeoDataFrame:
         )
     if "sign_id" not in signs.columns:
         signs["sign_id"] = range(len(signs))
+    ids = pd.to_numeric(signs["sign_id"], errors="coerce")
+    if len(signs) and not (np.isfinite(ids) & (ids == np.round(ids))).all():
+        raise NotProcessedError(
+            f"{path}: a sign_id that is no whole number (a hand edit?); give each feature its number, or run "
+            f"`geosigns process TOUR_DIR -o {out_dir} --force` again"
+        )
+    signs["sign_id"] = ids.astype(np.int64)
     return signs
 
 

@@ -150,8 +150,9 @@ def read_extract(path: Path, area: BoundingBox, tour_area: BoundingBox | None = 
 
     try:
         extract = _read(path, area)
-    # libosmium: PBF/XML errors, unknown format, open failures; a coordinate that is no number
-    except (RuntimeError, osmium.InvalidLocationError) as exc:
+    # libosmium: PBF/XML errors, unknown format, open failures; a coordinate that is no number; an id or
+    # version beyond 64 bits ("illegal id", a ValueError)
+    except (RuntimeError, ValueError, osmium.InvalidLocationError) as exc:
         reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ExtractError(
             f"{path} is not a readable OSM file ({reason}); pass an .osm or .osm.pbf extract "

@@ -253,6 +253,13 @@ def load_model(path: Path | None = None, device: str = "cpu") -> DetectorModel:
             f"{target} has detector format version {header.get('format_version')}; this geosigns reads "
             f"{FORMAT_VERSION}: retrain it with `geosigns train forest`"
         )
+    # it would load, and find nothing (NaN scores pass no threshold); inf is sound (a forest's open splits)
+    broken = [name for name, t in tensors.items() if t.is_floating_point() and bool(torch.isnan(t).any())]
+    if broken:
+        raise ModelFileError(
+            f"{target} is a damaged geosigns detector model (weights {', '.join(sorted(broken)[:3])} hold "
+            "NaN); retrain it"
+        )
     try:
         model = _from_parts(json.loads(header["model"]), tensors)
         _ = model.net  # built here, on the CPU: a head or forest its combine needs, tensors that do not fit

@@ -16,7 +16,7 @@ import pandas as pd
 
 from geosigns.config import Config
 from geosigns.errors import TourFormatError
-from geosigns.geometry import ACCURACY_KINDS
+from geosigns.geometry import ACCURACY_KINDS, iso_utc
 from geosigns.ingest.camera import resolve_camera
 from geosigns.ingest.canonical import read_gps_csv, read_sensor_csvs, read_tour_toml
 from geosigns.ingest.exif import read_jpeg
@@ -24,6 +24,7 @@ from geosigns.ingest.frames import FrameSet, place_frames, read_frames
 from geosigns.ingest.gpx import read_gpx
 from geosigns.ingest.heading import aid_frame_headings
 from geosigns.ingest.simra import is_simra_file, read_simra
+from geosigns.ingest.tables import present
 from geosigns.ingest.track import clean_gps, clean_sensor
 from geosigns.records import Tour
 
@@ -54,6 +55,8 @@ def load_tour(tour_dir: Path) -> Tour:
     for name, series in sensors.items():
         label = f"{source_name} ({name})" if source == "simra" else f"{name}.csv"
         cleaned[name], more = clean_sensor(series, label)
+        problems += more
+        cleaned[name], more = _over_the_frames(cleaned[name], frameset.frames["time_s"].to_numpy(), label)
         problems += more
     heading_offset_deg = float(settings.get("mount", {}).get("heading_offset_deg", 0.0))
     frames, more = place_frames(frameset.frames, gps, heading_offset_deg)
@@ -130,14 +133,39 @@ def _one_frame_size(frameset: FrameSet, images_dir: Path) -> tuple[FrameSet, lis
     return FrameSet(frames, kept_info, camera_info, frameset.problems), [problem]
 
 
+MIN_SENSOR_COVER = 0.5
+"""A sensor series covering fewer of the frames' times than this share is reported (another clock?)."""
+
+
+def _over_the_frames(
+    series: pd.DataFrame | None, frame_times_s: np.ndarray, label: str
+) -> tuple[pd.DataFrame | None, list[str]]:
+    """The series, or None when none of it lies within the frames' times: a sensor logged on another
+    clock (a zone, a phone's uptime) would otherwise drop out of the filter's cues without a word."""
+    if series is None or not len(frame_times_s):
+        return series, []
+    t = series["time_s"].to_numpy(dtype=float)
+    covered = float(np.mean((frame_times_s >= t.min()) & (frame_times_s <= t.max())))
+    span = (
+        f"{iso_utc(t.min())} to {iso_utc(t.max())}; the frames {iso_utc(frame_times_s.min())} to "
+        + iso_utc(frame_times_s.max())
+    )
+    if covered == 0.0:
+        return None, [f"{label}: left out, none of it lies within the frames' times ({span}): another clock?"]
+    if covered < MIN_SENSOR_COVER:
+        return series, [f"{label}: covers only {covered:.0%} of the frames' times ({span})"]
+    return series, []
+
+
 def _gps_source(
     tour_dir: Path,
 ) -> tuple[str, str, pd.DataFrame | None, dict[str, pd.DataFrame], list[str]]:
     """(source, file name, raw GPS or None for EXIF, raw sensor series, problems) of the tour folder."""
     sensors = read_sensor_csvs(tour_dir)
-    if (tour_dir / "gps.csv").exists():
-        return "canonical", "gps.csv", read_gps_csv(tour_dir / "gps.csv"), sensors, []
-    top = sorted(p for p in tour_dir.iterdir() if p.is_file())
+    if present(tour_dir / "gps.csv"):
+        gps, problems = read_gps_csv(tour_dir / "gps.csv")
+        return "canonical", "gps.csv", gps, sensors, problems
+    top = sorted(p for p in tour_dir.iterdir() if present(p) and p.is_file())  # a link to nothing: an error
     rides = [
         p
         for p in top

@@ -8,6 +8,7 @@ A portrait frame (narrower than tall) sees across the short side: 36 mm × its w
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from geosigns.errors import TourFormatError
@@ -94,8 +95,8 @@ def resolve_camera(
 
 def _positive(table: dict[str, Any], key: str) -> float:
     value = table[key]
-    if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
-        raise TourFormatError(f"tour.toml: [camera] {key} must be a positive number, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, int | float) or not 0 < value < math.inf:
+        raise TourFormatError(f"tour.toml: [camera] {key} must be a positive finite number, got {value!r}")
     if key in ("image_width_px", "image_height_px") and not float(value).is_integer():
         raise TourFormatError(f"tour.toml: [camera] {key} must be a whole number of pixels, got {value!r}")
     if key == "hfov_deg" and value >= 180:

@@ -13,7 +13,7 @@ import pandas as pd
 from geosigns.config import Config
 from geosigns.errors import TourFormatError
 from geosigns.geometry import ACCURACY_KINDS
-from geosigns.ingest.tables import numeric, read_csv_table
+from geosigns.ingest.tables import numeric, present, read_csv_table
 from geosigns.ingest.timeparse import parse_times
 
 GPS_OPTIONAL = ("altitude_m", "speed_mps", "bearing_deg", "accuracy_m")
@@ -31,7 +31,7 @@ GPS_KEYS = {"accuracy_kind"}
 def read_tour_toml(tour_dir: Path) -> dict[str, Any]:
     """tour.toml as a dict ({} when absent); unknown tables and keys of the tour's own tables are errors."""
     path = tour_dir / "tour.toml"
-    if not path.exists():
+    if not present(path):
         return {}
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
@@ -64,14 +64,23 @@ def read_tour_toml(tour_dir: Path) -> dict[str, Any]:
     return data
 
 
-def read_gps_csv(path: Path) -> pd.DataFrame:
-    """gps.csv as floats: time_s, lat, lon and the optional columns present (NaN = unknown)."""
+def read_gps_csv(path: Path) -> tuple[pd.DataFrame, list[str]]:
+    """gps.csv as floats: time_s, lat, lon and the optional columns present (NaN = unknown), and what was
+    not a number in an optional column (read as unknown: said, as a blank is not)."""
     table = read_csv_table(path, ("time", "lat", "lon"), GPS_OPTIONAL)
     gps = pd.DataFrame({"time_s": parse_times(table["time"], f"{path.name} column 'time'")})
+    problems = []
     for column in ("lat", "lon", *GPS_OPTIONAL):
         if column in table:
             gps[column] = numeric(table[column]).to_numpy()
-    return gps
+            text = table[column].astype("string").str.strip()
+            words = text.notna() & (text != "") & gps[column].isna().to_numpy()
+            if column in GPS_OPTIONAL and words.any():
+                problems.append(
+                    f"{path.name}: {int(words.sum())} {column} value(s) are no numbers (e.g. "
+                    f"{text[words].iloc[0]!r}): read as unknown"
+                )
+    return gps, problems
 
 
 def read_sensor_csv(path: Path) -> pd.DataFrame:
@@ -88,5 +97,5 @@ def read_sensor_csvs(tour_dir: Path) -> dict[str, pd.DataFrame]:
     return {
         name: read_sensor_csv(tour_dir / file)
         for name, file in SENSOR_FILES.items()
-        if (tour_dir / file).exists()
+        if present(tour_dir / file)
     }

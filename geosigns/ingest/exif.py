@@ -47,6 +47,8 @@ class JpegInfo:
 
 def read_jpeg(path: Path, with_exif: bool = True) -> JpegInfo:
     """Size (and EXIF when asked) of one JPEG; TourFormatError when it is unreadable or truncated."""
+    if path.exists() and not path.is_file():  # a FIFO would block the read
+        raise TourFormatError(f"{path.name}: not a JPEG (no regular file)")
     try:
         with path.open("rb") as fh:
             if path.stat().st_size < 4:
@@ -169,12 +171,10 @@ def _exif_time(original: Any, subsec: Any, offset: Any) -> tuple[float | None, b
     zone = UTC
     has_offset = False
     text = str(offset or "").strip()
-    if len(text) == 6 and text[0] in "+-" and text[3] == ":":
-        try:
-            delta = timedelta(hours=int(text[1:3]), minutes=int(text[4:6]))
-        except ValueError:
-            pass
-        else:
+    if len(text) == 6 and text[0] in "+-" and text[3] == ":" and text[1:3].isdigit() and text[4:6].isdigit():
+        hours, minutes = int(text[1:3]), int(text[4:6])
+        if hours <= 14 and minutes < 60:  # the zones there are (−12:00 to +14:00); else damaged: ignored
+            delta = timedelta(hours=hours, minutes=minutes)
             zone, has_offset = timezone(delta if text[0] == "+" else -delta), True
     digits = "".join(ch for ch in str(subsec or "") if ch.isdigit())
     fraction = float(f"0.{digits}") if digits else 0.0

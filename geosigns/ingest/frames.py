@@ -13,7 +13,7 @@ from geosigns.errors import TourFormatError
 from geosigns.geometry import iso_utc
 from geosigns.ingest.exif import JpegInfo, read_jpeg
 from geosigns.ingest.heading import HOLD_BELOW_SPEED_MPS
-from geosigns.ingest.tables import read_csv_table
+from geosigns.ingest.tables import present, read_csv_table
 from geosigns.ingest.timeparse import parse_times
 from geosigns.ingest.track import interpolate_frames
 from geosigns.progress import progress
@@ -47,6 +47,14 @@ def read_frames(tour_dir: Path, camera_offset_s: float, need_exif: bool) -> Fram
         for name, _, _ in (folder_files(images) if images.is_dir() else ())
         if PurePosixPath(name).suffix.lower() in JPEG_SUFFIXES
     )  # the listing the stage fingerprints are made of: hidden files (macOS ._ copies) left out
+    problems: list[str] = []
+    not_text = [f for f in files if not _is_utf8(f)]
+    if not_text:  # bytes of another encoding: no CSV, GeoJSON or terminal takes them
+        shown = [f.encode("utf-8", "backslashreplace").decode("ascii", "backslashreplace") for f in not_text]
+        problems.append(
+            _listing(f"skipped {len(not_text)} frame(s) whose file name is not UTF-8 (rename them)", shown)
+        )
+        files = [f for f in files if _is_utf8(f)]
     if not files:
         hint = (
             f"; {tour_dir} looks like a tour's images folder: pass the tour folder above it"
@@ -55,10 +63,9 @@ def read_frames(tour_dir: Path, camera_offset_s: float, need_exif: bool) -> Fram
             else "; see docs/tour-format.md"
         )
         raise TourFormatError(f"no frames: {images} holds no .jpg files{hint}")
-    problems: list[str] = []
     listed = tour_dir / "frames.csv"
     times: dict[str, float] = {}
-    if listed.exists():
+    if present(listed):
         times = _times_from_csv(listed, set(files), problems)
         files = [f for f in files if f in times]
     info: dict[str, JpegInfo] = {}
@@ -84,6 +91,14 @@ def read_frames(tour_dir: Path, camera_offset_s: float, need_exif: bool) -> Fram
         )
         frames = frames[~repeated].reset_index(drop=True)
     return FrameSet(frames, info, next(iter(info.values())), tuple(problems))
+
+
+def _is_utf8(name: str) -> bool:
+    try:
+        name.encode("utf-8")
+    except UnicodeEncodeError:  # undecodable bytes, which Python keeps as surrogates
+        return False
+    return True
 
 
 def _times_from_csv(path: Path, files: set[str], problems: list[str]) -> dict[str, float]:

@@ -3,12 +3,25 @@
 from __future__ import annotations
 
 import difflib
+import os
 from collections.abc import Sequence
 from pathlib import Path
 
 import pandas as pd
 
 from geosigns.errors import TourFormatError
+
+
+def present(path: Path) -> bool:
+    """Whether a tour file is there. A link to nothing is an error, not an absent file: it would drop a
+    sensor, the camera's settings or the frame times without a word."""
+    if path.exists():
+        if not (path.is_file() or path.is_dir()):  # a FIFO or a device: reading it would wait forever
+            raise TourFormatError(f"{path} is no regular file; replace it with the file itself")
+        return True
+    if path.is_symlink():
+        raise TourFormatError(f"{path} is a link to nothing ({os.readlink(path)}); fix the link or remove it")
+    return False
 
 
 def read_csv_table(path: Path, required: Sequence[str], optional: Sequence[str] = ()) -> pd.DataFrame:

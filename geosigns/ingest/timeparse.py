@@ -17,7 +17,6 @@ MS_THRESHOLD = 1e11
 _OFFSET_AT_END = (
     r"\d{2}:\d{2}(?::\d{2}(?:[.,]\d+)?)?\s?(?:Z|[+-]\d{2}(?::?\d{2})?)$"  # pandas reads " +02:00" too
 )
-_EPOCH = pd.Timestamp(0, tz="UTC")
 
 
 def epoch_from_numbers(values: np.ndarray) -> np.ndarray:
@@ -53,5 +52,7 @@ def parse_times(values: pd.Series, where: str) -> np.ndarray:
             raise TourFormatError(
                 f"{where}: time {example!r} has no UTC offset; write e.g. {example}Z or {example}+02:00"
             )
-        out[iso_mask] = ((parsed - _EPOCH) / pd.Timedelta(seconds=1)).to_numpy(dtype=float)
+        # in microseconds: pandas reads a year past 2262 (or before 1677) at a unit nanoseconds cannot hold
+        utc = parsed.dt.tz_localize(None).to_numpy().astype("datetime64[us]")
+        out[iso_mask] = utc.astype(np.int64) / 1e6
     return out

@@ -78,6 +78,16 @@ def clean_gps(gps: pd.DataFrame, source: str) -> tuple[pd.DataFrame, list[str]]:
             f"{source}: {int(no_accuracy.sum())} GPS fixes report an accuracy of 0, below 0 or infinite "
             "(loggers write 0 for unknown): read as unknown ([localize] default_gps_accuracy_m)"
         )
+    for column, unknown_when in (
+        ("speed_mps", ~(np.isfinite(gps["speed_mps"]) & (gps["speed_mps"] >= 0))),  # -1: unknown to some
+        ("bearing_deg", ~np.isfinite(gps["bearing_deg"])),
+    ):
+        unknown = gps[column].notna() & unknown_when
+        if unknown.any():
+            gps = gps.assign(**{column: gps[column].mask(unknown)})
+            problems.append(
+                f"{source}: {int(unknown.sum())} GPS fixes with {column} below 0 or infinite: unknown"
+            )
     gps, more = _timeline(gps, source, "GPS")
     problems += more
     # spikes first (a spike beside a burst would hide its jump), then bursts, then spikes again: a fix

@@ -125,6 +125,10 @@ def read_detections(path: Path, catalogue: Catalogue) -> pd.DataFrame:
     return check_detections(df, catalogue, source=str(path))
 
 
+MAX_SCORE = 1.2
+"""The highest score a box may have: a probability plus the parts bonus (``detect.boxes.PART_BONUS``)."""
+
+
 def check_detections(df: pd.DataFrame, catalogue: Catalogue, source: str = "detections") -> pd.DataFrame:
     """Validate columns, numbers and classes; returns a copy with numeric box columns."""
     missing = [c for c in DETECTION_COLUMNS if c not in df.columns]
@@ -145,6 +149,17 @@ def check_detections(df: pd.DataFrame, catalogue: Catalogue, source: str = "dete
     if no_class.any():
         row = int(np.flatnonzero(no_class.to_numpy())[0]) + 2
         raise GeosignsError(f"{source} line {row}: the class is empty; each box needs its sign's code")
+    off_scale = ~values["score"].between(0.0, MAX_SCORE)
+    if off_scale.any():  # another detector's percentages would pass every score threshold
+        row = int(np.flatnonzero(off_scale.to_numpy())[0]) + 2
+        raise GeosignsError(
+            f"{source} line {row}: score {values['score'].iloc[row - 2]:g} is not in [0, {MAX_SCORE:g}] "
+            "(a detector's probability, plus its parts bonus); rescale the scores"
+        )
+    no_file = out["file"].isna() | (out["file"].astype(str).str.strip() == "")
+    if no_file.any():
+        row = int(np.flatnonzero(no_file.to_numpy())[0]) + 2
+        raise GeosignsError(f"{source} line {row}: the file is empty; each box needs the frame it is on")
     out[numeric] = values
     out["class"] = out["class"].astype(str)
     unknown = sorted(set(out["class"]) - set(catalogue.codes))

@@ -360,7 +360,10 @@ def test_bad_extracts_are_one_line_errors_and_nothing_is_written(processed: Path
     bad_bounds.write_text(xml.replace('minlat="', 'minlat="x', 1))
     bad_node = tmp_path / "bad_node.osm"
     bad_node.write_text(xml.replace(' lat="', ' lat="abc', 1))
+    huge_id = tmp_path / "huge_id.osm"
+    huge_id.write_text(xml.replace('<node id="', '<node id="99999999999999999999', 1))
     cases = {
+        huge_id: "illegal id",  # beyond 64 bits: a ValueError of libosmium's, had been an internal error
         bad_bounds: "not a readable OSM file",  # osmium's InvalidLocationError, not a RuntimeError
         bad_node: "not a readable OSM file",
         truncated: "not a readable OSM file",
@@ -413,6 +416,12 @@ def test_a_folder_never_processed(tmp_path: Path) -> None:
     (edited / "signs.geojson").write_text(json.dumps(doc))
     line = _one_line_error(["compare", str(edited), "--osm", str(extract)])
     assert "a sign without a point" in line
+    for sign_id in ("abc", None, 1.5):  # a hand edit: had been an internal error (int('abc'), int(NaN))
+        doc = json.loads((write_processed(tmp_path / "ids") / "signs.geojson").read_text())
+        doc["features"][0]["properties"]["sign_id"] = sign_id
+        (tmp_path / "ids" / "signs.geojson").write_text(json.dumps(doc))
+        line = _one_line_error(["compare", str(tmp_path / "ids"), "--osm", str(extract)])
+        assert "a sign_id that is no whole number" in line, sign_id
 
 
 def test_existing_review_needs_force_and_a_failed_write_leaves_none(

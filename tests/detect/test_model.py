@@ -156,6 +156,14 @@ def test_damaged_model_is_reported(tmp_path: Path) -> None:
     save_file(tensors, str(target), metadata=meta)
     with pytest.raises(ModelFileError, match="damaged"):
         load_model(tmp_path / "m")
+    # weights of NaN had loaded and found nothing, exit 0; a forest's infinite split values are sound
+    name = next(k for k, t in tensors.items() if t.is_floating_point() and not k.startswith("forest."))
+    save_model(trained_model(), tmp_path / "m")
+    with safe_open(str(target), framework="pt") as handle:
+        tensors = {k: handle.get_tensor(k) for k in handle.keys()}  # noqa: SIM118
+    save_file({**tensors, name: torch.full_like(tensors[name], float("nan"))}, str(target), metadata=meta)
+    with pytest.raises(ModelFileError, match=rf"damaged geosigns detector model \(weights {name} hold NaN\)"):
+        load_model(tmp_path / "m")
 
 
 @pytest.mark.parametrize("width", ['"wide"', "-1", "true"])

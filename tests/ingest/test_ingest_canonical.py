@@ -1,3 +1,4 @@
+import os
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,7 @@ from geosigns.config import FilterConfig
 from geosigns.errors import TourFormatError
 from geosigns.filter import filter_frames
 from geosigns.ingest import load_tour, load_tour_config
+from geosigns.ingest.frames import read_frames
 from geosigns.ingest.summary import format_summary, summarize_tour
 from geosigns.records import FRAME_COLUMNS
 
@@ -266,7 +268,15 @@ def test_sensor_csv_problems_are_reported_not_fatal(tmp_path: Path) -> None:
         ("[camera\nhfov_deg = 1", "not valid TOML"),
         ("[camara]\nhfov_deg = 60\n", r"unknown table\(s\) camara"),
         ("[camera]\nhfov = 60\n", r"unknown key\(s\) hfov in \[camera\]"),
-        ("[camera]\nhfov_deg = -5\n", "hfov_deg must be a positive number"),
+        ("[camera]\nhfov_deg = -5\n", "hfov_deg must be a positive finite number"),
+        (
+            "[camera]\nfocal_length_mm = inf\nsensor_width_mm = 5.6\n",
+            "focal_length_mm must be a positive finite",
+        ),
+        (
+            "[camera]\nfocal_length_mm = 4\nsensor_width_mm = inf\n",
+            "sensor_width_mm must be a positive finite",
+        ),
         ("[camera]\nfocal_length_mm = 4\n", "needs both focal_length_mm and sensor_width_mm"),
         ("[camera]\nimage_width_px = 960.5\n", "image_width_px must be a whole number of pixels"),
         ('[time]\ncamera_offset_s = "1h"\n', "camera_offset_s must be a finite number"),
@@ -377,3 +387,68 @@ def test_the_camera_comes_from_a_kept_frame_when_the_first_is_of_another_size(tm
     camera = load_tour(tour).camera
     assert camera.source == "EXIF FocalLengthIn35mmFilm"
     assert camera.hfov_deg == pytest.approx(np.degrees(2 * np.arctan(36 / 60)))
+
+
+def test_a_frame_whose_name_is_not_utf8_is_skipped_and_said(tmp_path: Path) -> None:
+    """Bytes of another encoding in a file name had been an internal error (pandas' text takes none)."""
+    write_tour(tmp_path)
+    latin = tmp_path / "images" / os.fsdecode(b"fr\xe9me.jpg")
+    (tmp_path / "images" / "frame_003.jpg").rename(latin)
+    frames = read_frames(tmp_path, 0.0, need_exif=False)
+    assert "frame_003.jpg" not in set(frames.frames["file"]) and latin.name not in set(frames.frames["file"])
+    assert any("whose file name is not UTF-8 (rename them): fr\\udce9me.jpg" in p for p in frames.problems)
+
+
+@pytest.mark.parametrize("name", ["tour.toml", "accelerometer.csv", "frames.csv", "gps.csv"])
+def test_a_link_to_nothing_is_an_error_not_an_absent_file(tmp_path: Path, name: str) -> None:
+    """A tour.toml or sensor linked from storage no longer mounted had been read as absent: the default
+    camera, or the bump cue gone, without a word."""
+    write_tour(tmp_path)
+    (tmp_path / name).unlink(missing_ok=True)
+    (tmp_path / name).symlink_to(tmp_path / "gone" / name)
+    with pytest.raises(
+        TourFormatError, match=rf"{name} is a link to nothing \(.*gone/{name}\); fix the link"
+    ):
+        load_tour(tmp_path)
+
+
+def test_a_fifo_where_a_file_goes_is_an_error_not_a_hang(tmp_path: Path) -> None:
+    write_tour(tmp_path)
+    (tmp_path / "gps.csv").unlink()
+    os.mkfifo(tmp_path / "gps.csv")
+    with pytest.raises(TourFormatError, match=r"gps\.csv is no regular file"):
+        load_tour(tmp_path)
+
+
+def test_a_sensor_on_another_clock_is_left_out_and_said(tmp_path: Path) -> None:
+    """An accelerometer logged two hours off (its zone) had been kept, matched no frame, and the filter
+    still said its bump cue ran."""
+    write_tour(tmp_path)
+    accel = tmp_path / "accelerometer.csv"
+    header, *rows = accel.read_text().splitlines()
+    shifted = [f"{float(r.split(',')[0]) + 7200:.3f},{r.split(',', 1)[1]}" for r in rows]
+    accel.write_text("\n".join([header, *shifted]) + "\n")
+    tour = load_tour(tmp_path)
+    assert tour.accelerometer is None
+    assert any(
+        "accelerometer.csv: left out, none of it lies within the frames' times" in p for p in tour.problems
+    )
+    accel.write_text("\n".join([header, *rows[: len(rows) // 4]]) + "\n")  # a quarter: kept, and said
+    tour = load_tour(tmp_path)
+    assert tour.accelerometer is not None
+    assert any("accelerometer.csv: covers only 2" in p for p in tour.problems)
+
+
+def test_optional_gps_values_that_are_no_numbers_are_unknown_and_said(tmp_path: Path) -> None:
+    write_tour(tmp_path)
+    gps = tmp_path / "gps.csv"
+    header, *rows = gps.read_text().splitlines()
+    column = header.split(",").index("accuracy_m")
+    edited = [",".join("n/a" if k == column else v for k, v in enumerate(r.split(","))) for r in rows[:3]]
+    gps.write_text("\n".join([header, *edited, *rows[3:]]) + "\n")
+    tour = load_tour(tmp_path)
+    assert tour.gps["accuracy_m"].isna().sum() == 3
+    assert any(
+        "gps.csv: 3 accuracy_m value(s) are no numbers (e.g. 'n/a'): read as unknown" in p
+        for p in tour.problems
+    )

@@ -85,3 +85,14 @@ def test_a_bug_names_itself_in_one_line_and_shows_its_traceback_with_v(
     assert "please report it" in result.output
     verbose = CliRunner().invoke(cli, ["-v", "inspect", str(tmp_path)])
     assert isinstance(verbose.exception, ZeroDivisionError)
+
+
+def test_a_library_message_with_newlines_is_still_one_line(tmp_path: Path) -> None:
+    """pandas' C parser ends its message with a newline: a SimRa ride with a row of extra fields had
+    printed a second line holding only ')'."""
+    ride = "72#1\nkey,lat\n=====\n72#1\nlat,lon,X,Y,Z,timeStamp,acc,a,b,c\n"
+    ride += ",,1,2,3,1700000000000,,0,0,0\n,,1,2,3,1700000000100,,0,0,0,9,9\n"
+    (tmp_path / "VM2_1").write_text(ride)
+    result = CliRunner().invoke(cli, ["inspect", str(tmp_path)])
+    assert result.exit_code == 1 and "unreadable SimRa ride CSV" in result.output
+    assert "saw 12" in result.output and result.output.count("\n") == 1

@@ -41,6 +41,15 @@ def test_exif_time_subseconds_offset_gps_and_lens(tmp_path: Path) -> None:
     assert (info.focal_length_mm, info.focal_length_35mm, info.model) == (4.2, 26.0, "Phone X")
 
 
+@pytest.mark.parametrize("offset", ["+25:00", "-24:00", "+99:99", "+00:99", "+0a:00"])
+def test_a_damaged_exif_offset_is_ignored(tmp_path: Path, offset: str) -> None:
+    """An offset no zone has: 24 h or more had been an internal error (every tour, as the first frame's EXIF
+    is read), +00:99 had been read as +01:39. Ignored, as damaged EXIF is: the clock reads as UTC."""
+    path = write(tmp_path / "a.jpg", exif_jpeg(original="2024:05:01 08:00:00", offset=offset))
+    info = read_jpeg(path)
+    assert info.time_s == pytest.approx(T_S) and not info.time_has_offset
+
+
 def test_exif_only_tour_takes_gps_and_time_from_the_frames(tmp_path: Path) -> None:
     for i in range(6):
         write(

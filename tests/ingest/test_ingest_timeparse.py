@@ -23,6 +23,15 @@ def test_iso_8601_with_any_offset() -> None:
     np.testing.assert_allclose(parse_times(pd.Series(["2024-05-01T10:00:00.25 +02:00"]), "t"), [T_S + 0.25])
 
 
+def test_a_year_nanoseconds_cannot_hold_is_a_time_like_any_other() -> None:
+    """pandas reads 2300 or 1600 at a coarser unit; subtracting a nanosecond epoch had been an internal
+    error. The time is read (a row far from the others' times is then dropped as a clock not yet set)."""
+    times = parse_times(
+        pd.Series(["2300-01-01T00:00:00Z", "1600-01-01T00:00:00Z", "2024-05-01T08:00:00Z"]), "t"
+    )
+    np.testing.assert_allclose(times, [10_413_792_000.0, -11_676_096_000.0, T_S])
+
+
 def test_iso_without_offset_is_refused() -> None:
     with pytest.raises(TourFormatError, match=r"gps.csv column 'time': .* has no UTC offset"):
         parse_times(pd.Series(["2024-05-01T10:00:00"]), "gps.csv column 'time'")

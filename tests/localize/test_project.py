@@ -6,8 +6,10 @@ import pytest
 from localize_ride import CAMERA, TrueSign, ride
 
 from geosigns.catalogue import load_catalogue
+from geosigns.detect.boxes import PART_BONUS
 from geosigns.errors import GeosignsError
 from geosigns.localize.project import (
+    MAX_SCORE,
     check_detections,
     distance_from_size_m,
     filter_by_gps_accuracy,
@@ -92,6 +94,13 @@ def test_check_detections_names_what_is_wrong() -> None:
         check_detections(good.assign(x2=0), CAT)
     with pytest.raises(GeosignsError, match="line 2"):
         check_detections(good.assign(score="high"), CAT)
+    # an empty file cell had been an internal error; a score of 1e308 wrote `Infinity` into signs.geojson
+    with pytest.raises(GeosignsError, match="line 2: the file is empty"):
+        check_detections(good.assign(file=None), CAT)
+    with pytest.raises(GeosignsError, match=r"line 2: score 90 is not in \[0, 1.2\]"):
+        check_detections(good.assign(score=90.0), CAT)
+    assert check_detections(good.assign(score=MAX_SCORE), CAT)["score"].iloc[0] == 1.2
+    assert MAX_SCORE == 1.0 + PART_BONUS  # a probability and the parts bonus
 
 
 def test_read_detections_reports_missing_and_empty_files(tmp_path) -> None:  # type: ignore[no-untyped-def]
