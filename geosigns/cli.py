@@ -29,6 +29,7 @@ from geosigns.options import (
     FiniteFloatRange,
     catalogue_opt,
     device_opt,
+    false_box_budget_opt,
     features_opt,
     force_opt,
     format_opt,
@@ -530,15 +531,7 @@ def train_forest_command(
     help="A model this command built from the same files: skip its first round, mine once more with it "
     "(--mine-frames) and train --mine-epochs further; its rounds stay in the new model's record.",
 )
-@click.option(
-    "--false-box-budget",
-    type=FiniteFloatRange(min=0),
-    default=0.05,  # geosigns.train.thresholds.FALSE_BOX_BUDGET (the CLI does not import training)
-    show_default=True,
-    help="False boxes per sign-free validation frame (all classes) that t_c may leave; raises t_c above "
-    "the F1 cut where they keep more. List sign-free frames in --validation (image only) in a folder "
-    "of their own: a folder without any box is what counts as sign-free.",
-)
+@false_box_budget_opt
 @t_c_shrink_opt
 @t_c_beta_opt(2.0)  # geosigns.train.finetune.FinetuneRecipe.t_c_beta
 @click.option(
@@ -637,6 +630,17 @@ def train_finetune_command(
 @click.option(
     "--per-box", type=click.IntRange(min=1), default=12, show_default=True, help="Windows per sign."
 )
+@click.option(
+    "--validation",
+    "validation_csv",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Validation frames (a CSV like --boxes, never trained on): t_c re-tuned on the boxes the "
+    "regression moves, by the rule below (without it t_c stay as tuned on the boxes before).",
+)
+@validation_images_opt
+@false_box_budget_opt
+@t_c_shrink_opt
+@t_c_beta_opt(2.0)  # as train finetune
 @seed_opt
 @model_output_opt
 @force_opt
@@ -646,28 +650,48 @@ def train_box_regression_command(
     image_root: Path | None,
     model_path: Path | None,
     per_box: int,
+    validation_csv: Path | None,
+    validation_root: Path | None,
+    false_box_budget: float,
+    shrink_boxes: float,
+    t_c_beta: float,
     seed: int,
     out_path: Path,
     force: bool,
 ) -> None:
     """Fit a model's box regression: each final box moved onto its sign (sizes are distances), learnt
-    from jittered windows of the boxes in --boxes; the network and its scores stay as they are."""
+    from jittered windows of the boxes in --boxes; the network and its scores stay as they are, t_c
+    too unless --validation re-tunes them on the moved boxes."""
     from geosigns.detect import load_model, save_model
     from geosigns.evaluate.labelled import read_labelled_csv
-    from geosigns.train.box_regression import add_box_regression
+    from geosigns.train.box_regression import add_box_regression, retune_thresholds
 
     if out_path.exists() and not force:
         raise OutputExistsError(f"{out_path} exists; pass --force to overwrite it")
     model = load_model(model_path)
     frames = read_labelled_csv(box_csv, image_root=image_root)
+    validation = None
+    if validation_csv is not None:
+        validation = read_labelled_csv(
+            validation_csv, model.catalogue.codes, validation_root, check_boxes=True
+        )
     command = "geosigns " + shlex.join(sys.argv[1:])
     model = add_box_regression(model, frames, per_box, seed, {"command": command, "boxes": str(box_csv)})
+    if validation is not None:
+        rule = {"false_box_budget": false_box_budget, "shrink_boxes": shrink_boxes, "t_c_beta": t_c_beta}
+        model = retune_thresholds(model, validation, str(validation_csv), **rule)
+    else:
+        log.warning(
+            "t_c stay as tuned on the boxes before this regression; pass --validation to re-tune them on "
+            "the boxes it moves"
+        )
     target = save_model(model, out_path)
     record = model.provenance["box_regression"]
     before, after = record["held_out_sd_before"][0], record["held_out_sd_after"][0]
     click.echo(
         f"wrote {target}: {record['examples']} windows of {record['frames']} frames; held-out size error "
         f"{100 * before:.1f} % -> {100 * after:.1f} %"
+        + ("; t_c " + ", ".join(f"{c} {t:.3f}" for c, t in model.thresholds.items()) if validation else "")
     )
 
 

@@ -76,6 +76,15 @@ images_opt = click.option(
     default=None,
     help="Folder the --boxes image paths are relative to (default: the CSV's folder).",
 )
+false_box_budget_opt = click.option(
+    "--false-box-budget",
+    type=FiniteFloatRange(min=0),
+    default=0.05,  # geosigns.train.thresholds.FALSE_BOX_BUDGET (the CLI does not import training)
+    show_default=True,
+    help="False boxes per sign-free validation frame (all classes) that t_c may leave; raises t_c above "
+    "the F1 cut where they keep more. List sign-free frames in --validation (image only) in a folder "
+    "of their own: a folder without any box is what counts as sign-free.",
+)
 t_c_shrink_opt = click.option(
     "--t-c-shrink",
     "shrink_boxes",

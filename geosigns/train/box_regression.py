@@ -153,3 +153,27 @@ def add_box_regression(
     record = {**record, "git_revision": revision, **(provenance or {})}
     history = {**model.provenance, "box_regression": record}
     return plain.with_net(box_regressor=regressor, provenance=history)
+
+
+def retune_thresholds(
+    model: DetectorModel,
+    validation: Sequence[LabelledImage],
+    source: str,
+    false_box_budget: float | None,
+    shrink_boxes: float,
+    t_c_beta: float,
+) -> DetectorModel:
+    """t_c tuned again on the validation frames' final boxes, which the regression just moved: a box
+    that now overlaps its sign by more than half counts as found, so the F-beta cut moves with it."""
+    from geosigns.train.thresholds import tune_thresholds
+
+    tuned, thresholds, rule = tune_thresholds(
+        model, validation, false_box_budget=false_box_budget, shrink_boxes=shrink_boxes, beta=t_c_beta
+    )
+    thresholds.warn_fallbacks()
+    record = {**rule, "validation": source, "images": len(validation), "thresholds": thresholds.record()}
+    history = {
+        **model.provenance,
+        "box_regression": {**model.provenance["box_regression"], "retuned": record},
+    }
+    return tuned.with_net(provenance=history)

@@ -433,15 +433,17 @@ def tune_thresholds(
     shrink_boxes: float = SHRINK_BOXES,
     beta: float = 1.0,
 ) -> tuple[DetectorModel, Thresholds, dict[str, Any]]:
-    """t_c alone, under the model's own box rules and box fit: the second half of :func:`tune_box_rules`
-    for a model whose rules are kept (a new t_c rule on a shipped network); the record says how t_c
-    was tuned."""
+    """t_c alone, under the model's own box rules, box fit and box regression: the second half of
+    :func:`tune_box_rules` for a model whose rules are kept (a new t_c rule on a shipped network, or
+    boxes a new regression moves); the record says how t_c was tuned."""
     from geosigns.config import DetectConfig
-    from geosigns.detect.detector import select
+    from geosigns.detect.detector import refine, select
     from geosigns.evaluate.labelled import detect_candidates
 
     cfg = DetectConfig()
     boxes = [select(model, cfg, c, False) for c in detect_candidates(model, validation, cfg)]
+    if model.box_regressor is not None:  # the final boxes, as `geosigns detect` gives them
+        boxes = [refine(model, image.rgb(), b) for image, b in zip(validation, boxes, strict=True)]
     codes = list(model.sign_columns.values())
     thresholds = _t_c(boxes, validation, codes, default, false_box_budget, shrink_boxes, beta)
     record = {"false_box_budget": false_box_budget, "shrink_boxes": shrink_boxes, "t_c_beta": beta}

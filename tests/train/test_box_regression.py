@@ -11,6 +11,7 @@ from click.testing import CliRunner
 from detector_fixtures import head_model
 
 from geosigns.cli import cli
+from geosigns.detect import detector
 from geosigns.detect.boxes import Boxes
 from geosigns.detect.model import load_model, save_model
 from geosigns.detect.refine import apply_offsets, box_windows
@@ -104,7 +105,9 @@ def test_frames_without_usable_boxes_are_a_clear_error() -> None:
         fit_box_regressor(head_model(), _frames(2), held_out=0.1)
 
 
-def test_cli_adds_the_regression_and_never_overwrites(tmp_path: Path) -> None:
+def test_cli_adds_the_regression_and_never_overwrites(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     save_model(head_model(), tmp_path / "model")
     rows = ["image,x1,y1,x2,y2,class"]
     for frame in _frames(30):
@@ -127,6 +130,20 @@ def test_cli_adds_the_regression_and_never_overwrites(tmp_path: Path) -> None:
     assert model.provenance["box_regression"]["frames"] == 30
     assert model.provenance["box_regression"]["boxes"] == str(tmp_path / "boxes.csv")
     assert model.provenance["box_regression"]["git_revision"] == git_revision()  # the fit's, not the base's
+    assert "t_c stay as tuned on the boxes before this regression; pass --validation" in run.output
+    # t_c re-tuned on the boxes the regression moves (they had stayed as tuned on the boxes before it)
+    calls: list[int] = []
+    refine = detector.refine
+    monkeypatch.setattr(detector, "refine", lambda *a: calls.append(1) or refine(*a))
+    validation = ["--validation", str(tmp_path / "boxes.csv"), "--t-c-beta", "1.5"]
+    tuned = CliRunner().invoke(cli, [*args, "--per-box", "2", *validation, "-o", str(tmp_path / "tuned")])
+    assert tuned.exit_code == 0, tuned.output
+    assert "; t_c DE:237" in tuned.output and len(calls) == 30  # each validation frame's final boxes
+    retuned = load_model(tmp_path / "tuned").provenance["box_regression"]["retuned"]
+    assert retuned["t_c_beta"] == 1.5 and retuned["validation"] == str(tmp_path / "boxes.csv")
+    assert retuned["thresholds"]["DE:237"]["t_c"] == pytest.approx(
+        load_model(tmp_path / "tuned").thresholds["DE:237"], abs=1e-4
+    )
     again = CliRunner().invoke(cli, [*args, "-o", str(tmp_path / "out")])
     assert again.exit_code == 1 and "exists; pass --force" in again.output
     (tmp_path / "bad.csv").write_text("image,x1,y1\n", encoding="utf-8")
