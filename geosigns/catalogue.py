@@ -49,6 +49,10 @@ def colour_rgb(value: str) -> tuple[int, int, int]:
     raise GeosignsError(f"colour {value!r}: use #rrggbb or one of {', '.join(COLOURS)}")
 
 
+MIN_SIGN_MM, MAX_SIGN_MM = 50.0, 5000.0
+"""Sizes a catalogue sign may have: from a small plate to a large gantry sign (NaN and inf fail too)."""
+
+
 @dataclass(frozen=True)
 class SignClass:
     code: str
@@ -241,8 +245,19 @@ class Catalogue:
                 raise GeosignsError(
                     f"{source}: sign #{i + 1} is malformed ({exc}); each sign needs code and width_mm"
                 ) from exc
-            if sign.width_mm <= 0 or sign.height_mm <= 0:
-                raise GeosignsError(f"{source}: {code} needs a positive width_mm/height_mm")
+            if not code.strip():
+                raise GeosignsError(
+                    f"{source}: sign #{i + 1} has an empty code; give its OSM code, e.g. DE:240"
+                )
+            if not all(MIN_SIGN_MM <= size <= MAX_SIGN_MM for size in (sign.width_mm, sign.height_mm)):
+                raise GeosignsError(
+                    f"{source}: {code} needs width_mm/height_mm of a real sign, {MIN_SIGN_MM:g} to "
+                    f"{MAX_SIGN_MM:g} mm, not {sign.width_mm:g} x {sign.height_mm:g}"
+                )
+            if sign.template is not None and not isinstance(sign.template, str):
+                raise GeosignsError(
+                    f"{source}: {code} has template {sign.template!r}; give a PNG's file name"
+                )
             if sign.shape not in _SHAPES:
                 raise GeosignsError(
                     f"{source}: {code} has shape {sign.shape!r}; use one of {sorted(_SHAPES)}"

@@ -202,9 +202,21 @@ def filter_command(
 
 def _class_list(ctx: click.Context, param: click.Parameter, value: str) -> tuple[int, ...]:
     try:
-        return tuple(sorted({int(v) for v in value.split(",") if v.strip()}))
+        ids = tuple(sorted({int(v) for v in value.split(",") if v.strip()}))
     except ValueError:
         raise click.BadParameter("give comma-separated GTSRB class ids, e.g. 1,2,11") from None
+    if any(not 0 <= i <= 42 for i in ids):  # an id GTSRB lacks would exclude nothing, silently
+        raise click.BadParameter(f"GTSRB class ids run from 0 to 42, not {', '.join(map(str, ids))}")
+    return ids
+
+
+def _validation_apart(box_csv: Path | None, validation_csv: Path | None) -> None:
+    """Validation frames are never trained on: one file for both would tune t_c on training data."""
+    if box_csv is not None and validation_csv is not None and box_csv.resolve() == validation_csv.resolve():
+        raise click.UsageError(
+            f"--validation is the --boxes file ({box_csv}): t_c would be tuned on the frames trained on; "
+            "give frames of their own"
+        )
 
 
 @train.command("features")
@@ -218,7 +230,7 @@ def _class_list(ctx: click.Context, param: click.Parameter, value: str) -> tuple
 @click.option("--exclude-classes", default="", callback=_class_list, help="GTSRB class ids to leave out.")
 @click.option("--epochs", type=click.IntRange(min=1), default=None, help="Default: the shipped recipe's.")
 @seed_opt
-@click.option("--threads", type=click.IntRange(min=1), default=2, show_default=True, help="CPU threads.")
+@click.option("--threads", type=click.IntRange(1, 1024), default=2, show_default=True, help="CPU threads.")
 @click.option("-o", "--output", "out_file", required=True, type=click.Path(dir_okay=False, path_type=Path))
 @force_opt
 @fail_cleanly
@@ -427,6 +439,7 @@ def train_forest_command(
 
     if crop_dir is None and box_csv is None:
         raise click.UsageError("give labelled examples: a crop folder (--examples) and/or a box CSV --boxes")
+    _validation_apart(box_csv, validation_csv)
     if out_path.exists() and not force:
         raise OutputExistsError(f"{out_path} exists; pass --force to overwrite it")
     config = RecipeConfig(
@@ -576,6 +589,7 @@ def train_finetune_command(
     from geosigns.detect import load_model, save_model
     from geosigns.train.finetune import FinetuneConfig, FinetuneFiles, FinetuneRecipe, finetune_from_files
 
+    _validation_apart(box_csv, validation_csv)
     if out_path.exists() and not force:
         raise OutputExistsError(f"{out_path} exists; pass --force to overwrite it")
     files = FinetuneFiles(
@@ -666,6 +680,7 @@ def train_box_regression_command(
     from geosigns.evaluate.labelled import read_labelled_csv
     from geosigns.train.box_regression import add_box_regression, retune_thresholds
 
+    _validation_apart(box_csv, validation_csv)
     if out_path.exists() and not force:
         raise OutputExistsError(f"{out_path} exists; pass --force to overwrite it")
     model = load_model(model_path)
@@ -798,7 +813,7 @@ def localize_command(
 
 def _image_size(ctx: click.Context, param: click.Parameter, value: str) -> tuple[int, int]:
     width, _, height = value.lower().partition("x")
-    if not (width.isdigit() and height.isdigit()) or not (
+    if not (width.isascii() and width.isdigit() and height.isascii() and height.isdigit()) or not (
         16 <= int(width) <= 8192 and 16 <= int(height) <= 8192
     ):
         raise click.BadParameter(f"{value!r}: write WIDTHxHEIGHT in pixels, 16x16 to 8192x8192, e.g. 960x540")
@@ -810,8 +825,11 @@ def _sign_sizes(ctx: click.Context, param: click.Parameter, value: str) -> tuple
         sizes = tuple(float(v) for v in value.split(","))
     except ValueError:
         sizes = ()
-    if not sizes or min(sizes) <= 0:
-        raise click.BadParameter(f"{value!r}: write positive factors separated by commas, e.g. 0.7,1,1.25")
+    if not sizes or not all(0.1 <= size <= 10 for size in sizes):  # NaN and inf fail too
+        raise click.BadParameter(
+            f"{value!r}: write factors of the catalogue's size (0.1 to 10) separated by commas, e.g. "
+            "0.7,1,1.25"
+        )
     return sizes
 
 
@@ -841,7 +859,7 @@ def _sign_sizes(ctx: click.Context, param: click.Parameter, value: str) -> tuple
 @catalogue_opt
 @click.option(
     "--seed",
-    type=click.IntRange(min=0),
+    type=click.IntRange(0, 2**32 - 1),
     default=0,
     show_default=True,
     help="Route, signs and scenery (and noise).",
@@ -852,7 +870,7 @@ def _sign_sizes(ctx: click.Context, param: click.Parameter, value: str) -> tuple
     default=None,
     help="Another pass over the same route and signs: fresh GPS, sensor and image noise.",
 )
-@click.option("--frames", "n_frames", type=click.IntRange(min=1), default=60, show_default=True)
+@click.option("--frames", "n_frames", type=click.IntRange(1, 100_000), default=60, show_default=True)
 @click.option("--hfov-deg", type=FiniteFloatRange(1, 170), default=60.0, show_default=True)
 @click.option(
     "--pitch-deg",
@@ -865,7 +883,7 @@ def _sign_sizes(ctx: click.Context, param: click.Parameter, value: str) -> tuple
     "--image-size", default="960x540", show_default=True, callback=_image_size, help="WIDTHxHEIGHT."
 )
 @click.option(
-    "--gps-sigma-m", type=FiniteFloatRange(min=0), default=3.0, show_default=True, help="RMS error."
+    "--gps-sigma-m", type=FiniteFloatRange(0, 1000), default=3.0, show_default=True, help="RMS error."
 )
 @click.option("--gps-tau-s", type=FiniteFloatRange(min=0, min_open=True), default=30.0, show_default=True)
 @click.option(

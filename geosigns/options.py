@@ -40,7 +40,9 @@ format_opt = click.option(
     help="Output format.",
 )
 force_opt = click.option("--force", is_flag=True, help="Redo work already done and overwrite outputs.")
-seed_opt = click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+seed_opt = click.option(  # numpy's and scikit-learn's seeds are 32 bits
+    "--seed", type=click.IntRange(0, 2**32 - 1), default=0, show_default=True
+)
 model_opt = click.option(
     "--model",
     "model_path",

@@ -1,3 +1,4 @@
+import math
 from pathlib import Path
 
 import pytest
@@ -135,3 +136,70 @@ def test_builtin_plates_say_where_they_hang() -> None:
     cat = load_catalogue()
     assert cat["DE:1022-10"].under == ("DE:239", "DE:242.1", "DE:267")
     assert "DE:240" in cat["DE:1000-32"].under
+
+
+@pytest.mark.parametrize(
+    ("row", "message"),
+    [
+        ({"code": "XX:1", "width_mm": math.nan}, "of a real sign, 50 to 5000 mm"),
+        ({"code": "XX:1", "width_mm": math.inf}, "of a real sign"),
+        ({"code": "XX:1", "width_mm": 0.3}, "of a real sign"),
+        ({"code": "XX:1", "width_mm": 1e7}, "of a real sign"),
+        ({"code": " ", "width_mm": 600}, "has an empty code"),
+        ({"code": "XX:1", "width_mm": 600, "template": 5}, "has template 5"),
+    ],
+)
+def test_catalogue_sizes_codes_and_templates_a_sign_can_have(row: dict[str, object], message: str) -> None:
+    """Accepted before, these crashed the simulator's drawing (NaN, a 0.3 mm sign, an empty code's text
+    width) or ran it out of memory (a 10 km sign)."""
+    with pytest.raises(GeosignsError, match=message):
+        Catalogue.from_records([row])
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["simulate", "-o", "{tmp}/s", "--seed", str(2**32)],  # beyond numpy's seeds: an internal error
+        ["simulate", "-o", "{tmp}/s", "--frames", "1000000000000"],  # 72.8 TiB
+        ["simulate", "-o", "{tmp}/s", "--image-size", "²²x²²"],  # digits int() does not read: a traceback
+        ["simulate", "-o", "{tmp}/s", "--sign-sizes", "nan"],  # a tour of NaN boxes, exit 0
+        ["simulate", "-o", "{tmp}/s", "--gps-sigma-m", "1e200"],  # an RMS of inf, "every fix an outlier"
+        ["train", "features", "--gtsrb", "{tmp}", "--exclude-classes", "99", "-o", "{tmp}/f.safetensors"],
+        ["train", "features", "--gtsrb", "{tmp}", "--threads", str(2**63), "-o", "{tmp}/f.safetensors"],
+    ],
+)
+def test_arguments_no_run_can_use_are_usage_errors(tmp_path: Path, args: list[str]) -> None:
+    result = CliRunner().invoke(cli, [a.replace("{tmp}", str(tmp_path)) for a in args])
+    assert result.exit_code == 2 and "Traceback" not in result.output, result.output
+    assert not (tmp_path / "s").exists() and not (tmp_path / "f.safetensors").exists()
+
+
+def test_validation_frames_are_not_the_training_frames(tmp_path: Path) -> None:
+    """One CSV for --boxes and --validation had tuned t_c on the frames trained on, without a word."""
+    (tmp_path / "boxes.csv").write_text("image,x1,y1,x2,y2,class\n")
+    same = ["--boxes", str(tmp_path / "boxes.csv"), "--validation", str(tmp_path / "boxes.csv")]
+    for command in (["train", "forest"], ["train", "finetune"], ["train", "box-regression"]):
+        result = CliRunner().invoke(cli, [*command, *same, "-o", str(tmp_path / "m")])
+        assert result.exit_code == 2 and "--validation is the --boxes file" in result.output, command
+    assert not (tmp_path / "m").exists()
+
+
+def test_a_model_that_cannot_be_written_leaves_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A full disk: safetensors' own error had been an internal error and left an empty folder (or the
+    tensors without their README)."""
+    from safetensors import SafetensorError
+
+    import geosigns.detect.features as features
+    from geosigns.detect.model import load_model, save_model
+
+    def full(*args: object, **kwargs: object) -> None:
+        raise SafetensorError("Error while serializing: I/O error: No space left on device (os error 28)")
+
+    model = load_model()
+    monkeypatch.setattr(features, "save_file", full)
+    with pytest.raises(OSError, match="No space left on device") as caught:
+        save_model(model, tmp_path / "m")
+    assert caught.value.filename == str(tmp_path / "m" / "detector.safetensors")
+    assert not (tmp_path / "m").exists() and list(tmp_path.iterdir()) == []

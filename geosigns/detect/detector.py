@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections.abc import Iterable
 from pathlib import Path
@@ -84,6 +85,11 @@ def detect_image(
     return boxes
 
 
+def _printable(path: Path | str) -> str:
+    """A path as text: bytes that are not UTF-8 (another system's encoding) as ``\\xff`` escapes."""
+    return os.fsencode(str(path)).decode("utf-8", "backslashreplace")
+
+
 def detect_images(
     model: DetectorModel, paths: Iterable[Path], cfg: DetectConfig, apply_thresholds: bool = True
 ) -> pd.DataFrame:
@@ -100,7 +106,7 @@ def detect_images(
             continue
         boxes = detect_image(model, image, cfg, apply_thresholds)
         for (x1, y1, x2, y2), score, code in zip(boxes.xyxy, boxes.scores, boxes.labels, strict=True):
-            rows.append((str(path), code, float(score), float(x1), float(y1), float(x2), float(y2)))
+            rows.append((_printable(path), code, float(score), float(x1), float(y1), float(x2), float(y2)))
     frame = pd.DataFrame(rows, columns=list(DETECTION_COLUMNS))
     frame.attrs["skipped"] = skipped
     return frame

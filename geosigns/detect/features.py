@@ -13,6 +13,7 @@ loading never executes code.
 
 from __future__ import annotations
 
+import errno
 import json
 import logging
 from collections.abc import Callable
@@ -133,8 +134,7 @@ def save_feature_net(net: FeatureNet, info: FeatureNetInfo, path: Path) -> None:
         "info": json.dumps(asdict(info), sort_keys=True),
     }
     tensors = {name: t.detach().cpu().contiguous() for name, t in net.state_dict().items()}
-    with atomic_path(path) as tmp:
-        save_file(tensors, str(tmp), metadata=header)
+    write_safetensors(path, tensors, header)
 
 
 def default_model_path() -> Path:
@@ -182,3 +182,15 @@ def load_feature_net(path: Path | None = None) -> tuple[FeatureNet, FeatureNetIn
         raise ModelFileError(f"{path} is a damaged geosigns feature network ({exc}); retrain it") from exc
     net.eval()
     return net, info
+
+
+def write_safetensors(path: Path, tensors: dict[str, torch.Tensor], header: dict[str, str]) -> None:
+    """One safetensors file written atomically; a failed write (a full disk: safetensors raises its own
+    error, not an OSError) is an OSError naming the file, and leaves nothing behind."""
+    with atomic_path(path) as tmp:
+        try:
+            save_file(tensors, str(tmp), metadata=header)
+        except SafetensorError as exc:
+            raise OSError(
+                errno.EIO, str(exc).splitlines()[0] if str(exc) else "write failed", str(path)
+            ) from exc

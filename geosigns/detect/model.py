@@ -19,12 +19,17 @@ from typing import Any
 
 import numpy as np
 import torch
-from safetensors.torch import save_file
 
-from geosigns.atomic import atomic_path
+from geosigns.atomic import atomic_folder
 from geosigns.catalogue import Catalogue
 from geosigns.detect.fcn import COMBINE_MODES, DetectorNet, LinearHead, feature_dim
-from geosigns.detect.features import FeatureNet, FeatureNetInfo, output_size, read_safetensors
+from geosigns.detect.features import (
+    FeatureNet,
+    FeatureNetInfo,
+    output_size,
+    read_safetensors,
+    write_safetensors,
+)
 from geosigns.detect.forest import ForestArrays
 from geosigns.detect.gate import WindowGate
 from geosigns.detect.memory import keep_freed_memory
@@ -199,13 +204,19 @@ def save_model(model: DetectorModel, path: Path) -> Path:
     }
     text = json.dumps(document, sort_keys=True, default=_json_default)
     header = {"format": FORMAT_NAME, "format_version": str(FORMAT_VERSION), "model": text}
-    with atomic_path(target) as tmp:
-        save_file(tensors, str(tmp), metadata=header)
-    if folder_form:
+    if not folder_form:
+        write_safetensors(target, tensors, header)
+    else:  # tensors and README move in together: never one without the other, nor the last model's
         readme = json.loads(text)
         readme["tensors"] = {name: list(t.shape) for name, t in sorted(tensors.items())}
-        with atomic_path(path / README_FILE) as tmp:  # never half written, nor the last model's
-            tmp.write_text(json.dumps(readme, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+        with atomic_folder(path) as scratch:
+            try:
+                write_safetensors(scratch / MODEL_FILE, tensors, header)
+            except OSError as exc:  # named as the user knows it, not by the scratch folder
+                raise OSError(exc.errno, exc.strerror, str(target)) from exc
+            (scratch / README_FILE).write_text(
+                json.dumps(readme, indent=2, sort_keys=True) + "\n", encoding="utf-8"
+            )
     log.info("wrote detector model %s (%d tensors)", target, len(tensors))
     return target
 

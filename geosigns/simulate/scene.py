@@ -7,6 +7,7 @@ panel's face is :func:`geosigns.simulate.drawings.sign_face` of its catalogue en
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -14,6 +15,7 @@ from typing import TYPE_CHECKING
 import cv2
 import geopandas as gpd
 import numpy as np
+import pandas as pd
 from scipy.spatial import cKDTree
 
 from geosigns.catalogue import Catalogue, SignClass, join_codes
@@ -21,6 +23,8 @@ from geosigns.errors import DatasetError, GeosignsError
 from geosigns.geometry import angle_diff_deg
 from geosigns.simulate.drawings import POLYGONS, draw_sign_back, sign_face
 from geosigns.simulate.trajectory import Trajectory
+
+log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
     from geosigns.simulate.writer import SimulationConfig
@@ -200,6 +204,24 @@ def mapillary_posts(
         raise DatasetError(f"cannot read the sign layout {path}: {exc}") from exc
     if "VZ" not in layout.columns:
         raise DatasetError(f"{path}: no 'VZ' property; expected the Mapillary layout of signs 237/240/241")
+    numbers = pd.to_numeric(layout["VZ"], errors="coerce")
+    usable = (
+        layout.geometry.notna()
+        & ~layout.geometry.is_empty
+        & (layout.geom_type == "Point")
+        & np.isfinite(numbers)
+    )
+    usable &= numbers == np.round(numbers)
+    if not usable.all():  # a hand-made layout: lines, empty geometries, sign numbers that are no numbers
+        log.warning(
+            "%s: left out %d features that are no point or whose VZ is no sign number",
+            path,
+            int((~usable).sum()),
+        )
+        layout, numbers = layout[usable.to_numpy()], numbers[usable]
+    if layout.empty:
+        raise DatasetError(f"{path}: no feature is a point with a sign number in 'VZ'")
+    layout = layout.assign(VZ=numbers.astype(np.int64))
     keep = (traj.time_s >= t_span_s[0]) & (traj.time_s <= t_span_s[1])
     route = np.column_stack([traj.east_m[keep], traj.north_m[keep]])
     headings = traj.heading_samples_rad[keep]

@@ -124,6 +124,9 @@ def synthetic_trajectory(
     return Trajectory(frame, t, east, north)
 
 
+MAX_RIDE_S = 12 * 3600.0
+
+
 def ride_trajectory(ride_path: Path) -> Trajectory:
     """The smoothed GPS track of a real SimRa ride (smoothing spline, penalty chosen by GCV)."""
     from geosigns.ingest.simra import read_simra
@@ -136,6 +139,11 @@ def ride_trajectory(ride_path: Path) -> Trajectory:
     frame = LocalFrame(float(np.median(lat)), float(np.median(lon)))
     east, north = frame.to_local(lon, lat)
     t_fix = gps["time_s"].to_numpy(float) - float(gps["time_s"].iloc[0])
+    if t_fix[-1] > MAX_RIDE_S:  # a clock jump (or days of logging) would be sampled at 10 Hz throughout
+        raise TourFormatError(
+            f"{ride_path}: its GPS fixes span {t_fix[-1] / 3600:.0f} h; a simulated tour follows one ride of "
+            f"at most {MAX_RIDE_S / 3600:.0f} h (a clock jump in the file?)"
+        )
     t = np.arange(0.0, t_fix[-1], SAMPLE_DT_S)
     east_s = make_smoothing_spline(t_fix, east)(t)
     north_s = make_smoothing_spline(t_fix, north)(t)

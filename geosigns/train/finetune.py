@@ -133,6 +133,17 @@ def finetune(
     n_win = config.batch_size - n_gtsrb
     if gtsrb is not None:
         label_of = {int(c): i for i, c in enumerate(class_ids)}
+        known = np.isin(gtsrb.class_ids, list(label_of))
+        if not known.any():
+            raise DatasetError(
+                f"--gtsrb holds none of the {len(class_ids)} GTSRB classes the feature network was trained "
+                "on; pass the GTSRB folder it was trained from"
+            )
+        if not known.all():  # CNN^F's own head has no output for them
+            log.warning(
+                "--gtsrb: %d crops of classes the feature network lacks left out", int((~known).sum())
+            )
+            gtsrb = replace(gtsrb, images=gtsrb.images[known], class_ids=gtsrb.class_ids[known])
         gtsrb_labels = torch.tensor([label_of[int(c)] for c in gtsrb.class_ids])
         gtsrb_canvases = torch.from_numpy(gtsrb.images).permute(0, 3, 1, 2).contiguous()
         gtsrb_weight = torch.bincount(gtsrb_labels).float()[gtsrb_labels].rsqrt()

@@ -149,10 +149,13 @@ def _normalise(table: pd.DataFrame, csv: Path, base: Path, path_column: str) -> 
     missing = [c for c in (path_column, *ROI_COLUMNS, "ClassId") if c not in table.columns]
     if missing:
         raise DatasetError(f"{csv} lacks column(s) {', '.join(missing)}; is it a GTSRB annotation file?")
-    numeric = table[[*ROI_COLUMNS, "ClassId"]].apply(pd.to_numeric, errors="coerce")
-    if numeric.isna().any().any():
-        bad = int(numeric.isna().any(axis=1).to_numpy().argmax())
-        raise DatasetError(f"{csv} row {bad + 2} has a non-numeric ROI or ClassId; fix or remove that row")
+    numeric = table[[*ROI_COLUMNS, "ClassId"]].apply(pd.to_numeric, errors="coerce").astype(float)
+    whole = np.isfinite(numeric) & (numeric == np.round(numeric))  # pixels and ids: whole numbers (1.5, inf)
+    if not whole.all().all():
+        bad = int((~whole).any(axis=1).to_numpy().argmax())
+        raise DatasetError(
+            f"{csv} row {bad + 2} has an ROI or ClassId that is no whole number; fix or remove that row"
+        )
     class_id = numeric["ClassId"].astype("int64")
     if not class_id.between(0, N_CLASSES - 1).all():
         raise DatasetError(f"{csv} has ClassId values outside 0..{N_CLASSES - 1}")

@@ -201,8 +201,8 @@ def test_cli_writes_a_tour_that_ingest_reads(tmp_path: Path) -> None:
         (["--gps-tau-s", "0"], 2, "--gps-tau-s"),
         (["--gps-burst-rate", "1.5"], 2, "--gps-burst-rate"),
         (["--pitch-deg", "60"], 2, "--pitch-deg"),
-        (["--sign-sizes", "0.7,big"], 2, "positive factors separated by commas"),
-        (["--sign-sizes", "0.7,0"], 2, "positive factors separated by commas"),
+        (["--sign-sizes", "0.7,big"], 2, "size (0.1 to 10) separated by commas"),
+        (["--sign-sizes", "0.7,0"], 2, "size (0.1 to 10) separated by commas"),
         (["--synthetic", "--ride", __file__], 2, "exclude each other"),
         (
             ["--ride", __file__],  # not a SimRa file

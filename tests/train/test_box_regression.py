@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import cv2
@@ -135,12 +136,13 @@ def test_cli_adds_the_regression_and_never_overwrites(
     calls: list[int] = []
     refine = detector.refine
     monkeypatch.setattr(detector, "refine", lambda *a: calls.append(1) or refine(*a))
-    validation = ["--validation", str(tmp_path / "boxes.csv"), "--t-c-beta", "1.5"]
+    shutil.copy(tmp_path / "boxes.csv", tmp_path / "validation.csv")  # frames of their own, for the test
+    validation = ["--validation", str(tmp_path / "validation.csv"), "--t-c-beta", "1.5"]
     tuned = CliRunner().invoke(cli, [*args, "--per-box", "2", *validation, "-o", str(tmp_path / "tuned")])
     assert tuned.exit_code == 0, tuned.output
     assert "; t_c DE:237" in tuned.output and len(calls) == 30  # each validation frame's final boxes
     retuned = load_model(tmp_path / "tuned").provenance["box_regression"]["retuned"]
-    assert retuned["t_c_beta"] == 1.5 and retuned["validation"] == str(tmp_path / "boxes.csv")
+    assert retuned["t_c_beta"] == 1.5 and retuned["validation"] == str(tmp_path / "validation.csv")
     assert retuned["thresholds"]["DE:237"]["t_c"] == pytest.approx(
         load_model(tmp_path / "tuned").thresholds["DE:237"], abs=1e-4
     )

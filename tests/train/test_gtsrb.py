@@ -81,7 +81,7 @@ def test_non_numeric_roi_and_bad_class_are_dataset_errors(tmp_path: Path) -> Non
     root = make_kaggle(tmp_path)
     lines = (root / "Train.csv").read_text().splitlines()
     (root / "Train.csv").write_text("\n".join([*lines[:2], lines[2].replace(",4,", ",x,", 1), *lines[3:]]))
-    with pytest.raises(DatasetError, match="row 3 has a non-numeric"):
+    with pytest.raises(DatasetError, match="row 3 has an ROI or ClassId that is no whole number"):
         read_index(root, "train")
     (root / "Train.csv").write_text("\n".join([*lines[:2], lines[2].replace(",0,Train", ",43,Train")]))
     with pytest.raises(DatasetError, match=r"outside 0\.\.42"):
@@ -106,3 +106,16 @@ def test_no_readable_image_is_a_dataset_error(tmp_path: Path) -> None:
         load_crops(root, "test", out_px=32, sign_fraction=0.75)
     with pytest.raises(DatasetError, match="no images of the requested classes"):
         load_crops(root, "train", out_px=32, sign_fraction=0.75, classes=[7])
+
+
+@pytest.mark.parametrize(("column", "value"), [("Roi.X2", "inf"), ("ClassId", "1.5"), ("ClassId", "True")])
+def test_an_index_value_that_is_no_whole_number_is_named(tmp_path: Path, column: str, value: str) -> None:
+    """inf had been an internal error (IntCastingNaNError); a ClassId 1.5 had counted as class 1."""
+    root = make_kaggle(tmp_path / "gtsrb")
+    lines = (root / "Test.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    row = lines[1].split(",")
+    row[header.index(column)] = value
+    (root / "Test.csv").write_text("\n".join([lines[0], ",".join(row), *lines[2:]]) + "\n")
+    with pytest.raises(DatasetError, match=r"Test\.csv row 2 has an ROI or ClassId that is no whole number"):
+        read_index(root, "test")
