@@ -154,6 +154,10 @@ def thresholds_from_ranked(
             w = r.n_truth / (r.n_truth + shrink_boxes)
             t = w * t + (1.0 - w) * float(pooled)
             source[code] = f"{tuned_on} (shrunk to the pooled cut, {shrink_boxes:g} boxes)"
+            best_true = float(r.scores[r.true_positive].max())
+            if t > best_true:  # a pooled cut the parts bonus lifted above 1: the class would never be found
+                t = best_true
+                source[code] += ", kept at its best true box"
         values[code], f1[code] = t, f1_at(r, t)
     if np.isfinite(pooled):
         fallback, rule = float(pooled), FALLBACK_POOLED

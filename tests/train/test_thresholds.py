@@ -327,3 +327,18 @@ def test_box_rules_try_only_the_parts_bonus_choices_given(
     assert tuned.part_bonus in tried and record["part_bonus_choices"] == list(PART_BONUS_CHOICES[choice])
     with pytest.raises(ValueError, match="bonus_choices"):
         tune_box_rules(model, validation, bonus_choices=())
+
+
+def test_shrinking_never_lifts_a_class_above_its_best_true_box() -> None:
+    """A pooled cut that the parts bonus lifted above 1 (DE:240's boxes with their bicycle) shrank a class
+    without parts to t_c 1.016 above its every score: it was never detected, exit 0."""
+    ranked = {
+        "A": Ranked(np.array([0.87, 0.6]), np.array([True, True]), 2),  # 2 boxes: the pooled cut weighs most
+        # lifted true boxes, then false ones above A's: the pooled best cut lies above A's every score
+        "B": Ranked(
+            np.array([1.15, 1.12, 1.1, 1.08, 0.95, 0.93, 0.92, 0.91]), np.array([True] * 4 + [False] * 4), 4
+        ),
+    }
+    t = thresholds_from_ranked(ranked, "validation", 0.5, shrink_boxes=20.0)
+    assert t.values["A"] == pytest.approx(0.87) and t.source["A"].endswith(", kept at its best true box")
+    assert t.values["B"] > 1.0 and "kept" not in t.source["B"]
