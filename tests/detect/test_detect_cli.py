@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import shutil
 from pathlib import Path
 
 import cv2
@@ -112,6 +114,14 @@ def test_detect_all_candidates_adds_the_boxes_below_each_threshold(tmp_path: Pat
     assert exact.output == final.output  # a model without a gate: the same boxes
     bad = runner.invoke(cli, ["detect", scene, "--model", model, "--device", "tpu"])
     assert bad.exit_code == 2
+    # a file name of another system's encoding had been an internal error (the CSV takes no such bytes)
+    latin = tmp_path / os.fsdecode(b"sc\xe8ne.png")
+    shutil.copy(scene, latin)
+    named = runner.invoke(
+        cli, ["detect", str(latin), "--model", model, "--all-candidates", "--t-min", "0.05"]
+    )
+    assert named.exit_code == 0 and named.output.splitlines()[1:]
+    assert all(line.startswith(f"{tmp_path}/sc\\xe8ne.png,") for line in named.output.splitlines()[1:])
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the message on a machine without a GPU")

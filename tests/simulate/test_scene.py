@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +33,7 @@ def test_plate_hangs_under_its_main_sign_and_joins_the_osm_value() -> None:
     assert plate[3] - plate[1] == pytest.approx(0.75 * (main[3] - main[1]), rel=0.02)
 
 
-def test_mapillary_signs_beside_the_route_are_used(tmp_path: Path) -> None:
+def test_mapillary_signs_beside_the_route_are_used(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     traj = Trajectory(ORIGIN, np.arange(0, 60.0, 0.1), np.arange(0, 60.0, 0.1) * 5.0, np.zeros(600))
     lon, lat = ORIGIN.to_lonlat(np.array([50.0, 100.0, 150.0, 200.0]), np.array([4.0, -3.0, 40.0, 0.2]))
     features = [
@@ -48,3 +49,31 @@ def test_mapillary_signs_beside_the_route_are_used(tmp_path: Path) -> None:
     assert posts[0].codes == ("DE:237",)
     assert posts[1].codes[0] in ("DE:241-30", "DE:241-31")
     assert all(abs((p.facing_deg - 270 + 180) % 360 - 180) < 25 for p in posts)  # riding east: faces west
+    # a hand-made layout's lines, empty geometries and sign numbers that are no numbers had been internal
+    # errors: left out, and said
+    x, y = ORIGIN.to_lonlat(np.array([50.0, 60.0]), np.array([4.0, 4.0]))
+    features += [
+        {
+            "type": "Feature",
+            "properties": {"VZ": 240},
+            "geometry": {"type": "LineString", "coordinates": [[x[0], y[0]], [x[1], y[1]]]},
+        },
+        {"type": "Feature", "properties": {"VZ": 240}, "geometry": None},
+        {
+            "type": "Feature",
+            "properties": {"VZ": "abc"},
+            "geometry": {"type": "Point", "coordinates": [x[1], y[1]]},
+        },
+        {
+            "type": "Feature",
+            "properties": {"VZ": None},
+            "geometry": {"type": "Point", "coordinates": [x[1], y[1]]},
+        },
+    ]
+    layout.write_text(json.dumps({"type": "FeatureCollection", "features": features}))
+    with caplog.at_level(logging.WARNING):
+        again = mapillary_posts(
+            traj, (0.0, 59.0), layout, CATALOGUE, SimulationConfig(), np.random.default_rng(0)
+        )
+    assert [p.codes[0][:6] for p in again] == [p.codes[0][:6] for p in posts]
+    assert "left out 4 features that are no point or whose VZ is no sign number" in caplog.text
