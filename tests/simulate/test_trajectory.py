@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from geosigns.errors import TourFormatError
 from geosigns.simulate.trajectory import gauss_markov, ride_trajectory
 
 
@@ -57,3 +58,16 @@ def test_gauss_markov_is_time_correlated_with_the_given_sigma() -> None:
     lag1 = np.corrcoef(series[:-1], series[1:])[0, 1]
     assert lag1 == pytest.approx(np.exp(-1 / 30), abs=0.01)
     assert series.std() == pytest.approx(2.0, rel=0.1)
+
+
+def test_a_ride_with_a_clock_jump_is_refused_not_sampled(tmp_path: Path) -> None:
+    """A timeStamp jumping by 10^12 ms had been sampled at 10 Hz throughout: 74.5 GiB, an internal error."""
+    path = _simra_file(tmp_path / "ride")
+    lines = path.read_text().splitlines()
+    last = lines[-3].split(",")  # the last GPS fix's row
+    last[5] = str(int(last[5]) + 10**12)
+    path.write_text("\n".join([*lines[:-3], ",".join(last)]) + "\n")
+    with pytest.raises(
+        TourFormatError, match=r"its GPS fixes span \d+ h; a simulated tour follows one ride of"
+    ):
+        ride_trajectory(path)
