@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from gtsrb_fixtures import make_kaggle
 from recipe_fixtures import BLUE, RED, training_files
 
 from geosigns.cli import cli
@@ -125,3 +126,18 @@ def test_cli_train_finetune_bad_inputs_give_one_line(tmp_path: Path) -> None:
     assert not (tmp_path / "m3").exists()  # nothing half-written
     result = CliRunner().invoke(cli, ["train", "finetune", "--boxes", str(files["boxes.csv"]), "-o", "x"])
     assert result.exit_code == 2 and "--validation" in result.output
+
+
+def test_gtsrb_crops_of_classes_the_feature_network_lacks_are_left_out(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """CNN^F's own head has no output for them: a KeyError had ended the run after the data was cut."""
+    files = training_files(tmp_path, {"DE:237": RED})
+    gtsrb = make_kaggle(tmp_path / "gtsrb", classes=(0, 3), per_class=3)  # the network knows 0, 1, 2
+    result = CliRunner().invoke(cli, [*_args(files, tmp_path / "m"), "--gtsrb", str(gtsrb)])
+    assert result.exit_code == 0, result.output
+    assert "--gtsrb: 3 crops of classes the feature network lacks left out" in result.output
+    none = make_kaggle(tmp_path / "other", classes=(3, 4), per_class=2)
+    result = CliRunner().invoke(cli, [*_args(files, tmp_path / "n"), "--gtsrb", str(none)])
+    assert result.exit_code == 1 and "--gtsrb holds none of the 3 GTSRB classes" in result.output
+    assert not (tmp_path / "n").exists()
