@@ -68,6 +68,12 @@ def file_hash(path: Path) -> str:
     return digest.hexdigest()
 
 
+def printable_name(name: str | Path) -> str:
+    """A file name as text: bytes that are not UTF-8 (another system's encoding, which Python keeps as
+    surrogates) as ``\\xff`` escapes. Such a name is not UTF-8 when this differs from it."""
+    return os.fsencode(str(name)).decode("utf-8", "backslashreplace")
+
+
 def folder_files(root: Path, skip: Iterable[Path] = ()) -> list[list[Any]]:
     """(name, size, mtime) of every file under ``root``: enough to notice an added, removed or edited
     file. Hidden files, ``skip`` folders and the tour's tour.toml (whose stage tables belong to the

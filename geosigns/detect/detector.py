@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import os
 import time
 from collections.abc import Iterable
 from pathlib import Path
@@ -12,6 +11,7 @@ import numpy as np
 import pandas as pd
 
 from geosigns.config import DetectConfig
+from geosigns.dataset import printable_name
 from geosigns.detect.boxes import Boxes, candidates, select_boxes
 from geosigns.detect.fcn import Floor, Timings, probability_maps, scale_factors
 from geosigns.detect.model import DetectorModel
@@ -85,11 +85,6 @@ def detect_image(
     return boxes
 
 
-def _printable(path: Path | str) -> str:
-    """A path as text: bytes that are not UTF-8 (another system's encoding) as ``\\xff`` escapes."""
-    return os.fsencode(str(path)).decode("utf-8", "backslashreplace")
-
-
 def detect_images(
     model: DetectorModel, paths: Iterable[Path], cfg: DetectConfig, apply_thresholds: bool = True
 ) -> pd.DataFrame:
@@ -105,8 +100,9 @@ def detect_images(
             skipped.append(str(path))
             continue
         boxes = detect_image(model, image, cfg, apply_thresholds)
+        name = printable_name(path)  # a CSV takes no bytes of another encoding
         for (x1, y1, x2, y2), score, code in zip(boxes.xyxy, boxes.scores, boxes.labels, strict=True):
-            rows.append((_printable(path), code, float(score), float(x1), float(y1), float(x2), float(y2)))
+            rows.append((name, code, float(score), float(x1), float(y1), float(x2), float(y2)))
     frame = pd.DataFrame(rows, columns=list(DETECTION_COLUMNS))
     frame.attrs["skipped"] = skipped
     return frame

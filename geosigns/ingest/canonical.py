@@ -71,11 +71,13 @@ def read_gps_csv(path: Path) -> tuple[pd.DataFrame, list[str]]:
     gps = pd.DataFrame({"time_s": parse_times(table["time"], f"{path.name} column 'time'")})
     problems = []
     for column in ("lat", "lon", *GPS_OPTIONAL):
-        if column in table:
-            gps[column] = numeric(table[column]).to_numpy()
+        if column not in table:
+            continue
+        gps[column] = numeric(table[column]).to_numpy()
+        if column in GPS_OPTIONAL:  # lat/lon that are no numbers drop their rows, reported by clean_gps
             text = table[column].astype("string").str.strip()
             words = text.notna() & (text != "") & gps[column].isna().to_numpy()
-            if column in GPS_OPTIONAL and words.any():
+            if words.any():
                 problems.append(
                     f"{path.name}: {int(words.sum())} {column} value(s) are no numbers (e.g. "
                     f"{text[words].iloc[0]!r}): read as unknown"

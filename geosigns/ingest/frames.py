@@ -8,7 +8,7 @@ from pathlib import Path, PurePosixPath
 import numpy as np
 import pandas as pd
 
-from geosigns.dataset import folder_files
+from geosigns.dataset import folder_files, printable_name
 from geosigns.errors import TourFormatError
 from geosigns.geometry import iso_utc
 from geosigns.ingest.exif import JpegInfo, read_jpeg
@@ -48,13 +48,12 @@ def read_frames(tour_dir: Path, camera_offset_s: float, need_exif: bool) -> Fram
         if PurePosixPath(name).suffix.lower() in JPEG_SUFFIXES
     )  # the listing the stage fingerprints are made of: hidden files (macOS ._ copies) left out
     problems: list[str] = []
-    not_text = [f for f in files if not _is_utf8(f)]
+    not_text = [printable_name(f) for f in files if printable_name(f) != f]
     if not_text:  # bytes of another encoding: no CSV, GeoJSON or terminal takes them
-        shown = [f.encode("utf-8", "backslashreplace").decode("ascii", "backslashreplace") for f in not_text]
         problems.append(
-            _listing(f"skipped {len(not_text)} frame(s) whose file name is not UTF-8 (rename them)", shown)
+            _listing(f"skipped {len(not_text)} frame(s) whose file name is not UTF-8 (rename them)", not_text)
         )
-        files = [f for f in files if _is_utf8(f)]
+        files = [f for f in files if printable_name(f) == f]
     if not files:
         hint = (
             f"; {tour_dir} looks like a tour's images folder: pass the tour folder above it"
@@ -91,14 +90,6 @@ def read_frames(tour_dir: Path, camera_offset_s: float, need_exif: bool) -> Fram
         )
         frames = frames[~repeated].reset_index(drop=True)
     return FrameSet(frames, info, next(iter(info.values())), tuple(problems))
-
-
-def _is_utf8(name: str) -> bool:
-    try:
-        name.encode("utf-8")
-    except UnicodeEncodeError:  # undecodable bytes, which Python keeps as surrogates
-        return False
-    return True
 
 
 def _times_from_csv(path: Path, files: set[str], problems: list[str]) -> dict[str, float]:

@@ -307,7 +307,7 @@ def holdout_split(
         raise ValueError(f"the held-out fraction must lie in (0, 1), not {fraction}")
     rng = np.random.default_rng(seed)
     labels = np.asarray(labels, dtype=object)
-    groups = np.arange(len(labels)) if groups is None else np.asarray(groups, dtype=object)
+    groups = np.arange(len(labels)) if groups is None else np.asarray(groups)
     held = np.zeros(len(labels), dtype=bool)
     for label in sorted({str(v) for v in labels}):
         rows = labels == label
@@ -316,7 +316,7 @@ def holdout_split(
             continue
         n = min(len(members) - 1, max(1, round(fraction * len(members))))
         chosen = [members[i] for i in rng.choice(len(members), n, replace=False)]
-        held |= rows & np.isin(groups, np.array(chosen, dtype=object))
+        held |= rows & np.isin(groups, chosen)
     return held
 
 

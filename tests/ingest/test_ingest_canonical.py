@@ -396,7 +396,7 @@ def test_a_frame_whose_name_is_not_utf8_is_skipped_and_said(tmp_path: Path) -> N
     (tmp_path / "images" / "frame_003.jpg").rename(latin)
     frames = read_frames(tmp_path, 0.0, need_exif=False)
     assert "frame_003.jpg" not in set(frames.frames["file"]) and latin.name not in set(frames.frames["file"])
-    assert any("whose file name is not UTF-8 (rename them): fr\\udce9me.jpg" in p for p in frames.problems)
+    assert any("whose file name is not UTF-8 (rename them): fr\\xe9me.jpg" in p for p in frames.problems)
 
 
 @pytest.mark.parametrize("name", ["tour.toml", "accelerometer.csv", "frames.csv", "gps.csv"])
